@@ -1,0 +1,127 @@
+"""Numeric functions for the consumers (fdi, allocation, sim).
+
+:class:`FunctionSet` hands out the registry's functions either as in-process
+CasADi functions (``backend="casadi"``) or from the compiled generated C
+(``backend="compiled"``, cached on disk, loaded with ``casadi.external``).
+:class:`FastFunction` calls one of them through CasADi's buffer interface on
+preallocated numpy arrays, with no per-call conversion.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from emmae.models import Aircraft, load_aircraft
+
+from .generate import CodegenError, compile_shared, find_compiler, generate_c, library_suffix
+from .registry import Registry
+
+BACKENDS = ("auto", "compiled", "casadi")
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept: ``$EMMAE_CACHE_DIR`` or the user cache."""
+    env = os.environ.get("EMMAE_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "emmae"
+
+
+def compiled_library(registry: Registry, directory: str | Path | None = None) -> Path:
+    """Generate, compile (once, keyed by the C source's hash) and return the library path."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    with tempfile.TemporaryDirectory() as tmp:
+        c_path, _ = generate_c(registry, tmp)
+        digest = hashlib.sha256(c_path.read_bytes()).hexdigest()[:16]
+        so = directory / f"lib{registry.model_name}_{digest}{library_suffix()}"
+        if not so.exists():
+            compile_shared(c_path, so)
+    return so
+
+
+class FunctionSet:
+    """The generated functions of one aircraft, ready to call.
+
+    Parameters
+    ----------
+    aircraft : Aircraft, str, Path or None
+        An :class:`Aircraft`, a built-in name or a TOML path (default aircraft if None).
+    backend : {"auto", "compiled", "casadi"}
+        ``auto`` compiles when a C compiler is present and falls back to the
+        CasADi virtual machine (slower, same numbers) with a warning otherwise.
+    """
+
+    def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if registry is None:
+            ac = aircraft if isinstance(aircraft, Aircraft) else load_aircraft(aircraft)
+            registry = Registry(ac)
+        self.registry = registry
+        self.aircraft = registry.aircraft
+        if backend == "auto":
+            backend = "compiled" if find_compiler() else "casadi"
+            if backend == "casadi":
+                warnings.warn("no C compiler found: using CasADi's virtual machine (slower)", RuntimeWarning)
+        self.backend = backend
+        self.library: Path | None = compiled_library(registry) if backend == "compiled" else None
+        self._cache: dict[str, ca.Function] = {}
+
+    def __getitem__(self, name: str) -> ca.Function:
+        full = name if name.startswith(self.registry.model_name + "_") else self.registry.name(name)
+        if full not in self._cache:
+            if full not in self.registry.entries:
+                raise KeyError(f"no generated function {full!r}")
+            if self.backend == "compiled":
+                self._cache[full] = ca.external(full, str(self.library))
+            else:
+                self._cache[full] = self.registry.entries[full].function
+        return self._cache[full]
+
+    def fast(self, name: str) -> "FastFunction":
+        """A :class:`FastFunction` around ``self[name]``."""
+        return FastFunction(self[name])
+
+
+class FastFunction:
+    """Zero-copy caller of a CasADi function with dense inputs and outputs.
+
+    ``args[i]`` and ``out[i]`` are flat float64 arrays (column-major for
+    matrices) bound once to the function's buffers: write inputs into
+    ``args``, call :meth:`eval`, read ``out``.  ``__call__`` copies its
+    arguments into ``args`` first and returns ``out``.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.function = f
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i in range(f.n_in()):
+            if f.sparsity_in(i).nnz() != f.sparsity_in(i).numel():
+                raise CodegenError(f"{f.name()}: input {f.name_in(i)} is sparse; FastFunction needs dense I/O")
+        for i in range(f.n_out()):
+            if f.sparsity_out(i).nnz() != f.sparsity_out(i).numel():
+                raise CodegenError(f"{f.name()}: output {f.name_out(i)} is sparse; FastFunction needs dense I/O")
+        self._buf, self._eval = f.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, o in enumerate(self.out):
+            self._buf.set_res(i, memoryview(o))
+        self.name_in = [f.name_in(i) for i in range(f.n_in())]
+        self.name_out = [f.name_out(i) for i in range(f.n_out())]
+
+    def eval(self) -> None:
+        self._eval()
+
+    def __call__(self, *args):
+        for dst, src in zip(self.args, args):
+            dst[:] = np.ravel(src, order="F")
+        self._eval()
+        return self.out

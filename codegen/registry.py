@@ -1,0 +1,277 @@
+"""The one registry of generated functions.
+
+Every numeric function emmae uses is built here from the symbolic models of
+:mod:`emmae.models`, and named after what it returns::
+
+    <model>_<hypothesis>_<quantity>     e.g. paper_uav_da1_F
+    <model>_<group>_<quantity>          e.g. paper_uav_emmae_bank, paper_uav_sixdof_rk4
+
+The same :class:`Registry` feeds the CasADi (in-process) backend, the C code
+generator and the compiled backend, so all three are the same functions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from emmae.models import (
+    FILTER_STATE, MEASUREMENT, SIXDOF_STATE, SURFACES, WIND, Aircraft, AugmentedModel, Hypothesis,
+    ReducedModel, SixDofModel, augment, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
+)
+
+#: Default fault levels lambda of the classical MMAE bank (k = 3 per surface, Sec. IV.G).
+DEFAULT_MMAE_LEVELS = (0.0, 1.0 / 3.0, 2.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One generated function: its CasADi definition and a one-line description."""
+
+    name: str
+    function: ca.Function
+    doc: str
+    group: str
+
+
+def _dense_function(name, ins, outs, in_names, out_names) -> ca.Function:
+    """A CasADi function whose outputs are dense (plain arrays for every caller)."""
+    return ca.Function(name, ins, [ca.densify(o) for o in outs], in_names, out_names)
+
+
+def _sym(name: str, n: int, m: int = 1) -> ca.SX:
+    return ca.SX.sym(name, n, m)
+
+
+def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
+    """One EKF cycle, Sec. IV.C steps 1-5, as CasADi expressions.
+
+    Measurement update at the prior z(k|k-1) (steps 1-3) with the Joseph form
+    P = (I - K H) P (I - K H)' + K Rv K' (symmetric positive definite for any
+    gain, unlike the paper's (I - K H) P), then linearization at z(k|k),
+    Phi = I + F Ts, Euler propagation of the nonlinear f (step 5) and
+    P = Phi P Phi' + Q (step 4).  The Gaussian log-likelihood of the residual,
+    Eq. (24), uses the Cholesky factor of the residual covariance.
+
+    Returns
+    -------
+    z_post, z_pred, P_pred, r, S, loglik
+    """
+    n = am.z.numel()
+    m = am.h.numel()
+    H = ca.substitute(am.H, am.z, z)  # constant [I 0]; substitution keeps it general
+    h = ca.substitute(am.h, am.z, z)
+    r = y - h
+    S = H @ P @ H.T + Rv
+    S = 0.5 * (S + S.T)
+    K = ca.solve(S, H @ P).T
+    z_post = z + K @ r
+    IKH = ca.SX.eye(n) - K @ H
+    P_post = IKH @ P @ IKH.T + K @ Rv @ K.T
+    P_post = 0.5 * (P_post + P_post.T)
+    subs_from = [am.z] + am.input_symbols
+    subs_to = [z_post] + list(inputs)
+    f_post, F_post = ca.substitute([am.f, am.F], subs_from, subs_to)
+    Phi = ca.SX.eye(n) + F_post * Ts
+    z_pred = z_post + Ts * f_post
+    P_pred = Phi @ P_post @ Phi.T + Q
+    P_pred = 0.5 * (P_pred + P_pred.T)
+    R = ca.chol(S)  # upper triangular, S = R' R
+    w = ca.solve(R.T, r)
+    logdet = 2 * ca.sum1(ca.log(ca.diag(R)))
+    loglik = -0.5 * (ca.dot(w, w) + logdet + m * np.log(2 * np.pi))
+    return z_post, z_pred, P_pred, r, S, loglik
+
+
+def bayes_update(logp_prior, loglik, floor):
+    """Eq. (23) in the log domain with a probability floor.
+
+    q_i = p_i L_i / sum_j p_j L_j is computed as exp(l_i - max l) / sum, so no
+    product of small likelihoods ever underflows; the floor is applied as
+    p_i = floor + (1 - n floor) q_i, which keeps every p_i >= floor and the sum
+    exactly 1 (Sec. VI.A: "the lower bound of each probability is set to 0.001").
+    """
+    n = loglik.numel()
+    l = logp_prior + loglik
+    lmax = ca.mmax(l)
+    e = ca.exp(l - lmax)
+    q = e / ca.sum1(e)
+    return floor + (1 - n * floor) * q
+
+
+class Registry:
+    """All generated functions of one aircraft.
+
+    Parameters
+    ----------
+    aircraft : Aircraft
+    mmae_levels : tuple of float
+        Effectiveness factors lambda of the classical MMAE bank.
+    """
+
+    def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS):
+        self.aircraft = aircraft
+        self.model_name = aircraft.name
+        self.mmae_levels = tuple(float(v) for v in mmae_levels)
+        self.reduced = ReducedModel(aircraft)
+        self.sixdof = SixDofModel(aircraft)
+        self.emmae = emmae_hypotheses()
+        self.second = second_fault_hypotheses()
+        self.mmae = mmae_hypotheses()
+        self._augmented: dict[str, AugmentedModel] = {}
+
+    # ------------------------------------------------------------------ models
+    def augmented(self, hyp: Hypothesis) -> AugmentedModel:
+        if hyp.name not in self._augmented:
+            self._augmented[hyp.name] = augment(self.reduced, hyp)
+        return self._augmented[hyp.name]
+
+    def name(self, *parts: str) -> str:
+        return "_".join((self.model_name,) + parts)
+
+    # --------------------------------------------------------------- entries
+    def _hypothesis_entries(self, hyp: Hypothesis, group: str, with_ekf: bool) -> list[Entry]:
+        am = self.augmented(hyp)
+        ins = [am.z] + am.input_symbols
+        in_names = ["z"] + am.input_names
+        out = []
+        def add(qty, exprs, out_names, doc):
+            fname = self.name(hyp.name, qty)
+            out.append(Entry(fname, _dense_function(fname, ins if qty != "H" else [am.z], exprs,
+                                                in_names if qty != "H" else ["z"], out_names), doc, group))
+        add("f", [am.f], ["zdot"], f"z' = f_z(z, ...), Eq. (15), hypothesis {hyp.name}")
+        add("F", [am.F], ["F"], f"df_z/dz, Eq. (16), hypothesis {hyp.name}")
+        add("G", [am.G], ["G"], f"df_z/du, Eq. (17), hypothesis {hyp.name}")
+        add("H", [am.H], ["H"], f"dh/dz, Eqs. (18)-(19), hypothesis {hyp.name}")
+        Ts = ca.SX.sym("Ts")
+        fname = self.name(hyp.name, "disc")
+        n = am.z.numel()
+        out.append(Entry(fname, _dense_function(fname, ins + [Ts],
+                                            [ca.SX.eye(n) + am.F * Ts, am.G * Ts],
+                                            in_names + ["Ts"], ["Phi", "Gd"]),
+                         f"Phi = I + F Ts and G Ts (Sec. IV.C), hypothesis {hyp.name}", group))
+        if with_ekf:
+            out.append(self._ekf_entry(hyp, group))
+        return out
+
+    def _ekf_entry(self, hyp: Hypothesis, group: str) -> Entry:
+        am = self.augmented(hyp)
+        n, m = am.z.numel(), len(MEASUREMENT)
+        z, P, y = _sym("z", n), _sym("P", n, n), _sym("y", m)
+        inputs = [_sym(nm, sym.numel()) for nm, sym, _ in am.inputs]
+        Ts, Q, Rv = _sym("Ts", 1), _sym("Q", n, n), _sym("Rv", m, m)
+        outs = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+        fname = self.name(hyp.name, "ekf")
+        fun = _dense_function(fname, [z, P, y] + inputs + [Ts, Q, Rv], list(outs),
+                          ["z", "P", "y"] + am.input_names + ["Ts", "Q", "Rv"],
+                          ["z_post", "z_pred", "P_pred", "r", "S", "loglik"])
+        return Entry(fname, fun, f"one EKF cycle (Sec. IV.C steps 1-5), hypothesis {hyp.name}", group)
+
+    def _bank_entry(self, kind: str) -> Entry:
+        """One step of a whole filter bank and the Bayes test, Eqs. (23)-(24)."""
+        m, nu = len(MEASUREMENT), len(SURFACES)
+        if kind == "emmae":
+            filters = [(h, None) for h in self.emmae]
+        else:
+            filters = [(self.emmae[0], None)] + [(h, lam) for h in self.mmae for lam in self.mmae_levels]
+        sizes = [self.augmented(h).z.numel() for h, _ in filters]
+        nf = len(filters)
+        Z = _sym("Z", sum(sizes))
+        Pv = _sym("P", sum(s * s for s in sizes))
+        p_prior = _sym("p", nf)
+        y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
+        Rw, qd, Rv, floor = _sym("Rw", 5, 5), _sym("qd", 1), _sym("Rv", m, m), _sym("floor", 1)
+        zs_post, zs_pred, Ps_pred, res, lls, dh = [], [], [], [], [], []
+        oz = op = 0
+        for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
+            am = self.augmented(hyp)
+            z = Z[oz:oz + n]
+            P = ca.reshape(Pv[op:op + n * n], n, n)
+            oz, op = oz + n, op + n * n
+            inputs = [U[:, k], V]
+            if lam is not None:
+                inputs.append(ca.SX(lam))
+            Q = ca.diagcat(Rw, *([qd] * (n - 5)))
+            z_post, z_pred, P_pred, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+            zs_post.append(z_post)
+            zs_pred.append(z_pred)
+            Ps_pred.append(ca.reshape(P_pred, n * n, 1))
+            res.append(r)
+            lls.append(ll)
+            if n > 5:
+                dh.append(z_post[5])
+        loglik = ca.vertcat(*lls)
+        p = bayes_update(ca.log(p_prior), loglik, floor)
+        xhat = sum(p[k] * zs_post[k][:5] for k in range(nf))
+        outs = [ca.vertcat(*zs_pred), ca.vertcat(*Ps_pred), p, ca.vertcat(*zs_post), xhat,
+                ca.horzcat(*res), loglik]
+        out_names = ["Z_pred", "P_pred", "p", "Z_post", "xhat", "R", "loglik"]
+        if kind == "emmae":
+            outs.append(ca.vertcat(*dh))
+            out_names.append("dhat")
+        fname = self.name(kind, "bank")
+        fun = _dense_function(fname, [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor], outs,
+                          ["Z", "P", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"], out_names)
+        doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
+        return Entry(fname, fun, doc, "bank")
+
+    def _model_entries(self) -> list[Entry]:
+        red, six = self.reduced, self.sixdof
+        out = []
+        n = self.name("coefficients")
+        out.append(Entry(n, _dense_function(n, [red.x, red.u, red.V], [red.coefficients], ["x", "u", "V"], ["C"]),
+                         "[C_L C_M C_N] of Eq. (6)", "model"))
+        n = self.name("effectiveness")
+        B = ca.jacobian(red.coefficients, red.u)
+        out.append(Entry(n, _dense_function(n, [red.x, red.V], [ca.substitute(B, red.u, ca.SX.zeros(5))], ["x", "V"], ["B"]),
+                         "control effectiveness dC/du (3 x 5), the allocator's B (Sec. XI)", "model"))
+        ins = [six.s, six.u, six.thrust, six.wind]
+        names = ["s", "u", "thrust", "wind"]
+        n = self.name("sixdof", "f")
+        f6 = _dense_function(n, ins, [six.f], names, ["sdot"])
+        out.append(Entry(n, f6, "6-DOF state derivative", "sixdof"))
+        n = self.name("sixdof", "airdata")
+        out.append(Entry(n, _dense_function(n, [six.s, six.wind], [six.airdata], ["s", "wind"], ["air"]),
+                         "[V alpha beta] of a 6-DOF state in a wind", "sixdof"))
+        dt = ca.SX.sym("dt")
+        k1 = f6(six.s, six.u, six.thrust, six.wind)
+        k2 = f6(six.s + dt / 2 * k1, six.u, six.thrust, six.wind)
+        k3 = f6(six.s + dt / 2 * k2, six.u, six.thrust, six.wind)
+        k4 = f6(six.s + dt * k3, six.u, six.thrust, six.wind)
+        n = self.name("sixdof", "rk4")
+        out.append(Entry(n, _dense_function(n, ins + [dt], [six.s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], names + ["dt"], ["s_next"]),
+                         "one RK4 step of the 6-DOF model (inputs held)", "sixdof"))
+        n = self.name("sixdof", "euler")
+        out.append(Entry(n, _dense_function(n, ins + [dt], [six.s + dt * k1], names + ["dt"], ["s_next"]),
+                         "one explicit Euler step of the 6-DOF model (inputs held)", "sixdof"))
+        return out
+
+    @cached_property
+    def entries(self) -> dict[str, Entry]:
+        """All entries, in a fixed order (the order of the generated C)."""
+        out: list[Entry] = self._model_entries()
+        for h in self.emmae:
+            out += self._hypothesis_entries(h, "emmae", with_ekf=True)
+        for h in self.second:
+            out += self._hypothesis_entries(h, "second_fault", with_ekf=False)
+        for h in self.mmae:
+            out += self._hypothesis_entries(h, "mmae", with_ekf=True)
+        out.append(self._bank_entry("emmae"))
+        out.append(self._bank_entry("mmae"))
+        return {e.name: e for e in out}
+
+    def function(self, name: str) -> ca.Function:
+        """The CasADi function called ``name`` (full or without the model prefix)."""
+        full = name if name.startswith(self.model_name + "_") else self.name(name)
+        try:
+            return self.entries[full].function
+        except KeyError:
+            raise KeyError(f"no generated function {full!r}; see Registry.entries") from None
+
+    def bank_sizes(self, kind: str = "emmae") -> list[int]:
+        """State dimension of each filter of a bank, in bank order."""
+        if kind == "emmae":
+            return [self.augmented(h).z.numel() for h in self.emmae]
+        return [5] + [5] * (len(self.mmae) * len(self.mmae_levels))

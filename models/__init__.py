@@ -1,0 +1,15 @@
+"""Symbolic truth: aircraft parameters, the reduced filter model, the 6-DOF model
+and the fault hypotheses, all written once in CasADi."""
+from .aircraft import BUILTIN_AIRCRAFT, Aircraft, AircraftFileError, SurfaceLimits, aircraft_from_dict, load_aircraft
+from .hypotheses import (
+    NO_FAULT, AugmentedModel, Hypothesis, HypothesisError, augment, emmae_hypotheses,
+    loss_of_effectiveness, mmae_hypotheses, second_fault, second_fault_hypotheses, single_fault,
+)
+from .layout import (
+    AIRDATA, FILTER_STATE, MEASUREMENT, SIXDOF_STATE, SURFACES, THRUST, VIRTUAL_CONTROL, WIND, Layout, LayoutError,
+)
+from .reduced import ReducedModel, reduced_dynamics
+from .sixdof import SixDofModel, air_data, sixdof_dynamics
+from .trim import Trim, TrimError, trim_straight_level
+
+__all__ = [n for n in dir() if not n.startswith("_")]

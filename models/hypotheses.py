@@ -1,0 +1,195 @@
+"""Fault hypotheses as substitutions on the one reduced model.
+
+A hypothesis says, for each surface, where its deflection comes from:
+
+* ``command`` - the commanded value (healthy surface);
+* ``state``   - an augmented state delta_j with delta_j' = 0 (EMMAE, Eqs. 13-15);
+* ``known``   - a known input delta_hat_j, the frozen estimate of an isolated
+  first fault (second-fault handling, Sec. X);
+* ``scaled``  - the command times a loss-of-effectiveness factor lambda_j
+  (classical MMAE, Eq. 2).
+
+:func:`augment` substitutes these into the reduced model's f and returns the
+augmented model (z, f_z, h_z) with its inputs.  No equation is ever copied.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+
+from .layout import FILTER_STATE, SURFACES, Layout
+from .reduced import ReducedModel
+
+
+class HypothesisError(ValueError):
+    """A hypothesis names an unknown surface or uses one surface twice."""
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One fault hypothesis.
+
+    Parameters
+    ----------
+    name : str
+        Identifier used in generated function names, e.g. ``"nf"``, ``"da1"``,
+        ``"da1_de1"`` or ``"mmae_da1"``.
+    estimated : tuple of str
+        Surfaces whose deflection is an augmented state (Eq. 13).
+    known : tuple of str
+        Surfaces whose deflection is a known input (Sec. X).
+    scaled : tuple of str
+        Surfaces whose command is scaled by an effectiveness factor (Eq. 2).
+    """
+
+    name: str
+    estimated: tuple[str, ...] = ()
+    known: tuple[str, ...] = ()
+    scaled: tuple[str, ...] = ()
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        used = list(self.estimated) + list(self.known) + list(self.scaled)
+        for s in used:
+            if s not in SURFACES:
+                raise HypothesisError(f"hypothesis {self.name!r}: unknown surface {s!r}; expected one of {SURFACES.names}")
+        if len(set(used)) != len(used):
+            raise HypothesisError(f"hypothesis {self.name!r}: a surface appears twice in {used}")
+
+    def source(self, surface: str) -> str:
+        """Where ``surface``'s deflection comes from under this hypothesis."""
+        if surface in self.estimated:
+            return "state"
+        if surface in self.known:
+            return "known"
+        if surface in self.scaled:
+            return "scaled"
+        return "command"
+
+
+NO_FAULT = Hypothesis("nf", description="no fault")
+
+
+def single_fault(surface: str) -> Hypothesis:
+    """EMMAE hypothesis of Sec. IV.E: ``surface`` is locked or floating at an unknown deflection."""
+    return Hypothesis(surface, estimated=(surface,), description=f"{surface} failed (deflection estimated)")
+
+
+def second_fault(first: str, second: str) -> Hypothesis:
+    """Sec. X: ``first`` isolated (deflection known, frozen), ``second`` estimated."""
+    return Hypothesis(
+        f"{first}_{second}",
+        estimated=(second,),
+        known=(first,),
+        description=f"{first} failed (frozen estimate) and {second} failed (estimated)",
+    )
+
+
+def loss_of_effectiveness(surface: str) -> Hypothesis:
+    """Classical MMAE hypothesis of Eq. (2): column of ``surface`` scaled by lambda."""
+    return Hypothesis(f"mmae_{surface}", scaled=(surface,), description=f"{surface} effectiveness scaled by lambda")
+
+
+def emmae_hypotheses() -> tuple[Hypothesis, ...]:
+    """The N+1 EMMAE hypotheses: no fault, then one per surface in :data:`SURFACES` order."""
+    return (NO_FAULT,) + tuple(single_fault(s) for s in SURFACES)
+
+
+def second_fault_hypotheses() -> tuple[Hypothesis, ...]:
+    """All N(N-1) ordered pairs (first isolated, second estimated)."""
+    return tuple(second_fault(a, b) for a in SURFACES for b in SURFACES if a != b)
+
+
+def mmae_hypotheses() -> tuple[Hypothesis, ...]:
+    """One loss-of-effectiveness hypothesis per surface (the fault level lambda is an input)."""
+    return tuple(loss_of_effectiveness(s) for s in SURFACES)
+
+
+@dataclass
+class AugmentedModel:
+    """The reduced model under one hypothesis, Eqs. (14)-(19).
+
+    Attributes
+    ----------
+    z : casadi.SX
+        Augmented state [x; delta_estimated] (Eq. 13).
+    state : Layout
+        Layout of z.
+    inputs : list of (str, casadi.SX, Layout)
+        Inputs besides z, in call order: ``u`` (commands, always all five,
+        entries of non-commanded surfaces are ignored), ``V``, then ``dhat``
+        (known deflections) and/or ``lam`` (effectiveness factors) when used.
+    f : casadi.SX
+        z' = f_z(z, inputs), Eq. (15).
+    h : casadi.SX
+        y = h(z) = x, Eq. (18).
+    """
+
+    hypothesis: Hypothesis
+    z: ca.SX
+    state: Layout
+    inputs: list
+    f: ca.SX
+    h: ca.SX
+    u: ca.SX
+    V: ca.SX
+
+    @property
+    def F(self) -> ca.SX:
+        """Continuous dynamics Jacobian df_z/dz, Eq. (16)."""
+        return ca.jacobian(self.f, self.z)
+
+    @property
+    def G(self) -> ca.SX:
+        """Continuous input Jacobian df_z/du, Eq. (17)."""
+        return ca.jacobian(self.f, self.u)
+
+    @property
+    def H(self) -> ca.SX:
+        """Measurement Jacobian dh/dz, Eqs. (18)-(19)."""
+        return ca.jacobian(self.h, self.z)
+
+    @property
+    def input_symbols(self) -> list:
+        return [sym for _, sym, _ in self.inputs]
+
+    @property
+    def input_names(self) -> list:
+        return [name for name, _, _ in self.inputs]
+
+
+def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
+    """Substitute hypothesis ``hyp`` into ``model`` (Eqs. 13-15 and Sec. X, Eq. 2)."""
+    est = SURFACES.subset(hyp.estimated, "d") if hyp.estimated else None
+    delta = est.sym("d") if est else ca.SX(0, 1)
+    known = SURFACES.subset(hyp.known, "dhat") if hyp.known else None
+    dhat = known.sym("dhat") if known else None
+    scaled = SURFACES.subset(hyp.scaled, "lam") if hyp.scaled else None
+    lam = ca.vertcat(*[ca.SX.sym(f"lam_{s}") for s in hyp.scaled]) if scaled else None
+
+    u_eff = []
+    for i, s in enumerate(SURFACES):
+        src = hyp.source(s)
+        if src == "state":
+            u_eff.append(delta[hyp.estimated.index(s)])
+        elif src == "known":
+            u_eff.append(dhat[hyp.known.index(s)])
+        elif src == "scaled":
+            u_eff.append(lam[hyp.scaled.index(s)] * model.u[i])
+        else:
+            u_eff.append(model.u[i])
+    xdot = ca.substitute(model.f, model.u, ca.vertcat(*u_eff))
+
+    z = ca.vertcat(model.x, delta)
+    f_z = ca.vertcat(xdot, ca.SX.zeros(delta.numel()))
+    state = FILTER_STATE
+    if est:
+        state = Layout("z", FILTER_STATE.names + tuple(f"d_{s}" for s in est.names),
+                       FILTER_STATE.units + ("rad",) * len(est))
+    inputs = [("u", model.u, SURFACES), ("V", model.V, model.known)]
+    if known:
+        inputs.append(("dhat", dhat, known))
+    if scaled:
+        inputs.append(("lam", lam, Layout("lam", scaled.names, ("-",) * len(scaled))))
+    return AugmentedModel(hyp, z, state, inputs, f_z, ca.SX(model.x), model.u, model.V)

@@ -1,0 +1,96 @@
+"""The nonlinear 6-DOF rigid-body model: the truth plant of the simulation.
+
+State :data:`SIXDOF_STATE` (NED position, body-axis inertial velocity, 3-2-1
+Euler angles, body rates); inputs: surfaces [rad], thrust [N] along body x, and
+the wind velocity in NED [m/s].  Forces are the wind-frame forces of Appendix A
+rotated to body axes, plus thrust and gravity; moments and rotational dynamics
+are the shared code of :mod:`emmae.models.aero` (Eqs. 4-7).  Euler angles are
+singular at theta = +-90 deg; the simulation stops before that.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from .aero import moment_coefficients, moments, rotational_dynamics, wind_force_coefficients
+from .aircraft import Aircraft
+from .layout import SIXDOF_STATE, SURFACES, THRUST, WIND
+
+
+def body_from_ned(phi, theta, psi):
+    """Rotation matrix C_bn taking NED vectors to body axes (3-2-1 Euler angles)."""
+    cph, sph, cth, sth, cps, sps = ca.cos(phi), ca.sin(phi), ca.cos(theta), ca.sin(theta), ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(
+        ca.horzcat(cth * cps, cth * sps, -sth),
+        ca.horzcat(sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth),
+        ca.horzcat(cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth),
+    )
+
+
+def body_from_wind(alpha, beta):
+    """Rotation matrix C_bw taking wind-frame vectors to body axes."""
+    ca_, sa, cb, sb = ca.cos(alpha), ca.sin(alpha), ca.cos(beta), ca.sin(beta)
+    return ca.vertcat(
+        ca.horzcat(ca_ * cb, -ca_ * sb, -sa),
+        ca.horzcat(sb, cb, 0),
+        ca.horzcat(sa * cb, -sa * sb, ca_),
+    )
+
+
+def air_data(s, wind_ned):
+    """Airspeed [m/s], angle of attack [rad] and sideslip [rad] of a 6-DOF state."""
+    phi, theta, psi = s[6], s[7], s[8]
+    v_air = s[3:6] - body_from_ned(phi, theta, psi) @ wind_ned
+    V = ca.norm_2(v_air)
+    alpha = ca.atan2(v_air[2], v_air[0])
+    beta = ca.asin(v_air[1] / V)
+    return V, alpha, beta
+
+
+def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned):
+    """Right-hand side sdot of the 6-DOF model."""
+    phi, theta, psi = s[6], s[7], s[8]
+    vb = s[3:6]
+    omega = s[9:12]
+    p, q, r = s[9], s[10], s[11]
+    V, alpha, beta = air_data(s, wind_ned)
+    qbar = 0.5 * ac.rho * V**2
+    CX, CY, CZ = wind_force_coefficients(ac, alpha, beta)
+    F_aero = body_from_wind(alpha, beta) @ (qbar * ac.S * ca.vertcat(CX, CY, CZ))
+    C_bn = body_from_ned(phi, theta, psi)
+    F_grav = C_bn @ ca.vertcat(0, 0, ac.m * ac.g)
+    F = F_aero + F_grav + ca.vertcat(thrust, 0, 0)
+    vb_dot = F / ac.m - ca.cross(omega, vb)
+    coeffs = moment_coefficients(ac, p, q, r, alpha, beta, V, u)
+    omega_dot = rotational_dynamics(ac, omega, moments(ac, V, coeffs))
+    euler_dot = ca.vertcat(
+        p + (q * ca.sin(phi) + r * ca.cos(phi)) * ca.tan(theta),
+        q * ca.cos(phi) - r * ca.sin(phi),
+        (q * ca.sin(phi) + r * ca.cos(phi)) / ca.cos(theta),
+    )
+    pos_dot = C_bn.T @ vb
+    return ca.vertcat(pos_dot, vb_dot, euler_dot, omega_dot)
+
+
+class SixDofModel:
+    """Symbolic 6-DOF model of one aircraft.
+
+    Attributes
+    ----------
+    s, u, thrust, wind : casadi.SX
+        Symbols of the state, surfaces [rad], thrust [N] and NED wind [m/s].
+    f : casadi.SX
+        sdot = f(s, u, thrust, wind).
+    airdata : casadi.SX
+        [V, alpha, beta] of the state in the wind.
+    """
+
+    state = SIXDOF_STATE
+
+    def __init__(self, ac: Aircraft):
+        self.aircraft = ac
+        self.s = SIXDOF_STATE.sym()
+        self.u = SURFACES.sym()
+        self.thrust = THRUST.sym()
+        self.wind = WIND.sym()
+        self.f = sixdof_dynamics(ac, self.s, self.u, self.thrust, self.wind)
+        self.airdata = ca.vertcat(*air_data(self.s, self.wind))
