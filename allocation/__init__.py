@@ -1,0 +1,4 @@
+"""Fault-aware control allocation (Sec. XI): an OSQP quadratic program with merged limits."""
+from .allocator import AllocationError, AllocationResult, AllocatorSettings, ControlAllocator
+
+__all__ = ["AllocationError", "AllocationResult", "AllocatorSettings", "ControlAllocator"]

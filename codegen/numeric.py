@@ -19,7 +19,7 @@ import numpy as np
 
 from emmae.models import Aircraft, load_aircraft
 
-from .generate import CodegenError, compile_shared, find_compiler, generate_c, library_suffix
+from .generate import _PRAGMA, CodegenError, compile_shared, find_compiler, generate_c, library_suffix
 from .registry import Registry
 
 BACKENDS = ("auto", "compiled", "casadi")
@@ -125,3 +125,27 @@ class FastFunction:
             dst[:] = np.ravel(src, order="F")
         self._eval()
         return self.out
+
+
+def compile_functions(name: str, functions: list[ca.Function], directory: str | Path | None = None) -> dict:
+    """Compile a few stand-alone CasADi functions (cached by their C source) and load them.
+
+    Used for numerics that are not part of an aircraft model (e.g. the
+    allocator's KKT certificate).  Returns ``{function name: external function}``;
+    without a C compiler, the CasADi functions themselves.
+    """
+    if find_compiler() is None:
+        return {f.name(): f for f in functions}
+    directory = Path(directory) if directory is not None else cache_dir()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c")
+        for f in functions:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        c_path = Path(tmp) / f"{name}.c"
+        c_path.write_text(_PRAGMA + c_path.read_text())
+        digest = hashlib.sha256(c_path.read_bytes()).hexdigest()[:16]
+        so = directory / f"lib{name}_{digest}{library_suffix()}"
+        if not so.exists():
+            compile_shared(c_path, so)
+    return {f.name(): ca.external(f.name(), str(so)) for f in functions}

@@ -1,0 +1,450 @@
+"""Fault-aware control allocation as a box-constrained quadratic program (Sec. XI).
+
+The controller asks for a virtual control v = [C_L C_M C_N]_u (the
+control-induced part of the moment coefficients).  The allocator solves
+
+    minimize    ||W_v (B delta - v)||^2 + eps ||W_d (delta - delta_pref)||^2
+    subject to  lb <= delta <= ub
+
+where B (3 x 5) is the generated control effectiveness and the bounds combine
+the position limits, the rate limits over one step (delta_prev +- rate Ts) and,
+for a failed surface, the limits merged to its estimated deflection
+(delta_min = delta_max = delta_hat_i), so the healthy surfaces compensate the
+torque the failed one produces.
+
+OSQP is set up once (constant Hessian) and updated each step (q, l, u only)
+and warm-started.  The problem is scaled: surfaces to [-1, 1] by their position
+limits, each row of B by its authority (the default W_v), the objective by its
+largest curvature.  OSQP's answer is then made exact: the bounds it found
+active define a linear KKT system that is solved directly, and the result is
+accepted only with a KKT certificate (feasible, multipliers of the right sign);
+a wrong guess is corrected by a few primal-dual active-set swaps (all of it
+one small compiled CasADi function).  Every
+solve's status is checked; when OSQP fails or no certificate is reached, the
+exact bounded least-squares solution (scipy's BVLS on the free surfaces) is
+used and the result says so.  (OSQP's own polishing does the same refinement
+but prints to standard output on every solve without active bounds.)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import lsq_linear
+
+from emmae.codegen import FastFunction, compile_functions
+from emmae.models import SURFACES, VIRTUAL_CONTROL
+
+
+class AllocationError(ValueError):
+    """Invalid allocation request: non-finite v, inconsistent bounds or dimensions."""
+
+
+@dataclass(frozen=True)
+class AllocatorSettings:
+    """Weights and solver settings of the allocation QP.
+
+    Parameters
+    ----------
+    eps : float
+        Weight of the secondary objective (surface deflection) relative to the
+        primary one (virtual-control error).  Small: an attainable v is
+        reproduced to about ``eps / sigma_min(W_v B)^2`` relative error.
+    Wv : array, shape (3,), optional
+        Weights of the roll, pitch and yaw errors.  Default: the inverse of
+        each row's norm of B (errors measured in fractions of the authority
+        per radian; an axis without authority gets weight 1).
+    Wd : array, shape (5,)
+        Weights of the surface deflections in the secondary objective.
+    delta_pref : array, shape (5,)
+        Preferred deflections [rad].
+    tol : float
+        Absolute tolerance [-] on the virtual-control error under which v is
+        reported attainable.
+    """
+
+    eps: float = 1e-6
+    Wv: tuple | None = None
+    Wd: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
+    delta_pref: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
+    tol: float = 1e-6
+    max_swaps: int = 8
+    solver_options: dict = field(default_factory=lambda: {
+        # interior-point backends stop at ~1e-8 by default; the comparison needs them exact
+        "clarabel": dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12),
+    })
+    osqp: dict = field(default_factory=lambda: dict(
+        eps_abs=1e-4, eps_rel=1e-4, max_iter=400, polishing=False,
+        warm_starting=True, adaptive_rho=True, verbose=False, scaling=0, check_termination=5,
+    ))
+
+
+@dataclass
+class AllocationResult:
+    """Outcome of one allocation (derived quantities computed when first asked for).
+
+    Attributes
+    ----------
+    delta : ndarray (5,)
+        Surface commands [rad], :data:`SURFACES` order.
+    v : ndarray (3,)
+        Requested virtual control.
+    lower, upper : ndarray (5,)
+        Bounds used [rad].
+    solver : str
+        ``"osqp"``, ``"bvls-fallback"`` or the qpsolvers backend name.
+    iterations : int
+        OSQP iterations (0 for other backends).
+    v_achieved, residual : ndarray (3,)
+        B delta and B delta - v.
+    attainable : bool
+        ``max |residual| <= tol``.
+    active_lower, active_upper : ndarray of bool (5,)
+        Surfaces at their lower / upper bound (merged surfaces are at both).
+    """
+
+    delta: np.ndarray
+    v: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    solver: str
+    iterations: int
+    B: np.ndarray = field(repr=False)
+    tol: float = field(repr=False, default=1e-6)
+
+    @property
+    def v_achieved(self) -> np.ndarray:
+        return self.B @ self.delta
+
+    @property
+    def residual(self) -> np.ndarray:
+        return self.v_achieved - self.v
+
+    @property
+    def attainable(self) -> bool:
+        return bool(np.max(np.abs(self.residual)) <= self.tol)
+
+    @property
+    def active_lower(self) -> np.ndarray:
+        return self.delta <= self.lower + 1e-12
+
+    @property
+    def active_upper(self) -> np.ndarray:
+        return self.delta >= self.upper - 1e-12
+
+
+def _vec(x, n, what) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.size != n:
+        raise AllocationError(f"{what} must have {n} elements, got {a.size}")
+    return a
+
+
+def kkt_certificate_function(n: int, swaps: int) -> ca.Function:
+    """CasADi function: exact box-QP solution from an approximate one, with a KKT certificate.
+
+    Inputs ``(x0, y0, q, l, u, H, tol)``: an approximate primal/dual solution
+    of min 0.5 x'Hx + q'x, l <= x <= u.  The bounds it suggests active (x0
+    within ``tol`` of a bound or a multiplier beyond ``tol``) are held and the
+    linear KKT system S H S x + (I - S) x = -S (q + H (I - S) x_b) + (I - S) x_b
+    (S selects the free variables) is solved exactly.  The result is certified
+    when free variables are within their bounds and every active bound's
+    multiplier has the right sign; otherwise violators are swapped, up to
+    ``swaps`` times.  Outputs ``(x, ok)``.
+    """
+    x0, y0, q, l, u = (ca.SX.sym(nm, n) for nm in ("x0", "y0", "q", "l", "u"))
+    H, tol = ca.SX.sym("H", n, n), ca.SX.sym("tol")
+    one = ca.SX.ones(n)
+    fixed = l >= u
+    lower = ca.logic_or(ca.logic_or(x0 <= l + tol, y0 < -tol), fixed)
+    upper = ca.logic_and(ca.logic_or(x0 >= u - tol, y0 > tol), one - lower)
+    candidates = []
+    for _ in range(swaps + 1):
+        free = one - lower - upper
+        xb = lower * l + (one - lower) * u
+        S, Sa = ca.diag(free), ca.diag(one - free)
+        A = S @ H @ S + Sa
+        R = ca.chol(A)  # A is SPD; Cholesky is backward stable (CasADi's symbolic QR is not)
+        x = ca.solve(R, ca.solve(R.T, -S @ (q + H @ (Sa @ xb)) + Sa @ xb))
+        g = H @ x + q
+        mult = ca.if_else(fixed, one, (lower - upper) * g + 1e-14)
+        slack = ca.fmin(x - l, u - x) + 1e-12
+        ok = ca.logic_and(ca.mmin(mult) >= 0, ca.mmin(slack) >= 0)
+        candidates.append((x, ok))
+        wrong = mult < 0
+        lower = ca.logic_or(ca.logic_or(ca.logic_and(lower, one - wrong), x < l - 1e-12), fixed)
+        upper = ca.logic_and(ca.logic_or(ca.logic_and(upper, one - wrong), x > u + 1e-12), one - lower)
+    x_out, ok_out = ca.SX.zeros(n), ca.SX(0)
+    for x, ok in reversed(candidates):
+        x_out = ca.if_else(ok, x, x_out)
+        ok_out = ca.logic_or(ok, ok_out)
+    return ca.Function(f"box_qp_certificate_{n}_{swaps}", [x0, y0, q, l, u, H, tol], [x_out, ok_out],
+                       ["x0", "y0", "q", "l", "u", "H", "tol"], ["x", "ok"])
+
+
+_CERTIFICATES: dict = {}
+
+
+def _certificate(n: int, swaps: int) -> FastFunction:
+    """A compiled certificate function (built once per process and (n, swaps))."""
+    key = (n, swaps)
+    if key not in _CERTIFICATES:
+        f = kkt_certificate_function(n, swaps)
+        _CERTIFICATES[key] = compile_functions(f.name(), [f])[f.name()]
+    return FastFunction(_CERTIFICATES[key])
+
+
+class ControlAllocator:
+    """Persistent QP allocator.
+
+    Parameters
+    ----------
+    B : array (3, 5)
+        Control effectiveness d[C_L C_M C_N]/d delta [1/rad]; use
+        :meth:`from_functions` to take it from the generated model.
+    lower, upper : array (5,)
+        Position limits [rad].
+    rate : array (5,), optional
+        Rate limits [rad/s]; with ``Ts`` they bound each step's change.
+    Ts : float
+        Allocation period [s].
+    settings : AllocatorSettings
+    solver : str
+        ``"osqp"`` (persistent, default) or any qpsolvers backend name
+        (``"daqp"``, ``"quadprog"``, ``"clarabel"``, ... fresh call each step).
+    """
+
+    def __init__(self, B, lower, upper, rate=None, Ts: float = 0.01,
+                 settings: AllocatorSettings | None = None, solver: str = "osqp"):
+        B = np.asarray(B, dtype=float)
+        if B.shape != (len(VIRTUAL_CONTROL), len(SURFACES)):
+            raise AllocationError(f"B must be {len(VIRTUAL_CONTROL)} x {len(SURFACES)}, got {B.shape}")
+        if not np.all(np.isfinite(B)):
+            raise AllocationError("B has non-finite entries")
+        self.B = B
+        self.n = B.shape[1]
+        self.lower = _vec(lower, self.n, "lower")
+        self.upper = _vec(upper, self.n, "upper")
+        if np.any(self.lower >= self.upper):
+            raise AllocationError(f"position limits must satisfy lower < upper, got {self.lower} / {self.upper}")
+        self.rate = None if rate is None else _vec(rate, self.n, "rate")
+        if self.rate is not None and np.any(self.rate <= 0):
+            raise AllocationError("rate limits must be positive")
+        if not Ts > 0:
+            raise AllocationError(f"Ts must be positive, got {Ts}")
+        self.Ts = float(Ts)
+        self.settings = settings or AllocatorSettings()
+        s = self.settings
+        if s.Wv is None:
+            norms = np.linalg.norm(B, axis=1)
+            self.Wv = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
+        else:
+            self.Wv = _vec(s.Wv, 3, "Wv")
+        self.Wd = _vec(s.Wd, self.n, "Wd")
+        self.delta_pref = _vec(s.delta_pref, self.n, "delta_pref")
+        if not s.eps > 0:
+            raise AllocationError("eps must be positive (it makes the QP strictly convex)")
+        self.solver = solver
+        self.failed: dict[int, float] = {}
+        # scaling: delta = c + D x, x in [-1, 1] for the position limits
+        self._c = 0.5 * (self.upper + self.lower)
+        self._D = 0.5 * (self.upper - self.lower)
+        WB = self.Wv[:, None] * B
+        Hd = 2 * (WB.T @ WB + s.eps * np.diag(self.Wd**2))  # Hessian in delta
+        Hx = self._D[:, None] * Hd * self._D[None, :]
+        self._kappa = float(np.max(np.linalg.eigvalsh(Hx)))
+        self._Hd = Hd
+        self._Hx = Hx / self._kappa
+        self._Hx_inv = np.linalg.inv(self._Hx)
+        self._bits = 1 << np.arange(self.n)
+        # q_delta(v) = -2 (WB' Wv v + eps Wd^2 delta_pref), then scaled
+        Qv = -2 * WB.T * self.Wv[None, :]
+        q_pref = -2 * s.eps * self.Wd**2 * self.delta_pref
+        self._Mv = (self._D[:, None] * Qv) / self._kappa
+        self._q0 = self._D * (q_pref + Hd @ self._c) / self._kappa
+        self._step = None if self.rate is None else self.rate * self.Ts
+        self._D_inv = 1.0 / self._D
+        self._osqp_solver = None
+        guess_tol = 10 * max(s.osqp.get("eps_abs", 1e-5), s.osqp.get("eps_rel", 1e-5))
+        self._cert = _certificate(self.n, s.max_swaps)
+        self._cert.args[5][:] = self._Hx.ravel(order="F")
+        self._cert.args[6][:] = guess_tol
+        self._WB = WB
+        self._osqp = None
+        if solver == "osqp":
+            self._setup_osqp()
+        else:
+            import qpsolvers
+
+            if solver not in qpsolvers.available_solvers:
+                raise AllocationError(f"solver {solver!r} is not installed; available: {qpsolvers.available_solvers}")
+
+    @classmethod
+    def from_functions(cls, functions, Ts: float = 0.01, settings=None, solver="osqp", rate_limits=True):
+        """Allocator for the aircraft of a :class:`~emmae.codegen.FunctionSet` (B generated)."""
+        ac = functions.aircraft
+        B = np.asarray(functions["effectiveness"](np.zeros(5), 30.0))
+        return cls(B, ac.surface_min, ac.surface_max, ac.surface_rate if rate_limits else None, Ts, settings, solver)
+
+    # --------------------------------------------------------------- failures
+    def merge_limits(self, surface: str | int, deflection: float) -> None:
+        """Merge the limits of a failed surface to its estimated deflection [rad] (Sec. XI)."""
+        i = SURFACES.index(surface) if isinstance(surface, str) else int(surface)
+        if not np.isfinite(deflection):
+            raise AllocationError(f"estimated deflection of {SURFACES.names[i]} is not finite")
+        self.failed[i] = float(np.clip(deflection, self.lower[i], self.upper[i]))
+        if len(self.failed) == self.n:
+            raise AllocationError("all surfaces failed: nothing left to allocate")
+
+    def restore(self, surface: str | int) -> None:
+        """Give a surface back its own limits (fault removed)."""
+        i = SURFACES.index(surface) if isinstance(surface, str) else int(surface)
+        self.failed.pop(i, None)
+
+    def bounds(self, delta_prev=None) -> tuple[np.ndarray, np.ndarray]:
+        """Per-surface bounds [rad]: position and rate limits, merged limits of failed surfaces.
+
+        The rate window delta_prev +- rate Ts is intersected with the position
+        limits; a previous deflection outside them collapses the window onto
+        the nearest limit.
+        """
+        if self.rate is not None and delta_prev is not None:
+            prev = np.asarray(delta_prev, dtype=float)
+            if prev.shape != (self.n,):
+                raise AllocationError(f"delta_prev must have {self.n} elements, got shape {prev.shape}")
+            if not np.isfinite(prev.sum()):
+                raise AllocationError("delta_prev has non-finite entries")
+            lb = np.minimum(np.maximum(prev - self._step, self.lower), self.upper)
+            ub = np.minimum(np.maximum(prev + self._step, self.lower), self.upper)
+        else:
+            lb, ub = self.lower.copy(), self.upper.copy()
+        for i, d in self.failed.items():
+            lb[i] = ub[i] = d
+        return lb, ub
+
+    # ------------------------------------------------------------------ solve
+    def _setup_osqp(self) -> None:
+        import osqp
+
+        P = sp.csc_matrix(np.triu(self._Hx))
+        A = sp.csc_matrix(np.eye(self.n))
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(P, np.zeros(self.n), A, -np.ones(self.n), np.ones(self.n), **self.settings.osqp)
+        solver = getattr(self._osqp, "_solver", None)
+        self._osqp_solver = solver if all(hasattr(solver, a) for a in ("update_data_vec", "solve", "info", "solution")) else None
+
+    def allocate(self, v, delta_prev=None, lower=None, upper=None) -> AllocationResult:
+        """Allocate virtual control ``v`` (3,) to the surfaces.
+
+        Parameters
+        ----------
+        v : array (3,)
+            Requested [C_L C_M C_N]_u.
+        delta_prev : array (5,), optional
+            Previous commands [rad] for the rate limits.
+        lower, upper : array (5,), optional
+            Override the computed bounds (e.g. for tests).
+
+        Raises
+        ------
+        AllocationError
+            Non-finite v, bounds with lower > upper, wrong dimensions.
+        """
+        v = np.asarray(v, dtype=float)
+        if v.shape != (3,):
+            raise AllocationError(f"v must have 3 elements, got shape {v.shape}")
+        if not np.isfinite(v.sum()):
+            raise AllocationError(f"virtual control is not finite: {v}")
+        lb, ub = self.bounds(delta_prev)
+        if lower is not None or upper is not None:
+            lb = lb if lower is None else _vec(lower, self.n, "lower")
+            ub = ub if upper is None else _vec(upper, self.n, "upper")
+            if not np.isfinite(lb.sum() + ub.sum()):
+                raise AllocationError("bounds are not finite")
+            if (lb > ub).any():  # bounds() itself always returns lb <= ub
+                i = int(np.argmax(lb > ub))
+                raise AllocationError(f"inconsistent bounds for {SURFACES.names[i]}: lower {lb[i]} > upper {ub[i]}")
+        name, iters = self.solver, 0
+        if self.solver == "osqp":
+            delta, ok, iters = self._solve_osqp(v, lb, ub)
+            if not ok:
+                delta, name = self._solve_exact(v, lb, ub), "bvls-fallback"
+        else:
+            delta = self._solve_qpsolvers(v, lb, ub)
+        delta = np.minimum(np.maximum(delta, lb), ub)  # merged surfaces exactly at their value
+        return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol)
+
+    def _scaled_q(self, v):
+        """Linear term of the scaled QP: D (q_delta(v) + H_delta c) / kappa."""
+        return self._Mv @ v + self._q0
+
+    def _solve_osqp(self, v, lb, ub):
+        c, D = self._c, self._D
+        qx = self._scaled_q(v)
+        lx, ux = (lb - c) * self._D_inv, (ub - c) * self._D_inv
+        solver = self._osqp_solver
+        if solver is not None:  # the wrapper's own update/solve add ~25 us of Python per call
+            solver.update_data_vec(q=qx, l=lx, u=ux)
+            solver.solve()
+            info, sol = solver.info, solver.solution
+            status, iters, x0, y0 = info.status_val, info.iter, sol.x, sol.y
+        else:
+            self._osqp.update(q=qx, l=lx, u=ux)
+            r = self._osqp.solve(raise_error=False)
+            status, iters, x0, y0 = r.info.status_val, r.info.iter, r.x, r.y
+        # 1 solved, 2 solved to reduced accuracy: both only seed the exact step below
+        if status not in (1, 2) or x0 is None or not np.isfinite(x0.sum()):
+            return None, False, iters
+        x = self._certified(x0, y0, qx, lx, ux)
+        if x is None:
+            return None, False, iters
+        return c + D * x, True, iters
+
+    def _certified(self, x0, y0, q, l, u):
+        """Exact solution on the active set suggested by OSQP's (x0, y0), or None.
+
+        See :func:`kkt_certificate_function`; evaluated as compiled code.
+        """
+        f = self._cert
+        a = f.args
+        a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = x0, y0, q, l, u
+        f.eval()
+        return f.out[0].copy() if f.out[1][0] > 0.5 else None
+
+    def _solve_qpsolvers(self, v, lb, ub):
+        import qpsolvers
+
+        c, D = self._c, self._D
+        qx = self._scaled_q(v)
+        lx, ux = (lb - c) / D, (ub - c) / D
+        # merged (lb == ub) surfaces are eliminated: some backends reject equal bounds
+        free = lx < ux
+        x = lx.copy()
+        if free.any():
+            H = self._Hx
+            qf = qx[free] + H[np.ix_(free, ~free)] @ lx[~free]
+            Hff = H[np.ix_(free, free)]
+            if self.solver in qpsolvers.sparse_solvers:
+                Hff = sp.csc_matrix(Hff)
+            options = self.settings.solver_options.get(self.solver, {})
+            xf = qpsolvers.solve_qp(Hff, qf, lb=lx[free], ub=ux[free], solver=self.solver, **options)
+            if xf is None:
+                raise AllocationError(f"solver {self.solver} found no solution")
+            x[free] = xf
+        return c + D * x
+
+    def _solve_exact(self, v, lb, ub):
+        """Exact solution as a bounded least-squares problem (BVLS) on the free surfaces."""
+        s = self.settings
+        A = np.vstack([self._WB, np.sqrt(s.eps) * np.diag(self.Wd)])
+        b = np.concatenate([self.Wv * v, np.sqrt(s.eps) * self.Wd * self.delta_pref])
+        fixed = lb >= ub
+        delta = np.where(fixed, lb, 0.0)
+        free = ~fixed
+        if free.any():
+            b_free = b - A[:, fixed] @ lb[fixed]
+            sol = lsq_linear(A[:, free], b_free, bounds=(lb[free], ub[free]), method="bvls", tol=1e-14)
+            delta[free] = sol.x
+        return delta

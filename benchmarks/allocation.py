@@ -1,0 +1,103 @@
+"""Allocation benchmark: microseconds per solve and error against an exact reference.
+
+    python benchmarks/allocation.py [--cases N] [--seed S]
+
+Rows: the persistent OSQP allocator (emmae's default), a fresh qpsolvers OSQP
+call per solve, and DAQP through qpsolvers (when installed).  The reference
+is scipy's BVLS on the same objective (fixed surfaces eliminated).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import qpsolvers
+import scipy.sparse as sp
+from scipy.optimize import lsq_linear
+
+from emmae.allocation import AllocatorSettings, ControlAllocator
+from emmae.codegen import FunctionSet
+
+DEG = math.pi / 180
+
+
+def reference(al, v, lb, ub):
+    eps = al.settings.eps
+    A = np.vstack([al.Wv[:, None] * al.B, math.sqrt(eps) * np.diag(al.Wd)])
+    b = np.concatenate([al.Wv * v, math.sqrt(eps) * al.Wd * al.delta_pref])
+    fixed = lb >= ub
+    x = np.where(fixed, lb, 0.0)
+    free = ~fixed
+    x[free] = lsq_linear(A[:, free], b - A[:, fixed] @ lb[fixed], bounds=(lb[free], ub[free]),
+                         method="bvls", tol=1e-15).x
+    return x
+
+
+def cases(n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        v = rng.normal(0, 1, 3) * np.array([0.03, 0.15, 0.03]) * rng.choice([0.1, 1.0, 5.0])
+        failed = {int(i): rng.uniform(-15 * DEG, 15 * DEG) for i in rng.choice(5, size=rng.integers(0, 3), replace=False)}
+        prev = rng.uniform(-20 * DEG, 20 * DEG, 5) if rng.random() < 0.5 else None
+        out.append((v, failed, prev))
+    return out
+
+
+def fresh_osqp(al):
+    """qpsolvers' OSQP, set up from scratch every solve, at tight tolerances (no polishing: it prints)."""
+    P = sp.csc_matrix(al._Hx)
+
+    def solve(v, lb, ub):
+        c, D = al._c, al._D
+        x = qpsolvers.solve_qp(P, al._scaled_q(v), lb=(lb - c) / D, ub=(ub - c) / D, solver="osqp",
+                               eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, verbose=False)
+        return c + D * x
+    return solve
+
+
+def run(name, al, data, solve=None):
+    times, errs, fallbacks = [], [], 0
+    for v, failed, prev in data:
+        al.failed = dict(failed)
+        lb, ub = al.bounds(prev)
+        if solve is None:
+            t = time.perf_counter()
+            r = al.allocate(v, prev)
+            times.append(time.perf_counter() - t)
+            delta = r.delta
+            fallbacks += r.solver != al.solver
+        else:
+            t = time.perf_counter()
+            delta = solve(v, lb, ub)
+            times.append(time.perf_counter() - t)
+        errs.append(np.max(np.abs(delta - reference(al, v, lb, ub))))
+    us = np.array(times) * 1e6
+    errs = np.array(errs)
+    print(f"{name:34s} {np.median(us):9.1f} {np.percentile(us, 90):9.1f} {us.max():9.1f} "
+          f"{errs.max():11.2e} {int((errs > 1e-6).sum()):9d} {fallbacks:9d}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=5000)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    fs = FunctionSet(backend="compiled")
+    data = cases(args.cases, args.seed)
+    print(f"{args.cases} random allocations (one third saturating, 0-2 merged surfaces, half rate-limited)")
+    print(f"{'solver':34s} {'median us':>9s} {'p90 us':>9s} {'max us':>9s} {'max error':>11s} {'>1e-6':>9s} {'fallbacks':>9s}")
+    al = ControlAllocator.from_functions(fs)
+    run("emmae persistent OSQP (default)", al, data)
+    run("qpsolvers OSQP, fresh each solve", ControlAllocator.from_functions(fs), data,
+        fresh_osqp(ControlAllocator.from_functions(fs)))
+    if "daqp" in qpsolvers.available_solvers:
+        run("qpsolvers DAQP", ControlAllocator.from_functions(fs, solver="daqp"), data)
+    else:
+        print("qpsolvers DAQP                     not installed")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,192 @@
+"""The allocation QP against independent exact references, merged limits, rate limits, bad input."""
+import math
+
+import numpy as np
+import pytest
+import qpsolvers
+from scipy.optimize import lsq_linear
+
+from emmae.allocation import AllocationError, AllocatorSettings, ControlAllocator
+from emmae.models import SURFACES
+
+from qp_reference import enumerate_qp, kkt_violation, qp_terms
+
+DEG = math.pi / 180
+BACKENDS = ["osqp"] + [s for s in ("daqp", "quadprog", "clarabel") if s in qpsolvers.available_solvers]
+
+
+@pytest.fixture(scope="module")
+def B(compiled):
+    return np.asarray(compiled["effectiveness"](np.zeros(5), 30.0))
+
+
+def make(compiled, solver="osqp", **kw):
+    return ControlAllocator.from_functions(compiled, solver=solver, **kw)
+
+
+def bvls_reference(al, v, lb, ub):
+    """Bounded least squares (scipy BVLS) of the same objective: a second, different exact solver."""
+    eps = al.settings.eps
+    A = np.vstack([al.Wv[:, None] * al.B, math.sqrt(eps) * np.diag(al.Wd)])
+    b = np.concatenate([al.Wv * v, math.sqrt(eps) * al.Wd * al.delta_pref])
+    fixed = lb >= ub
+    x = np.where(fixed, lb, 0.0)
+    free = ~fixed
+    sol = lsq_linear(A[:, free], b - A[:, fixed] @ lb[fixed], bounds=(lb[free], ub[free]), method="bvls", tol=1e-15)
+    x[free] = sol.x
+    return x
+
+
+def random_cases(rng, al, n):
+    for _ in range(n):
+        al.failed.clear()
+        scale = rng.choice([0.1, 1.0, 5.0])  # 5x the authority saturates
+        v = rng.normal(0, 1, 3) * np.array([0.03, 0.15, 0.03]) * scale
+        k = rng.integers(0, 3)
+        for i in rng.choice(5, size=k, replace=False):
+            al.merge_limits(int(i), rng.uniform(-15 * DEG, 15 * DEG))
+        prev = rng.uniform(-20 * DEG, 20 * DEG, 5) if rng.random() < 0.5 else None
+        yield v, prev
+
+
+def test_effectiveness_is_generated(compiled, B, aircraft):
+    a = aircraft.aero
+    for j, s in enumerate(SURFACES):
+        np.testing.assert_array_equal(B[:, j], [a[f"CL_{s}"], a[f"CM_{s}"], a[f"CN_{s}"]])
+
+
+def test_osqp_is_exact_on_10000_random_cases(compiled):
+    al = make(compiled)
+    rng = np.random.default_rng(11)
+    worst, worst_kkt, fallbacks, saturated, merged = 0.0, 0.0, 0, 0, 0
+    for k, (v, prev) in enumerate(random_cases(rng, al, 10000)):
+        r = al.allocate(v, prev)
+        ref = bvls_reference(al, v, r.lower, r.upper)
+        worst = max(worst, np.max(np.abs(r.delta - ref)))
+        H, q = qp_terms(al.B, v, al.Wv, al.Wd, al.settings.eps, al.delta_pref)
+        worst_kkt = max(worst_kkt, kkt_violation(H, q, r.delta, r.lower, r.upper) / np.max(np.abs(q)))
+        fallbacks += r.solver != "osqp"
+        saturated += (r.active_lower | r.active_upper).any() and not (r.lower == r.upper).all()
+        merged += bool(al.failed)
+        if k < 1000:  # active-set enumeration, fully independent, on the first thousand
+            assert np.max(np.abs(r.delta - enumerate_qp(H, q, r.lower, r.upper))) <= 1e-6
+    assert worst <= 1e-6, worst
+    assert worst_kkt <= 1e-6, worst_kkt
+    assert saturated > 2000 and merged > 5000  # the cases do exercise bounds and merged limits
+    assert fallbacks <= 10  # OSQP + certificate nearly always; a fallback is still exact
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_backends_agree_with_reference(compiled, solver):
+    al = make(compiled, solver=solver)
+    rng = np.random.default_rng(5)
+    for v, prev in random_cases(rng, al, 500):
+        r = al.allocate(v, prev)
+        assert np.max(np.abs(r.delta - bvls_reference(al, v, r.lower, r.upper))) <= 1e-6
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_attainable_v_reproduced(compiled, solver):
+    al = make(compiled, solver=solver, rate_limits=False)
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        delta_true = rng.uniform(-10 * DEG, 10 * DEG, 5)
+        v = al.B @ delta_true
+        r = al.allocate(v)
+        assert r.attainable
+        # documented bound: relative error of the weighted error at most eps / sigma_min(W_v B)^2
+        bound = al.settings.eps / np.linalg.svd(al.Wv[:, None] * al.B, compute_uv=False)[-1] ** 2
+        assert np.linalg.norm(al.Wv * r.residual) <= bound * np.linalg.norm(al.Wv * v) * 1.01 + 1e-12
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_unattainable_v_is_least_squares_saturated(compiled, solver):
+    al = make(compiled, solver=solver, rate_limits=False)
+    v = np.array([0.2, 0.5, -0.1])  # beyond the authority on every axis
+    r = al.allocate(v)
+    assert not r.attainable
+    # the primary objective is optimal: compare with the saturating least-squares optimum
+    lb, ub = al.lower, al.upper
+    opt = lsq_linear(al.Wv[:, None] * al.B, al.Wv * v, bounds=(lb, ub), method="bvls", tol=1e-15)
+    primary = np.sum((al.Wv * (al.B @ r.delta - v)) ** 2)
+    assert primary <= np.sum(opt.fun**2) * (1 + 1e-6) + 1e-12
+    assert (r.active_lower | r.active_upper).sum() >= 3
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_merged_limits_hold_a_locked_surface_and_cancel_its_torque(compiled, solver):
+    al = make(compiled, solver=solver, rate_limits=False)
+    al.merge_limits("da1", 5 * DEG)
+    r = al.allocate(np.zeros(3))
+    assert r.delta[SURFACES.index("da1")] == 5 * DEG
+    assert r.attainable and np.max(np.abs(r.v_achieved)) <= 1e-7
+    assert abs(r.delta[SURFACES.index("da2")]) > 1 * DEG  # the healthy aileron compensates
+    v = np.array([0.002, -0.01, 0.003])
+    r = al.allocate(v)
+    assert r.delta[0] == 5 * DEG and r.attainable
+    # a second failed surface
+    al.merge_limits("de1", -3 * DEG)
+    r = al.allocate(v)
+    assert r.delta[0] == 5 * DEG and r.delta[SURFACES.index("de1")] == -3 * DEG
+    assert r.attainable and np.max(np.abs(r.residual)) <= 1e-7
+    al.restore("da1")
+    assert al.allocate(v).delta[0] != 5 * DEG
+
+
+def test_failed_rudder_leaves_yaw_unattainable(compiled):
+    al = make(compiled, rate_limits=False)
+    al.merge_limits("dr", 0.0)
+    r = al.allocate(np.array([0.001, 0.0, 0.01]))
+    assert not r.attainable
+    assert abs(r.residual[0]) <= 1e-7 and abs(r.residual[2] + 0.01) <= 1e-9
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_rate_limits_hold_across_steps(compiled, solver, aircraft):
+    al = make(compiled, solver=solver, Ts=0.01)
+    step = aircraft.surface_rate * 0.01
+    prev = np.zeros(5)
+    for k in range(60):
+        v = np.array([0.02, -0.1, 0.02]) if k >= 5 else np.zeros(3)
+        r = al.allocate(v, prev)
+        assert np.all(np.abs(r.delta - prev) <= step + 1e-12)
+        prev = r.delta
+    assert al.allocate(np.array([0.02, -0.1, 0.02]), prev).attainable  # it gets there eventually
+
+
+def test_bad_input_raises_typed_errors(compiled, B):
+    al = make(compiled)
+    with pytest.raises(AllocationError, match="virtual control is not finite"):
+        al.allocate([np.nan, 0, 0])
+    with pytest.raises(AllocationError, match="v must have 3 elements"):
+        al.allocate([0, 0])
+    with pytest.raises(AllocationError, match="inconsistent bounds for da2"):
+        al.allocate(np.zeros(3), lower=[-0.1, 0.2, -0.1, -0.1, -0.1], upper=[0.1, 0.1, 0.1, 0.1, 0.1])
+    with pytest.raises(AllocationError, match="delta_prev has non-finite"):
+        al.allocate(np.zeros(3), delta_prev=[0, 0, np.inf, 0, 0])
+    with pytest.raises(AllocationError, match="not finite"):
+        al.merge_limits("de2", np.nan)
+    with pytest.raises(AllocationError, match="B must be 3 x 5"):
+        ControlAllocator(B[:2], -np.ones(5), np.ones(5))
+    with pytest.raises(AllocationError, match="lower < upper"):
+        ControlAllocator(B, np.ones(5), -np.ones(5))
+    with pytest.raises(AllocationError, match="not installed"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), solver="no-such-solver")
+    for s in SURFACES.names[:4]:
+        al.merge_limits(s, 0.0)
+    with pytest.raises(AllocationError, match="all surfaces failed"):
+        al.merge_limits("dr", 0.0)
+
+
+def test_nonconvergence_falls_back_exactly(compiled):
+    """An iteration limit OSQP cannot meet: the status is caught and the exact fallback used."""
+    st = AllocatorSettings()
+    st.osqp.update(max_iter=1, check_termination=1)
+    al = make(compiled, settings=st)
+    rng = np.random.default_rng(9)
+    names = set()
+    for v, prev in random_cases(rng, al, 200):
+        r = al.allocate(v, prev)
+        names.add(r.solver)
+        assert np.max(np.abs(r.delta - bvls_reference(al, v, r.lower, r.upper))) <= 1e-6
+    assert "bvls-fallback" in names
