@@ -48,41 +48,43 @@ def _sym(name: str, n: int, m: int = 1) -> ca.SX:
 def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
     """One EKF cycle, Sec. IV.C steps 1-5, as CasADi expressions.
 
-    Measurement update at the prior z(k|k-1) (steps 1-3) with the Joseph form
-    P = (I - K H) P (I - K H)' + K Rv K' (symmetric positive definite for any
-    gain, unlike the paper's (I - K H) P), then linearization at z(k|k),
+    The cycle starts from the previous corrected estimate z(k-1|k-1), P(k-1|k-1)
+    and the inputs that acted over [t_{k-1}, t_k]: linearization there,
     Phi = I + F Ts, Euler propagation of the nonlinear f (step 5) and
-    P = Phi P Phi' + Q (step 4).  The Gaussian log-likelihood of the residual,
-    Eq. (24), uses the Cholesky factor of the residual covariance.
+    P = Phi P Phi' + Q (step 4); then the measurement update with y_k (steps
+    1-3) in the Joseph form P = (I - K H) P (I - K H)' + K Rv K', which keeps P
+    symmetric positive definite for any gain (the paper's (I - K H) P does
+    not).  Ordering the paper's steps predict-then-update lets a control loop
+    use z(k|k) before it computes the inputs of step k.  The Gaussian
+    log-likelihood of the residual r = y_k - h(z(k|k-1)), Eq. (24), and the
+    gain use the Cholesky factor of the residual covariance S.
 
     Returns
     -------
-    z_post, z_pred, P_pred, r, S, loglik
+    z_post, P_post, z_pred, r, S, loglik
     """
     n = am.z.numel()
     m = am.h.numel()
-    H = ca.substitute(am.H, am.z, z)  # constant [I 0]; substitution keeps it general
-    h = ca.substitute(am.h, am.z, z)
-    r = y - h
-    S = H @ P @ H.T + Rv
-    S = 0.5 * (S + S.T)
-    K = ca.solve(S, H @ P).T
-    z_post = z + K @ r
-    IKH = ca.SX.eye(n) - K @ H
-    P_post = IKH @ P @ IKH.T + K @ Rv @ K.T
-    P_post = 0.5 * (P_post + P_post.T)
     subs_from = [am.z] + am.input_symbols
-    subs_to = [z_post] + list(inputs)
-    f_post, F_post = ca.substitute([am.f, am.F], subs_from, subs_to)
-    Phi = ca.SX.eye(n) + F_post * Ts
-    z_pred = z_post + Ts * f_post
-    P_pred = Phi @ P_post @ Phi.T + Q
+    f, F = ca.substitute([am.f, am.F], subs_from, [z] + list(inputs))
+    Phi = ca.SX.eye(n) + F * Ts
+    z_pred = z + Ts * f
+    P_pred = Phi @ P @ Phi.T + Q
     P_pred = 0.5 * (P_pred + P_pred.T)
-    R = ca.chol(S)  # upper triangular, S = R' R
+    H = ca.substitute(am.H, am.z, z_pred)  # constant [I 0]; substitution keeps it general
+    r = y - ca.substitute(am.h, am.z, z_pred)
+    S = H @ P_pred @ H.T + Rv
+    S = 0.5 * (S + S.T)
+    R = ca.chol(S)  # upper triangular, S = R' R; backward stable, unlike CasADi's symbolic QR
+    K = ca.solve(R, ca.solve(R.T, H @ P_pred)).T
+    z_post = z_pred + K @ r
+    IKH = ca.SX.eye(n) - K @ H
+    P_post = IKH @ P_pred @ IKH.T + K @ Rv @ K.T
+    P_post = 0.5 * (P_post + P_post.T)
     w = ca.solve(R.T, r)
     logdet = 2 * ca.sum1(ca.log(ca.diag(R)))
     loglik = -0.5 * (ca.dot(w, w) + logdet + m * np.log(2 * np.pi))
-    return z_post, z_pred, P_pred, r, S, loglik
+    return z_post, P_post, z_pred, r, S, loglik
 
 
 def bayes_update(logp_prior, loglik, floor):
@@ -166,11 +168,17 @@ class Registry:
         fname = self.name(hyp.name, "ekf")
         fun = _dense_function(fname, [z, P, y] + inputs + [Ts, Q, Rv], list(outs),
                           ["z", "P", "y"] + am.input_names + ["Ts", "Q", "Rv"],
-                          ["z_post", "z_pred", "P_pred", "r", "S", "loglik"])
+                          ["z_post", "P_post", "z_pred", "r", "S", "loglik"])
         return Entry(fname, fun, f"one EKF cycle (Sec. IV.C steps 1-5), hypothesis {hyp.name}", group)
 
     def _bank_entry(self, kind: str) -> Entry:
-        """One step of a whole filter bank and the Bayes test, Eqs. (23)-(24)."""
+        """One step of a whole filter bank and the Bayes test, Eqs. (23)-(24).
+
+        Inputs: stacked corrected states and covariances of step k-1, prior
+        probabilities, y_k, the inputs of step k-1 (one column per filter:
+        ``U[:, i]`` is what filter i is fed, Sec. X), V_{k-1}, Ts, the
+        process noise Rw (states) and qd (deflection states), Rv, the floor.
+        """
         m, nu = len(MEASUREMENT), len(SURFACES)
         if kind == "emmae":
             filters = [(h, None) for h in self.emmae]
@@ -183,7 +191,7 @@ class Registry:
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5, 5), _sym("qd", 1), _sym("Rv", m, m), _sym("floor", 1)
-        zs_post, zs_pred, Ps_pred, res, lls, dh = [], [], [], [], [], []
+        zs_post, Ps_post, res, lls, dh = [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
             am = self.augmented(hyp)
@@ -194,10 +202,9 @@ class Registry:
             if lam is not None:
                 inputs.append(ca.SX(lam))
             Q = ca.diagcat(Rw, *([qd] * (n - 5)))
-            z_post, z_pred, P_pred, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+            z_post, P_post, _, r, _, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
             zs_post.append(z_post)
-            zs_pred.append(z_pred)
-            Ps_pred.append(ca.reshape(P_pred, n * n, 1))
+            Ps_post.append(ca.reshape(P_post, n * n, 1))
             res.append(r)
             lls.append(ll)
             if n > 5:
@@ -205,15 +212,14 @@ class Registry:
         loglik = ca.vertcat(*lls)
         p = bayes_update(ca.log(p_prior), loglik, floor)
         xhat = sum(p[k] * zs_post[k][:5] for k in range(nf))
-        outs = [ca.vertcat(*zs_pred), ca.vertcat(*Ps_pred), p, ca.vertcat(*zs_post), xhat,
-                ca.horzcat(*res), loglik]
-        out_names = ["Z_pred", "P_pred", "p", "Z_post", "xhat", "R", "loglik"]
+        outs = [ca.vertcat(*zs_post), ca.vertcat(*Ps_post), p, xhat, ca.horzcat(*res), loglik]
+        out_names = ["Z", "P", "p", "xhat", "R", "loglik"]
         if kind == "emmae":
             outs.append(ca.vertcat(*dh))
             out_names.append("dhat")
         fname = self.name(kind, "bank")
         fun = _dense_function(fname, [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor], outs,
-                          ["Z", "P", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"], out_names)
+                          ["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"], out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
         return Entry(fname, fun, doc, "bank")
 

@@ -40,7 +40,7 @@ def random_input(name, sparsity, rng):
     if name in ("P", "Q", "Rv", "Rw") and n == m:
         A = rng.normal(0, 0.3, (n, n))
         return A @ A.T + 0.1 * np.eye(n)
-    if name == "P":  # stacked covariances of a bank
+    if name == "P_prev":  # stacked covariances of a bank
         return None
     if name == "V":
         return np.array([rng.uniform(15, 45)])
