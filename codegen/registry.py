@@ -88,19 +88,28 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
 
 
 def bayes_update(logp_prior, loglik, floor):
-    """Eq. (23) in the log domain with a probability floor.
+    """Eq. (23) in the log domain, with the probability floor of Sec. VI.A.
 
     q_i = p_i L_i / sum_j p_j L_j is computed as exp(l_i - max l) / sum, so no
-    product of small likelihoods ever underflows; the floor is applied as
-    p_i = floor + (1 - n floor) q_i, which keeps every p_i >= floor and the sum
-    exactly 1 (Sec. VI.A: "the lower bound of each probability is set to 0.001").
+    product of small likelihoods ever underflows.  The floor keeps a wrong
+    hypothesis recoverable: probabilities below it are raised to it and the
+    rest share the remaining mass in proportion to q (repeated until none
+    falls below), so every p_i >= floor and sum p = 1 exactly.  Unlike mixing
+    a constant floor into every hypothesis, this takes nothing from a
+    hypothesis that is already above the floor beyond what lifting the others
+    needs, so a confirmed hypothesis settles at 1 - (n - 1) floor.
     """
     n = loglik.numel()
     l = logp_prior + loglik
-    lmax = ca.mmax(l)
-    e = ca.exp(l - lmax)
+    e = ca.exp(l - ca.mmax(l))
     q = e / ca.sum1(e)
-    return floor + (1 - n * floor) * q
+    low = q < floor
+    p = q
+    for _ in range(n):
+        scale = (1 - floor * ca.sum1(low)) / ca.sum1(ca.if_else(low, 0, q))
+        p = ca.if_else(low, floor, q * scale)
+        low = ca.logic_or(low, p < floor)
+    return p
 
 
 class Registry:

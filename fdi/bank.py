@@ -1,0 +1,171 @@
+"""Filter banks: the N+1 EMMAE filters and the classical kN+1 MMAE bank.
+
+Each step is one call of a generated, compiled function (``<model>_emmae_bank``
+or ``<model>_mmae_bank``) through CasADi's buffer interface: all EKF cycles
+(Sec. IV.C), the log-domain Bayes recursion with floor (Eqs. 23-24) and the
+probability-weighted state estimate (Sec. V).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from emmae.codegen import FunctionSet
+from emmae.models import FILTER_STATE, SURFACES
+
+from .errors import MeasurementError
+from .settings import FdiSettings
+
+
+class FilterBank:
+    """A bank of EKFs with its hypothesis probabilities.
+
+    Parameters
+    ----------
+    functions : FunctionSet
+        Generated functions of the aircraft.
+    settings : FdiSettings
+    kind : {"emmae", "mmae"}
+        N+1 EMMAE filters (deflection estimated) or the classical bank with
+        k fixed loss-of-effectiveness levels per surface (Eq. 2).
+
+    Attributes
+    ----------
+    names : list of str
+        One label per filter: ``nf``, the surface names (EMMAE) or
+        ``<surface>@<lambda>`` (MMAE).
+    p : ndarray
+        Current probabilities, one per filter.
+    xhat : ndarray (5,)
+        Probability-weighted state estimate [p q r alpha beta].
+    dhat : ndarray (5,)
+        Deflection estimates [rad] of the surface filters (EMMAE; NaN for MMAE).
+    residuals : ndarray (n_filters, 5)
+    loglik : ndarray (n_filters,)
+    """
+
+    def __init__(self, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae"):
+        if kind not in ("emmae", "mmae"):
+            raise ValueError(f"kind must be 'emmae' or 'mmae', got {kind!r}")
+        self.settings = settings or FdiSettings()
+        self.settings.validate()
+        self.kind = kind
+        reg = functions.registry
+        self.sizes = reg.bank_sizes(kind)
+        self.n_filters = len(self.sizes)
+        if kind == "emmae":
+            self.names = ["nf"] + list(SURFACES.names)
+        else:
+            self.names = ["nf"] + [f"{s}@{lam:.3g}" for s in SURFACES for lam in reg.mmae_levels]
+        self.surface_of = [None] + ([s for s in SURFACES] if kind == "emmae"
+                                    else [s for s in SURFACES for _ in reg.mmae_levels])
+        self._f = functions.fast(f"{kind}_bank")
+        a = self._f.args
+        s = self.settings
+        a[6][:] = s.Ts
+        a[7][:] = np.diag(s.Rw).ravel(order="F")
+        a[8][:] = s.q_delta
+        a[9][:] = np.diag(s.Rv).ravel(order="F")
+        a[10][:] = s.floor
+        self._Z, self._P, self._p = a[0], a[1], a[2]
+        self._y, self._U, self._V = a[3], a[4].reshape(self.n_filters, len(SURFACES)), a[5]
+        out = self._f.out
+        self._out_Z, self._out_P, self._out_p, self._out_xhat, self._out_R, self._out_ll = out[:6]
+        self._out_dhat = out[6] if kind == "emmae" else None
+        self.initialized = False
+        self.reset_probabilities()
+
+    # ------------------------------------------------------------------ state
+    def reset_probabilities(self) -> None:
+        """All probability on the no-fault hypothesis (as far as the floor allows)."""
+        fl = self.settings.floor
+        self._p[:] = fl
+        self._p[0] = 1 - (self.n_filters - 1) * fl
+
+    def initialize(self, y, u) -> None:
+        """Filter states from a measurement; deflection states at the commands [rad]."""
+        s = self.settings
+        oz = op = 0
+        for k, n in enumerate(self.sizes):
+            self._Z[oz:oz + 5] = y
+            if n > 5:
+                self._Z[oz + 5] = u[SURFACES.index(self.surface_of[k])]
+            P = np.diag([s.P0_state] * 5 + [s.P0_delta] * (n - 5))
+            self._P[op:op + n * n] = P.ravel(order="F")
+            oz, op = oz + n, op + n * n
+        self._out_Z[:] = self._Z
+        self._out_p[:] = self._p
+        self._out_xhat[:] = y
+        if self._out_dhat is not None:
+            self._out_dhat[:] = u
+        self._out_R[:] = 0.0
+        self._out_ll[:] = 0.0
+        self.initialized = True
+
+    # ------------------------------------------------------------------- step
+    def step(self, y, U, V: float, Ts: float | None = None) -> None:
+        """One EKF cycle of every filter and the Bayes update.
+
+        Parameters
+        ----------
+        y : array (5,)
+            Measurement of step k [rad/s, rad].
+        U : array (5,) or (n_filters, 5)
+            Surface inputs of step k-1 [rad]; a single vector feeds every filter,
+            a matrix feeds row i to filter i (second-fault handling, Sec. X).
+        V : float
+            Airspeed of step k-1 [m/s].
+        Ts : float, optional
+            Time since step k-1 [s] (default: ``settings.Ts``).
+        """
+        self._y[:] = y
+        U = np.asarray(U, dtype=float)
+        if U.shape == (len(SURFACES),):
+            self._U[:] = U
+        elif U.shape == self._U.shape:
+            self._U[:] = U
+        else:
+            raise MeasurementError(f"inputs must have shape (5,) or {self._U.shape}, got {U.shape}")
+        self._V[0] = V
+        self._f.args[6][0] = self.settings.Ts if Ts is None else Ts
+        self._f.eval()
+        self._Z[:] = self._out_Z
+        self._P[:] = self._out_P
+        self._p[:] = self._out_p
+
+    @property
+    def p(self) -> np.ndarray:
+        return self._p
+
+    @property
+    def xhat(self) -> np.ndarray:
+        return self._out_xhat
+
+    @property
+    def dhat(self) -> np.ndarray:
+        return self._out_dhat if self._out_dhat is not None else np.full(len(SURFACES), np.nan)
+
+    @property
+    def residuals(self) -> np.ndarray:
+        return self._out_R.reshape(self.n_filters, len(FILTER_STATE))
+
+    @property
+    def loglik(self) -> np.ndarray:
+        return self._out_ll
+
+    def covariance(self, k: int) -> np.ndarray:
+        """Corrected covariance matrix of filter ``k``."""
+        op = sum(n * n for n in self.sizes[:k])
+        n = self.sizes[k]
+        return self._P[op:op + n * n].reshape(n, n, order="F")
+
+    def state(self, k: int) -> np.ndarray:
+        """Corrected state of filter ``k``."""
+        oz = sum(self.sizes[:k])
+        return self._Z[oz:oz + self.sizes[k]]
+
+    def surface_probabilities(self) -> np.ndarray:
+        """Probability that each surface has failed (MMAE: summed over its fault levels)."""
+        out = np.zeros(len(SURFACES))
+        for k in range(1, self.n_filters):
+            out[SURFACES.index(self.surface_of[k])] += self._p[k]
+        return out

@@ -1,0 +1,242 @@
+"""The complete EMMAE FDI system: bank, declaration, active supervisor, second
+filtering stage and second-simultaneous-fault handling (Secs. V-X, Figs. 7, 15, 17).
+
+Step contract
+-------------
+``fdi.step(t, y, V, u_prev)`` processes the measurement taken at time ``t``
+[s] (y = [p q r alpha beta] in rad/s and rad, V in m/s) given the surface
+commands ``u_prev`` [rad] that acted since the previous sample (the commands
+issued at the previous sample time, excitation included).  After it,
+``fdi.xhat``, the probabilities, the declarations and ``fdi.excitation(t)``
+(the supervisor's signal to add to the commands issued at ``t``) describe time
+``t``.  Replaying a log row by row with the previous row's commands gives the
+same numbers as the online run.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from emmae.codegen import FunctionSet
+from emmae.models import SURFACES
+
+from .bank import FilterBank
+from .errors import MeasurementError
+from .settings import DEG, FdiSettings
+
+N = len(SURFACES)
+
+
+@dataclass(frozen=True)
+class FdiEvent:
+    """A declaration or removal.
+
+    t : time [s]; surface : name; kind : "declared" or "removed";
+    role : "first" (isolated with no other fault declared) or "second";
+    dhat : deflection estimate at that moment [rad] (NaN for the MMAE bank).
+    """
+
+    t: float
+    surface: str
+    kind: str
+    role: str
+    dhat: float
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["dhat_deg"] = None if math.isnan(self.dhat) else math.degrees(self.dhat)
+        d["dhat"] = None if math.isnan(self.dhat) else self.dhat
+        return d
+
+
+class EmmaeFdi:
+    """EMMAE fault detection and isolation with supervision.
+
+    Parameters
+    ----------
+    functions : FunctionSet
+        Generated functions of the aircraft (compiled for speed).
+    settings : FdiSettings
+    kind : {"emmae", "mmae"}
+        ``mmae`` runs the classical kN+1 bank (Eq. 2) with the same logic
+        (no deflection estimate, no second-fault handling) for comparison.
+
+    Attributes (after each step)
+    ----------
+    p : ndarray (n_filters,)
+        Raw bank probabilities (``bank.names`` labels them).
+    surface_p : ndarray (5,)
+        Probability that each surface has failed: p_i, or for the isolated
+        first fault i in second-fault mode 1 - p_nf (every filter but the
+        no-fault one then contains fault i).
+    filtered : ndarray (6,)
+        Second-stage outputs (0 or 1) of [no fault, da1, ..., dr], Sec. IX.
+    declared : ndarray of bool (5,)
+    dhat : ndarray (5,)
+        Deflection estimates [rad]; the isolated first fault's is its frozen
+        value (Sec. X).
+    xhat : ndarray (5,)
+        Probability-weighted state estimate.
+    first : int or None
+        Surface index of the isolated first fault (second-fault mode).
+    events : list of FdiEvent
+    skipped : int
+        Samples skipped (non-finite, airspeed below ``V_min``).
+    """
+
+    def __init__(self, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae"):
+        self.settings = settings or FdiSettings()
+        self.bank = FilterBank(functions, self.settings, kind)
+        self.kind = kind
+        self.second_fault = self.settings.second_fault and kind == "emmae"
+        self.reset()
+
+    def reset(self) -> None:
+        self.bank.initialized = False
+        self.bank.reset_probabilities()
+        self.surface_p = np.zeros(N)
+        self.filtered = np.zeros(N + 1)
+        self.filtered[0] = 1.0
+        self._lowpass = self.filtered.copy()
+        self.declared = np.zeros(N, dtype=bool)
+        self._above = np.zeros(N)
+        self._below = np.zeros(N)
+        self.excited = np.zeros(N, dtype=bool)
+        self._ex_above = np.zeros(N)
+        self._ex_below = np.zeros(N)
+        self.first: int | None = None
+        self.frozen = math.nan
+        self.dhat = np.full(N, math.nan)
+        self.events: list[FdiEvent] = []
+        self.skipped = 0
+        self._t_last: float | None = None
+        self._V_last = math.nan
+        self._U = np.zeros((self.bank.n_filters, N))
+
+    # ------------------------------------------------------------- accessors
+    @property
+    def p(self) -> np.ndarray:
+        return self.bank.p
+
+    @property
+    def xhat(self) -> np.ndarray:
+        return self.bank.xhat
+
+    def estimate(self, i: int) -> float:
+        """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
+        return self.frozen if i == self.first else float(self.dhat[i])
+
+    def excitation(self, t: float) -> np.ndarray:
+        """Supervisor's excitation [rad] to add to the commands issued at ``t`` (Sec. VII.A)."""
+        sup = self.settings.supervisor
+        if not sup.enabled or not self.excited.any():
+            return np.zeros(N)
+        amp = (sup.base_deg + sup.gain_deg * (1.0 - self.surface_p)) * DEG
+        return np.where(self.excited, amp * math.cos(2 * math.pi * sup.frequency * t), 0.0)
+
+    def apply_to(self, allocator) -> None:
+        """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""
+        for i in range(N):
+            if self.declared[i] and not math.isnan(self.estimate(i)):
+                allocator.merge_limits(i, self.estimate(i))
+            else:
+                allocator.restore(i)
+
+    # ------------------------------------------------------------------ step
+    def step(self, t: float, y, V: float, u_prev) -> bool:
+        """Process one sample (see the module docstring).  Returns False if it was skipped."""
+        y = np.asarray(y, dtype=float)
+        u_prev = np.asarray(u_prev, dtype=float)
+        if y.shape != (5,) or u_prev.shape != (N,):
+            raise MeasurementError(f"y must have 5 and u_prev {N} elements, got {y.shape} and {u_prev.shape}")
+        s = self.settings
+        if not (np.isfinite(y.sum()) and math.isfinite(V) and np.isfinite(u_prev.sum())) or V < s.V_min:
+            self.skipped += 1
+            return False
+        bank = self.bank
+        if not bank.initialized or self._t_last is None:
+            bank.initialize(y, u_prev)
+            self.dhat[:] = bank.dhat
+            self._t_last, self._V_last = t, V
+            self._update_logic(0.0)
+            return True
+        dt = t - self._t_last
+        if dt <= 0:
+            raise MeasurementError(f"time must increase: {t} after {self._t_last}")
+        if dt > s.max_gap:
+            bank.initialize(y, u_prev)
+        else:
+            U = self._U
+            U[:] = u_prev
+            if self.first is not None:
+                U[1:, self.first] = self.frozen  # Sec. X: the other filters get the frozen estimate
+                U[self.first + 1, :] = u_prev
+            bank.step(y, U, self._V_last, dt)
+        self._t_last, self._V_last = t, V
+        self.dhat[:] = bank.dhat
+        self._update_logic(dt)
+        return True
+
+    def _update_logic(self, dt: float) -> None:
+        s, bank = self.settings, self.bank
+        p = bank.p
+        sp = bank.surface_probabilities() if self.kind == "mmae" else p[1:]
+        self.surface_p[:] = sp
+        if self.first is not None:
+            self.surface_p[self.first] = 1.0 - p[0]
+            if p[self.first + 1] > s.declare_threshold:  # "first fault only" dominant: keep tracking
+                self.frozen = float(self.dhat[self.first])
+        sp = self.surface_p
+        # declaration with dwell times (Sec. VI.A)
+        self._above = np.where(sp > s.declare_threshold, self._above + dt, 0.0)
+        self._below = np.where(sp < s.remove_threshold, self._below + dt, 0.0)
+        t = self._t_last
+        for i in range(N):
+            if not self.declared[i] and self._above[i] >= s.declare_dwell and sp[i] > s.declare_threshold:
+                self._declare(t, i)
+            elif self.declared[i] and self._below[i] >= s.remove_dwell and sp[i] < s.remove_threshold:
+                self._remove(t, i)
+        # active supervisor (Sec. VII.A) on the raw probabilities
+        sup = s.supervisor
+        if sup.enabled:
+            self._ex_above = np.where(sp > sup.trigger, self._ex_above + dt, 0.0)
+            self._ex_below = np.where(sp <= sup.trigger, self._ex_below + dt, 0.0)
+            self.excited |= self._ex_above >= sup.trigger_dwell
+            self.excited &= ~(self._ex_below >= sup.release_dwell)
+        # second filtering stage (Sec. IX): low-pass then hysteresis
+        st = s.second_stage
+        a = dt / (1.0 / (2 * math.pi * st.cutoff) + dt) if dt > 0 else 1.0
+        self._lowpass[0] += a * (p[0] - self._lowpass[0])
+        self._lowpass[1:] += a * (sp - self._lowpass[1:])
+        self.filtered = np.where(self._lowpass > st.high, 1.0, np.where(self._lowpass < st.low, 0.0, self.filtered))
+
+    def _declare(self, t: float, i: int) -> None:
+        role = "first" if self.first is None and not self.declared.any() else "second"
+        self.declared[i] = True
+        d = float(self.dhat[i])
+        if self.second_fault and self.first is None:
+            self.first, self.frozen = i, d
+        self.events.append(FdiEvent(float(t), SURFACES.names[i], "declared", role, d))
+
+    def _remove(self, t: float, i: int) -> None:
+        self.declared[i] = False
+        role = "first" if i == self.first else ("second" if self.first is not None else "first")
+        self.events.append(FdiEvent(float(t), SURFACES.names[i], "removed", role, self.estimate(i)))
+        if i == self.first:
+            self.first, self.frozen = None, math.nan
+            others = np.flatnonzero(self.declared)
+            if self.second_fault and others.size:  # the remaining fault becomes the first
+                self.first, self.frozen = int(others[0]), float(self.dhat[others[0]])
+
+    def combined_probabilities(self) -> dict:
+        """Probabilities labelled with the faults they assume (Sec. X: Pbaf11, Pbaf13 ...)."""
+        names = self.bank.names
+        if self.first is None:
+            return {("none" if n == "nf" else n): float(self.p[k]) for k, n in enumerate(names)}
+        f = SURFACES.names[self.first]
+        out = {"none": float(self.p[0])}
+        for k, n in enumerate(names[1:], start=1):
+            out[f if n == f else f"{f}+{n}"] = float(self.p[k])
+        return out

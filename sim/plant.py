@@ -1,0 +1,154 @@
+"""The truth plant: 6-DOF rigid body (generated code), servos, faults, thrust lag."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from emmae.codegen import FunctionSet
+from emmae.models import SIXDOF_STATE, SURFACES
+
+from .errors import AirspeedTooLowError, AttitudeLimitError, SimulationError
+from .faults import FaultSchedule
+
+N = len(SURFACES)
+
+
+class Actuators:
+    """Five servos: first-order lag, rate limit, position limit, and their faults.
+
+    ``step(cmd, t, dt, alpha)`` moves the servos over [t, t + dt]; ``position``
+    is the true deflection acting on the aircraft [rad].
+    """
+
+    def __init__(self, aircraft, faults: FaultSchedule | None = None):
+        self.lower, self.upper = aircraft.surface_min, aircraft.surface_max
+        self.rate, self.tau = aircraft.surface_rate, aircraft.surface_tau
+        self.faults = faults or FaultSchedule()
+        self.servo = np.zeros(N)     # healthy servo state
+        self.position = np.zeros(N)  # true surface deflection
+        self._locked: dict[int, float] = {}
+        self._faulty: set[int] = set()
+
+    def reset(self, position) -> None:
+        self.servo[:] = position
+        self.position[:] = position
+        self._locked.clear()
+        self._faulty = set()
+
+    def step(self, cmd, t: float, dt: float, alpha: float) -> None:
+        cmd = np.minimum(np.maximum(cmd, self.lower), self.upper)
+        # exact first-order lag over dt, then the rate limit
+        target = self.servo + (cmd - self.servo) * (1.0 - np.exp(-dt / self.tau))
+        step = np.clip(target - self.servo, -self.rate * dt, self.rate * dt)
+        self.servo = np.minimum(np.maximum(self.servo + step, self.lower), self.upper)
+        pos = self.servo.copy()
+        t_end = t + dt
+        active = set()
+        for f in self.faults.active(t_end):
+            i = f.index
+            active.add(i)
+            if f.kind == "lock":
+                if i not in self._locked:
+                    self._locked[i] = self.position[i] if f.value is None else f.value
+                pos[i] = self._locked[i]
+            elif f.kind == "hardover":
+                lim = self.upper[i] if f.direction > 0 else self.lower[i]
+                pos[i] = self.position[i] + np.clip(lim - self.position[i], -self.rate[i] * dt, self.rate[i] * dt)
+            elif f.kind == "float_square":
+                phase = ((t_end - f.start) / f.period) % 1.0
+                pos[i] = f.high if phase < 0.5 else f.low
+            elif f.kind == "float_sine":
+                pos[i] = f.offset + f.amplitude * math.sin(2 * math.pi * (t_end - f.start) / f.period)
+            elif f.kind == "float_alpha":
+                pos[i] = f.offset + f.gain * alpha
+            elif f.kind == "loss":
+                pos[i] = f.factor * self.servo[i]
+            pos[i] = min(max(pos[i], self.lower[i]), self.upper[i])
+        for i in self._faulty - active:  # recovered: the servo resumes from where the surface is
+            self._locked.pop(i, None)
+            self.servo[i] = pos[i] = self.position[i]
+        self._faulty = active
+        self.position = pos
+
+
+class Plant:
+    """6-DOF aircraft integrated with the generated RK4 (or Euler) step.
+
+    Parameters
+    ----------
+    functions : FunctionSet
+    integrator : {"rk4", "euler"}
+    substeps : int
+        Integration steps per control period.
+    V_min : float
+        Airspeed [m/s] below which the run stops with :class:`AirspeedTooLowError`.
+    """
+
+    def __init__(self, functions: FunctionSet, faults=None, integrator: str = "rk4", substeps: int = 1,
+                 V_min: float = 8.0, theta_max: float = math.radians(80)):
+        if integrator not in ("rk4", "euler"):
+            raise SimulationError(f"integrator must be 'rk4' or 'euler', got {integrator!r}")
+        if substeps < 1:
+            raise SimulationError("substeps must be >= 1")
+        ac = functions.aircraft
+        self.aircraft = ac
+        self.actuators = Actuators(ac, faults)
+        self._step = functions.fast(f"sixdof_{integrator}")
+        self._air = functions.fast("sixdof_airdata")
+        self._f = functions.fast("sixdof_f")
+        self.substeps = substeps
+        self.V_min = V_min
+        self.theta_max = theta_max
+        self.state = np.zeros(len(SIXDOF_STATE))
+        self.thrust = 0.0
+
+    def reset(self, state, surfaces, thrust) -> None:
+        self.state = np.array(state, dtype=float)
+        self.actuators.reset(surfaces)
+        self.thrust = float(thrust)
+
+    def airdata(self, wind_ned) -> np.ndarray:
+        """[V, alpha, beta] of the current state."""
+        a = self._air.args
+        a[0][:] = self.state
+        a[1][:] = wind_ned
+        self._air.eval()
+        return self._air.out[0]
+
+    def ned_velocity(self, wind_ned) -> np.ndarray:
+        """Inertial velocity in NED [m/s] (the position rows of the generated 6-DOF derivative)."""
+        a = self._f.args
+        a[0][:] = self.state
+        a[1][:] = self.actuators.position
+        a[2][0] = self.thrust
+        a[3][:] = wind_ned
+        self._f.eval()
+        return self._f.out[0][:3]
+
+    def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned) -> None:
+        """Advance by ``dt`` with the commands issued at ``t`` (servo and thrust dynamics included)."""
+        V, alpha, _ = self.airdata(wind_ned)
+        self.actuators.step(surface_cmd, t, dt, alpha)
+        ac = self.aircraft
+        T_cmd = min(max(throttle, 0.0), 1.0) * ac.thrust_max
+        self.thrust += (T_cmd - self.thrust) * (1.0 - math.exp(-dt / ac.thrust_tau))
+        f = self._step
+        a = f.args
+        a[1][:] = self.actuators.position
+        a[2][0] = self.thrust
+        a[3][:] = wind_ned
+        a[4][0] = dt / self.substeps
+        s = self.state
+        for _ in range(self.substeps):
+            a[0][:] = s
+            f.eval()
+            s = f.out[0].copy()
+        if not np.isfinite(s.sum()):
+            raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
+        self.state = s
+        V, _, _ = self.airdata(wind_ned)
+        if V < self.V_min:
+            raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {self.V_min} m/s at t = {t + dt:.3f} s")
+        if abs(s[SIXDOF_STATE.index("theta")]) > self.theta_max:
+            raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")

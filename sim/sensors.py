@@ -1,0 +1,57 @@
+"""Sensors: the FDI's noisy air-data and rate sensors (Sec. VI.A) and a navigation solution."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+DEG = math.pi / 180
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """Zero-mean Gaussian noise (Sec. VI.A) and optional constant biases.
+
+    sigma_rates [rad/s] (5 deg/s), sigma_angles [rad] (alpha, beta: 2 deg),
+    sigma_V [m/s] (1 m/s); bias_y (5,) [rad/s, rad] and bias_V [m/s].
+    The navigation solution used by the outer autopilot loops (attitude,
+    position, climb rate) is not part of the paper; it is the truth plus small
+    noise: sigma_attitude [rad], sigma_position [m], sigma_climb [m/s].
+    """
+
+    sigma_rates: float = 5 * DEG
+    sigma_angles: float = 2 * DEG
+    sigma_V: float = 1.0
+    bias_y: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
+    bias_V: float = 0.0
+    sigma_attitude: float = 0.2 * DEG
+    sigma_position: float = 0.5
+    sigma_climb: float = 0.1
+
+
+class Sensors:
+    """Seeded sensor models; ``measure`` returns (y, V_measured), ``navigate`` the navigation solution."""
+
+    def __init__(self, settings: SensorSettings | None = None, seed_sequence: np.random.SeedSequence | None = None):
+        self.settings = settings or SensorSettings()
+        ss = seed_sequence or np.random.SeedSequence(0)
+        a, b = ss.spawn(2)
+        self._rng = np.random.default_rng(a)
+        self._nav = np.random.default_rng(b)
+        s = self.settings
+        self.sigma_y = np.array([s.sigma_rates] * 3 + [s.sigma_angles] * 2)
+        self.bias_y = np.asarray(s.bias_y, dtype=float)
+
+    def measure(self, x_true, V_true: float):
+        noise = self._rng.standard_normal(6)
+        y = x_true + self.bias_y + self.sigma_y * noise[:5]
+        return y, V_true + self.settings.bias_V + self.settings.sigma_V * noise[5]
+
+    def navigate(self, state, climb_rate: float):
+        """(phi, theta, psi, north, east, altitude, climb rate) with navigation noise."""
+        s = self.settings
+        n = self._nav.standard_normal(7)
+        return (state[6] + s.sigma_attitude * n[0], state[7] + s.sigma_attitude * n[1], state[8] + s.sigma_attitude * n[2],
+                state[0] + s.sigma_position * n[3], state[1] + s.sigma_position * n[4],
+                -state[2] + s.sigma_position * n[5], climb_rate + s.sigma_climb * n[6])

@@ -1,0 +1,245 @@
+"""The closed-loop simulation.
+
+Step contract at t_k = k Ts (one time convention: a sample at t holds the state
+at t and the surfaces acting on it at t):
+
+1. wind at t_k; air data and the noiseless filter state x(t_k) of the plant;
+2. sensors: y_k, V_k (Sec. VI.A noise) and the navigation solution;
+3. FDI: ``fdi.step(t_k, y_k, V_k, u_{k-1})`` -> estimate, probabilities, declarations;
+4. autopilot on the estimate (or the raw measurement) -> v_k, throttle;
+5. reconfiguration: declared faults merge their limits in the allocator (Sec. XI);
+6. allocator -> surface commands; plus the supervisor's excitation = u_k;
+7. log row k; plant (servos, faults, thrust lag, 6-DOF) advances to t_{k+1} with u_k.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from emmae.allocation import AllocatorSettings, ControlAllocator
+from emmae.codegen import FunctionSet
+from emmae.fdi import EmmaeFdi, FdiSettings
+from emmae.models import SIXDOF_STATE, SURFACES, trim_straight_level
+
+from .autopilot import Autopilot, AutopilotGains, Guidance
+from .errors import SimulationError
+from .faults import FaultSchedule
+from .plant import Plant
+from .sensors import Sensors, SensorSettings
+from .wind import WindModel
+
+N = len(SURFACES)
+DEG = math.pi / 180
+
+
+@dataclass
+class SimConfig:
+    """Everything a closed-loop run needs (defaults: 60 s straight-level at 30 m/s, no wind, no FDI).
+
+    duration [s]; Ts [s]; integrator "rk4" or "euler"; substeps; V0 [m/s];
+    altitude [m]; heading [rad]; seed; turbulence ("none", "light", "moderate",
+    "severe"); steady_wind NED [m/s]; faults; fdi (FdiSettings, None for no FDI);
+    fdi_kind ("emmae" or "mmae"); reconfigure (merge limits of declared faults);
+    control_source ("estimate": the FDI's weighted estimate, or "measurement");
+    guidance (Guidance or None); allocator settings; solver; sensors; gains.
+    """
+
+    duration: float = 60.0
+    Ts: float = 0.01
+    integrator: str = "rk4"
+    substeps: int = 1
+    V0: float = 30.0
+    altitude: float = 100.0
+    heading: float = 0.0
+    seed: int = 0
+    turbulence: str = "none"
+    steady_wind: tuple = (0.0, 0.0, 0.0)
+    faults: FaultSchedule = field(default_factory=FaultSchedule)
+    fdi: FdiSettings | None = None
+    fdi_kind: str = "emmae"
+    reconfigure: bool = True
+    control_source: str = "estimate"
+    guidance: Guidance | None = None
+    allocator: AllocatorSettings | None = None
+    solver: str = "osqp"
+    sensors: SensorSettings = field(default_factory=SensorSettings)
+    gains: AutopilotGains = field(default_factory=AutopilotGains)
+    progress: bool = False
+
+    def validate(self) -> None:
+        if not (self.duration > 0 and math.isfinite(self.duration)):
+            raise SimulationError(f"duration must be positive, got {self.duration}")
+        if not self.Ts > 0:
+            raise SimulationError(f"Ts must be positive, got {self.Ts}")
+        if self.control_source not in ("estimate", "measurement"):
+            raise SimulationError(f"control_source must be 'estimate' or 'measurement', got {self.control_source!r}")
+        if self.fdi is not None and abs(self.fdi.Ts - self.Ts) > 1e-12:
+            raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
+
+
+#: Columns of the time history, with units.
+COLUMNS = (
+    [("t", "s")]
+    + [(n, u) for n, u in zip(SIXDOF_STATE.names, SIXDOF_STATE.units)]
+    + [("V", "m/s"), ("alpha", "rad"), ("beta", "rad")]
+    + [(f"y_{n}", u) for n, u in zip(("p", "q", "r", "alpha", "beta"), ("rad/s",) * 3 + ("rad",) * 2)]
+    + [("y_V", "m/s")]
+    + [(f"cmd_{s}", "rad") for s in SURFACES]
+    + [(f"true_{s}", "rad") for s in SURFACES]
+    + [(f"exc_{s}", "rad") for s in SURFACES]
+    + [("v_CL", "-"), ("v_CM", "-"), ("v_CN", "-"), ("throttle", "-"), ("thrust", "N")]
+    + [("wind_n", "m/s"), ("wind_e", "m/s"), ("wind_d", "m/s")]
+)
+COLUMN_INDEX = {n: i for i, (n, _) in enumerate(COLUMNS)}
+
+
+@dataclass
+class SimResult:
+    """A run's time history (``data[:, COLUMN_INDEX[name]]``) and its FDI outputs."""
+
+    config: SimConfig
+    data: np.ndarray
+    fdi_names: list
+    fdi_p: np.ndarray | None = None
+    fdi_surface_p: np.ndarray | None = None
+    fdi_filtered: np.ndarray | None = None
+    fdi_declared: np.ndarray | None = None
+    fdi_dhat: np.ndarray | None = None
+    fdi_xhat: np.ndarray | None = None
+    fdi_first: np.ndarray | None = None
+    events: list = field(default_factory=list)
+    skipped: int = 0
+    stopped: str | None = None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[:, COLUMN_INDEX[name]]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self["t"]
+
+    def write_timeseries(self, path) -> None:
+        """CSV with a header row of names and a second header row of units."""
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([n for n, _ in COLUMNS])
+            w.writerow([f"[{u}]" for _, u in COLUMNS])
+            for row in self.data:
+                w.writerow([f"{v:.10g}" for v in row])
+
+    def write_log(self, path) -> None:
+        """A flight log in the format ``emmae replay`` reads (measurements and commands)."""
+        cols = ["t", "y_p", "y_q", "y_r", "y_alpha", "y_beta", "y_V"] + [f"cmd_{s}" for s in SURFACES]
+        names = ["t", "p", "q", "r", "alpha", "beta", "V"] + list(SURFACES.names)
+        idx = [COLUMN_INDEX[c] for c in cols]
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            for row in self.data[:, idx]:
+                w.writerow([repr(float(v)) for v in row])
+
+
+class Simulation:
+    """Closed loop of plant, sensors, FDI, supervisor, autopilot and allocator."""
+
+    def __init__(self, config: SimConfig | None = None, functions: FunctionSet | None = None):
+        self.config = config or SimConfig()
+        self.config.validate()
+        self.functions = functions or FunctionSet()
+
+    def run(self) -> SimResult:
+        cfg, fs = self.config, self.functions
+        ac = fs.aircraft
+        trim = trim_straight_level(ac, cfg.V0, cfg.altitude)
+        s0 = trim.state.copy()
+        psi0 = cfg.heading
+        if cfg.guidance is not None:
+            wp = cfg.guidance.waypoints[0]
+            psi0 = math.atan2(wp.east, wp.north)
+        # heading psi0: rotate the trim state (body velocity unchanged, yaw set)
+        s0[SIXDOF_STATE.index("psi")] = psi0
+        seeds = np.random.SeedSequence(cfg.seed).spawn(2)
+        wind = WindModel(cfg.turbulence, cfg.altitude, cfg.V0, cfg.steady_wind, cfg.Ts,
+                         int(seeds[0].generate_state(1)[0]))
+        sensors = Sensors(cfg.sensors, seeds[1])
+        plant = Plant(fs, cfg.faults, cfg.integrator, cfg.substeps)
+        plant.reset(s0, trim.surfaces, trim.thrust)
+        autopilot = Autopilot(fs, trim, cfg.V0, cfg.altitude, psi0, cfg.guidance, cfg.gains, cfg.Ts)
+        allocator = ControlAllocator.from_functions(fs, cfg.Ts, cfg.allocator, cfg.solver)
+        fdi = EmmaeFdi(fs, cfg.fdi, cfg.fdi_kind) if cfg.fdi is not None else None
+
+        n = int(round(cfg.duration / cfg.Ts)) + 1
+        data = np.full((n, len(COLUMNS)), np.nan)
+        if fdi is not None:
+            nfilt = fdi.bank.n_filters
+            log_p, log_sp = np.zeros((n, nfilt)), np.zeros((n, N))
+            log_f, log_dec = np.zeros((n, N + 1)), np.zeros((n, N), dtype=bool)
+            log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
+        u_prev = trim.surfaces.copy()
+        alloc_prev = trim.surfaces.copy()
+        iterator = range(n)
+        if cfg.progress and n > 500:
+            from tqdm import tqdm
+
+            iterator = tqdm(iterator, total=n, unit="step", desc="simulating", leave=False)
+        stopped = None
+        k_last = -1
+        try:
+            for k in iterator:
+                t = k * cfg.Ts
+                s = plant.state
+                w_ned = wind.ned(s[8])
+                V, alpha, beta = plant.airdata(w_ned)
+                x_true = np.array([s[9], s[10], s[11], alpha, beta])
+                y, V_meas = sensors.measure(x_true, V)
+                climb = -float(plant.ned_velocity(w_ned)[2])
+                nav = sensors.navigate(s, climb)
+                if fdi is not None:
+                    fdi.step(t, y, V_meas, u_prev)
+                x_ctrl = fdi.xhat if (fdi is not None and cfg.control_source == "estimate") else y
+                v, thr = autopilot.step(x_ctrl, V_meas, nav)
+                if fdi is not None and cfg.reconfigure:
+                    fdi.apply_to(allocator)
+                res = allocator.allocate(v, alloc_prev)
+                alloc_prev = res.delta
+                exc = fdi.excitation(t) if fdi is not None else np.zeros(N)
+                u = res.delta + exc
+                row = data[k]
+                row[0] = t
+                row[1:13] = s
+                row[13:16] = (V, alpha, beta)
+                row[16:21] = y
+                row[21] = V_meas
+                row[22:27] = u
+                row[27:32] = plant.actuators.position
+                row[32:37] = exc
+                row[37:40] = v
+                row[40], row[41] = thr, plant.thrust
+                row[42:45] = w_ned
+                if fdi is not None:
+                    log_p[k], log_sp[k], log_f[k], log_dec[k] = fdi.p, fdi.surface_p, fdi.filtered, fdi.declared
+                    log_dhat[k] = [fdi.estimate(i) for i in range(N)]
+                    log_xhat[k] = fdi.xhat
+                    log_first[k] = -1 if fdi.first is None else fdi.first
+                k_last = k
+                if k == n - 1:
+                    break
+                plant.step(t, cfg.Ts, u, thr, w_ned)
+                wind.advance()
+                u_prev = u
+        except SimulationError as exc:
+            stopped = str(exc)
+        m = k_last + 1
+        result = SimResult(cfg, data[:m], fdi.bank.names if fdi else [], stopped=stopped)
+        if fdi is not None:
+            result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
+            result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]
+            result.fdi_first = log_first[:m]
+            result.events = list(fdi.events)
+            result.skipped = fdi.skipped
+        return result
