@@ -20,7 +20,7 @@ class FdiSettings:
         [rad^2] (Sec. VI.A: 0.002 I5).
     q_delta : float
         Process noise variance per step of each estimated deflection [rad^2]
-        (not given; a random walk of about 1.8 deg per sqrt(s) at 100 Hz).
+        (not given; a random walk of about 0.6 deg per sqrt(s) at 100 Hz).
     Rv : tuple of 5 float
         Measurement noise variance used by the filters (Sec. VI.A:
         diag(0.1 I3, 0.02 I2)).
@@ -47,7 +47,7 @@ class FdiSettings:
 
     Ts: float = 0.01
     Rw: tuple = (0.002, 0.002, 0.002, 0.002, 0.002)
-    q_delta: float = 1e-5
+    q_delta: float = 1e-6
     Rv: tuple = (0.1, 0.1, 0.1, 0.02, 0.02)
     floor: float = 0.001
     P0_state: float = 0.01
@@ -94,7 +94,7 @@ class SupervisorSettings:
 
     enabled: bool = False
     trigger: float = 0.05
-    trigger_dwell: float = 0.2
+    trigger_dwell: float = 0.1
     release_dwell: float = 1.0
     base_deg: float = 1.0
     gain_deg: float = 3.0

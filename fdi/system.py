@@ -112,6 +112,7 @@ class EmmaeFdi:
         self.events: list[FdiEvent] = []
         self.skipped = 0
         self._t_last: float | None = None
+        self._y_first: np.ndarray | None = None
         self._V_last = math.nan
         self._U = np.zeros((self.bank.n_filters, N))
 
@@ -156,15 +157,18 @@ class EmmaeFdi:
             self.skipped += 1
             return False
         bank = self.bank
-        if not bank.initialized or self._t_last is None:
-            bank.initialize(y, u_prev)
-            self.dhat[:] = bank.dhat
+        if self._t_last is None:  # first sample: states from it; deflections wait for the first commands
+            bank.initialize(y, np.zeros(N))
+            self._y_first = y.copy()
             self._t_last, self._V_last = t, V
             self._update_logic(0.0)
             return True
         dt = t - self._t_last
         if dt <= 0:
             raise MeasurementError(f"time must increase: {t} after {self._t_last}")
+        if self._y_first is not None:  # deflection states start at the commands that acted since
+            bank.initialize(self._y_first, u_prev)
+            self._y_first = None
         if dt > s.max_gap:
             bank.initialize(y, u_prev)
         else:

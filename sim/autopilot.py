@@ -9,7 +9,7 @@ virtual control v = [C_L C_M C_N]_u of Sec. XI,
 where f_omega(x, 0, V) is the rotational part of the generated
 ``<model>_nf_f`` with the surfaces at zero (Eqs. 4-7).  Middle loop: roll and
 pitch attitude to body rates, with coordinated-turn feed-forward and
-sideslip feedback on the yaw rate.  Outer loops: altitude (PI on pitch
+proportional-integral sideslip feedback on the yaw rate.  Outer loops: altitude (PI on pitch
 attitude with climb-rate damping), airspeed (PI on throttle), heading (bank
 angle), and line-of-sight waypoint guidance.
 """
@@ -37,6 +37,7 @@ class AutopilotGains:
     K_phi: float = 2.5
     K_theta: float = 2.0
     K_beta: float = 1.5
+    K_betai: float = 0.5       # [1/s^2] sideslip integral: a stuck rudder cannot hide behind a steady sideslip
     K_h: float = 0.02          # [rad/m]
     K_hi: float = 0.002        # [rad/(m s)]
     K_hd: float = 0.03         # [rad/(m/s)]
@@ -112,6 +113,7 @@ class Autopilot:
         self._geo = np.array([ac.b, ac.c, ac.b])
         self._rhoS = 0.5 * ac.rho * ac.S
         self.theta_int = self.trim.state[7]
+        self.beta_int = 0.0
         self.thr_int = self.trim.throttle
         self.V_f = self.trim.V
         self.g = ac.g
@@ -148,7 +150,8 @@ class Autopilot:
         turn = self.g / V * math.sin(phi)
         p_ref = k.K_phi * (phi_ref - phi)
         q_ref = k.K_theta * (theta_ref - theta) * math.cos(phi) + turn * math.sin(phi) * math.cos(theta)
-        r_ref = turn * math.cos(phi) * math.cos(theta) + k.K_beta * x[4]
+        self.beta_int = min(max(self.beta_int + x[4] * dt, -0.5), 0.5)
+        r_ref = turn * math.cos(phi) * math.cos(theta) + k.K_beta * x[4] + k.K_betai * self.beta_int
         # nonlinear dynamic inversion on the generated model
         a = self._f.args
         a[0][:] = x

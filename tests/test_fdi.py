@@ -1,0 +1,182 @@
+"""The EMMAE FDI: Bayes recursion, covariance health, closed-loop isolation, replay, MMAE baseline."""
+import json
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from emmae.codegen import FastFunction, bayes_update
+from emmae.fdi import EmmaeFdi, FdiSettings, FilterBank, LogFormatError, MeasurementError
+from emmae.fdi.replay import read_log, replay, write_outputs
+from emmae.models import SURFACES, trim_straight_level
+from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
+
+DEG = math.pi / 180
+
+
+def bayes_function(n):
+    lp, ll, fl = ca.SX.sym("lp", n), ca.SX.sym("ll", n), ca.SX.sym("fl")
+    return FastFunction(ca.Function("bayes", [lp, ll, fl], [bayes_update(lp, ll, fl)]))
+
+
+def test_bayes_two_hypotheses_by_hand():
+    f = bayes_function(2)
+    prior = np.array([0.7, 0.3])
+    L = np.array([0.2, 0.9])  # likelihoods
+    post = f(np.log(prior), np.log(L), 0.001)[0].copy()
+    expected = prior * L / np.sum(prior * L)  # 0.14 / 0.41, 0.27 / 0.41
+    np.testing.assert_allclose(post, expected, rtol=1e-14)
+    # floor: a hypothesis pushed below it sits exactly at it, the rest shares the remainder
+    post = f(np.log([0.5, 0.5]), [0.0, -50.0], 0.001)[0]
+    np.testing.assert_allclose(post, [0.999, 0.001], rtol=1e-14)
+
+
+def test_no_underflow_after_1e5_wrong_steps():
+    f = bayes_function(6)
+    f.args[1][:] = [-800.0, 0.0, -3.0, -1e4, -2.0, -1.0]
+    f.args[2][:] = 0.001
+    p = np.full(6, 1 / 6)
+    for _ in range(100_000):
+        np.log(p, out=f.args[0])
+        f.eval()
+        p = f.out[0]
+    assert np.all(np.isfinite(p)) and abs(p.sum() - 1) < 1e-12 and p.min() >= 0.001 - 1e-15
+    assert p[1] == pytest.approx(1 - 5 * 0.001)
+
+
+def synthetic_flight(compiled, n, seed=0, fault=None):
+    """Measurements of the reduced model itself at trim, with Sec. VI.A noise (open loop)."""
+    ac = compiled.aircraft
+    trim = trim_straight_level(ac, 30.0)
+    f = compiled.fast("nf_f")
+    rng = np.random.default_rng(seed)
+    sig = np.array([5 * DEG] * 3 + [2 * DEG] * 2)
+    x = np.array([0, 0, 0, trim.alpha, 0.0])
+    u = trim.surfaces.copy()
+    for k in range(n):
+        cmd = u + 0.5 * DEG * np.sin(2 * np.pi * 0.3 * k * 0.01 + np.arange(5))
+        true = cmd.copy()
+        if fault is not None and k >= fault[1]:
+            true[fault[0]] = fault[2]
+        yield k * 0.01, x + sig * rng.standard_normal(5), cmd
+        xd = f(x, true, 30.0)[0]
+        x = x + 0.01 * xd
+        x[:3] *= 0.995  # a little damping keeps the open-loop reduced model near trim
+
+
+def test_probabilities_stay_valid_and_P_stays_positive_definite_for_an_hour(compiled):
+    bank = FilterBank(compiled, FdiSettings())
+    fdi = EmmaeFdi(compiled, FdiSettings())
+    u_prev = None
+    worst_asym, worst_eig = 0.0, np.inf
+    for t, y, cmd in synthetic_flight(compiled, 360_000, seed=1, fault=(2, 180_000, -1 * DEG)):
+        fdi.step(t, y, 30.0, cmd if u_prev is None else u_prev)
+        u_prev = cmd
+        if int(round(t * 100)) % 20_000 == 0:
+            p = fdi.p
+            assert np.all(p >= 0.001 - 1e-15) and abs(p.sum() - 1) < 1e-12
+            for k in range(fdi.bank.n_filters):
+                P = fdi.bank.covariance(k)
+                worst_asym = max(worst_asym, np.max(np.abs(P - P.T)))
+                worst_eig = min(worst_eig, np.min(np.linalg.eigvalsh(P)))
+    assert worst_asym == 0.0 and worst_eig > 0
+    assert fdi.bank.n_filters == bank.n_filters == 6
+
+
+def closed_loop(compiled, faults, duration, seed=5, **fdi_kw):
+    st = FdiSettings(**fdi_kw)
+    st.supervisor.enabled = True
+    cfg = SimConfig(duration=duration, faults=FaultSchedule(faults), fdi=st, seed=seed, reconfigure=False)
+    return Simulation(cfg, compiled).run()
+
+
+@pytest.mark.parametrize("surface", SURFACES.names)
+def test_lock_at_plus_4_deg_is_isolated_estimated_and_removed(compiled, surface):
+    r = closed_loop(compiled, [Fault(surface, "lock", 10.0, 40.0, value=4 * DEG)], 52.0)
+    ev = [(e.surface, e.kind) for e in r.events]
+    assert ev == [(surface, "declared"), (surface, "removed")], r.events
+    declared, removed = r.events
+    assert 10.0 < declared.t < 30.0 and 40.0 < removed.t < 50.0
+    i = SURFACES.index(surface)
+    k = np.searchsorted(r.t, 39.0)
+    assert abs(r.fdi_dhat[k, i] - 4 * DEG) < 0.5 * DEG  # the deflection estimate converged
+
+
+def test_fault_free_flight_declares_nothing(compiled):
+    r = closed_loop(compiled, [], 300.0, seed=6)
+    assert r.events == []
+    assert np.mean(r.fdi_p[r.t > 20, 0]) > 0.95
+
+
+def test_floating_square_wave_is_isolated(compiled):
+    r = closed_loop(compiled, [Fault("da2", "float_square", 10.0, 40.0, low=-3 * DEG, high=3 * DEG, period=4.0)], 45.0)
+    assert [e.surface for e in r.events if e.kind == "declared"] == ["da2"]
+
+
+def test_two_simultaneous_faults_isolated_in_order(compiled):
+    faults = [Fault("da1", "lock", 10.0, 70.0, value=4 * DEG), Fault("de1", "lock", 25.0, 50.0, value=3 * DEG)]
+    r = closed_loop(compiled, faults, 80.0)
+    decl = [(e.surface, e.role) for e in r.events if e.kind == "declared"]
+    assert decl[:2] == [("da1", "first"), ("de1", "second")], r.events
+    first = next(e for e in r.events if e.surface == "de1" and e.kind == "declared")
+    assert 25.0 < first.t < 45.0
+    removed = [e.surface for e in r.events if e.kind == "removed"]
+    assert removed[:2] == ["de1", "da1"]
+    # the bank stayed N + 1 filters and the first fault's estimate was frozen before the second fault
+    assert r.fdi_p.shape[1] == 6
+    k = np.searchsorted(r.t, 40.0)
+    assert abs(r.fdi_dhat[k, 0] - 4 * DEG) < 0.7 * DEG
+    assert abs(r.fdi_dhat[k, SURFACES.index("de1")] - 3 * DEG) < 0.7 * DEG
+
+
+def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):
+    r = closed_loop(compiled, [Fault("de2", "lock", 5.0, 15.0, value=4 * DEG)], 20.0)
+    log = tmp_path / "log.csv"
+    r.write_log(log)
+    fdi, table = replay(read_log(log), compiled, r.config.fdi)
+    np.testing.assert_allclose(table[:, 1:7], r.fdi_p, rtol=0, atol=1e-12)
+    assert [(e.surface, e.kind) for e in fdi.events] == [(e.surface, e.kind) for e in r.events]
+    write_outputs(tmp_path / "out", fdi, table)
+    header = (tmp_path / "out" / "fdi.csv").read_text().splitlines()[0].split(",")
+    assert header[:7] == ["t", "P_nf", "P_da1", "P_da2", "P_de1", "P_de2", "P_dr"]
+    assert "Pf_nf" in header and "fault_de2" in header and "dhat_dr" in header and header[-1] == "xhat_beta"
+    ev = json.loads((tmp_path / "out" / "events.json").read_text())
+    assert ev["events"][0]["surface"] == "de2"
+
+
+def test_replay_skips_bad_samples_and_names_missing_columns(compiled, tmp_path):
+    lines = ["t,p,q,r,alpha,beta,V,da1,da2,de1,de2,dr"]
+    for k in range(50):
+        y = "nan" if k == 20 else "0.0"
+        V = "0.5" if k == 30 else "30.0"
+        lines.append(f"{k * 0.01},{y},0,0,0.088,0,{V},0,0,-0.035,-0.035,0")
+    lines.append("0.6,,0,0,0.088,0,30,0,0,-0.035,-0.035,0")
+    (tmp_path / "log.csv").write_text("\n".join(lines) + "\n")
+    fdi, table = replay(read_log(tmp_path / "log.csv"), compiled)
+    assert fdi.skipped == 3 and len(table) == 48
+    assert np.all(np.isfinite(table[1:]))  # the first row has no deflection estimate yet (NaN, documented)
+    assert np.all(np.isfinite(table[0, :18])) and np.all(np.isnan(table[0, 18:23]))
+    (tmp_path / "bad.csv").write_text("t,p,q,r,alpha,beta,V,da1,da2,de1,de2\n0,0,0,0,0,0,30,0,0,0,0\n")
+    with pytest.raises(LogFormatError, match="missing column.*dr"):
+        read_log(tmp_path / "bad.csv")
+
+
+def test_bad_shapes_raise(compiled):
+    fdi = EmmaeFdi(compiled)
+    with pytest.raises(MeasurementError, match="y must have 5"):
+        fdi.step(0.0, np.zeros(4), 30.0, np.zeros(5))
+    fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))
+    with pytest.raises(MeasurementError, match="time must increase"):
+        fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))
+    assert fdi.step(0.01, np.zeros(5), 3.0, np.zeros(5)) is False  # airspeed below V_min: skipped
+
+
+def test_classical_mmae_bank_runs_on_the_same_loop(compiled):
+    st = FdiSettings()
+    cfg = SimConfig(duration=20.0, faults=FaultSchedule([Fault("dr", "lock", 5.0, 15.0, value=0.0)]),
+                    fdi=st, fdi_kind="mmae", seed=2, reconfigure=False)
+    r = Simulation(cfg, compiled).run()
+    assert r.fdi_p.shape[1] == 16 == 3 * 5 + 1
+    assert np.allclose(r.fdi_p.sum(axis=1), 1.0)
+    assert r.stopped is None

@@ -1,0 +1,154 @@
+"""Closed-loop simulation: trim hold, locked surfaces, Dryden wind, sensors, integrators, bad input."""
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.signal import welch
+
+from emmae.models import SURFACES, trim_straight_level
+from emmae.sim import (
+    Fault, FaultSchedule, FaultScheduleError, Plant, Sensors, SensorSettings, SimConfig, Simulation, WindModel,
+)
+from emmae.sim.wind import shaping_filters
+
+DEG = math.pi / 180
+
+
+def test_trim_holds_for_60_s(compiled):
+    r = Simulation(SimConfig(duration=60.0, control_source="measurement", seed=3), compiled).run()
+    assert r.stopped is None
+    h, V = -r["pd"], r["V"]
+    assert np.max(np.abs(h - 100.0)) < 1.0      # documented bound: altitude +-1 m
+    assert np.max(np.abs(V - 30.0)) < 0.5       # airspeed +-0.5 m/s
+    assert np.max(np.abs(r["phi"])) < 3 * DEG
+    assert np.all(np.isfinite(r.data))
+
+
+@pytest.mark.parametrize("value", [5.0, -5.0])
+def test_locked_aileron_is_compensated(compiled, value):
+    faults = FaultSchedule([Fault("da1", "lock", 5.0, 40.0, value=value * DEG)])
+    r = Simulation(SimConfig(duration=30.0, faults=faults, control_source="measurement", seed=4), compiled).run()
+    t = r.t
+    during = t > 10
+    assert np.all(r["true_da1"][t > 5.01] == pytest.approx(value * DEG))
+    # asymmetric response: the first half second rolls the way the stuck aileron pushes
+    early = (t > 5.0) & (t < 5.5)
+    assert np.sign(np.mean(r["p"][early])) == np.sign(value)
+    # and the autopilot holds attitude and altitude with the other surfaces
+    assert np.max(np.abs(r["phi"][during])) < 5 * DEG
+    assert np.max(np.abs(-r["pd"][during] - 100.0)) < 3.0
+    # the healthy aileron takes over the roll (CL_da2 < 0: it deflects the same way)
+    assert np.sign(np.mean(r["true_da2"][during])) == np.sign(value)
+    assert abs(np.mean(r["true_da2"][during])) > 2 * DEG
+
+
+def test_dryden_variance_and_spectrum():
+    V, h, Ts = 40.0, 20.0, 0.01
+    w = WindModel("severe", h, V, Ts=Ts, seed=11)
+    n = 600_000
+    g = np.empty((n, 3))
+    for k in range(n):
+        g[k] = w.gust_body()
+        w.advance()
+    var = g.var(axis=0)
+    np.testing.assert_allclose(var, np.square(w.sigmas), rtol=0.10)  # MIL-F-8785C variances
+    A, B, C = shaping_filters(V, w.sigmas, w.lengths)
+    f, P = welch(g, fs=1 / Ts, axis=0, nperseg=2**12)  # ~290 averaged segments
+    for i, L in enumerate(w.lengths):
+        s = w.sigmas[i]
+        for fk in (0.05, 0.2, 1.0):
+            band = np.abs(f - fk) <= max(0.2 * fk, 0.5 * (f[1] - f[0]))  # a band of bins around fk
+            om = 2 * math.pi * f[band]
+            if i == 0:
+                phi = s**2 * 2 * L / (math.pi * V) / (1 + (L * om / V) ** 2)
+            else:
+                x = (L * om / V) ** 2
+                phi = s**2 * L / (math.pi * V) * (1 + 3 * x) / (1 + x) ** 2
+            # welch's one-sided PSD per Hz equals 2 pi times the one-sided PSD per rad/s
+            assert np.mean(P[band, i]) / (2 * math.pi) == pytest.approx(np.mean(phi), rel=0.2)
+    w2 = WindModel("severe", h, V, Ts=Ts, seed=11)
+    assert np.array_equal([w2.gust_body() for _ in range(1)][0], g[0])
+
+
+def test_sensor_noise_statistics():
+    s = Sensors(SensorSettings(), np.random.SeedSequence(5))
+    x = np.array([0.1, -0.2, 0.05, 0.08, 0.01])
+    ys, Vs = zip(*(s.measure(x, 30.0) for _ in range(100_000)))
+    ys, Vs = np.array(ys), np.array(Vs)
+    np.testing.assert_allclose(ys.std(axis=0), [5 * DEG] * 3 + [2 * DEG] * 2, rtol=0.02)
+    assert np.std(Vs) == pytest.approx(1.0, rel=0.02)
+    np.testing.assert_allclose(ys.mean(axis=0), x, atol=4e-4)
+    biased = Sensors(SensorSettings(bias_y=(0.01, 0, 0, 0, 0), bias_V=2.0), np.random.SeedSequence(5))
+    yb, Vb = zip(*(biased.measure(x, 30.0) for _ in range(20_000)))
+    assert np.mean(np.array(yb)[:, 0]) == pytest.approx(0.11, abs=2e-3) and np.mean(Vb) == pytest.approx(32.0, abs=0.03)
+
+
+def test_integrators_against_solve_ivp(compiled, aircraft):
+    """Open-loop manoeuvre from trim (elevator and aileron steps), surfaces held, no wind."""
+    trim = trim_straight_level(aircraft, 30.0)
+    u = trim.surfaces.copy()
+    u[SURFACES.index("de1")] += 2 * DEG
+    u[SURFACES.index("da1")] += 1 * DEG
+    f = compiled["sixdof_f"]
+    ref = solve_ivp(lambda t, s: np.asarray(f(s, u, trim.thrust, np.zeros(3))).ravel(), (0, 3.0), trim.state,
+                    rtol=1e-11, atol=1e-11, method="DOP853")
+    end = ref.y[:, -1]
+    out = {}
+    for integ in ("rk4", "euler"):
+        step = compiled[f"sixdof_{integ}"]
+        s = trim.state.copy()
+        for _ in range(300):
+            s = np.asarray(step(s, u, trim.thrust, np.zeros(3), 0.01)).ravel()
+        out[integ] = np.max(np.abs(s - end) / (1 + np.abs(end)))
+    assert out["rk4"] < 1e-7      # stated bound: RK4 at 10 ms, 3 s manoeuvre
+    assert out["euler"] < 5e-2    # Euler (the paper's choice) is first order
+    assert out["euler"] > 100 * out["rk4"]
+
+
+def test_bad_fault_schedules():
+    with pytest.raises(FaultScheduleError, match="unknown surface 'flap'"):
+        Fault("flap", "lock", 1.0, 2.0)
+    with pytest.raises(FaultScheduleError, match="negative or zero duration"):
+        Fault("da1", "lock", 5.0, 2.0)
+    with pytest.raises(FaultScheduleError, match="unknown fault kind"):
+        Fault("da1", "stuck", 1.0, 2.0)
+    with pytest.raises(FaultScheduleError, match="contradictory faults on de1"):
+        FaultSchedule([Fault("de1", "lock", 1.0, 5.0), Fault("de1", "float_square", 4.0, 8.0, period=1.0)])
+    FaultSchedule([Fault("de1", "lock", 1.0, 5.0), Fault("de1", "lock", 5.0, 8.0)])  # back to back is fine
+
+
+def test_airspeed_near_zero_stops_the_run(compiled):
+    # a 26 m/s tail wind leaves 4 m/s of airspeed: the run stops with a documented message
+    r = Simulation(SimConfig(duration=5.0, steady_wind=(26.0, 0.0, 0.0), control_source="measurement"), compiled).run()
+    assert r.stopped is not None and "airspeed" in r.stopped
+    assert np.all(np.isfinite(r.data))
+    assert len(r.t) < 10
+
+
+def test_runs_are_deterministic(compiled):
+    cfg = dict(duration=5.0, turbulence="moderate", seed=7, control_source="measurement")
+    a = Simulation(SimConfig(**cfg), compiled).run()
+    b = Simulation(SimConfig(**cfg), compiled).run()
+    assert np.array_equal(a.data, b.data)
+    c = Simulation(SimConfig(**{**cfg, "seed": 8}), compiled).run()
+    assert not np.array_equal(a.data, c.data)
+
+
+@pytest.mark.parametrize("kind,kw,expect", [
+    ("float_square", dict(low=-1 * DEG, high=1 * DEG, period=2.0), {1 * DEG, -1 * DEG}),
+    ("hardover", dict(direction=1), None),
+    ("loss", dict(factor=0.0), None),
+])
+def test_fault_kinds_move_the_true_surface(compiled, kind, kw, expect):
+    faults = FaultSchedule([Fault("da2", kind, 1.0, 4.0, **kw)])
+    r = Simulation(SimConfig(duration=5.0, faults=faults, control_source="measurement"), compiled).run()
+    t, true = r.t, r["true_da2"]
+    window = (t > 1.5) & (t < 4.0)
+    if expect is not None:
+        assert set(np.round(true[window], 12)) == {round(v, 12) for v in expect}
+    elif kind == "hardover":
+        assert true[(t > 3.0) & (t < 4.0)] == pytest.approx(20 * DEG)
+    else:
+        assert np.all(true[window] == 0.0)
+    assert abs(true[-1] - r["cmd_da2"][-2]) < 2 * DEG  # recovered: follows its command again
