@@ -35,6 +35,101 @@ def _cmd_trim(args) -> int:
     return 0
 
 
+def _functions(aircraft):
+    from emmae.codegen import FunctionSet
+
+    return FunctionSet(aircraft)
+
+
+def run_scenario(spec, seed=None, progress=False, aircraft=None):
+    """Load and fly a scenario; returns (scenario, result, metrics)."""
+    from emmae.sim import Simulation
+    from emmae.sim.metrics import metrics
+    from emmae.sim.scenario import load_scenario, with_seed
+
+    sc = with_seed(load_scenario(spec), seed)
+    sc.config.progress = progress
+    fs = _functions(aircraft or sc.aircraft)
+    result = Simulation(sc.config, fs).run()
+    return sc, result, metrics(result, sc.name)
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
+def _cmd_simulate(args) -> int:
+    import json
+
+    from emmae.fdi.replay import write_outputs
+    from emmae.sim.figures import write_all
+
+    sc, r, m = run_scenario(args.scenario, args.seed, progress=not args.no_progress, aircraft=args.aircraft)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    r.write_timeseries(out / "timeseries.csv")
+    if r.fdi_p is not None:
+        write_outputs(out, r.fdi_names, r.fdi_table(), r.events, r.skipped, r.config.fdi_kind,
+                      extra={"scenario": sc.name, "seed": r.config.seed})
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    figs = [] if args.no_figures else write_all(r, out, sc.second_stage)
+    print(f"scenario {sc.name}: {sc.description}")
+    if r.stopped:
+        print(f"  run stopped early: {r.stopped}")
+    for f in m.get("faults", []):
+        iso = f["isolation_filtered"] if sc.second_stage else f["isolation"]
+        print(f"  {f['surface']:4s} {f['kind']:12s} {f['start']:6.1f}-{f['end'] or 0:6.1f} s: "
+              f"detected {_fmt(f['detection'])} s, isolated {_fmt(iso)} s, removed {_fmt(f['removal'])} s")
+    if "false_alarm_time" in m:
+        print(f"  false-alarm time {m['false_alarm_time']:.2f} s, {m['declarations']} declarations")
+    print(f"wrote {out}/timeseries.csv, fdi.csv, events.json, metrics.json and {len(figs)} figures")
+    return 0
+
+
+def _cmd_scenarios(args) -> int:
+    from emmae.sim.scenario import builtin_scenarios, load_scenario
+
+    for name in builtin_scenarios():
+        print(f"{name:28s} {load_scenario(name).description}")
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from emmae.fdi import FdiSettings
+    from emmae.fdi.replay import read_log, replay, write_outputs
+
+    st = FdiSettings(Ts=args.Ts)
+    st.supervisor.enabled = args.supervisor
+    fdi, table = replay(read_log(args.log), _functions(args.aircraft), st, args.kind)
+    write_outputs(args.out, fdi.bank.names, table, fdi.events, fdi.skipped, fdi.kind)
+    print(f"replayed {len(table)} samples ({fdi.skipped} skipped): {len(fdi.events)} events; wrote {args.out}/fdi.csv, events.json")
+    return 0
+
+
+def _cmd_table(args) -> int:
+    from emmae.sim.report import comparison_table, update_readme
+
+    text = comparison_table(jobs=args.jobs)
+    print(text)
+    if args.update_readme:
+        update_readme(args.update_readme, text)
+        print(f"updated {args.update_readme}")
+    return 0
+
+
+def _cmd_golden(args) -> int:
+    import json
+
+    _, _, m = run_scenario(args.scenario)
+    text = json.dumps(m, indent=2, sort_keys=True) + "\n"
+    if args.write:
+        Path(args.write).write_text(text)
+        print(f"wrote {args.write}")
+    else:
+        print(text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="emmae", description="EMMAE actuator fault detection, isolation and reconfiguration")
     sub = p.add_subparsers(dest="command", required=True)
@@ -51,18 +146,51 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--speed", type=float, default=30.0, help="airspeed [m/s]")
     t.add_argument("--altitude", type=float, default=100.0, help="altitude [m]")
     t.set_defaults(func=_cmd_trim)
+
+    s = sub.add_parser("simulate", help="fly a scenario closed loop with the FDI")
+    s.add_argument("scenario", nargs="?", default="paper-vii", help="built-in name (emmae scenarios) or TOML file")
+    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--out", default="emmae_out")
+    s.add_argument("--aircraft", default=None)
+    s.add_argument("--no-figures", action="store_true")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=_cmd_simulate)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s.set_defaults(func=_cmd_scenarios)
+
+    s = sub.add_parser("replay", help="run the FDI offline on a recorded flight log")
+    s.add_argument("log", help="CSV with t, p, q, r, alpha, beta, V, da1, da2, de1, de2, dr (SI, rad)")
+    s.add_argument("--out", default="emmae_replay")
+    s.add_argument("--aircraft", default=None)
+    s.add_argument("--kind", choices=("emmae", "mmae"), default="emmae")
+    s.add_argument("--Ts", type=float, default=0.01, help="nominal sampling period [s]")
+    s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
+    s.set_defaults(func=_cmd_replay)
+
+    s = sub.add_parser("table", help="run the paper scenarios and print the paper-vs-emmae table")
+    s.add_argument("--update-readme", default=None, metavar="README", help="replace the table in this file")
+    s.add_argument("--jobs", type=int, default=2)
+    s.set_defaults(func=_cmd_table)
+
+    s = sub.add_parser("golden", help="metrics of a golden scenario (to update tests/golden deliberately)")
+    s.add_argument("scenario", nargs="?", default="golden-short")
+    s.add_argument("--write", default=None, metavar="JSON")
+    s.set_defaults(func=_cmd_golden)
     return p
 
 
 def main(argv=None) -> int:
+    from emmae.fdi import LogFormatError
     from emmae.models import AircraftFileError
+    from emmae.sim import ScenarioFileError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except AircraftFileError as exc:
-        print(f"emmae: aircraft file error: {exc}", file=sys.stderr)
+    except (AircraftFileError, ScenarioFileError, LogFormatError) as exc:
+        print(f"emmae: {exc}", file=sys.stderr)
         return 2
 
 

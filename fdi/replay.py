@@ -64,8 +64,9 @@ def read_log(path) -> np.ndarray:
     return np.array(rows)
 
 
-def fdi_columns(fdi: EmmaeFdi) -> list[str]:
-    names = ["t"] + [f"P_{n}" for n in fdi.bank.names]
+def fdi_columns(filter_names) -> list[str]:
+    """Columns of ``fdi.csv``: t, P_<filter>, Pf_nf, Pf_<surface>, fault_<surface>, dhat_<surface>, xhat_<state>."""
+    names = ["t"] + [f"P_{n}" for n in filter_names]
     names += ["Pf_nf"] + [f"Pf_{s}" for s in SURFACES]
     names += [f"fault_{s}" for s in SURFACES] + [f"dhat_{s}" for s in SURFACES]
     names += [f"xhat_{s}" for s in STATE_NAMES]
@@ -96,17 +97,18 @@ def replay(rows: np.ndarray, functions: FunctionSet, settings: FdiSettings | Non
     return fdi, np.array(table)
 
 
-def write_outputs(out_dir, fdi: EmmaeFdi, table: np.ndarray, extra: dict | None = None) -> None:
-    """``fdi.csv`` (columns of :func:`fdi_columns`) and ``events.json``."""
+def write_outputs(out_dir, filter_names, table: np.ndarray, events, skipped: int, kind: str,
+                  extra: dict | None = None) -> None:
+    """``fdi.csv`` (columns of :func:`fdi_columns`) and ``events.json`` in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "fdi.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(fdi_columns(fdi))
+        w.writerow(fdi_columns(filter_names))
         for row in table:
             w.writerow([f"{v:.12g}" for v in row])
-    doc = {"events": [e.as_dict() for e in fdi.events], "skipped_samples": fdi.skipped,
-           "filters": fdi.bank.names, "kind": fdi.kind}
+    doc = {"events": [e.as_dict() for e in events], "skipped_samples": skipped, "filters": list(filter_names),
+           "kind": kind}
     if extra:
         doc.update(extra)
     (out / "events.json").write_text(json.dumps(doc, indent=2) + "\n")

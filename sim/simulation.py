@@ -13,6 +13,7 @@ at t and the surfaces acting on it at t):
 """
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -132,6 +133,11 @@ class SimResult:
             for row in self.data:
                 w.writerow([f"{v:.10g}" for v in row])
 
+    def fdi_table(self) -> np.ndarray:
+        """The FDI outputs in the column order of ``emmae.fdi.replay.fdi_columns``."""
+        return np.column_stack([self.t, self.fdi_p, self.fdi_filtered, self.fdi_declared.astype(float),
+                                self.fdi_dhat, self.fdi_xhat])
+
     def write_log(self, path) -> None:
         """A flight log in the format ``emmae replay`` reads (measurements and commands)."""
         cols = ["t", "y_p", "y_q", "y_r", "y_alpha", "y_beta", "y_V"] + [f"cmd_{s}" for s in SURFACES]
@@ -169,7 +175,8 @@ class Simulation:
         sensors = Sensors(cfg.sensors, seeds[1])
         plant = Plant(fs, cfg.faults, cfg.integrator, cfg.substeps)
         plant.reset(s0, trim.surfaces, trim.thrust)
-        autopilot = Autopilot(fs, trim, cfg.V0, cfg.altitude, psi0, cfg.guidance, cfg.gains, cfg.Ts)
+        guidance = copy.deepcopy(cfg.guidance)  # guidance keeps its own progress: each run starts afresh
+        autopilot = Autopilot(fs, trim, cfg.V0, cfg.altitude, psi0, guidance, cfg.gains, cfg.Ts)
         allocator = ControlAllocator.from_functions(fs, cfg.Ts, cfg.allocator, cfg.solver)
         fdi = EmmaeFdi(fs, cfg.fdi, cfg.fdi_kind) if cfg.fdi is not None else None
 

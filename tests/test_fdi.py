@@ -137,7 +137,7 @@ def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):
     fdi, table = replay(read_log(log), compiled, r.config.fdi)
     np.testing.assert_allclose(table[:, 1:7], r.fdi_p, rtol=0, atol=1e-12)
     assert [(e.surface, e.kind) for e in fdi.events] == [(e.surface, e.kind) for e in r.events]
-    write_outputs(tmp_path / "out", fdi, table)
+    write_outputs(tmp_path / "out", fdi.bank.names, table, fdi.events, fdi.skipped, fdi.kind)
     header = (tmp_path / "out" / "fdi.csv").read_text().splitlines()[0].split(",")
     assert header[:7] == ["t", "P_nf", "P_da1", "P_da2", "P_de1", "P_de2", "P_dr"]
     assert "Pf_nf" in header and "fault_de2" in header and "dhat_dr" in header and header[-1] == "xhat_beta"

@@ -1,0 +1,117 @@
+"""Metrics of a closed-loop FDI run (``metrics.json``).
+
+Per injected fault (times in seconds, relative to the fault's start, or to its
+end for removals; ``null`` when it did not happen in the window):
+
+``detection``            no-fault probability below 0.5
+``isolation``            surface probability p_i above 0.9 (the paper's criterion)
+``isolation_filtered``   second-stage output Pf_i = 1 (Sec. IX)
+``declared``             the FDI's declaration (0.9 plus the dwell time)
+``removal``              p_i below 0.05 after the fault ended
+``removal_filtered``     Pf_i back to 0
+``dhat_error_deg``       |deflection estimate - true deflection| 2 s after isolation [deg]
+``wrong_isolation``      another surface's p_j above 0.9 during the window
+
+Run-wide: ``false_alarm_time`` [s], the total time a fault was declared on a
+surface whose declaration did not start during one of its own faults;
+``state_rmse`` of the probability-weighted estimate and ``measurement_rmse``
+of the raw sensors against the noiseless truth (deg/s for p q r, deg for
+alpha beta), as in Fig. 9.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from emmae.models import SURFACES
+
+from .simulation import SimResult
+
+
+def _first(t, mask, t0):
+    idx = np.flatnonzero(mask)
+    return None if idx.size == 0 else round(float(t[idx[0]] - t0), 4)
+
+
+def fault_metrics(r: SimResult) -> list[dict]:
+    t = r.t
+    out = []
+    faults = sorted(r.config.faults, key=lambda f: f.start)
+    for n, f in enumerate(faults):
+        i = f.index
+        end = min(f.end, t[-1])
+        nxt = min([g.start for g in faults if g.start > f.start] + [t[-1] + 1])
+        win = (t >= f.start) & (t < end)
+        after = (t >= end) & (t < nxt)
+        sp = r.fdi_surface_p[:, i]
+        m = {"surface": f.surface, "kind": f.kind, "start": f.start, "end": None if math.isinf(f.end) else f.end}
+        m["detection"] = _first(t, win & (r.fdi_p[:, 0] < 0.5), f.start)
+        m["isolation"] = _first(t, win & (sp > 0.9), f.start)
+        m["isolation_filtered"] = _first(t, win & (r.fdi_filtered[:, i + 1] > 0.5), f.start)
+        dec = [e.t for e in r.events if e.surface == f.surface and e.kind == "declared" and f.start <= e.t < end]
+        m["declared"] = round(dec[0] - f.start, 4) if dec else None
+        m["removal"] = _first(t, after & (sp < 0.05), end) if f.end <= t[-1] else None
+        m["removal_filtered"] = _first(t, after & (r.fdi_filtered[:, i + 1] < 0.5), end) if f.end <= t[-1] else None
+        others = np.delete(r.fdi_surface_p, i, axis=1)
+        m["wrong_isolation"] = bool(np.any(others[win] > 0.9))
+        m["dhat_error_deg"] = None
+        if m["isolation"] is not None:
+            k = np.searchsorted(t, f.start + m["isolation"] + 2.0)
+            if k < len(t) and t[k] < end:
+                m["dhat_error_deg"] = round(math.degrees(abs(r.fdi_dhat[k, i] - r[f"true_{f.surface}"][k])), 4)
+        out.append(m)
+    return out
+
+
+def false_alarm_time(r: SimResult) -> float:
+    t, dec = r.t, r.fdi_declared
+    dt = r.config.Ts
+    total = 0.0
+    for i, s in enumerate(SURFACES):
+        windows = [(f.start, f.end) for f in r.config.faults if f.surface == s]
+        k = 0
+        d = dec[:, i]
+        while k < len(t):
+            if d[k]:
+                j = k
+                while j < len(t) and d[j]:
+                    j += 1
+                started_in_fault = any(a <= t[k] <= b for a, b in windows)
+                if not started_in_fault:
+                    total += (j - k) * dt
+                k = j
+            else:
+                k += 1
+    return round(total, 4)
+
+
+def estimate_rmse(r: SimResult) -> tuple[dict, dict]:
+    truth = np.column_stack([r["p"], r["q"], r["r"], r["alpha"], r["beta"]])
+    meas = np.column_stack([r["y_p"], r["y_q"], r["y_r"], r["y_alpha"], r["y_beta"]])
+    names = ("p", "q", "r", "alpha", "beta")
+    est = {n: round(math.degrees(float(np.sqrt(np.mean((r.fdi_xhat[:, k] - truth[:, k]) ** 2)))), 4)
+           for k, n in enumerate(names)}
+    raw = {n: round(math.degrees(float(np.sqrt(np.mean((meas[:, k] - truth[:, k]) ** 2)))), 4)
+           for k, n in enumerate(names)}
+    return est, raw
+
+
+def metrics(r: SimResult, scenario_name: str = "") -> dict:
+    """All metrics of a run with an FDI (see the module docstring)."""
+    if r.fdi_p is None:
+        return {"scenario": scenario_name, "fdi": False, "stopped": r.stopped}
+    est, raw = estimate_rmse(r)
+    return {
+        "scenario": scenario_name,
+        "seed": r.config.seed,
+        "duration": round(float(r.t[-1]), 4),
+        "stopped": r.stopped,
+        "faults": fault_metrics(r),
+        "false_alarm_time": false_alarm_time(r),
+        "declarations": len([e for e in r.events if e.kind == "declared"]),
+        "skipped_samples": r.skipped,
+        "state_rmse": est,
+        "measurement_rmse": raw,
+        "units": {"times": "s", "dhat_error_deg": "deg", "state_rmse": "deg/s (p q r), deg (alpha beta)"},
+    }

@@ -1,0 +1,212 @@
+"""Scenario files: a TOML description of a closed-loop run.
+
+Every key is checked; an unknown or ill-typed key raises
+:class:`ScenarioFileError` naming it.  Angles are in degrees in the file
+(keys ending in ``_deg``) and radians everywhere else.  Built-in scenarios
+live in ``sim/scenarios/`` (``emmae scenarios`` lists them).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+
+from emmae.fdi import FdiSettings
+
+from .autopilot import Guidance, Waypoint
+from .errors import FaultScheduleError, ScenarioFileError
+from .faults import KINDS, Fault, FaultSchedule
+from .simulation import SimConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+DEG = math.pi / 180
+
+_SIM_KEYS = {
+    "duration": float, "Ts": float, "integrator": str, "substeps": int, "speed": float, "altitude": float,
+    "heading_deg": float, "seed": int, "turbulence": str, "steady_wind": list, "reconfigure": bool,
+    "control_source": str, "aircraft": str,
+}
+_FDI_KEYS = {
+    "enabled": bool, "kind": str, "supervisor": bool, "second_stage": bool, "second_fault": bool,
+    "q_delta": float, "floor": float, "declare_threshold": float, "declare_dwell": float,
+    "remove_threshold": float, "remove_dwell": float, "Rw": list, "Rv": list,
+    "trigger": float, "trigger_dwell": float, "release_dwell": float, "base_deg": float, "gain_deg": float,
+    "frequency": float, "cutoff": float, "high": float, "low": float,
+}
+_FAULT_KEYS = {
+    "surface": str, "kind": str, "start": float, "end": float, "value_deg": float, "low_deg": float,
+    "high_deg": float, "period": float, "amplitude_deg": float, "offset_deg": float, "gain": float,
+    "direction": int, "factor": float,
+}
+_GUIDANCE_KEYS = {"laps": int, "radius": float, "waypoints": list}
+_TOP = {"name", "description", "simulation", "fdi", "faults", "guidance", "metrics"}
+_METRIC_KEYS = {"probabilities": str}
+
+
+@dataclass
+class Scenario:
+    """A loaded scenario: the :class:`SimConfig`, its name and the aircraft it flies."""
+
+    name: str
+    description: str
+    config: SimConfig
+    aircraft: str | None
+    second_stage: bool
+    source: str
+    raw: dict
+
+
+def _typed(table: dict, spec: dict, prefix: str, source: str) -> dict:
+    out = {}
+    for k, v in table.items():
+        if k not in spec:
+            raise ScenarioFileError(f"{prefix}{k}", "unknown key", source)
+        want = spec[k]
+        if want is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if want is int and isinstance(v, bool) or not isinstance(v, want):
+            raise ScenarioFileError(f"{prefix}{k}", f"expected {want.__name__}, got {v!r}", source)
+        if want is float and not math.isfinite(v):
+            raise ScenarioFileError(f"{prefix}{k}", f"must be finite, got {v!r}", source)
+        out[k] = v
+    return out
+
+
+def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
+    for k in data:
+        if k not in _TOP:
+            raise ScenarioFileError(k, "unknown key", source)
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise ScenarioFileError("name", "missing or not a string", source)
+    sim = _typed(data.get("simulation", {}), _SIM_KEYS, "simulation.", source)
+    fdi = _typed(data.get("fdi", {}), _FDI_KEYS, "fdi.", source)
+    cfg = SimConfig()
+    mapping = {"speed": "V0", "heading_deg": "heading"}
+    for k, v in sim.items():
+        if k == "aircraft":
+            continue
+        attr = mapping.get(k, k)
+        if k == "heading_deg":
+            v = v * DEG
+        if k == "steady_wind":
+            if len(v) != 3 or not all(isinstance(x, (int, float)) for x in v):
+                raise ScenarioFileError("simulation.steady_wind", "expected three numbers [m/s] (north, east, down)", source)
+            v = tuple(float(x) for x in v)
+        setattr(cfg, attr, v)
+    if cfg.turbulence not in ("none", "light", "moderate", "severe"):
+        raise ScenarioFileError("simulation.turbulence", f"expected none, light, moderate or severe, got {cfg.turbulence!r}", source)
+    if not cfg.duration > 0:
+        raise ScenarioFileError("simulation.duration", f"must be positive, got {cfg.duration}", source)
+    if not cfg.Ts > 0:
+        raise ScenarioFileError("simulation.Ts", f"must be positive, got {cfg.Ts}", source)
+    if cfg.control_source not in ("estimate", "measurement"):
+        raise ScenarioFileError("simulation.control_source", "expected estimate or measurement", source)
+    if cfg.integrator not in ("rk4", "euler"):
+        raise ScenarioFileError("simulation.integrator", "expected rk4 or euler", source)
+    second_stage = False
+    if fdi.get("enabled", True):
+        st = FdiSettings(Ts=cfg.Ts)
+        for k, v in fdi.items():
+            if k in ("enabled", "kind", "second_stage"):
+                continue
+            if k == "supervisor":
+                st.supervisor.enabled = v
+            elif k in ("trigger", "trigger_dwell", "release_dwell", "base_deg", "gain_deg", "frequency"):
+                setattr(st.supervisor, k, v)
+            elif k in ("cutoff", "high", "low"):
+                setattr(st.second_stage, k, v)
+            elif k in ("Rw", "Rv"):
+                if len(v) != 5:
+                    raise ScenarioFileError(f"fdi.{k}", "expected 5 variances", source)
+                setattr(st, k, tuple(float(x) for x in v))
+            else:
+                setattr(st, k, v)
+        try:
+            st.validate()
+        except ValueError as exc:
+            raise ScenarioFileError("fdi", str(exc), source) from None
+        cfg.fdi = st
+        cfg.fdi_kind = fdi.get("kind", "emmae")
+        if cfg.fdi_kind not in ("emmae", "mmae"):
+            raise ScenarioFileError("fdi.kind", "expected emmae or mmae", source)
+        second_stage = fdi.get("second_stage", False)
+    else:
+        cfg.fdi = None
+    faults = []
+    raw_faults = data.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise ScenarioFileError("faults", "expected an array of tables ([[faults]])", source)
+    for n, f in enumerate(raw_faults):
+        prefix = f"faults[{n}]."
+        if not isinstance(f, dict):
+            raise ScenarioFileError(f"faults[{n}]", "expected a table", source)
+        f = _typed(f, _FAULT_KEYS, prefix, source)
+        for req in ("surface", "kind", "start"):
+            if req not in f:
+                raise ScenarioFileError(prefix + req, "missing", source)
+        if f["kind"] not in KINDS:
+            raise ScenarioFileError(prefix + "kind", f"expected one of {', '.join(KINDS)}, got {f['kind']!r}", source)
+        kw = {}
+        for k, v in f.items():
+            if k.endswith("_deg"):
+                kw[k[:-4]] = v * DEG
+            elif k not in ("surface", "kind", "start", "end"):
+                kw[k] = v
+        try:
+            faults.append(Fault(f["surface"], f["kind"], f["start"], f.get("end", math.inf), **kw))
+        except FaultScheduleError as exc:
+            raise ScenarioFileError(f"faults[{n}]", str(exc), source) from None
+    try:
+        cfg.faults = FaultSchedule(faults)
+    except FaultScheduleError as exc:
+        raise ScenarioFileError("faults", str(exc), source) from None
+    if "guidance" in data:
+        g = _typed(data["guidance"], _GUIDANCE_KEYS, "guidance.", source)
+        wps = []
+        for n, w in enumerate(g.get("waypoints", [])):
+            if not (isinstance(w, list) and len(w) == 4 and all(isinstance(x, (int, float)) for x in w)):
+                raise ScenarioFileError(f"guidance.waypoints[{n}]", "expected [north_m, east_m, altitude_m, speed_m_s]", source)
+            wps.append(Waypoint(*(float(x) for x in w)))
+        if len(wps) < 2:
+            raise ScenarioFileError("guidance.waypoints", "at least two waypoints are needed", source)
+        cfg.guidance = Guidance(wps, laps=g.get("laps", 1), radius=g.get("radius", 60.0))
+    return Scenario(name, data.get("description", ""), cfg, sim.get("aircraft"), second_stage, source, data)
+
+
+def builtin_scenarios() -> list[str]:
+    files = resources.files("emmae.sim").joinpath("scenarios")
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(spec: str | Path) -> Scenario:
+    """A built-in scenario by name, or a TOML file."""
+    spec = str(spec)
+    if spec in builtin_scenarios():
+        text = resources.files("emmae.sim").joinpath("scenarios", f"{spec}.toml").read_text()
+        source = f"{spec}.toml"
+    else:
+        path = Path(spec)
+        if not path.is_file():
+            raise ScenarioFileError("<file>", f"no such scenario file or built-in (built-ins: {', '.join(builtin_scenarios())})", spec)
+        text, source = path.read_text(), path.name
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioFileError("<toml>", f"not valid TOML: {exc}", source) from None
+    return scenario_from_dict(data, source)
+
+
+def with_seed(sc: Scenario, seed: int | None) -> Scenario:
+    if seed is None:
+        return sc
+    sc = copy.deepcopy(sc)
+    sc.config.seed = seed
+    return sc

@@ -1,0 +1,145 @@
+"""Scenario files, the simulate/replay/scenarios commands, golden metrics and the comparison table."""
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:
+    import tomli as tomllib
+
+import pytest
+
+from emmae.cli.main import main, run_scenario
+from emmae.sim import ScenarioFileError, Simulation
+from emmae.sim.metrics import metrics
+from emmae.sim.report import BEGIN, END, update_readme
+from emmae.sim.scenario import builtin_scenarios, load_scenario, scenario_from_dict
+
+GOLDEN = Path(__file__).parent / "golden"
+UPDATE = "emmae golden golden-short --write tests/golden/golden-short.json"
+
+SHORT = """
+name = "short"
+description = "a short run"
+[simulation]
+duration = 12.0
+seed = 4
+[fdi]
+supervisor = true
+second_stage = true
+[[faults]]
+surface = "de2"
+kind = "lock"
+start = 3.0
+end = 9.0
+value_deg = 4.0
+"""
+
+
+def test_builtin_scenarios_load():
+    names = builtin_scenarios()
+    for required in ("paper-vi", "paper-vii", "paper-viii", "paper-viii-nofault", "paper-viii-nofault-nosup",
+                     "paper-ix", "paper-x", "golden-short"):
+        assert required in names
+    vii = load_scenario("paper-vii")
+    assert vii.config.fdi.supervisor.enabled and len(vii.config.faults) == 5
+    assert [f.surface for f in vii.config.faults] == ["da1", "da2", "dr", "de1", "de2"]
+    assert vii.config.faults.faults[0].value == pytest.approx(-math.radians(1.0))
+    assert load_scenario("paper-viii").config.turbulence == "severe"
+    assert load_scenario("paper-viii").config.guidance is not None
+    assert not load_scenario("paper-vi").config.fdi.supervisor.enabled
+
+
+@pytest.mark.parametrize("name", builtin_scenarios())
+def test_every_builtin_scenario_flies(compiled, name):
+    sc = load_scenario(name)
+    sc.config.duration = 15.0  # the full runs are `emmae table`'s job
+    r = Simulation(sc.config, compiled).run()
+    assert r.stopped is None and len(r.t) == 1501
+    m = metrics(r, name)
+    assert m["stopped"] is None
+
+
+@pytest.mark.parametrize("patch,key", [
+    ({"simulation": {"duratoin": 3.0}}, "simulation.duratoin"),
+    ({"simulation": {"duration": "long"}}, "simulation.duration"),
+    ({"simulation": {"turbulence": "hurricane"}}, "simulation.turbulence"),
+    ({"faults": [{"surface": "flap", "kind": "lock", "start": 1.0}]}, "faults[0]"),
+    ({"faults": [{"surface": "da1", "kind": "lock"}]}, "faults[0].start"),
+    ({"faults": [{"surface": "da1", "kind": "jam", "start": 1.0}]}, "faults[0].kind"),
+    ({"faults": [{"surface": "da1", "kind": "lock", "start": 1.0, "end": 5.0},
+                 {"surface": "da1", "kind": "lock", "start": 2.0, "end": 3.0}]}, "faults"),
+    ({"fdi": {"floor": 0.5}}, "fdi"),
+    ({"guidance": {"waypoints": [[0, 0, 100]]}}, "guidance.waypoints[0]"),
+    ({"extra": 1}, "extra"),
+])
+def test_malformed_scenarios_name_the_key(patch, key):
+    data = {"name": "x", **patch}
+    with pytest.raises(ScenarioFileError) as err:
+        scenario_from_dict(data, "x.toml")
+    assert err.value.key == key and key in str(err.value)
+
+
+def test_golden_scenario_metrics_are_unchanged():
+    stored = json.loads((GOLDEN / "golden-short.json").read_text())
+    _, _, m = run_scenario("golden-short")
+    m = json.loads(json.dumps(m))  # the same rounding and types as the stored file
+    msg = f"golden-short metrics changed; if deliberate, update with: {UPDATE}"
+    assert len(m["faults"]) == len(stored["faults"]), msg
+    for new, old in zip(m["faults"], stored["faults"]):
+        for field in ("detection", "isolation", "declared", "removal", "isolation_filtered", "removal_filtered"):
+            a, b = new[field], old[field]
+            assert (a is None) == (b is None), f"{new['surface']} {field}: {a} vs stored {b}. {msg}"
+            if a is not None:
+                assert abs(a - b) < 1e-6, f"{new['surface']} {field}: {a} vs stored {b}. {msg}"
+        assert new["wrong_isolation"] == old["wrong_isolation"], msg
+    assert m["false_alarm_time"] == stored["false_alarm_time"], msg
+    # and what the stored values say
+    assert all(f["declared"] is not None and not f["wrong_isolation"] for f in stored["faults"])
+
+
+def test_simulate_command_writes_everything(tmp_path):
+    sc = tmp_path / "short.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "out"
+    assert main(["simulate", str(sc), "--out", str(out), "--no-progress", "--seed", "9"]) == 0
+    for name in ("timeseries.csv", "fdi.csv", "events.json", "metrics.json", "fig05_controls.png",
+                 "fig08_probabilities.png", "fig09_state_estimate.png", "fig10_deflections.png",
+                 "fig16_filtered_probabilities.png", "fig12_flight.png"):
+        assert (out / name).stat().st_size > 0, name
+    rows = list(csv.reader(open(out / "timeseries.csv")))
+    assert rows[0][:3] == ["t", "pn", "pe"] and rows[1][0] == "[s]" and len(rows) == 2 + 1201
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["seed"] == 9 and m["faults"][0]["surface"] == "de2" and m["faults"][0]["declared"] is not None
+    ev = json.loads((out / "events.json").read_text())
+    assert ev["events"][0]["surface"] == "de2" and ev["scenario"] == "short"
+
+
+def test_replay_command(tmp_path, compiled):
+    sc = scenario_from_dict(tomllib.loads(SHORT))
+    r = Simulation(sc.config, compiled).run()
+    r.write_log(tmp_path / "log.csv")
+    assert main(["replay", str(tmp_path / "log.csv"), "--out", str(tmp_path / "rep")]) == 0
+    assert (tmp_path / "rep" / "fdi.csv").exists()
+    (tmp_path / "bad.csv").write_text("time,p\n0,0\n")
+    assert main(["replay", str(tmp_path / "bad.csv"), "--out", str(tmp_path / "rep2")]) == 2
+
+
+def test_bad_scenario_exit_code(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
+    assert "no such scenario" in capsys.readouterr().err
+
+
+def test_scenarios_command(capsys):
+    assert main(["scenarios"]) == 0
+    assert "paper-vii" in capsys.readouterr().out
+
+
+def test_readme_table_is_replaced_between_markers(tmp_path):
+    p = tmp_path / "README.md"
+    p.write_text(f"intro\n{BEGIN}\nold table\n{END}\noutro\n")
+    update_readme(p, "| new |")
+    assert p.read_text() == f"intro\n{BEGIN}\n| new |\n{END}\noutro\n"
