@@ -61,9 +61,9 @@ class FilterBank:
         self._f = functions.fast(f"{kind}_bank")
         a = self._f.args
         s = self.settings
-        a[6][:] = s.Ts
-        a[7][:] = np.diag(s.Rw).ravel(order="F")
-        a[8][:] = s.q_delta
+        self._Rw = np.diag(s.Rw).ravel(order="F")
+        self._dt = None
+        self._set_period(s.Ts)
         a[9][:] = np.diag(s.Rv).ravel(order="F")
         a[10][:] = s.floor
         self._Z, self._P, self._p = a[0], a[1], a[2]
@@ -126,11 +126,20 @@ class FilterBank:
         else:
             raise MeasurementError(f"inputs must have shape (5,) or {self._U.shape}, got {U.shape}")
         self._V[0] = V
-        self._f.args[6][0] = self.settings.Ts if Ts is None else Ts
+        self._set_period(self.settings.Ts if Ts is None else Ts)
         self._f.eval()
         self._Z[:] = self._out_Z
         self._P[:] = self._out_P
         self._p[:] = self._out_p
+
+    def _set_period(self, dt: float) -> None:
+        """Prediction period and the process noise it accumulates (Q = intensity x dt)."""
+        if dt != self._dt:
+            a = self._f.args
+            a[6][0] = dt
+            a[7][:] = self._Rw * dt
+            a[8][0] = self.settings.q_delta * dt
+            self._dt = dt
 
     @property
     def p(self) -> np.ndarray:

@@ -16,11 +16,16 @@ class FdiSettings:
     Ts : float
         Sampling period [s] (not given in the paper; 100 Hz).
     Rw : tuple of 5 float
-        Process noise variance per step of p, q, r [rad^2/s^2], alpha, beta
-        [rad^2] (Sec. VI.A: 0.002 I5).
+        Process noise intensity of p, q, r [rad^2/s^3] and alpha, beta
+        [rad^2/s] (Sec. VI.A: 0.002 I5); each step adds Q = Rw Ts.  The paper
+        gives Rw without its sampling period.  Read per step at 100 Hz, the
+        filters absorb a 1 deg surface error into their process noise and
+        isolation takes tens of seconds; read as an intensity, the paper's
+        isolation times are reproduced (README table).  Set ``Rw`` to
+        ``0.002 / Ts`` for the per-step reading.
     q_delta : float
-        Process noise variance per step of each estimated deflection [rad^2]
-        (not given; a random walk of about 0.6 deg per sqrt(s) at 100 Hz).
+        Process noise intensity of each estimated deflection [rad^2/s]
+        (not given; 1e-4, a random walk of about 0.6 deg per sqrt(s)).
     Rv : tuple of 5 float
         Measurement noise variance used by the filters (Sec. VI.A:
         diag(0.1 I3, 0.02 I2)).
@@ -47,7 +52,7 @@ class FdiSettings:
 
     Ts: float = 0.01
     Rw: tuple = (0.002, 0.002, 0.002, 0.002, 0.002)
-    q_delta: float = 1e-6
+    q_delta: float = 1e-4
     Rv: tuple = (0.1, 0.1, 0.1, 0.02, 0.02)
     floor: float = 0.001
     P0_state: float = 0.01

@@ -7,8 +7,8 @@ end for removals; ``null`` when it did not happen in the window):
 ``isolation``            surface probability p_i above 0.9 (the paper's criterion)
 ``isolation_filtered``   second-stage output Pf_i = 1 (Sec. IX)
 ``declared``             the FDI's declaration (0.9 plus the dwell time)
-``removal``              p_i below 0.05 after the fault ended
-``removal_filtered``     Pf_i back to 0
+``removal``              p_i below 0.05 after the fault ended (only for an isolated fault)
+``removal_filtered``     Pf_i back to 0 (only after Pf_i reached 1)
 ``dhat_error_deg``       |deflection estimate - true deflection| 2 s after isolation [deg]
 ``wrong_isolation``      another surface's p_j above 0.9 during the window
 
@@ -41,7 +41,7 @@ def fault_metrics(r: SimResult) -> list[dict]:
     for n, f in enumerate(faults):
         i = f.index
         end = min(f.end, t[-1])
-        nxt = min([g.start for g in faults if g.start > f.start] + [t[-1] + 1])
+        nxt = min([g.start for g in faults if g.start >= f.end] + [t[-1] + 1])
         win = (t >= f.start) & (t < end)
         after = (t >= end) & (t < nxt)
         sp = r.fdi_surface_p[:, i]
@@ -51,8 +51,10 @@ def fault_metrics(r: SimResult) -> list[dict]:
         m["isolation_filtered"] = _first(t, win & (r.fdi_filtered[:, i + 1] > 0.5), f.start)
         dec = [e.t for e in r.events if e.surface == f.surface and e.kind == "declared" and f.start <= e.t < end]
         m["declared"] = round(dec[0] - f.start, 4) if dec else None
-        m["removal"] = _first(t, after & (sp < 0.05), end) if f.end <= t[-1] else None
-        m["removal_filtered"] = _first(t, after & (r.fdi_filtered[:, i + 1] < 0.5), end) if f.end <= t[-1] else None
+        ended = f.end <= t[-1]
+        m["removal"] = _first(t, after & (sp < 0.05), end) if ended and m["isolation"] is not None else None
+        m["removal_filtered"] = (_first(t, after & (r.fdi_filtered[:, i + 1] < 0.5), end)
+                                 if ended and m["isolation_filtered"] is not None else None)
         others = np.delete(r.fdi_surface_p, i, axis=1)
         m["wrong_isolation"] = bool(np.any(others[win] > 0.9))
         m["dhat_error_deg"] = None

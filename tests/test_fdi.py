@@ -111,7 +111,11 @@ def test_fault_free_flight_declares_nothing(compiled):
 
 def test_floating_square_wave_is_isolated(compiled):
     r = closed_loop(compiled, [Fault("da2", "float_square", 10.0, 40.0, low=-3 * DEG, high=3 * DEG, period=4.0)], 45.0)
-    assert [e.surface for e in r.events if e.kind == "declared"] == ["da2"]
+    declared = [e for e in r.events if e.kind == "declared"]
+    assert {e.surface for e in declared} == {"da2"} and declared[0].t < 20.0
+    window = (r.t > 20.0) & (r.t < 40.0)
+    # a 6 deg jump every 2 s briefly favours the no-fault filter: the declaration may drop out for a moment
+    assert np.mean(r.fdi_declared[window, SURFACES.index("da2")]) > 0.7
 
 
 def test_two_simultaneous_faults_isolated_in_order(compiled):
