@@ -15,6 +15,13 @@ def _cmd_codegen(args) -> int:
 
     ac = load_aircraft(args.aircraft)
     reg = Registry(ac)
+    if args.library:
+        from emmae.codegen.library import generate_library
+
+        files = generate_library(reg, args.out)
+        print(f"wrote the embeddable FDI library for '{ac.name}' to {args.out}: {', '.join(p.name for p in files)}")
+        print(f"build it with: make -C {args.out}")
+        return 0
     c_path, h_path = generate_c(reg, args.out)
     print(f"wrote {c_path} and {h_path}: {len(reg.entries)} functions for aircraft '{ac.name}' ({ac.source})")
     if not args.no_compile:
@@ -139,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="emmae_generated", help="output directory")
     c.add_argument("--no-compile", action="store_true", help="write the C sources only")
     c.add_argument("--opt", default="-O2", help="optimization flag for the compiler")
+    c.add_argument("--library", action="store_true", help="write the embeddable C FDI library instead")
     c.set_defaults(func=_cmd_codegen)
 
     t = sub.add_parser("trim", help="straight-level trim of an aircraft")

@@ -7,6 +7,8 @@ probability-weighted state estimate (Sec. V).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from emmae.codegen import FunctionSet
@@ -102,8 +104,8 @@ class FilterBank:
         self.initialized = True
 
     # ------------------------------------------------------------------- step
-    def step(self, y, U, V: float, Ts: float | None = None) -> None:
-        """One EKF cycle of every filter and the Bayes update.
+    def step(self, y, U, V: float, Ts: float | None = None) -> bool:
+        """One EKF cycle of every filter and the Bayes update (False, state kept, if it is not finite).
 
         Parameters
         ----------
@@ -128,9 +130,12 @@ class FilterBank:
         self._V[0] = V
         self._set_period(self.settings.Ts if Ts is None else Ts)
         self._f.eval()
+        if not math.isfinite(self._out_Z.sum() + self._out_P.sum() + self._out_p.sum()):
+            return False  # e.g. a measurement so large the update overflows: the state is kept
         self._Z[:] = self._out_Z
         self._P[:] = self._out_P
         self._p[:] = self._out_p
+        return True
 
     def _set_period(self, dt: float) -> None:
         """Prediction period and the process noise it accumulates (Q = intensity x dt)."""
@@ -178,3 +183,40 @@ class FilterBank:
         for k in range(1, self.n_filters):
             out[SURFACES.index(self.surface_of[k])] += self._p[k]
         return out
+
+
+def batch_bank(functions: FunctionSet, y0, Y, U, V, settings: FdiSettings | None = None) -> dict:
+    """The EMMAE bank over a whole log in one compiled call (CasADi ``mapaccum``).
+
+    Parameters
+    ----------
+    y0 : array (5,)
+        First measurement (initializes the filter states).
+    Y : array (n, 5)
+        Measurements of steps 1..n.
+    U : array (n, 5)
+        Commands of steps 0..n-1 (each prediction's input; ``U[0]`` also
+        initializes the deflection states).
+    V : array (n,)
+        Airspeeds of steps 0..n-1 [m/s].
+
+    Returns
+    -------
+    dict of ``p`` (n, 6), ``xhat`` (n, 5), ``dhat`` (n, 5): the same numbers
+    as :meth:`FilterBank.step` called n times at the nominal period (no
+    declaration logic, no second-fault input substitution, no gaps).
+    """
+    settings = settings or FdiSettings()
+    bank = FilterBank(functions, settings)
+    Y, U, V = np.atleast_2d(Y), np.atleast_2d(U), np.ravel(V)
+    n = Y.shape[0]
+    if U.shape != (n, 5) or V.shape != (n,) or Y.shape[1] != 5:
+        raise MeasurementError(f"Y, U, V must be (n, 5), (n, 5), (n,); got {Y.shape}, {U.shape}, {V.shape}")
+    bank.initialize(np.asarray(y0, dtype=float), U[0])
+    s, nf = settings, bank.n_filters
+    acc = functions["emmae_bank"].mapaccum("emmae_bank_batch", n, 3)
+    ones = np.ones((1, n))
+    out = acc(bank._Z, bank._P, bank._p, Y.T, np.repeat(U.T, nf, axis=1), V[None, :], s.Ts * ones,
+              np.tile(np.diag(s.Rw) * s.Ts, (1, n)), s.q_delta * s.Ts * ones, np.tile(np.diag(s.Rv), (1, n)),
+              s.floor * ones)
+    return {"p": np.asarray(out[2]).T, "xhat": np.asarray(out[3]).T, "dhat": np.asarray(out[6]).T}

@@ -177,7 +177,9 @@ class EmmaeFdi:
             if self.first is not None:
                 U[1:, self.first] = self.frozen  # Sec. X: the other filters get the frozen estimate
                 U[self.first + 1, :] = u_prev
-            bank.step(y, U, self._V_last, dt)
+            if not bank.step(y, U, self._V_last, dt):
+                self.skipped += 1
+                return False
         self._t_last, self._V_last = t, V
         self.dhat[:] = bank.dhat
         self._update_logic(dt)

@@ -1,0 +1,56 @@
+/* Random inputs, NaN and Inf included, through the embeddable FDI: it must
+ * never crash and never publish a non-finite or unnormalized probability.
+ * Built with -fsanitize=address,undefined by tests/test_library.py. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+
+#include "emmae_fdi.h"
+
+static unsigned long long state = 88172645463325252ULL;
+static double uniform(void) { /* xorshift64 */
+    state ^= state << 13;
+    state ^= state >> 7;
+    state ^= state << 17;
+    return (double)(state >> 11) / 9007199254740992.0;
+}
+
+static double value(double scale) {
+    double u = uniform();
+    if (u < 0.002) return NAN;
+    if (u < 0.004) return INFINITY;
+    if (u < 0.006) return -INFINITY;
+    if (u < 0.008) return 1e300;
+    return scale * (2 * uniform() - 1);
+}
+
+int main(int argc, char **argv) {
+    static emmae_fdi f;
+    emmae_settings s;
+    long n = argc > 1 ? atol(argv[1]) : 1000000, k, processed = 0;
+    double t = 0, y[5], u[EMMAE_NSURF], V, ex[EMMAE_NSURF];
+    int i;
+    emmae_default_settings(&s);
+    s.supervisor = 1;
+    if (emmae_init(&f, &s) != EMMAE_OK) return 3;
+    for (k = 0; k < n; ++k) {
+        const double *p;
+        double sum = 0;
+        t += uniform() < 0.001 ? (uniform() < 0.5 ? 0.0 : 1.0) : 0.01;
+        for (i = 0; i < 5; ++i) y[i] = value(i < 3 ? 2.0 : 0.5);
+        for (i = 0; i < EMMAE_NSURF; ++i) u[i] = value(0.4);
+        V = uniform() < 0.01 ? value(50.0) : 15 + 30 * uniform();
+        processed += emmae_step(&f, t, y, V, u) == 1;
+        p = emmae_probabilities(&f);
+        for (i = 0; i < EMMAE_NFILT; ++i) {
+            if (!isfinite(p[i]) || p[i] < 0) { printf("bad probability at step %ld\n", k); return 1; }
+            sum += p[i];
+        }
+        if (fabs(sum - 1) > 1e-9) { printf("probabilities sum to %g at step %ld\n", sum, k); return 1; }
+        emmae_excitation(&f, t, ex);
+        for (i = 0; i < EMMAE_NSURF; ++i)
+            if (!isfinite(ex[i])) { printf("bad excitation at step %ld\n", k); return 1; }
+    }
+    printf("%ld steps, %ld processed, %ld skipped\n", n, processed, emmae_skipped(&f));
+    return 0;
+}

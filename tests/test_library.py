@@ -1,0 +1,94 @@
+"""The embeddable C FDI library: strict build, equality with the Python FDI, sanitizers."""
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from emmae.cli.main import main
+from emmae.codegen import find_compiler
+from emmae.codegen.library import CFdi, compile_library
+from emmae.fdi import EmmaeFdi, FdiSettings
+from emmae.fdi.replay import read_log
+from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
+from pathlib import Path
+
+DEG = math.pi / 180
+pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+FUZZ = Path(__file__).parent / "c" / "fuzz_fdi.c"
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lib")
+    assert main(["codegen", "--library", "--out", str(out)]) == 0
+    return out
+
+
+def test_library_builds_strictly_with_its_makefile(library):
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    proc = subprocess.run(["make", "-C", str(library)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (library / "replay_example").exists() and (library / "libemmae_fdi.a").exists()
+    head = (library / "emmae_fdi_config.h").read_text()
+    assert "#define EMMAE_NFILT 6" in head and "do not edit" in head
+
+
+def test_library_reproduces_the_python_fdi(library, compiled, tmp_path):
+    st = FdiSettings()
+    st.supervisor.enabled = True
+    faults = FaultSchedule([Fault("da1", "lock", 5.0, 40.0, value=4 * DEG), Fault("de1", "lock", 15.0, 30.0, value=3 * DEG)])
+    r = Simulation(SimConfig(duration=50.0, faults=faults, fdi=st, seed=3, reconfigure=False), compiled).run()
+    r.write_log(tmp_path / "log.csv")
+    rows = read_log(tmp_path / "log.csv")
+    rows[100, 2] = np.nan  # a bad sample, skipped by both
+    c = CFdi(compile_library(library, tmp_path / "libfdi.so"), st)
+    py = EmmaeFdi(compiled, st)
+    u_prev = np.zeros(5)
+    worst = 0.0
+    for row in rows:
+        t, y, V, u = row[0], row[1:6], row[6], row[7:12]
+        assert py.step(t, y, V, u_prev) == bool(c.step(t, y, V, u_prev))
+        worst = max(worst, np.max(np.abs(py.p - c.p)), np.max(np.abs(py.xhat - c.xhat)),
+                    np.max(np.abs(py.filtered - c.filtered)), np.max(np.abs(py.excitation(t) - c.excitation(t))))
+        e_py = np.array([py.estimate(i) for i in range(5)])
+        e_c = np.array([c.estimate(i) for i in range(5)])
+        assert np.array_equal(np.isnan(e_py), np.isnan(e_c))
+        worst = max(worst, np.nanmax(np.abs(e_py - e_c)) if np.isfinite(e_py).any() else 0.0)
+        assert np.array_equal(py.declared, c.declared), t
+        u_prev = u
+    assert worst <= 1e-9
+    assert c.skipped == py.skipped == 1
+    assert len(py.events) == 4  # both faults declared and removed: the comparison covered the logic
+
+
+def test_replay_example_runs(library, compiled, tmp_path):
+    if not (library / "replay_example").exists():
+        pytest.skip("needs the Makefile build")
+    r = Simulation(SimConfig(duration=5.0, fdi=FdiSettings(), seed=1), compiled).run()
+    r.write_log(tmp_path / "log.csv")
+    proc = subprocess.run([str(library / "replay_example"), str(tmp_path / "log.csv")], capture_output=True, text=True)
+    assert proc.returncode == 0
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 501
+    p = np.array([float(v) for v in lines[-1].split(",")[1:7]])
+    np.testing.assert_allclose(p, r.fdi_p[-1], atol=1e-9)
+
+
+def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path):
+    cc = find_compiler()
+    exe = tmp_path / "fuzz"
+    srcs = [str(FUZZ), str(library / "emmae_fdi.c"), str(library / "paper_uav_bank.c")]
+    cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-g", "-fno-omit-frame-pointer",
+           "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", f"-I{library}", *srcs, "-o", str(exe), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 and "sanitize" in proc.stderr:
+        pytest.skip(f"sanitizers unavailable: {proc.stderr[-300:]}")
+    assert proc.returncode == 0, proc.stderr
+    run = subprocess.run([str(exe), "1000000"], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "1000000 steps" in run.stdout and "runtime error" not in run.stderr
+    processed = int(run.stdout.split(",")[1].split()[0])
+    assert 500_000 < processed < 1_000_000  # most samples are used, the bad ones are skipped
