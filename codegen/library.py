@@ -208,3 +208,22 @@ class CFdi:
     @property
     def skipped(self) -> int:
         return self._lib.emmae_skipped(self._buf)
+
+    def run(self, rows) -> np.ndarray:
+        """Replay log rows (columns of :data:`emmae.fdi.replay.LOG_COLUMNS`) in one C call.
+
+        Returns the probabilities after each row, shape (n, N + 1).
+        """
+        rows = np.ascontiguousarray(rows, dtype=float)
+        n = rows.shape[0]
+        t, V = np.ascontiguousarray(rows[:, 0]), np.ascontiguousarray(rows[:, 6])
+        y, u = np.ascontiguousarray(rows[:, 1:6]), np.ascontiguousarray(rows[:, 7:12])
+        out = np.zeros((n, len(SURFACES) + 1))
+        dp = ctypes.POINTER(ctypes.c_double)
+        f = self._lib.emmae_run
+        f.restype = ctypes.c_long
+        f.argtypes = [ctypes.c_void_p, ctypes.c_long, dp, dp, dp, dp, dp]
+        r = f(self._buf, n, *(a.ctypes.data_as(dp) for a in (t, y, V, u, out)))
+        if r < 0:
+            raise CodegenError("emmae_run: time does not increase in the log")
+        return out

@@ -61,6 +61,9 @@ def test_library_reproduces_the_python_fdi(library, compiled, tmp_path):
         u_prev = u
     assert worst <= 1e-9
     assert c.skipped == py.skipped == 1
+    # batch replay: the whole log in one C call gives the same probabilities
+    batch = CFdi(compile_library(library, tmp_path / "libfdi2.so"), st).run(rows)
+    np.testing.assert_allclose(batch[-1], py.p, rtol=0, atol=1e-12)
     assert len(py.events) == 4  # both faults declared and removed: the comparison covered the logic
 
 

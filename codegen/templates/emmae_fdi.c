@@ -255,3 +255,19 @@ int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, 
     *dhat = f->event_dhat[j];
     return 1;
 }
+
+long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const double *V, const double *u,
+               double *p_out) {
+    double u_prev[EMMAE_NSURF] = {0};
+    long k, done = 0;
+    int i, r;
+    for (k = 0; k < n; ++k) {
+        r = emmae_step(f, t[k], y + 5 * k, V[k], u_prev);
+        if (r < 0) return r;
+        done += r;
+        for (i = 0; i < EMMAE_NFILT; ++i) p_out[EMMAE_NFILT * k + i] = f->p[i];
+        if (finite_all(u + EMMAE_NSURF * k, EMMAE_NSURF))
+            for (i = 0; i < EMMAE_NSURF; ++i) u_prev[i] = u[EMMAE_NSURF * k + i];
+    }
+    return done;
+}

@@ -64,6 +64,13 @@ void emmae_excitation(const emmae_fdi *f, double t, double out[EMMAE_NSURF]);
 double emmae_estimate(const emmae_fdi *f, int i);
 unsigned long emmae_size(void);
 
+/* A whole log in one call: row k holds t[k], y[5k..5k+4], V[k] and the commands
+ * u[5k..5k+4] issued at t[k]; row k is processed with row k-1's commands.  Writes
+ * the probabilities after each row to p_out[NFILT k ..] (a skipped row repeats the
+ * previous ones) and returns the number of processed rows, or EMMAE_ERR_TIME. */
+long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const double *V, const double *u,
+               double *p_out);
+
 /* Accessors (pointers into f, valid until the next emmae_step). */
 const double *emmae_probabilities(const emmae_fdi *f);         /* EMMAE_NFILT: no fault, then one per surface */
 const double *emmae_surface_probabilities(const emmae_fdi *f); /* EMMAE_NSURF */

@@ -1,0 +1,185 @@
+"""emmae benchmark suite: prints a table of what each path costs on this machine.
+
+    python benchmarks/run.py [--steps N]
+
+Rows (each says what it measures):
+
+* numpy reference bank: the six EKFs and the Bayes test written with numpy in
+  this file, calling the generated f and F functions normally from Python;
+* emmae bank step from Python: one call of the compiled ``emmae_bank``
+  through CasADi's buffer interface (``FilterBank.step``);
+* emmae FDI step from Python: the bank plus declaration, supervisor, second
+  stage and second-fault logic (``EmmaeFdi.step``);
+* classical MMAE bank (16 filters) from Python, for the cost claim of Sec. IV.G;
+* batch replay, C library: a whole log in one C call (``CFdi.run``);
+* C library in a C loop: ``replay_example --bench`` (needs make);
+* allocator: persistent OSQP solve (median over random cases);
+* closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
+  FDI, supervisor, allocator).
+
+Results that must be identical across paths are compared in the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from emmae.codegen import FunctionSet, Registry
+from emmae.codegen.library import CFdi, compile_library, generate_library
+from emmae.fdi import EmmaeFdi, FdiSettings, FilterBank
+from emmae.sim import SimConfig, Simulation
+from emmae.sim.scenario import load_scenario
+
+
+def numpy_bank(fs, settings, y0, Y, U, V):
+    """A plain numpy EKF bank (predict, Joseph update, log-domain Bayes with clip-and-share floor)."""
+    reg = fs.registry
+    hyps = reg.emmae
+    fns = [(fs[f"{h.name}_f"], fs[f"{h.name}_F"]) for h in hyps]
+    Ts = settings.Ts
+    Rv = np.diag(settings.Rv)
+    zs, Ps = [], []
+    for k, h in enumerate(hyps):
+        n = 5 + len(h.estimated)
+        z = np.r_[y0, U[0][[i for i, s in enumerate(reg.reduced.inputs) if s in h.estimated]]]
+        zs.append(z)
+        Ps.append(np.diag([settings.P0_state] * 5 + [settings.P0_delta] * (n - 5)))
+    p = np.full(len(hyps), settings.floor)
+    p[0] = 1 - (len(hyps) - 1) * settings.floor
+    out = np.zeros((len(Y), len(hyps)))
+    for k in range(len(Y)):
+        ll = np.zeros(len(hyps))
+        for i, (f, F) in enumerate(fns):
+            z, P = zs[i], Ps[i]
+            n = z.size
+            Q = np.diag(list(np.asarray(settings.Rw) * Ts) + [settings.q_delta * Ts] * (n - 5))
+            Phi = np.eye(n) + np.asarray(F(z, U[k], V[k])) * Ts
+            zp = z + Ts * np.asarray(f(z, U[k], V[k])).ravel()
+            Pp = Phi @ P @ Phi.T + Q
+            H = np.hstack([np.eye(5), np.zeros((5, n - 5))])
+            r = Y[k] - zp[:5]
+            S = H @ Pp @ H.T + Rv
+            L = np.linalg.cholesky(S)
+            K = np.linalg.solve(S, H @ Pp).T
+            zs[i] = zp + K @ r
+            IKH = np.eye(n) - K @ H
+            Ps[i] = IKH @ Pp @ IKH.T + K @ Rv @ K.T
+            w = np.linalg.solve(L, r)
+            ll[i] = -0.5 * (w @ w + 2 * np.sum(np.log(np.diag(L))) + 5 * math.log(2 * math.pi))
+        l = np.log(p) + ll
+        q = np.exp(l - l.max())
+        q /= q.sum()
+        low = q < settings.floor
+        for _ in range(len(q)):
+            pp = np.where(low, settings.floor, q * (1 - settings.floor * low.sum()) / q[~low].sum())
+            low |= pp < settings.floor
+        p = pp
+        out[k] = p
+    return out
+
+
+def synthetic_log(fs, n, seed=1):
+    sim = Simulation(SimConfig(duration=(n - 1) * 0.01, fdi=FdiSettings(), seed=seed), fs).run()
+    return sim
+
+
+def row(name, value, unit, note=""):
+    print(f"{name:44s} {value:>10s} {unit:10s} {note}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="emmae benchmarks")
+    ap.add_argument("--steps", type=int, default=3000)
+    args = ap.parse_args(argv)
+    n = args.steps
+    fs = FunctionSet()
+    st = FdiSettings()
+    log = synthetic_log(fs, n + 1)
+    y0, Y = log.data[0, 16:21], log.data[1:, 16:21]
+    U, V = log.data[:-1, 22:27], log.data[:-1, 21]
+    print(f"emmae benchmarks ({n} steps of a closed-loop log, Ts = 0.01 s)")
+    print(f"{'what':44s} {'value':>10s} {'unit':10s} note")
+
+    m = min(n, 300)
+    t0 = time.perf_counter()
+    ref = numpy_bank(fs, st, y0, Y[:m], U[:m], V[:m])
+    t_ref = (time.perf_counter() - t0) / m * 1e6
+    row("numpy reference bank (6 EKFs + Bayes)", f"{t_ref:.1f}", "us/step", f"{m} steps")
+
+    bank = FilterBank(fs, st)
+    bank.initialize(y0, U[0])
+    P = np.zeros((n, 6))
+    t0 = time.perf_counter()
+    for k in range(n):
+        bank.step(Y[k], U[k], V[k])
+        P[k] = bank.p
+    t_bank = (time.perf_counter() - t0) / n * 1e6
+    same = np.max(np.abs(P[:m] - ref))
+    row("emmae bank step from Python", f"{t_bank:.2f}", "us/step", f"{t_ref / t_bank:.0f}x numpy; max |dp| vs numpy {same:.1e}")
+
+    fdi = EmmaeFdi(fs, st)
+    t0 = time.perf_counter()
+    fdi.step(0.0, y0, V[0], U[0])
+    for k in range(n):
+        fdi.step((k + 1) * 0.01, Y[k], V[k + 1] if k + 1 < n else V[k], U[k])
+    t_fdi = (time.perf_counter() - t0) / n * 1e6
+    row("emmae FDI step from Python (bank + logic)", f"{t_fdi:.2f}", "us/step")
+
+    mm = FilterBank(fs, st, kind="mmae")
+    mm.initialize(y0, U[0])
+    t0 = time.perf_counter()
+    for k in range(n):
+        mm.step(Y[k], U[k], V[k])
+    t_mm = (time.perf_counter() - t0) / n * 1e6
+    row("classical MMAE bank, 16 filters, from Python", f"{t_mm:.2f}", "us/step", f"{t_mm / t_bank:.1f}x the 6-filter EMMAE bank")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        lib = Path(tmp) / "lib"
+        generate_library(Registry(fs.aircraft), lib, st)
+        so = compile_library(lib, Path(tmp) / "libfdi.so")
+        rows = np.column_stack([log.t, log.data[:, 16:21], log.data[:, 21], log.data[:, 22:27]])
+        c = CFdi(so, st)
+        t0 = time.perf_counter()
+        pc = c.run(rows)
+        t_batch = (time.perf_counter() - t0) / len(rows) * 1e6
+        row("batch replay, C library, one call", f"{t_batch:.2f}", "us/step",
+            f"max |dp| vs Python FDI {np.max(np.abs(pc[-1] - fdi.p)):.1e}")
+        if shutil.which("make"):
+            subprocess.run(["make", "-s", "-C", str(lib)], check=True, capture_output=True)
+            logf = Path(tmp) / "log.csv"
+            log.write_log(logf)
+            out = subprocess.run([str(lib / "replay_example"), str(logf), "--bench", "20"], capture_output=True, text=True)
+            ns = float(out.stdout.split()[0])
+            row("C library in a C loop (replay_example)", f"{ns / 1000:.2f}", "us/step", "-O2, 20 passes")
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from allocation import cases
+    from emmae.allocation import ControlAllocator
+
+    al = ControlAllocator.from_functions(fs)
+    data = cases(3000, 1)
+    ts = []
+    for v, failed, prev in data:
+        al.failed = dict(failed)
+        t0 = time.perf_counter()
+        al.allocate(v, prev)
+        ts.append(time.perf_counter() - t0)
+    row("allocator, persistent OSQP (median)", f"{np.median(ts) * 1e6:.1f}", "us/solve", "3000 random cases")
+
+    sc = load_scenario("paper-vii")
+    t0 = time.perf_counter()
+    Simulation(sc.config, fs).run()
+    wall = time.perf_counter() - t0
+    row("paper-vii, 300 s closed loop (FDI + allocator)", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time")
+
+
+if __name__ == "__main__":
+    main()
