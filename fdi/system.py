@@ -96,16 +96,13 @@ class EmmaeFdi:
     def reset(self) -> None:
         self.bank.initialized = False
         self.bank.reset_probabilities()
-        self.surface_p = np.zeros(N)
-        self.filtered = np.zeros(N + 1)
-        self.filtered[0] = 1.0
-        self._lowpass = self.filtered.copy()
-        self.declared = np.zeros(N, dtype=bool)
-        self._above = np.zeros(N)
-        self._below = np.zeros(N)
-        self.excited = np.zeros(N, dtype=bool)
-        self._ex_above = np.zeros(N)
-        self._ex_below = np.zeros(N)
+        self._sp = [0.0] * N
+        self._filtered = [1.0] + [0.0] * N
+        self._lowpass = list(self._filtered)
+        self._declared = [False] * N
+        self._above, self._below = [0.0] * N, [0.0] * N
+        self._excited = [False] * N
+        self._ex_above, self._ex_below = [0.0] * N, [0.0] * N
         self.first: int | None = None
         self.frozen = math.nan
         self.dhat = np.full(N, math.nan)
@@ -132,15 +129,19 @@ class EmmaeFdi:
     def excitation(self, t: float) -> np.ndarray:
         """Supervisor's excitation [rad] to add to the commands issued at ``t`` (Sec. VII.A)."""
         sup = self.settings.supervisor
-        if not sup.enabled or not self.excited.any():
-            return np.zeros(N)
-        amp = (sup.base_deg + sup.gain_deg * (1.0 - self.surface_p)) * DEG
-        return np.where(self.excited, amp * math.cos(2 * math.pi * sup.frequency * t), 0.0)
+        out = np.zeros(N)
+        if not sup.enabled or not any(self._excited):
+            return out
+        c = math.cos(2 * math.pi * sup.frequency * t)
+        for i in range(N):
+            if self._excited[i]:
+                out[i] = (sup.base_deg + sup.gain_deg * (1.0 - self._sp[i])) * DEG * c
+        return out
 
     def apply_to(self, allocator) -> None:
         """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""
         for i in range(N):
-            if self.declared[i] and not math.isnan(self.estimate(i)):
+            if self._declared[i] and not math.isnan(self.estimate(i)):
                 allocator.merge_limits(i, self.estimate(i))
             else:
                 allocator.restore(i)
@@ -186,55 +187,82 @@ class EmmaeFdi:
         return True
 
     def _update_logic(self, dt: float) -> None:
+        # plain floats: five-element numpy operations cost more than the arithmetic
         s, bank = self.settings, self.bank
         p = bank.p
-        sp = bank.surface_probabilities() if self.kind == "mmae" else p[1:]
-        self.surface_p[:] = sp
+        p0 = float(p[0])
+        sp = (bank.surface_probabilities() if self.kind == "mmae" else p[1:]).tolist()
         if self.first is not None:
-            self.surface_p[self.first] = 1.0 - p[0]
+            sp[self.first] = 1.0 - p0
             if p[self.first + 1] > s.declare_threshold:  # "first fault only" dominant: keep tracking
                 self.frozen = float(self.dhat[self.first])
-        sp = self.surface_p
+        self._sp = sp
         # declaration with dwell times (Sec. VI.A)
-        self._above = np.where(sp > s.declare_threshold, self._above + dt, 0.0)
-        self._below = np.where(sp < s.remove_threshold, self._below + dt, 0.0)
+        thr, rthr = s.declare_threshold, s.remove_threshold
+        above, below, declared = self._above, self._below, self._declared
+        for i in range(N):
+            above[i] = above[i] + dt if sp[i] > thr else 0.0
+            below[i] = below[i] + dt if sp[i] < rthr else 0.0
         t = self._t_last
         for i in range(N):
-            if not self.declared[i] and self._above[i] >= s.declare_dwell and sp[i] > s.declare_threshold:
+            if not declared[i] and above[i] >= s.declare_dwell and sp[i] > thr:
                 self._declare(t, i)
-            elif self.declared[i] and self._below[i] >= s.remove_dwell and sp[i] < s.remove_threshold:
+            elif declared[i] and below[i] >= s.remove_dwell and sp[i] < rthr:
                 self._remove(t, i)
         # active supervisor (Sec. VII.A) on the raw probabilities
         sup = s.supervisor
         if sup.enabled:
-            self._ex_above = np.where(sp > sup.trigger, self._ex_above + dt, 0.0)
-            self._ex_below = np.where(sp <= sup.trigger, self._ex_below + dt, 0.0)
-            self.excited |= self._ex_above >= sup.trigger_dwell
-            self.excited &= ~(self._ex_below >= sup.release_dwell)
+            ea, eb, ex = self._ex_above, self._ex_below, self._excited
+            for i in range(N):
+                ea[i] = ea[i] + dt if sp[i] > sup.trigger else 0.0
+                eb[i] = eb[i] + dt if sp[i] <= sup.trigger else 0.0
+                if ea[i] >= sup.trigger_dwell:
+                    ex[i] = True
+                if eb[i] >= sup.release_dwell:
+                    ex[i] = False
         # second filtering stage (Sec. IX): low-pass then hysteresis
         st = s.second_stage
         a = dt / (1.0 / (2 * math.pi * st.cutoff) + dt) if dt > 0 else 1.0
-        self._lowpass[0] += a * (p[0] - self._lowpass[0])
-        self._lowpass[1:] += a * (sp - self._lowpass[1:])
-        self.filtered = np.where(self._lowpass > st.high, 1.0, np.where(self._lowpass < st.low, 0.0, self.filtered))
+        lp, fl = self._lowpass, self._filtered
+        lp[0] += a * (p0 - lp[0])
+        for i in range(N):
+            lp[i + 1] += a * (sp[i] - lp[i + 1])
+        for i in range(N + 1):
+            fl[i] = 1.0 if lp[i] > st.high else (0.0 if lp[i] < st.low else fl[i])
+
+    @property
+    def surface_p(self) -> np.ndarray:
+        return np.array(self._sp)
+
+    @property
+    def filtered(self) -> np.ndarray:
+        return np.array(self._filtered)
+
+    @property
+    def declared(self) -> np.ndarray:
+        return np.array(self._declared)
+
+    @property
+    def excited(self) -> np.ndarray:
+        return np.array(self._excited)
 
     def _declare(self, t: float, i: int) -> None:
-        role = "first" if self.first is None and not self.declared.any() else "second"
-        self.declared[i] = True
+        role = "first" if self.first is None and not any(self._declared) else "second"
+        self._declared[i] = True
         d = float(self.dhat[i])
         if self.second_fault and self.first is None:
             self.first, self.frozen = i, d
         self.events.append(FdiEvent(float(t), SURFACES.names[i], "declared", role, d))
 
     def _remove(self, t: float, i: int) -> None:
-        self.declared[i] = False
+        self._declared[i] = False
         role = "first" if i == self.first else ("second" if self.first is not None else "first")
         self.events.append(FdiEvent(float(t), SURFACES.names[i], "removed", role, self.estimate(i)))
         if i == self.first:
             self.first, self.frozen = None, math.nan
-            others = np.flatnonzero(self.declared)
-            if self.second_fault and others.size:  # the remaining fault becomes the first
-                self.first, self.frozen = int(others[0]), float(self.dhat[others[0]])
+            others = [j for j in range(N) if self._declared[j]]
+            if self.second_fault and others:  # the remaining fault becomes the first
+                self.first, self.frozen = others[0], float(self.dhat[others[0]])
 
     def combined_probabilities(self) -> dict:
         """Probabilities labelled with the faults they assume (Sec. X: Pbaf11, Pbaf13 ...)."""

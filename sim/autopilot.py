@@ -117,6 +117,8 @@ class Autopilot:
         self.thr_int = self.trim.throttle
         self.V_f = self.trim.V
         self.g = ac.g
+        self._K_rates = np.asarray(self.gains.K_rates, dtype=float)
+        self._wref = np.zeros(3)
 
     def references(self, north, east):
         if self.guidance is None:
@@ -159,7 +161,7 @@ class Autopilot:
         a[2][0] = V
         self._f.eval()
         free = self._f.out[0][:3]
-        wdot = np.asarray(k.K_rates) * (np.array([p_ref, q_ref, r_ref]) - x[:3])
-        M = self._inertia @ (wdot - free)
-        v = M / (self._rhoS * V * V * self._geo)
-        return v, thr
+        w = self._wref
+        w[0], w[1], w[2] = p_ref, q_ref, r_ref
+        M = self._inertia @ (self._K_rates * (w - x[:3]) - free)
+        return M / (self._rhoS * V * V * self._geo), thr

@@ -29,6 +29,7 @@ class Actuators:
         self.position = np.zeros(N)  # true surface deflection
         self._locked: dict[int, float] = {}
         self._faulty: set[int] = set()
+        self._dt = None
 
     def reset(self, position) -> None:
         self.servo[:] = position
@@ -37,11 +38,18 @@ class Actuators:
         self._faulty = set()
 
     def step(self, cmd, t: float, dt: float, alpha: float) -> None:
-        cmd = np.minimum(np.maximum(cmd, self.lower), self.upper)
+        if dt != self._dt:
+            self._lag = 1.0 - np.exp(-dt / self.tau)
+            self._max_step = self.rate * dt
+            self._dt = dt
+        lo, hi = self.lower, self.upper
+        cmd = np.minimum(np.maximum(cmd, lo), hi)
         # exact first-order lag over dt, then the rate limit
-        target = self.servo + (cmd - self.servo) * (1.0 - np.exp(-dt / self.tau))
-        step = np.clip(target - self.servo, -self.rate * dt, self.rate * dt)
-        self.servo = np.minimum(np.maximum(self.servo + step, self.lower), self.upper)
+        step = np.minimum(np.maximum((cmd - self.servo) * self._lag, -self._max_step), self._max_step)
+        self.servo = np.minimum(np.maximum(self.servo + step, lo), hi)
+        if not self.faults.faults:
+            self.position = self.servo.copy()
+            return
         pos = self.servo.copy()
         t_end = t + dt
         active = set()
