@@ -200,7 +200,7 @@ class Registry:
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5, 5), _sym("qd", 1), _sym("Rv", m, m), _sym("floor", 1)
-        zs_post, Ps_post, res, lls, dh = [], [], [], [], []
+        zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
             am = self.augmented(hyp)
@@ -211,7 +211,8 @@ class Registry:
             if lam is not None:
                 inputs.append(ca.SX(lam))
             Q = ca.diagcat(Rw, *([qd] * (n - 5)))
-            z_post, P_post, _, r, _, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+            z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+            Ss.append(S)
             zs_post.append(z_post)
             Ps_post.append(ca.reshape(P_post, n * n, 1))
             res.append(r)
@@ -226,6 +227,8 @@ class Registry:
         if kind == "emmae":
             outs.append(ca.vertcat(*dh))
             out_names.append("dhat")
+        outs.append(ca.horzcat(*Ss))
+        out_names.append("S")
         fname = self.name(kind, "bank")
         fun = _dense_function(fname, [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor], outs,
                           ["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"], out_names)

@@ -42,6 +42,8 @@ class FilterBank:
     dhat : ndarray (5,)
         Deflection estimates [rad] of the surface filters (EMMAE; NaN for MMAE).
     residuals : ndarray (n_filters, 5)
+        Residuals y_k - h(z(k|k-1)).
+    residual_covariances : ndarray (n_filters, 5, 5)
     loglik : ndarray (n_filters,)
     """
 
@@ -73,6 +75,7 @@ class FilterBank:
         out = self._f.out
         self._out_Z, self._out_P, self._out_p, self._out_xhat, self._out_R, self._out_ll = out[:6]
         self._out_dhat = out[6] if kind == "emmae" else None
+        self._out_S = out[-1]
         self.initialized = False
         self.reset_probabilities()
 
@@ -164,7 +167,13 @@ class FilterBank:
 
     @property
     def loglik(self) -> np.ndarray:
+        """Gaussian log-likelihood of each filter's residual, Eq. (24)."""
         return self._out_ll
+
+    @property
+    def residual_covariances(self) -> np.ndarray:
+        """Residual covariance S = H P H' + Rv of each filter, shape (n_filters, 5, 5)."""
+        return self._out_S.reshape(self.n_filters, 5, 5)
 
     def covariance(self, k: int) -> np.ndarray:
         """Corrected covariance matrix of filter ``k``."""

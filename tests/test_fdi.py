@@ -166,6 +166,23 @@ def test_replay_skips_bad_samples_and_names_missing_columns(compiled, tmp_path):
         read_log(tmp_path / "bad.csv")
 
 
+def test_residuals_covariances_and_likelihood_are_consistent(compiled):
+    """Eq. (24) recomputed from the exposed residual and residual covariance of every filter."""
+    bank = FilterBank(compiled, FdiSettings())
+    rng = np.random.default_rng(4)
+    y0 = np.array([0.0, 0.0, 0.0, 0.088, 0.0])
+    u = np.array([0.0, 0.0, -0.035, -0.035, 0.0])
+    bank.initialize(y0, u)
+    for _ in range(50):
+        bank.step(y0 + rng.normal(0, 0.05, 5), u, 30.0)
+    Rv = np.diag(FdiSettings().Rv)
+    for k in range(bank.n_filters):
+        S, r = bank.residual_covariances[k], bank.residuals[k]
+        assert np.allclose(S, S.T) and np.min(np.linalg.eigvalsh(S - Rv)) > 0
+        expected = -0.5 * (r @ np.linalg.solve(S, r) + np.log(np.linalg.det(S)) + 5 * np.log(2 * np.pi))
+        assert bank.loglik[k] == pytest.approx(expected, rel=1e-10)
+
+
 def test_bad_shapes_raise(compiled):
     fdi = EmmaeFdi(compiled)
     with pytest.raises(MeasurementError, match="y must have 5"):

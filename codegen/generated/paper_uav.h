@@ -3309,7 +3309,7 @@ const casadi_int* paper_uav_emmae_bank_sparsity_out(casadi_int i);
 int paper_uav_emmae_bank_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_emmae_bank_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_emmae_bank_SZ_ARG 11
-#define paper_uav_emmae_bank_SZ_RES 7
+#define paper_uav_emmae_bank_SZ_RES 8
 #define paper_uav_emmae_bank_SZ_IW 0
 #define paper_uav_emmae_bank_SZ_W 0
 int paper_uav_mmae_bank(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
@@ -3327,7 +3327,7 @@ const casadi_int* paper_uav_mmae_bank_sparsity_out(casadi_int i);
 int paper_uav_mmae_bank_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_mmae_bank_SZ_ARG 11
-#define paper_uav_mmae_bank_SZ_RES 6
+#define paper_uav_mmae_bank_SZ_RES 7
 #define paper_uav_mmae_bank_SZ_IW 0
 #define paper_uav_mmae_bank_SZ_W 0
 void paper_uav_casadi_version(int* major, int* minor, int* patch);

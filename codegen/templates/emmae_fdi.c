@@ -63,14 +63,14 @@ static void bank_set_period(emmae_fdi *f, double dt) {
 /* returns 1 on success; the state is untouched when the update is not finite */
 static int bank_step(emmae_fdi *f, const double *y, double V, double dt) {
     const double *arg[11];
-    double *res[7];
+    double *res[8];
     memcpy(f->y, y, 5 * sizeof(double));
     f->V = V;
     bank_set_period(f, dt);
     arg[0] = f->Z; arg[1] = f->P; arg[2] = f->p; arg[3] = f->y; arg[4] = f->U; arg[5] = &f->V;
     arg[6] = &f->Ts; arg[7] = f->Rw; arg[8] = &f->qd; arg[9] = f->Rv; arg[10] = &f->floor_;
     res[0] = f->out_Z; res[1] = f->out_P; res[2] = f->out_p; res[3] = f->xhat; res[4] = f->R;
-    res[5] = f->loglik; res[6] = f->out_dhat;
+    res[5] = f->loglik; res[6] = f->out_dhat; res[7] = f->S;
     EMMAE_BANK(arg, res, f->iw, f->w, 0);
     if (!finite_all(f->out_Z, EMMAE_NZ) || !finite_all(f->out_P, EMMAE_NP) || !finite_all(f->out_p, EMMAE_NFILT))
         return 0;

@@ -28,7 +28,7 @@ typedef struct {
     double Z[EMMAE_NZ], P[EMMAE_NP], p[EMMAE_NFILT];
     /* bank outputs */
     double out_Z[EMMAE_NZ], out_P[EMMAE_NP], out_p[EMMAE_NFILT], xhat[5], R[5 * EMMAE_NFILT];
-    double loglik[EMMAE_NFILT], out_dhat[EMMAE_NSURF];
+    double loglik[EMMAE_NFILT], out_dhat[EMMAE_NSURF], S[25 * EMMAE_NFILT];
     /* bank inputs */
     double y[5], U[EMMAE_NSURF * EMMAE_NFILT], V, Ts, Rw[25], qd, Rv[25], floor_;
     /* CasADi work arrays */
