@@ -45,6 +45,12 @@ def _sym(name: str, n: int, m: int = 1) -> ca.SX:
     return ca.SX.sym(name, n, m)
 
 
+def _symmetric(M):
+    """The symmetric matrix of M's lower triangle: exactly symmetric, and the
+    upper triangle is never computed (CasADi drops the unused nodes)."""
+    return ca.tril2symm(ca.tril(M))
+
+
 def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
     """One EKF cycle, Sec. IV.C steps 1-5, as CasADi expressions.
 
@@ -69,18 +75,15 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
     f, F = ca.substitute([am.f, am.F], subs_from, [z] + list(inputs))
     Phi = ca.SX.eye(n) + F * Ts
     z_pred = z + Ts * f
-    P_pred = Phi @ P @ Phi.T + Q
-    P_pred = 0.5 * (P_pred + P_pred.T)
+    P_pred = _symmetric(Phi @ P @ Phi.T + Q)
     H = ca.substitute(am.H, am.z, z_pred)  # constant [I 0]; substitution keeps it general
     r = y - ca.substitute(am.h, am.z, z_pred)
-    S = H @ P_pred @ H.T + Rv
-    S = 0.5 * (S + S.T)
+    S = _symmetric(H @ P_pred @ H.T + Rv)
     R = ca.chol(S)  # upper triangular, S = R' R; backward stable, unlike CasADi's symbolic QR
     K = ca.solve(R, ca.solve(R.T, H @ P_pred)).T
     z_post = z_pred + K @ r
     IKH = ca.SX.eye(n) - K @ H
-    P_post = IKH @ P_pred @ IKH.T + K @ Rv @ K.T
-    P_post = 0.5 * (P_post + P_post.T)
+    P_post = _symmetric(IKH @ P_pred @ IKH.T + K @ Rv @ K.T)
     w = ca.solve(R.T, r)
     logdet = 2 * ca.sum1(ca.log(ca.diag(R)))
     loglik = -0.5 * (ca.dot(w, w) + logdet + m * np.log(2 * np.pi))
@@ -186,7 +189,9 @@ class Registry:
         Inputs: stacked corrected states and covariances of step k-1, prior
         probabilities, y_k, the inputs of step k-1 (one column per filter:
         ``U[:, i]`` is what filter i is fed, Sec. X), V_{k-1}, Ts, the
-        process noise Rw (states) and qd (deflection states), Rv, the floor.
+        per-step process noise variances Rw (5 states) and qd (deflection
+        states), the measurement noise variances Rv (5), the floor (diagonal
+        covariances: the structural zeros are skipped in the generated code).
         """
         m, nu = len(MEASUREMENT), len(SURFACES)
         if kind == "emmae":
@@ -199,7 +204,7 @@ class Registry:
         Pv = _sym("P", sum(s * s for s in sizes))
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
-        Rw, qd, Rv, floor = _sym("Rw", 5, 5), _sym("qd", 1), _sym("Rv", m, m), _sym("floor", 1)
+        Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", 1), _sym("Rv", m), _sym("floor", 1)
         zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
@@ -210,8 +215,8 @@ class Registry:
             inputs = [U[:, k], V]
             if lam is not None:
                 inputs.append(ca.SX(lam))
-            Q = ca.diagcat(Rw, *([qd] * (n - 5)))
-            z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+            Q = ca.diag(ca.vertcat(Rw, *([qd] * (n - 5))))
+            z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv))
             Ss.append(S)
             zs_post.append(z_post)
             Ps_post.append(ca.reshape(P_post, n * n, 1))

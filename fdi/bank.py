@@ -65,10 +65,10 @@ class FilterBank:
         self._f = functions.fast(f"{kind}_bank")
         a = self._f.args
         s = self.settings
-        self._Rw = np.diag(s.Rw).ravel(order="F")
+        self._Rw = np.asarray(s.Rw, dtype=float)
         self._dt = None
         self._set_period(s.Ts)
-        a[9][:] = np.diag(s.Rv).ravel(order="F")
+        a[9][:] = s.Rv
         a[10][:] = s.floor
         self._Z, self._P, self._p = a[0], a[1], a[2]
         self._y, self._U, self._V = a[3], a[4].reshape(self.n_filters, len(SURFACES)), a[5]
@@ -226,6 +226,7 @@ def batch_bank(functions: FunctionSet, y0, Y, U, V, settings: FdiSettings | None
     acc = functions["emmae_bank"].mapaccum("emmae_bank_batch", n, 3)
     ones = np.ones((1, n))
     out = acc(bank._Z, bank._P, bank._p, Y.T, np.repeat(U.T, nf, axis=1), V[None, :], s.Ts * ones,
-              np.tile(np.diag(s.Rw) * s.Ts, (1, n)), s.q_delta * s.Ts * ones, np.tile(np.diag(s.Rv), (1, n)),
+              np.tile(np.asarray(s.Rw)[:, None] * s.Ts, (1, n)), s.q_delta * s.Ts * ones,
+              np.tile(np.asarray(s.Rv, dtype=float)[:, None], (1, n)),
               s.floor * ones)
     return {"p": np.asarray(out[2]).T, "xhat": np.asarray(out[3]).T, "dhat": np.asarray(out[6]).T}

@@ -42,6 +42,8 @@ def random_input(name, sparsity, rng):
         return A @ A.T + 0.1 * np.eye(n)
     if name == "P_prev":  # stacked covariances of a bank
         return None
+    if name in ("Rw", "Rv"):  # a bank's diagonal noise variances
+        return rng.uniform(1e-4, 0.1, n)
     if name == "V":
         return np.array([rng.uniform(15, 45)])
     if name in ("Ts", "dt"):

@@ -53,8 +53,7 @@ static void bank_set_period(emmae_fdi *f, double dt) {
     int i;
     if (dt != f->dt_set) {
         f->Ts = dt;
-        for (i = 0; i < 25; ++i) f->Rw[i] = 0.0;
-        for (i = 0; i < 5; ++i) f->Rw[i * 5 + i] = f->s.Rw[i] * dt;
+        for (i = 0; i < 5; ++i) f->Rw[i] = f->s.Rw[i] * dt;
         f->qd = f->s.q_delta * dt;
         f->dt_set = dt;
     }
@@ -164,7 +163,7 @@ int emmae_init(emmae_fdi *f, const emmae_settings *s) {
         if (!(s->Rw[i] > 0 && s->Rv[i] > 0)) return EMMAE_ERR_SETTINGS;
     memset(f, 0, sizeof *f);
     f->s = *s;
-    for (i = 0; i < 5; ++i) f->Rv[i * 5 + i] = s->Rv[i];
+    for (i = 0; i < 5; ++i) f->Rv[i] = s->Rv[i];
     f->floor_ = s->floor_value;
     f->dt_set = -1.0;
     bank_set_period(f, s->Ts);

@@ -30,7 +30,7 @@ typedef struct {
     double out_Z[EMMAE_NZ], out_P[EMMAE_NP], out_p[EMMAE_NFILT], xhat[5], R[5 * EMMAE_NFILT];
     double loglik[EMMAE_NFILT], out_dhat[EMMAE_NSURF], S[25 * EMMAE_NFILT];
     /* bank inputs */
-    double y[5], U[EMMAE_NSURF * EMMAE_NFILT], V, Ts, Rw[25], qd, Rv[25], floor_;
+    double y[5], U[EMMAE_NSURF * EMMAE_NFILT], V, Ts, Rw[5], qd, Rv[5], floor_;
     /* CasADi work arrays */
     long long iw[EMMAE_SZ_IW + 1];
     double w[EMMAE_SZ_W + 1];
