@@ -17,7 +17,7 @@ import qpsolvers
 import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
-from emmae.allocation import AllocatorSettings, ControlAllocator
+from emmae.allocation import ControlAllocator
 from emmae.codegen import FunctionSet
 
 DEG = math.pi / 180

@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from emmae.models import (
-    FILTER_STATE, MEASUREMENT, SIXDOF_STATE, SURFACES, WIND, Aircraft, AugmentedModel, Hypothesis,
+    MEASUREMENT, SURFACES, Aircraft, AugmentedModel, Hypothesis,
     ReducedModel, SixDofModel, augment, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
 )
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 

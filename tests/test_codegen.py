@@ -1,8 +1,4 @@
 """Generated C: no drift from the committed files, strict compilation, equality with CasADi."""
-import filecmp
-import math
-import shutil
-import subprocess
 from importlib import resources
 from pathlib import Path
 
@@ -11,7 +7,7 @@ import numpy as np
 import pytest
 
 from emmae.cli.main import main
-from emmae.codegen import STRICT_CFLAGS, FastFunction, Registry, find_compiler, generate_c
+from emmae.codegen import FastFunction, Registry, find_compiler, generate_c
 from emmae.models import load_aircraft
 
 COMMITTED = Path(str(resources.files("emmae.codegen").joinpath("generated")))

@@ -1,5 +1,4 @@
 """The notebooks run top to bottom (fast mode) and are committed without outputs."""
-import os
 from pathlib import Path
 
 import nbformat

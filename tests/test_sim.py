@@ -8,7 +8,7 @@ from scipy.signal import welch
 
 from emmae.models import SURFACES, trim_straight_level
 from emmae.sim import (
-    Fault, FaultSchedule, FaultScheduleError, Plant, Sensors, SensorSettings, SimConfig, Simulation, WindModel,
+    Fault, FaultSchedule, FaultScheduleError, Sensors, SensorSettings, SimConfig, Simulation, WindModel,
 )
 from emmae.sim.wind import shaping_filters
 
@@ -67,8 +67,13 @@ def test_dryden_variance_and_spectrum():
                 phi = s**2 * L / (math.pi * V) * (1 + 3 * x) / (1 + x) ** 2
             # welch's one-sided PSD per Hz equals 2 pi times the one-sided PSD per rad/s
             assert np.mean(P[band, i]) / (2 * math.pi) == pytest.approx(np.mean(phi), rel=0.2)
-    w2 = WindModel("severe", h, V, Ts=Ts, seed=11)
-    assert np.array_equal([w2.gust_body() for _ in range(1)][0], g[0])
+    w2 = WindModel("severe", h, V, Ts=Ts, seed=11)  # identical output for an identical seed
+    again = np.empty((1000, 3))
+    for k in range(1000):
+        again[k] = w2.gust_body()
+        w2.advance()
+    assert np.array_equal(again, g[:1000])
+    assert not np.array_equal(WindModel("severe", h, V, Ts=Ts, seed=12).gust_body(), g[0])
 
 
 def test_sensor_noise_statistics():

@@ -1,6 +1,5 @@
 import math
 
-import numpy as np
 from scipy.optimize import brentq
 
 from emmae.cli.main import main
