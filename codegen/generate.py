@@ -79,7 +79,7 @@ def generate_c(registry: Registry, out_dir: str | Path) -> tuple[Path, Path]:
 def find_compiler() -> str | None:
     """The C compiler to use: ``$CC``, else ``cc`` or ``gcc`` on the PATH."""
     cc = os.environ.get("CC")
-    if cc:
+    if cc and shutil.which(cc.split()[0]):
         return cc
     for cand in ("cc", "gcc", "clang"):
         if shutil.which(cand):
