@@ -30,12 +30,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import casadi as ca
+import math
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
-from emmae.codegen import FastFunction, compile_functions
+from emmae.codegen import fast_sum, FastFunction, compile_functions
 from emmae.models import SURFACES, VIRTUAL_CONTROL
+
 
 
 class AllocationError(ValueError):
@@ -314,7 +317,7 @@ class ControlAllocator:
             prev = np.asarray(delta_prev, dtype=float)
             if prev.shape != (self.n,):
                 raise AllocationError(f"delta_prev must have {self.n} elements, got shape {prev.shape}")
-            if not np.isfinite(prev.sum()):
+            if not math.isfinite(fast_sum(prev)):
                 raise AllocationError("delta_prev has non-finite entries")
             lb = np.minimum(np.maximum(prev - self._step, self.lower), self.upper)
             ub = np.minimum(np.maximum(prev + self._step, self.lower), self.upper)
@@ -355,7 +358,7 @@ class ControlAllocator:
         v = np.asarray(v, dtype=float)
         if v.shape != (3,):
             raise AllocationError(f"v must have 3 elements, got shape {v.shape}")
-        if not np.isfinite(v.sum()):
+        if not math.isfinite(fast_sum(v)):
             raise AllocationError(f"virtual control is not finite: {v}")
         lb, ub = self.bounds(delta_prev)
         if lower is not None or upper is not None:
@@ -395,7 +398,7 @@ class ControlAllocator:
             r = self._osqp.solve(raise_error=False)
             status, iters, x0, y0 = r.info.status_val, r.info.iter, r.x, r.y
         # 1 solved, 2 solved to reduced accuracy: both only seed the exact step below
-        if status not in (1, 2) or x0 is None or not np.isfinite(x0.sum()):
+        if status not in (1, 2) or x0 is None or not math.isfinite(fast_sum(x0)):
             return None, False, iters
         x = self._certified(x0, y0, qx, lx, ux)
         if x is None:

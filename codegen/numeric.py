@@ -24,6 +24,10 @@ from .registry import Registry
 
 BACKENDS = ("auto", "compiled", "casadi")
 
+#: Sum of an array without ndarray.sum's Python-level wrapper, for hot-path finiteness
+#: checks: finite iff every entry is (an overflowing sum of huge entries counts as non-finite).
+fast_sum = np.add.reduce
+
 
 def cache_dir() -> Path:
     """Where compiled libraries are kept: ``$EMMAE_CACHE_DIR`` or the user cache."""

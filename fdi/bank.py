@@ -11,11 +11,12 @@ import math
 
 import numpy as np
 
-from emmae.codegen import FunctionSet
+from emmae.codegen import fast_sum, FunctionSet
 from emmae.models import FILTER_STATE, SURFACES
 
 from .errors import MeasurementError
 from .settings import FdiSettings
+
 
 
 class FilterBank:
@@ -133,7 +134,7 @@ class FilterBank:
         self._V[0] = V
         self._set_period(self.settings.Ts if Ts is None else Ts)
         self._f.eval()
-        if not math.isfinite(self._out_Z.sum() + self._out_P.sum() + self._out_p.sum()):
+        if not math.isfinite(fast_sum(self._out_Z) + fast_sum(self._out_P) + fast_sum(self._out_p)):
             return False  # e.g. a measurement so large the update overflows: the state is kept
         self._Z[:] = self._out_Z
         self._P[:] = self._out_P

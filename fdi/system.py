@@ -19,12 +19,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from emmae.codegen import FunctionSet
+from emmae.codegen import fast_sum, FunctionSet
 from emmae.models import SURFACES
 
 from .bank import FilterBank
 from .errors import MeasurementError
 from .settings import DEG, FdiSettings
+
 
 N = len(SURFACES)
 
@@ -154,7 +155,7 @@ class EmmaeFdi:
         if y.shape != (5,) or u_prev.shape != (N,):
             raise MeasurementError(f"y must have 5 and u_prev {N} elements, got {y.shape} and {u_prev.shape}")
         s = self.settings
-        if not (np.isfinite(y.sum()) and math.isfinite(V) and np.isfinite(u_prev.sum())) or V < s.V_min:
+        if not (math.isfinite(fast_sum(y)) and math.isfinite(V) and math.isfinite(fast_sum(u_prev))) or V < s.V_min:
             self.skipped += 1
             return False
         bank = self.bank

@@ -5,11 +5,12 @@ import math
 
 import numpy as np
 
-from emmae.codegen import FunctionSet
+from emmae.codegen import fast_sum, FunctionSet
 from emmae.models import SIXDOF_STATE, SURFACES
 
 from .errors import AirspeedTooLowError, AttitudeLimitError, SimulationError
 from .faults import FaultSchedule
+
 
 N = len(SURFACES)
 
@@ -152,7 +153,7 @@ class Plant:
             a[0][:] = s
             f.eval()
             s = f.out[0].copy()
-        if not np.isfinite(s.sum()):
+        if not math.isfinite(fast_sum(s)):
             raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
         self.state = s
         V, _, _ = self.airdata(wind_ned)
