@@ -198,28 +198,33 @@ class EmmaeFdi:
             if p[self.first + 1] > s.declare_threshold:  # "first fault only" dominant: keep tracking
                 self.frozen = float(self.dhat[self.first])
         self._sp = sp
-        # declaration with dwell times (Sec. VI.A)
-        thr, rthr = s.declare_threshold, s.remove_threshold
+        # declaration with dwell times (Sec. VI.A), supervisor (Sec. VII.A) on the raw probabilities
+        thr, rthr, ddw, rdw = s.declare_threshold, s.remove_threshold, s.declare_dwell, s.remove_dwell
         above, below, declared = self._above, self._below, self._declared
-        for i in range(N):
-            above[i] = above[i] + dt if sp[i] > thr else 0.0
-            below[i] = below[i] + dt if sp[i] < rthr else 0.0
         t = self._t_last
         for i in range(N):
-            if not declared[i] and above[i] >= s.declare_dwell and sp[i] > thr:
-                self._declare(t, i)
-            elif declared[i] and below[i] >= s.remove_dwell and sp[i] < rthr:
+            spi = sp[i]
+            a_i = above[i] = above[i] + dt if spi > thr else 0.0
+            b_i = below[i] = below[i] + dt if spi < rthr else 0.0
+            if not declared[i]:
+                if a_i >= ddw and spi > thr:
+                    self._declare(t, i)
+            elif b_i >= rdw and spi < rthr:
                 self._remove(t, i)
-        # active supervisor (Sec. VII.A) on the raw probabilities
         sup = s.supervisor
         if sup.enabled:
             ea, eb, ex = self._ex_above, self._ex_below, self._excited
+            trig, tdw, rldw = sup.trigger, sup.trigger_dwell, sup.release_dwell
             for i in range(N):
-                ea[i] = ea[i] + dt if sp[i] > sup.trigger else 0.0
-                eb[i] = eb[i] + dt if sp[i] <= sup.trigger else 0.0
-                if ea[i] >= sup.trigger_dwell:
+                if sp[i] > trig:
+                    ea[i] += dt
+                    eb[i] = 0.0
+                else:
+                    ea[i] = 0.0
+                    eb[i] += dt
+                if ea[i] >= tdw:
                     ex[i] = True
-                if eb[i] >= sup.release_dwell:
+                if eb[i] >= rldw:
                     ex[i] = False
         # second filtering stage (Sec. IX): low-pass then hysteresis
         st = s.second_stage
@@ -264,6 +269,17 @@ class EmmaeFdi:
             others = [j for j in range(N) if self._declared[j]]
             if self.second_fault and others:  # the remaining fault becomes the first
                 self.first, self.frozen = others[0], float(self.dhat[others[0]])
+
+    def record_into(self, p, surface_p, filtered, declared, dhat, xhat) -> None:
+        """Write the current outputs into preallocated rows (the simulation's logs)."""
+        p[:] = self.bank.p
+        surface_p[:] = self._sp
+        filtered[:] = self._filtered
+        declared[:] = self._declared
+        dhat[:] = self.dhat
+        if self.first is not None:
+            dhat[self.first] = self.frozen
+        xhat[:] = self.bank.xhat
 
     def combined_probabilities(self) -> dict:
         """Probabilities labelled with the faults they assume (Sec. X: Pbaf11, Pbaf13 ...)."""

@@ -7,7 +7,9 @@ virtual control v = [C_L C_M C_N]_u of Sec. XI,
     v = (qbar S diag(b, c, b))^-1 I (omega_dot_d - f_omega(x, 0, V)),
 
 where f_omega(x, 0, V) is the rotational part of the generated
-``<model>_nf_f`` with the surfaces at zero (Eqs. 4-7).  Middle loop: roll and
+``<model>_nf_f`` with the surfaces at zero (Eqs. 4-7).  The whole control law
+is one compiled CasADi function (:func:`control_law`); waypoint selection
+stays in Python.  Middle loop: roll and
 pitch attitude to body rates, with coordinated-turn feed-forward and
 proportional-integral sideslip feedback on the yaw rate.  Outer loops: altitude (PI on pitch
 attitude with climb-rate damping), airspeed (PI on throttle), heading (bank
@@ -18,9 +20,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
-from emmae.codegen import FunctionSet
+from emmae.codegen import FastFunction, FunctionSet, compile_functions
 
 DEG = math.pi / 180
 
@@ -107,18 +110,15 @@ class Autopilot:
     Ts: float = 0.01
 
     def __post_init__(self):
-        ac = self.functions.aircraft
-        self._f = self.functions.fast("nf_f")
-        self._inertia = ac.inertia
-        self._geo = np.array([ac.b, ac.c, ac.b])
-        self._rhoS = 0.5 * ac.rho * ac.S
-        self.theta_int = self.trim.state[7]
-        self.beta_int = 0.0
-        self.thr_int = self.trim.throttle
-        self.V_f = self.trim.V
-        self.g = ac.g
-        self._K_rates = np.asarray(self.gains.K_rates, dtype=float)
-        self._wref = np.zeros(3)
+        self._law = FastFunction(control_law(self.functions, self.gains, self.Ts))
+        a = self._law.args
+        a[7][:] = [self.trim.V, self.trim.throttle, self.trim.state[7], 0.0]  # V_f, thr_int, theta_int, beta_int
+
+    @property
+    def state(self) -> np.ndarray:
+        """Controller states: filtered airspeed [m/s], throttle integrator, pitch integrator [rad],
+        sideslip integral [rad s]."""
+        return self._law.args[7]
 
     def references(self, north, east):
         if self.guidance is None:
@@ -129,39 +129,62 @@ class Autopilot:
     def step(self, x, V_meas: float, nav) -> tuple[np.ndarray, float]:
         """One control step.  ``x`` = [p q r alpha beta] (estimate or measurement),
         ``nav`` = (phi, theta, psi, north, east, altitude, climb rate)."""
-        k, dt = self.gains, self.Ts
         phi, theta, psi, north, east, h, hdot = nav
-        self.V_f += (V_meas - self.V_f) * dt / (k.V_filter + dt)
-        V = max(self.V_f, 10.0)
         V_ref, h_ref, psi_ref = self.references(north, east)
-        # airspeed -> throttle (PI with anti-windup)
-        eV = V_ref - V
-        thr = self.thr_int + k.K_V * eV
-        if 0.0 < thr < 1.0:
-            self.thr_int += k.K_Vi * eV * dt
-        thr = min(max(thr, 0.0), 1.0)
-        # altitude -> pitch attitude
-        eh = h_ref - h
-        theta_ref = self.theta_int + k.K_h * eh - k.K_hd * hdot
-        if abs(theta_ref) < k.theta_max:
-            self.theta_int += k.K_hi * eh * dt
-        theta_ref = min(max(theta_ref, -k.theta_max), k.theta_max)
-        # heading -> bank
-        phi_ref = min(max(k.K_psi * wrap(psi_ref - psi), -k.phi_max), k.phi_max)
-        # attitude -> body rates, coordinated turn
-        turn = self.g / V * math.sin(phi)
-        p_ref = k.K_phi * (phi_ref - phi)
-        q_ref = k.K_theta * (theta_ref - theta) * math.cos(phi) + turn * math.sin(phi) * math.cos(theta)
-        self.beta_int = min(max(self.beta_int + x[4] * dt, -0.5), 0.5)
-        r_ref = turn * math.cos(phi) * math.cos(theta) + k.K_beta * x[4] + k.K_betai * self.beta_int
-        # nonlinear dynamic inversion on the generated model
-        a = self._f.args
+        f = self._law
+        a = f.args
         a[0][:] = x
-        a[1][:] = 0.0
-        a[2][0] = V
-        self._f.eval()
-        free = self._f.out[0][:3]
-        w = self._wref
-        w[0], w[1], w[2] = p_ref, q_ref, r_ref
-        M = self._inertia @ (self._K_rates * (w - x[:3]) - free)
-        return M / (self._rhoS * V * V * self._geo), thr
+        a[1][0] = V_meas
+        a[2][0], a[2][1], a[2][2] = phi, theta, wrap(psi_ref - psi)
+        a[3][0], a[4][0], a[5][0], a[6][0] = h, hdot, V_ref, h_ref
+        f.eval()
+        a[7][:] = f.out[2]
+        return f.out[0].copy(), float(f.out[1][0])
+
+
+def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.Function:
+    """The autopilot of this module as one compiled CasADi function.
+
+    Inputs ``(x, V_meas, attitude, h, hdot, V_ref, h_ref, state)`` with
+    attitude = (phi, theta, heading error); outputs ``(v, throttle, state_next)``.
+    The inversion uses the generated reduced model ``<model>_nf_f`` with the
+    surfaces at zero.
+    """
+    ac = functions.aircraft
+    k, dt = gains, Ts
+    x, Vm, att = ca.SX.sym("x", 5), ca.SX.sym("V_meas"), ca.SX.sym("att", 3)
+    h, hdot, V_ref, h_ref = (ca.SX.sym(n) for n in ("h", "hdot", "V_ref", "h_ref"))
+    st = ca.SX.sym("state", 4)
+    V_f, thr_int, theta_int, beta_int = st[0], st[1], st[2], st[3]
+    phi, theta, e_psi = att[0], att[1], att[2]
+    V_f = V_f + (Vm - V_f) * dt / (k.V_filter + dt)
+    V = ca.fmax(V_f, 10.0)
+    # airspeed -> throttle (PI with anti-windup)
+    eV = V_ref - V
+    thr_raw = thr_int + k.K_V * eV
+    thr_int = ca.if_else(ca.logic_and(thr_raw > 0, thr_raw < 1), thr_int + k.K_Vi * eV * dt, thr_int)
+    thr = ca.fmin(ca.fmax(thr_raw, 0.0), 1.0)
+    # altitude -> pitch attitude
+    eh = h_ref - h
+    th_raw = theta_int + k.K_h * eh - k.K_hd * hdot
+    theta_int = ca.if_else(ca.fabs(th_raw) < k.theta_max, theta_int + k.K_hi * eh * dt, theta_int)
+    theta_ref = ca.fmin(ca.fmax(th_raw, -k.theta_max), k.theta_max)
+    # heading -> bank
+    phi_ref = ca.fmin(ca.fmax(k.K_psi * e_psi, -k.phi_max), k.phi_max)
+    # attitude -> body rates, coordinated turn, PI sideslip
+    turn = ac.g / V * ca.sin(phi)
+    p_ref = k.K_phi * (phi_ref - phi)
+    q_ref = k.K_theta * (theta_ref - theta) * ca.cos(phi) + turn * ca.sin(phi) * ca.cos(theta)
+    beta_int = ca.fmin(ca.fmax(beta_int + x[4] * dt, -0.5), 0.5)
+    r_ref = turn * ca.cos(phi) * ca.cos(theta) + k.K_beta * x[4] + k.K_betai * beta_int
+    # nonlinear dynamic inversion on the generated model
+    free = functions.registry.function("nf_f")(x, ca.SX.zeros(5), V)[:3]
+    wdot = ca.DM(k.K_rates) * (ca.vertcat(p_ref, q_ref, r_ref) - x[:3]) - free
+    M = ca.DM(ac.inertia) @ wdot
+    v = M / (0.5 * ac.rho * ac.S * V * V * ca.DM([ac.b, ac.c, ac.b]))
+    law = ca.Function("autopilot", [x, Vm, att, h, hdot, V_ref, h_ref, st],
+                      [v, thr, ca.vertcat(V_f, thr_int, theta_int, beta_int)],
+                      ["x", "V_meas", "att", "h", "hdot", "V_ref", "h_ref", "state"],
+                      ["v", "throttle", "state_next"])
+    name = f"{ac.name}_autopilot"
+    return list(compile_functions(name, [law]).values())[0]

@@ -135,9 +135,11 @@ class Plant:
         self._f.eval()
         return self._f.out[0][:3]
 
-    def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned) -> None:
-        """Advance by ``dt`` with the commands issued at ``t`` (servo and thrust dynamics included)."""
-        V, alpha, _ = self.airdata(wind_ned)
+    def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned, alpha: float) -> None:
+        """Advance by ``dt`` with the commands issued at ``t`` (servo and thrust dynamics included).
+
+        ``alpha`` [rad] is the angle of attack at ``t`` (for surfaces floating with the flow).
+        """
         self.actuators.step(surface_cmd, t, dt, alpha)
         ac = self.aircraft
         T_cmd = min(max(throttle, 0.0), 1.0) * ac.thrust_max
@@ -156,8 +158,10 @@ class Plant:
         if not math.isfinite(fast_sum(s)):
             raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
         self.state = s
-        V, _, _ = self.airdata(wind_ned)
-        if V < self.V_min:
-            raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {self.V_min} m/s at t = {t + dt:.3f} s")
         if abs(s[SIXDOF_STATE.index("theta")]) > self.theta_max:
             raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
+
+    def check_airspeed(self, V: float, t: float) -> None:
+        """Stop (AirspeedTooLowError) when the airspeed [m/s] at ``t`` is below ``V_min``."""
+        if V < self.V_min:
+            raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {self.V_min} m/s at t = {t:.3f} s")

@@ -200,6 +200,7 @@ class Simulation:
                 s = plant.state
                 w_ned = wind.ned(s[8])
                 V, alpha, beta = plant.airdata(w_ned)
+                plant.check_airspeed(V, t)
                 x_true = np.array([s[9], s[10], s[11], alpha, beta])
                 y, V_meas = sensors.measure(x_true, V)
                 climb = -float(plant.ned_velocity(w_ned)[2])
@@ -227,14 +228,12 @@ class Simulation:
                 row[40], row[41] = thr, plant.thrust
                 row[42:45] = w_ned
                 if fdi is not None:
-                    log_p[k], log_sp[k], log_f[k], log_dec[k] = fdi.p, fdi.surface_p, fdi.filtered, fdi.declared
-                    log_dhat[k] = [fdi.estimate(i) for i in range(N)]
-                    log_xhat[k] = fdi.xhat
+                    fdi.record_into(log_p[k], log_sp[k], log_f[k], log_dec[k], log_dhat[k], log_xhat[k])
                     log_first[k] = -1 if fdi.first is None else fdi.first
                 k_last = k
                 if k == n - 1:
                     break
-                plant.step(t, cfg.Ts, u, thr, w_ned)
+                plant.step(t, cfg.Ts, u, thr, w_ned, alpha)
                 wind.advance()
                 u_prev = u
         except SimulationError as exc:

@@ -137,6 +137,8 @@ class WindModel:
 
     def ned(self, psi: float) -> np.ndarray:
         """Wind in NED [m/s] for an aircraft heading ``psi`` [rad]."""
+        if not self.enabled:
+            return self.steady.copy()
         g = self.gust_body()
         c, s = math.cos(psi), math.sin(psi)
         return self.steady + np.array([c * g[0] - s * g[1], s * g[0] + c * g[1], g[2]])
