@@ -256,8 +256,8 @@ class Registry:
         f6 = _dense_function(n, ins, [six.f], names, ["sdot"])
         out.append(Entry(n, f6, "6-DOF state derivative", "sixdof"))
         n = self.name("sixdof", "airdata")
-        out.append(Entry(n, _dense_function(n, [six.s, six.wind], [six.airdata], ["s", "wind"], ["air"]),
-                         "[V alpha beta] of a 6-DOF state in a wind", "sixdof"))
+        out.append(Entry(n, _dense_function(n, [six.s, six.wind], [six.airdata, six.v_ned], ["s", "wind"], ["air", "v_ned"]),
+                         "[V alpha beta] of a 6-DOF state in a wind, and its NED velocity", "sixdof"))
         dt = ca.SX.sym("dt")
         k1 = f6(six.s, six.u, six.thrust, six.wind)
         k2 = f6(six.s + dt / 2 * k1, six.u, six.thrust, six.wind)

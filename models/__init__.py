@@ -9,7 +9,7 @@ from .layout import (
     AIRDATA, FILTER_STATE, MEASUREMENT, SIXDOF_STATE, SURFACES, THRUST, VIRTUAL_CONTROL, WIND, Layout, LayoutError,
 )
 from .reduced import ReducedModel, reduced_dynamics
-from .sixdof import SixDofModel, air_data, sixdof_dynamics
+from .sixdof import SixDofModel, air_data, ned_velocity, sixdof_dynamics
 from .trim import Trim, TrimError, trim_straight_level
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -46,6 +46,11 @@ def air_data(s, wind_ned):
     return V, alpha, beta
 
 
+def ned_velocity(s):
+    """Inertial velocity in NED [m/s] of a 6-DOF state (position kinematics)."""
+    return body_from_ned(s[6], s[7], s[8]).T @ s[3:6]
+
+
 def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned):
     """Right-hand side sdot of the 6-DOF model."""
     phi, theta, psi = s[6], s[7], s[8]
@@ -67,8 +72,7 @@ def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned):
         q * ca.cos(phi) - r * ca.sin(phi),
         (q * ca.sin(phi) + r * ca.cos(phi)) / ca.cos(theta),
     )
-    pos_dot = C_bn.T @ vb
-    return ca.vertcat(pos_dot, vb_dot, euler_dot, omega_dot)
+    return ca.vertcat(ned_velocity(s), vb_dot, euler_dot, omega_dot)
 
 
 class SixDofModel:
@@ -82,6 +86,8 @@ class SixDofModel:
         sdot = f(s, u, thrust, wind).
     airdata : casadi.SX
         [V, alpha, beta] of the state in the wind.
+    v_ned : casadi.SX
+        Inertial velocity in NED.
     """
 
     state = SIXDOF_STATE
@@ -94,3 +100,4 @@ class SixDofModel:
         self.wind = WIND.sym()
         self.f = sixdof_dynamics(ac, self.s, self.u, self.thrust, self.wind)
         self.airdata = ca.vertcat(*air_data(self.s, self.wind))
+        self.v_ned = ned_velocity(self.s)

@@ -105,7 +105,6 @@ class Plant:
         self.actuators = Actuators(ac, faults)
         self._step = functions.fast(f"sixdof_{integrator}")
         self._air = functions.fast("sixdof_airdata")
-        self._f = functions.fast("sixdof_f")
         self.substeps = substeps
         self.V_min = V_min
         self.theta_max = theta_max
@@ -118,22 +117,17 @@ class Plant:
         self.thrust = float(thrust)
 
     def airdata(self, wind_ned) -> np.ndarray:
-        """[V, alpha, beta] of the current state."""
+        """[V, alpha, beta] of the current state; ``ned_velocity`` is updated by the same call."""
         a = self._air.args
         a[0][:] = self.state
         a[1][:] = wind_ned
         self._air.eval()
         return self._air.out[0]
 
-    def ned_velocity(self, wind_ned) -> np.ndarray:
-        """Inertial velocity in NED [m/s] (the position rows of the generated 6-DOF derivative)."""
-        a = self._f.args
-        a[0][:] = self.state
-        a[1][:] = self.actuators.position
-        a[2][0] = self.thrust
-        a[3][:] = wind_ned
-        self._f.eval()
-        return self._f.out[0][:3]
+    @property
+    def ned_velocity(self) -> np.ndarray:
+        """Inertial velocity in NED [m/s] at the last :meth:`airdata` call."""
+        return self._air.out[1]
 
     def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned, alpha: float) -> None:
         """Advance by ``dt`` with the commands issued at ``t`` (servo and thrust dynamics included).

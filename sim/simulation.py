@@ -203,7 +203,7 @@ class Simulation:
                 plant.check_airspeed(V, t)
                 x_true = np.array([s[9], s[10], s[11], alpha, beta])
                 y, V_meas = sensors.measure(x_true, V)
-                climb = -float(plant.ned_velocity(w_ned)[2])
+                climb = -float(plant.ned_velocity[2])
                 nav = sensors.navigate(s, climb)
                 if fdi is not None:
                     fdi.step(t, y, V_meas, u_prev)

@@ -7,7 +7,7 @@
  *   paper_uav_coefficients: [C_L C_M C_N] of Eq. (6)
  *   paper_uav_effectiveness: control effectiveness dC/du (3 x 5), the allocator's B (Sec. XI)
  *   paper_uav_sixdof_f: 6-DOF state derivative
- *   paper_uav_sixdof_airdata: [V alpha beta] of a 6-DOF state in a wind
+ *   paper_uav_sixdof_airdata: [V alpha beta] of a 6-DOF state in a wind, and its NED velocity
  *   paper_uav_sixdof_rk4: one RK4 step of the 6-DOF model (inputs held)
  *   paper_uav_sixdof_euler: one explicit Euler step of the 6-DOF model (inputs held)
  *   paper_uav_nf_f: z' = f_z(z, ...), Eq. (15), hypothesis nf
@@ -267,7 +267,7 @@ const casadi_int* paper_uav_sixdof_airdata_sparsity_out(casadi_int i);
 int paper_uav_sixdof_airdata_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_sixdof_airdata_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_sixdof_airdata_SZ_ARG 2
-#define paper_uav_sixdof_airdata_SZ_RES 1
+#define paper_uav_sixdof_airdata_SZ_RES 2
 #define paper_uav_sixdof_airdata_SZ_IW 0
 #define paper_uav_sixdof_airdata_SZ_W 0
 int paper_uav_sixdof_rk4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
