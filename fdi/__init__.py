@@ -1,8 +1,8 @@
 """EMMAE fault detection and isolation (Secs. III-X of the paper)."""
-from .bank import FilterBank, batch_bank
+from .bank import FilterBank
 from .errors import FdiError, FdiSettingsError, LogFormatError, MeasurementError
 from .settings import FdiSettings, SecondStageSettings, SupervisorSettings
 from .system import EmmaeFdi, FdiEvent
 
-__all__ = ["EmmaeFdi", "FdiError", "FdiEvent", "FdiSettings", "FdiSettingsError", "FilterBank", "batch_bank", "LogFormatError",
+__all__ = ["EmmaeFdi", "FdiError", "FdiEvent", "FdiSettings", "FdiSettingsError", "FilterBank", "LogFormatError",
            "MeasurementError", "SecondStageSettings", "SupervisorSettings"]

@@ -14,7 +14,7 @@ import numpy as np
 from emmae.codegen import fast_sum, FunctionSet
 from emmae.models import FILTER_STATE, SURFACES
 
-from .errors import MeasurementError
+from .errors import FdiSettingsError, MeasurementError
 from .settings import FdiSettings
 
 
@@ -63,6 +63,10 @@ class FilterBank:
             self.names = ["nf"] + [f"{s}@{lam:.3g}" for s in SURFACES for lam in reg.mmae_levels]
         self.surface_of = [None] + ([s for s in SURFACES] if kind == "emmae"
                                     else [s for s in SURFACES for _ in reg.mmae_levels])
+        if not self.settings.floor * self.n_filters < 1:
+            raise FdiSettingsError(
+                f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
+                f"(floor x filters must stay below 1)")
         self._f = functions.fast(f"{kind}_bank")
         a = self._f.args
         s = self.settings
@@ -193,41 +197,3 @@ class FilterBank:
         for k in range(1, self.n_filters):
             out[SURFACES.index(self.surface_of[k])] += self._p[k]
         return out
-
-
-def batch_bank(functions: FunctionSet, y0, Y, U, V, settings: FdiSettings | None = None) -> dict:
-    """The EMMAE bank over a whole log in one compiled call (CasADi ``mapaccum``).
-
-    Parameters
-    ----------
-    y0 : array (5,)
-        First measurement (initializes the filter states).
-    Y : array (n, 5)
-        Measurements of steps 1..n.
-    U : array (n, 5)
-        Commands of steps 0..n-1 (each prediction's input; ``U[0]`` also
-        initializes the deflection states).
-    V : array (n,)
-        Airspeeds of steps 0..n-1 [m/s].
-
-    Returns
-    -------
-    dict of ``p`` (n, 6), ``xhat`` (n, 5), ``dhat`` (n, 5): the same numbers
-    as :meth:`FilterBank.step` called n times at the nominal period (no
-    declaration logic, no second-fault input substitution, no gaps).
-    """
-    settings = settings or FdiSettings()
-    bank = FilterBank(functions, settings)
-    Y, U, V = np.atleast_2d(Y), np.atleast_2d(U), np.ravel(V)
-    n = Y.shape[0]
-    if U.shape != (n, 5) or V.shape != (n,) or Y.shape[1] != 5:
-        raise MeasurementError(f"Y, U, V must be (n, 5), (n, 5), (n,); got {Y.shape}, {U.shape}, {V.shape}")
-    bank.initialize(np.asarray(y0, dtype=float), U[0])
-    s, nf = settings, bank.n_filters
-    acc = functions["emmae_bank"].mapaccum("emmae_bank_batch", n, 3)
-    ones = np.ones((1, n))
-    out = acc(bank._Z, bank._P, bank._p, Y.T, np.repeat(U.T, nf, axis=1), V[None, :], s.Ts * ones,
-              np.tile(np.asarray(s.Rw)[:, None] * s.Ts, (1, n)), s.q_delta * s.Ts * ones,
-              np.tile(np.asarray(s.Rv, dtype=float)[:, None], (1, n)),
-              s.floor * ones)
-    return {"p": np.asarray(out[2]).T, "xhat": np.asarray(out[3]).T, "dhat": np.asarray(out[6]).T}

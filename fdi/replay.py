@@ -83,13 +83,15 @@ def replay(rows: np.ndarray, functions: FunctionSet, settings: FdiSettings | Non
     fdi = EmmaeFdi(functions, settings, kind)
     table = []
     u_prev = np.zeros(len(SURFACES))  # unused by the first valid sample
+    last_t = None
     for row in rows:
         t, y, V, u = row[0], row[1:6], row[6], row[7:12]
-        if not math.isfinite(t):
-            fdi.skipped += 1
+        if not math.isfinite(t) or (last_t is not None and t <= last_t):
+            fdi.skipped += 1  # a missing or repeated (non-increasing) time stamp
             continue
         if fdi.step(t, y, V, u_prev):
             table.append(fdi_row(t, fdi))
+            last_t = t
         if np.isfinite(u).all():
             u_prev = u
     if not table:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from emmae.codegen import FastFunction, bayes_update
-from emmae.fdi import EmmaeFdi, FdiSettings, FilterBank, LogFormatError, MeasurementError
+from emmae.fdi import EmmaeFdi, FdiSettings, FdiSettingsError, FilterBank, LogFormatError, MeasurementError
 from emmae.fdi.replay import read_log, replay, write_outputs
 from emmae.models import SURFACES, trim_straight_level
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
@@ -156,9 +156,10 @@ def test_replay_skips_bad_samples_and_names_missing_columns(compiled, tmp_path):
         V = "0.5" if k == 30 else "30.0"
         lines.append(f"{k * 0.01},{y},0,0,0.088,0,{V},0,0,-0.035,-0.035,0")
     lines.append("0.6,,0,0,0.088,0,30,0,0,-0.035,-0.035,0")
+    lines.append("0.49,0,0,0,0.088,0,30,0,0,-0.035,-0.035,0")  # repeated time stamp
     (tmp_path / "log.csv").write_text("\n".join(lines) + "\n")
     fdi, table = replay(read_log(tmp_path / "log.csv"), compiled)
-    assert fdi.skipped == 3 and len(table) == 48
+    assert fdi.skipped == 4 and len(table) == 48
     assert np.all(np.isfinite(table[1:]))  # the first row has no deflection estimate yet (NaN, documented)
     assert np.all(np.isfinite(table[0, :18])) and np.all(np.isnan(table[0, 18:23]))
     (tmp_path / "bad.csv").write_text("t,p,q,r,alpha,beta,V,da1,da2,de1,de2\n0,0,0,0,0,0,30,0,0,0,0\n")
@@ -181,6 +182,12 @@ def test_residuals_covariances_and_likelihood_are_consistent(compiled):
         assert np.allclose(S, S.T) and np.min(np.linalg.eigvalsh(S - Rv)) > 0
         expected = -0.5 * (r @ np.linalg.solve(S, r) + np.log(np.linalg.det(S)) + 5 * np.log(2 * np.pi))
         assert bank.loglik[k] == pytest.approx(expected, rel=1e-10)
+
+
+def test_floor_too_large_for_the_bank_is_rejected(compiled):
+    FilterBank(compiled, FdiSettings(floor=0.1))  # 6 filters: fine
+    with pytest.raises(FdiSettingsError, match="too large for 16 filters"):
+        FilterBank(compiled, FdiSettings(floor=0.1), kind="mmae")
 
 
 def test_bad_shapes_raise(compiled):
