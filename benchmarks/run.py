@@ -12,7 +12,10 @@ Rows (each says what it measures):
   stage and second-fault logic (``EmmaeFdi.step``);
 * classical MMAE bank (16 filters) from Python, for the cost claim of Sec. IV.G;
 * batch replay, C library: a whole log in one C call (``CFdi.run``);
-* C library in a C loop: ``replay_example --bench`` (needs make);
+* C library in a C loop: ``replay_example --bench`` (needs make), built
+  portable (``-O2``, the Makefile's default) and for this machine
+  (``make ARCH=-march=native``); the probabilities it prints (12 digits)
+  are compared with the Python FDI's;
 * allocator: persistent OSQP solve (median over random cases);
 * closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
   FDI, supervisor, allocator).
@@ -91,6 +94,34 @@ def synthetic_log(fs, n, seed=1):
     return sim
 
 
+def fdi_history(fs, settings, rows):
+    """Probabilities of the Python FDI after each log row, NaN where it skipped the row."""
+    fdi = EmmaeFdi(fs, settings)
+    out = np.full((len(rows), 6), np.nan)
+    u_prev = np.zeros(5)
+    for k, r in enumerate(rows):
+        if fdi.step(r[0], r[1:6], r[6], u_prev):
+            out[k] = fdi.p
+        if np.all(np.isfinite(r[7:12])):
+            u_prev = r[7:12]
+    return out
+
+
+def c_loop(lib, logf, arch, p_py):
+    """ns per step of ``replay_example --bench`` built with ARCH=arch, and its max |dp| vs p_py."""
+    subprocess.run(["make", "-s", "-C", str(lib), "clean"], check=True, capture_output=True)
+    if subprocess.run(["make", "-s", "-C", str(lib), f"ARCH={arch}"], capture_output=True).returncode != 0:
+        return None, None
+    exe = str(lib / "replay_example")
+    ns = float(subprocess.run([exe, str(logf), "--bench", "20"], capture_output=True, text=True, check=True).stdout.split()[0])
+    printed = np.loadtxt(subprocess.run([exe, str(logf)], capture_output=True, text=True, check=True).stdout.splitlines(),
+                         delimiter=",", ndmin=2)
+    ok = ~np.isnan(p_py[:, 0])
+    if ok.sum() != len(printed):
+        return ns, float("inf")
+    return ns, float(np.max(np.abs(printed[:, 1:7] - p_py[ok])))
+
+
 def row(name, value, unit, note=""):
     print(f"{name:44s} {value:>10s} {unit:10s} {note}")
 
@@ -153,12 +184,16 @@ def main(argv=None):
         row("batch replay, C library, one call", f"{t_batch:.2f}", "us/step",
             f"max |dp| vs Python FDI {np.max(np.abs(pc[-1] - fdi.p)):.1e}")
         if shutil.which("make"):
-            subprocess.run(["make", "-s", "-C", str(lib)], check=True, capture_output=True)
             logf = Path(tmp) / "log.csv"
             log.write_log(logf)
-            out = subprocess.run([str(lib / "replay_example"), str(logf), "--bench", "20"], capture_output=True, text=True)
-            ns = float(out.stdout.split()[0])
-            row("C library in a C loop (replay_example)", f"{ns / 1000:.2f}", "us/step", "-O2, 20 passes")
+            p_py = fdi_history(fs, st, rows)
+            for arch, label in (("", "portable -O2"), ("-march=native", "-O2 -march=native")):
+                ns, dp = c_loop(lib, logf, arch, p_py)
+                if ns is None:
+                    row(f"C library in a C loop, {label}", "n/a", "", "this compiler cannot build it")
+                    continue
+                row(f"C library in a C loop, {label}", f"{ns / 1000:.2f}", "us/step",
+                    f"replay_example, 20 passes; max |dp| vs Python FDI {dp:.1e}")
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases

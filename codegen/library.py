@@ -99,13 +99,16 @@ def generate_library(registry: Registry, out_dir, settings=None) -> list[Path]:
     (out / "replay_example.c").write_text(tpl.joinpath("replay_example.c").read_text())
     (out / "Makefile").write_text(
         "# Builds the embeddable EMMAE FDI and the log-replay example.\n"
+        "# ARCH takes the target's code-generation flags, e.g. make ARCH=-march=native\n"
+        "# on the machine that runs it, or ARCH='-mcpu=cortex-m7 -mfpu=fpv5-d16' for a board.\n"
         "CC ?= cc\n"
         f"CFLAGS ?= {' '.join(STRICT_CFLAGS)} -O2\n"
+        "ARCH ?=\n"
         f"OBJS = emmae_fdi.o {name}_bank.o\n\n"
         "all: libemmae_fdi.a replay_example\n\n"
         "libemmae_fdi.a: $(OBJS)\n\tar rcs $@ $(OBJS)\n\n"
-        "replay_example: replay_example.c libemmae_fdi.a\n\t$(CC) $(CFLAGS) -o $@ replay_example.c libemmae_fdi.a -lm\n\n"
-        "%.o: %.c\n\t$(CC) $(CFLAGS) -c $< -o $@\n\n"
+        "replay_example: replay_example.c libemmae_fdi.a\n\t$(CC) $(CFLAGS) $(ARCH) -o $@ replay_example.c libemmae_fdi.a -lm\n\n"
+        "%.o: %.c\n\t$(CC) $(CFLAGS) $(ARCH) -c $< -o $@\n\n"
         "clean:\n\trm -f *.o libemmae_fdi.a replay_example\n"
     )
     return sorted(out.iterdir())

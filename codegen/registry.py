@@ -51,24 +51,88 @@ def _symmetric(M):
     return ca.tril2symm(ca.tril(M))
 
 
-def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
+#: Covariance measurement updates the EKF can be generated with.
+COVARIANCE_UPDATES = ("standard", "joseph")
+
+
+def cholesky_upper(S):
+    """Upper triangular R with S = R' R, as lists of expressions, and 1 / diag(R).
+
+    Only the reciprocals of the diagonal are formed (one division and one
+    square root per row); every later use of the factor multiplies by them.
+    CasADi rewrites ``a * (1 / d)`` as ``a / d``, so the reciprocal is built
+    as ``sqrt(1 / d)``.  A non-positive pivot gives NaN, never an exception.
+    """
+    m = S.shape[0]
+    R = [[None] * m for _ in range(m)]
+    inv = [None] * m
+    for i in range(m):
+        d = S[i, i]
+        for k in range(i):
+            d = d - R[k][i] * R[k][i]
+        inv[i] = ca.sqrt(1 / d)
+        for j in range(i + 1, m):
+            a = S[i, j]
+            for k in range(i):
+                a = a - R[k][i] * R[k][j]
+            R[i][j] = a * inv[i]
+    return R, inv
+
+
+def solve_lower(R, inv, B):
+    """X = R'^{-1} B by forward substitution, R from :func:`cholesky_upper`."""
+    rows = []
+    for i in range(len(inv)):
+        a = B[i, :]
+        for k in range(i):
+            a = a - R[k][i] * rows[k]
+        rows.append(a * inv[i])
+    return ca.vertcat(*rows)
+
+
+def solve_upper(R, inv, B):
+    """X = R^{-1} B by back substitution, R from :func:`cholesky_upper`."""
+    m = len(inv)
+    rows = [None] * m
+    for i in reversed(range(m)):
+        a = B[i, :]
+        for k in range(i + 1, m):
+            a = a - R[i][k] * rows[k]
+        rows[i] = a * inv[i]
+    return ca.vertcat(*rows)
+
+
+def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv, covariance_update="standard"):
     """One EKF cycle, Sec. IV.C steps 1-5, as CasADi expressions.
 
     The cycle starts from the previous corrected estimate z(k-1|k-1), P(k-1|k-1)
     and the inputs that acted over [t_{k-1}, t_k]: linearization there,
     Phi = I + F Ts, Euler propagation of the nonlinear f (step 5) and
     P = Phi P Phi' + Q (step 4); then the measurement update with y_k (steps
-    1-3) in the Joseph form P = (I - K H) P (I - K H)' + K Rv K', which keeps P
-    symmetric positive definite for any gain (the paper's (I - K H) P does
-    not).  Ordering the paper's steps predict-then-update lets a control loop
-    use z(k|k) before it computes the inputs of step k.  The Gaussian
-    log-likelihood of the residual r = y_k - h(z(k|k-1)), Eq. (24), and the
-    gain use the Cholesky factor of the residual covariance S.
+    1-3).  Ordering the paper's steps predict-then-update lets a control loop
+    use z(k|k) before it computes the inputs of step k.
+
+    The residual covariance S = H P H' + Rv is factored S = R' R (Cholesky)
+    and W = R'^{-1} H P is formed once.  Then the gain is K = W' R'^{-1}, the
+    correction K r = W' w with w = R'^{-1} r, and the Gaussian
+    log-likelihood of the residual r = y_k - h(z(k|k-1)), Eq. (24), is
+    -(w'w + log det S + m log 2 pi) / 2.  The covariance update is
+
+    * ``"standard"``: P - K S K' = P - W' W, the paper's (I - K H) P written
+      so that it is symmetric by construction (only its lower triangle is
+      computed); about 40 % cheaper than the Joseph form;
+    * ``"joseph"``: (I - K H) P (I - K H)' + K Rv K', which stays positive
+      definite for any gain.
+
+    The two are the same matrix for the optimal gain used here; they differ
+    only in rounding.
 
     Returns
     -------
     z_post, P_post, z_pred, r, S, loglik
     """
+    if covariance_update not in COVARIANCE_UPDATES:
+        raise ValueError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {covariance_update!r}")
     n = am.z.numel()
     m = am.h.numel()
     subs_from = [am.z] + am.input_symbols
@@ -78,15 +142,22 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv):
     P_pred = _symmetric(Phi @ P @ Phi.T + Q)
     H = ca.substitute(am.H, am.z, z_pred)  # constant [I 0]; substitution keeps it general
     r = y - ca.substitute(am.h, am.z, z_pred)
-    S = _symmetric(H @ P_pred @ H.T + Rv)
-    R = ca.chol(S)  # upper triangular, S = R' R; backward stable, unlike CasADi's symbolic QR
-    K = ca.solve(R, ca.solve(R.T, H @ P_pred)).T
-    z_post = z_pred + K @ r
-    IKH = ca.SX.eye(n) - K @ H
-    P_post = _symmetric(IKH @ P_pred @ IKH.T + K @ Rv @ K.T)
-    w = ca.solve(R.T, r)
-    logdet = 2 * ca.sum1(ca.log(ca.diag(R)))
-    loglik = -0.5 * (ca.dot(w, w) + logdet + m * np.log(2 * np.pi))
+    HP = H @ P_pred
+    S = _symmetric(HP @ H.T + Rv)
+    R, inv = cholesky_upper(S)
+    W = solve_lower(R, inv, HP)
+    w = solve_lower(R, inv, r)
+    z_post = z_pred + W.T @ w
+    if covariance_update == "standard":
+        P_post = _symmetric(P_pred - W.T @ W)
+    else:
+        K = solve_upper(R, inv, W).T
+        IKH = ca.SX.eye(n) - K @ H
+        P_post = _symmetric(IKH @ P_pred @ IKH.T + K @ Rv @ K.T)
+    det_inv = inv[0]
+    for v in inv[1:]:
+        det_inv = det_inv * v
+    loglik = -0.5 * (ca.dot(w, w) - 2 * ca.log(det_inv) + m * np.log(2 * np.pi))
     return z_post, P_post, z_pred, r, S, loglik
 
 
@@ -123,9 +194,14 @@ class Registry:
     aircraft : Aircraft
     mmae_levels : tuple of float
         Effectiveness factors lambda of the classical MMAE bank.
+    covariance_update : {"standard", "joseph"}
+        Form of the EKF covariance update (see :func:`ekf_step_expressions`).
     """
 
-    def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS):
+    def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard"):
+        if covariance_update not in COVARIANCE_UPDATES:
+            raise ValueError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {covariance_update!r}")
+        self.covariance_update = covariance_update
         self.aircraft = aircraft
         self.model_name = aircraft.name
         self.mmae_levels = tuple(float(v) for v in mmae_levels)
@@ -176,7 +252,7 @@ class Registry:
         z, P, y = _sym("z", n), _sym("P", n, n), _sym("y", m)
         inputs = [_sym(nm, sym.numel()) for nm, sym, _ in am.inputs]
         Ts, Q, Rv = _sym("Ts", 1), _sym("Q", n, n), _sym("Rv", m, m)
-        outs = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv)
+        outs = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv, self.covariance_update)
         fname = self.name(hyp.name, "ekf")
         fun = _dense_function(fname, [z, P, y] + inputs + [Ts, Q, Rv], list(outs),
                           ["z", "P", "y"] + am.input_names + ["Ts", "Q", "Rv"],
@@ -216,7 +292,8 @@ class Registry:
             if lam is not None:
                 inputs.append(ca.SX(lam))
             Q = ca.diag(ca.vertcat(Rw, *([qd] * (n - 5))))
-            z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv))
+            z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv),
+                                                                self.covariance_update)
             Ss.append(S)
             zs_post.append(z_post)
             Ps_post.append(ca.reshape(P_post, n * n, 1))
