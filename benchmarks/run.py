@@ -11,7 +11,7 @@ Rows (each says what it measures):
 * emmae FDI step from Python: the bank plus declaration, supervisor, second
   stage and second-fault logic (``EmmaeFdi.step``);
 * classical MMAE bank (16 filters) from Python, for the cost claim of Sec. IV.G;
-* batch replay, C library: a whole log in one C call (``CFdi.run``);
+* batch replay, C library: a whole log in one C call (``CompiledFdi.run``);
 * C library in a C loop: ``replay_example --bench`` (needs make), built
   portable (``-O2``, the Makefile's default) and for this machine
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from emmae.codegen import FunctionSet, Registry
-from emmae.codegen.library import CFdi, compile_library, generate_library
-from emmae.fdi import EmmaeFdi, FdiSettings, FilterBank
+from emmae.codegen.library import compile_library, generate_library
+from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FilterBank
 from emmae.sim import SimConfig, Simulation
 from emmae.sim.scenario import load_scenario
 
@@ -177,7 +177,7 @@ def main(argv=None):
         generate_library(Registry(fs.aircraft), lib, st)
         so = compile_library(lib, Path(tmp) / "libfdi.so")
         rows = np.column_stack([log.t, log.data[:, 16:21], log.data[:, 21], log.data[:, 22:27]])
-        c = CFdi(so, st)
+        c = CompiledFdi(fs, st, library=so)
         t0 = time.perf_counter()
         pc = c.run(rows)
         t_batch = (time.perf_counter() - t0) / len(rows) * 1e6

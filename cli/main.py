@@ -48,7 +48,7 @@ def _functions(aircraft):
     return FunctionSet(aircraft)
 
 
-def run_scenario(spec, seed=None, progress=False, aircraft=None):
+def run_scenario(spec, seed=None, progress=False, aircraft=None, fdi_engine="auto"):
     """Load and fly a scenario; returns (scenario, result, metrics)."""
     from emmae.sim import Simulation
     from emmae.sim.metrics import metrics
@@ -56,6 +56,7 @@ def run_scenario(spec, seed=None, progress=False, aircraft=None):
 
     sc = with_seed(load_scenario(spec), seed)
     sc.config.progress = progress
+    sc.config.fdi_engine = fdi_engine
     fs = _functions(aircraft or sc.aircraft)
     result = Simulation(sc.config, fs).run()
     return sc, result, metrics(result, sc.name)
@@ -71,7 +72,8 @@ def _cmd_simulate(args) -> int:
     from emmae.fdi.replay import write_outputs
     from emmae.sim.figures import write_all
 
-    sc, r, m = run_scenario(args.scenario, args.seed, progress=not args.no_progress, aircraft=args.aircraft)
+    sc, r, m = run_scenario(args.scenario, args.seed, progress=not args.no_progress, aircraft=args.aircraft,
+                            fdi_engine=args.fdi_engine)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     r.write_timeseries(out / "timeseries.csv")
@@ -162,6 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--aircraft", default=None)
     s.add_argument("--no-figures", action="store_true")
     s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",
+                   help="FDI implementation: the compiled C library or the Python EmmaeFdi (same numbers)")
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")

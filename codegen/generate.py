@@ -87,8 +87,8 @@ def find_compiler() -> str | None:
     return None
 
 
-def compile_shared(c_path: str | Path, so_path: str | Path, opt: str = "-O2", strict: bool = True) -> Path:
-    """Compile one generated C file to a shared library (atomically).
+def compile_shared(c_path, so_path: str | Path, opt: str = "-O2", strict: bool = True, extra_flags=()) -> Path:
+    """Compile generated C (one file or a list of files) to a shared library (atomically).
 
     Raises
     ------
@@ -98,11 +98,12 @@ def compile_shared(c_path: str | Path, so_path: str | Path, opt: str = "-O2", st
     cc = find_compiler()
     if cc is None:
         raise CodegenError("no C compiler found (set CC or install gcc)")
+    sources = [str(c_path)] if isinstance(c_path, (str, Path)) else [str(c) for c in c_path]
     so_path = Path(so_path)
     so_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = so_path.with_name(f".{so_path.name}.{os.getpid()}.tmp")
     flags = list(STRICT_CFLAGS) if strict else ["-std=c99"]
-    cmd = [cc, *flags, opt, "-fPIC", "-shared", str(c_path), "-o", str(tmp), "-lm"]
+    cmd = [cc, *flags, opt, "-fPIC", "-shared", *extra_flags, *sources, "-o", str(tmp), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         tmp.unlink(missing_ok=True)

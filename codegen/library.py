@@ -11,19 +11,16 @@ replays a CSV log.  The settings struct is generated from
 """
 from __future__ import annotations
 
-import ctypes
+import hashlib
 import os
-import subprocess
 import tempfile
 from importlib import resources
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
-
 from emmae.models import SURFACES
 
-from .generate import _PRAGMA, STRICT_CFLAGS, CodegenError, banner, find_compiler
+from .generate import _PRAGMA, STRICT_CFLAGS, banner, compile_shared, library_suffix
 from .registry import Registry
 
 #: (C name, count, FdiSettings attribute path) of every field of ``emmae_settings``.
@@ -116,116 +113,28 @@ def generate_library(registry: Registry, out_dir, settings=None) -> list[Path]:
 
 def compile_library(src_dir, so_path, extra_flags=(), opt="-O2") -> Path:
     """Compile the library's sources into a shared object (for the ctypes binding and tests)."""
-    cc = find_compiler()
-    if cc is None:
-        raise CodegenError("no C compiler found (set CC or install gcc)")
     src = Path(src_dir)
-    c_files = [str(p) for p in sorted(src.glob("*.c")) if p.name != "replay_example.c"]
-    cmd = [cc, *STRICT_CFLAGS, opt, "-fPIC", "-shared", *extra_flags, *c_files, "-o", str(so_path), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise CodegenError(f"compilation failed: {' '.join(cmd)}\n{proc.stderr[-4000:]}")
-    return Path(so_path)
+    c_files = [p for p in sorted(src.glob("*.c")) if p.name != "replay_example.c"]
+    return compile_shared(c_files, so_path, opt=opt, extra_flags=[*extra_flags, f"-I{src}"])
 
 
-class CSettings(ctypes.Structure):
-    _fields_ = [(c, (ctypes.c_int if c in _INT_FIELDS else ctypes.c_double) * n if n > 1
-                 else (ctypes.c_int if c in _INT_FIELDS else ctypes.c_double)) for c, n, _ in SETTINGS_FIELDS]
+def compiled_fdi_library(registry: Registry, directory=None) -> Path:
+    """The C library of ``registry``'s aircraft as a shared object, compiled once.
 
+    Generated with the default settings (a binding passes its own to
+    ``emmae_init``) and cached in :func:`emmae.codegen.cache_dir` under the
+    hash of its sources, like the compiled generated functions.
+    """
+    from .numeric import cache_dir
 
-class CFdi:
-    """ctypes binding of a compiled C library (same step contract as :class:`emmae.fdi.EmmaeFdi`)."""
-
-    def __init__(self, so_path, settings=None):
-        from emmae.fdi import FdiSettings
-
-        lib = ctypes.CDLL(str(so_path))
-        self._lib = lib
-        dp = ctypes.POINTER(ctypes.c_double)
-        lib.emmae_size.restype = ctypes.c_ulong
-        lib.emmae_step.argtypes = [ctypes.c_void_p, ctypes.c_double, dp, ctypes.c_double, dp]
-        lib.emmae_estimate.restype = ctypes.c_double
-        lib.emmae_estimate.argtypes = [ctypes.c_void_p, ctypes.c_int]
-        lib.emmae_excitation.argtypes = [ctypes.c_void_p, ctypes.c_double, dp]
-        for fn in ("emmae_probabilities", "emmae_surface_probabilities", "emmae_filtered", "emmae_state_estimate"):
-            getattr(lib, fn).restype = dp
-            getattr(lib, fn).argtypes = [ctypes.c_void_p]
-        lib.emmae_declared.argtypes = [ctypes.c_void_p, ctypes.c_int]
-        lib.emmae_first_fault.argtypes = [ctypes.c_void_p]
-        lib.emmae_skipped.restype = ctypes.c_long
-        lib.emmae_skipped.argtypes = [ctypes.c_void_p]
-        self._buf = ctypes.create_string_buffer(lib.emmae_size())
-        s = CSettings()
-        st = settings or FdiSettings()
-        for c, n, path in SETTINGS_FIELDS:
-            v = _get(st, path)
-            if n > 1:
-                getattr(s, c)[:] = [float(x) for x in v]
-            else:
-                setattr(s, c, int(v) if c in _INT_FIELDS else float(v))
-        if lib.emmae_init(self._buf, ctypes.byref(s)) != 0:
-            raise CodegenError("emmae_init rejected the settings")
-        n = len(SURFACES)
-        self._p = np.ctypeslib.as_array(lib.emmae_probabilities(self._buf), (n + 1,))
-        self._sp = np.ctypeslib.as_array(lib.emmae_surface_probabilities(self._buf), (n,))
-        self._f = np.ctypeslib.as_array(lib.emmae_filtered(self._buf), (n + 1,))
-        self._x = np.ctypeslib.as_array(lib.emmae_state_estimate(self._buf), (5,))
-        self._y = np.zeros(5)
-        self._u = np.zeros(n)
-
-    def step(self, t, y, V, u_prev) -> int:
-        self._y[:] = y
-        self._u[:] = u_prev
-        dp = ctypes.POINTER(ctypes.c_double)
-        return self._lib.emmae_step(self._buf, float(t), self._y.ctypes.data_as(dp), float(V), self._u.ctypes.data_as(dp))
-
-    @property
-    def p(self):
-        return self._p
-
-    @property
-    def surface_p(self):
-        return self._sp
-
-    @property
-    def filtered(self):
-        return self._f
-
-    @property
-    def xhat(self):
-        return self._x
-
-    @property
-    def declared(self):
-        return np.array([bool(self._lib.emmae_declared(self._buf, i)) for i in range(len(SURFACES))])
-
-    def estimate(self, i: int) -> float:
-        return self._lib.emmae_estimate(self._buf, i)
-
-    def excitation(self, t) -> np.ndarray:
-        out = np.zeros(len(SURFACES))
-        self._lib.emmae_excitation(self._buf, float(t), out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
-        return out
-
-    @property
-    def skipped(self) -> int:
-        return self._lib.emmae_skipped(self._buf)
-
-    def run(self, rows) -> np.ndarray:
-        """Replay log rows (columns of :data:`emmae.fdi.replay.LOG_COLUMNS`) in one C call.
-
-        Returns the probabilities after each row, shape (n, N + 1).
-        """
-        rows = np.ascontiguousarray(rows, dtype=float)
-        n = rows.shape[0]
-        t, V = np.ascontiguousarray(rows[:, 0]), np.ascontiguousarray(rows[:, 6])
-        y, u = np.ascontiguousarray(rows[:, 1:6]), np.ascontiguousarray(rows[:, 7:12])
-        out = np.zeros((n, len(SURFACES) + 1))
-        dp = ctypes.POINTER(ctypes.c_double)
-        f = self._lib.emmae_run
-        f.restype = ctypes.c_long
-        f.argtypes = [ctypes.c_void_p, ctypes.c_long, dp, dp, dp, dp, dp]
-        r = f(self._buf, n, *(a.ctypes.data_as(dp) for a in (t, y, V, u, out)))
-        if r < 0:
-            raise CodegenError("emmae_run: time does not increase in the log")
-        return out
+    directory = Path(directory) if directory is not None else cache_dir()
+    with tempfile.TemporaryDirectory() as tmp:
+        files = generate_library(registry, tmp)
+        h = hashlib.sha256()
+        for f in files:
+            if f.suffix in (".c", ".h"):
+                h.update(f.name.encode() + b"\0" + f.read_bytes())
+        so = directory / f"libemmae_fdi_{registry.model_name}_{h.hexdigest()[:16]}{library_suffix()}"
+        if not so.exists():
+            compile_library(tmp, so)
+    return so

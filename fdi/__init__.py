@@ -3,6 +3,7 @@ from .bank import FilterBank
 from .errors import FdiError, FdiSettingsError, LogFormatError, MeasurementError
 from .settings import FdiSettings, SecondStageSettings, SupervisorSettings
 from .system import EmmaeFdi, FdiEvent
+from .compiled import CompiledFdi
 
-__all__ = ["EmmaeFdi", "FdiError", "FdiEvent", "FdiSettings", "FdiSettingsError", "FilterBank", "LogFormatError",
+__all__ = ["CompiledFdi", "EmmaeFdi", "FdiError", "FdiEvent", "FdiSettings", "FdiSettingsError", "FilterBank", "LogFormatError",
            "MeasurementError", "SecondStageSettings", "SupervisorSettings"]

@@ -116,6 +116,15 @@ class EmmaeFdi:
 
     # ------------------------------------------------------------- accessors
     @property
+    def names(self) -> list:
+        """One label per filter of the bank."""
+        return self.bank.names
+
+    @property
+    def n_filters(self) -> int:
+        return self.bank.n_filters
+
+    @property
     def p(self) -> np.ndarray:
         return self.bank.p
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from emmae.allocation import AllocatorSettings, ControlAllocator
 from emmae.codegen import FunctionSet
-from emmae.fdi import EmmaeFdi, FdiSettings
+from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.models import SIXDOF_STATE, SURFACES, trim_straight_level
 
 from .autopilot import Autopilot, AutopilotGains, Guidance
@@ -34,6 +34,7 @@ from .wind import WindModel
 
 N = len(SURFACES)
 DEG = math.pi / 180
+FDI_ENGINES = ("auto", "c", "python")
 
 
 @dataclass
@@ -43,7 +44,9 @@ class SimConfig:
     duration [s]; Ts [s]; integrator "rk4" or "euler"; substeps; V0 [m/s];
     altitude [m]; heading [rad]; seed; turbulence ("none", "light", "moderate",
     "severe"); steady_wind NED [m/s]; faults; fdi (FdiSettings, None for no FDI);
-    fdi_kind ("emmae" or "mmae"); reconfigure (merge limits of declared faults);
+    fdi_kind ("emmae" or "mmae"); fdi_engine ("auto": the compiled C library
+    for EMMAE when the functions are compiled, else "python"; "c"; "python":
+    :class:`EmmaeFdi`; both give the same numbers); reconfigure (merge limits of declared faults);
     control_source ("estimate": the FDI's weighted estimate, or "measurement");
     guidance (Guidance or None); allocator settings; solver; sensors; gains.
     """
@@ -61,6 +64,7 @@ class SimConfig:
     faults: FaultSchedule = field(default_factory=FaultSchedule)
     fdi: FdiSettings | None = None
     fdi_kind: str = "emmae"
+    fdi_engine: str = "auto"
     reconfigure: bool = True
     control_source: str = "estimate"
     guidance: Guidance | None = None
@@ -77,6 +81,10 @@ class SimConfig:
             raise SimulationError(f"Ts must be positive, got {self.Ts}")
         if self.control_source not in ("estimate", "measurement"):
             raise SimulationError(f"control_source must be 'estimate' or 'measurement', got {self.control_source!r}")
+        if self.fdi_engine not in FDI_ENGINES:
+            raise SimulationError(f"fdi_engine must be one of {FDI_ENGINES}, got {self.fdi_engine!r}")
+        if self.fdi_engine == "c" and self.fdi_kind != "emmae":
+            raise SimulationError("the C library runs the EMMAE bank only: use fdi_engine 'python' for 'mmae'")
         if self.fdi is not None and abs(self.fdi.Ts - self.Ts) > 1e-12:
             raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
 
@@ -148,6 +156,16 @@ class SimResult:
                 w.writerow([repr(float(v)) for v in row])
 
 
+def make_fdi(cfg: SimConfig, functions: FunctionSet):
+    """The FDI of a run: :class:`CompiledFdi` or :class:`EmmaeFdi` as ``cfg.fdi_engine`` says."""
+    engine = cfg.fdi_engine
+    if engine == "auto":
+        engine = "c" if cfg.fdi_kind == "emmae" and functions.backend == "compiled" else "python"
+    if engine == "c":
+        return CompiledFdi(functions, cfg.fdi)
+    return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
+
+
 class Simulation:
     """Closed loop of plant, sensors, FDI, supervisor, autopilot and allocator."""
 
@@ -176,12 +194,12 @@ class Simulation:
         guidance = copy.deepcopy(cfg.guidance)  # guidance keeps its own progress: each run starts afresh
         autopilot = Autopilot(fs, trim, cfg.V0, cfg.altitude, psi0, guidance, cfg.gains, cfg.Ts)
         allocator = ControlAllocator.from_functions(fs, cfg.Ts, cfg.allocator, cfg.solver)
-        fdi = EmmaeFdi(fs, cfg.fdi, cfg.fdi_kind) if cfg.fdi is not None else None
+        fdi = make_fdi(cfg, fs) if cfg.fdi is not None else None
 
         n = int(round(cfg.duration / cfg.Ts)) + 1
         data = np.full((n, len(COLUMNS)), np.nan)
         if fdi is not None:
-            nfilt = fdi.bank.n_filters
+            nfilt = fdi.n_filters
             log_p, log_sp = np.zeros((n, nfilt)), np.zeros((n, N))
             log_f, log_dec = np.zeros((n, N + 1)), np.zeros((n, N), dtype=bool)
             log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
@@ -239,7 +257,7 @@ class Simulation:
         except SimulationError as exc:
             stopped = str(exc)
         m = k_last + 1
-        result = SimResult(cfg, data[:m], fdi.bank.names if fdi else [], stopped=stopped)
+        result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped)
         if fdi is not None:
             result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
             result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]

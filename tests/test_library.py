@@ -8,8 +8,8 @@ import pytest
 
 from emmae.cli.main import main
 from emmae.codegen import find_compiler
-from emmae.codegen.library import CFdi, compile_library
-from emmae.fdi import EmmaeFdi, FdiSettings
+from emmae.codegen.library import compile_library, compiled_fdi_library
+from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
 from emmae.fdi.replay import read_log
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from pathlib import Path
@@ -44,7 +44,7 @@ def test_library_reproduces_the_python_fdi(library, compiled, tmp_path):
     r.write_log(tmp_path / "log.csv")
     rows = read_log(tmp_path / "log.csv")
     rows[100, 2] = np.nan  # a bad sample, skipped by both
-    c = CFdi(compile_library(library, tmp_path / "libfdi.so"), st)
+    c = CompiledFdi(compiled, st, library=compile_library(library, tmp_path / "libfdi.so"))
     py = EmmaeFdi(compiled, st)
     u_prev = np.zeros(5)
     worst = 0.0
@@ -62,9 +62,11 @@ def test_library_reproduces_the_python_fdi(library, compiled, tmp_path):
     assert worst <= 1e-9
     assert c.skipped == py.skipped == 1
     # batch replay: the whole log in one C call gives the same probabilities
-    batch = CFdi(compile_library(library, tmp_path / "libfdi2.so"), st).run(rows)
+    batch = CompiledFdi(compiled, st, library=compile_library(library, tmp_path / "libfdi2.so")).run(rows)
     np.testing.assert_allclose(batch[-1], py.p, rtol=0, atol=1e-12)
     assert len(py.events) == 4  # both faults declared and removed: the comparison covered the logic
+    assert [(e.t, e.surface, e.kind, e.role) for e in c.events] == [(e.t, e.surface, e.kind, e.role) for e in py.events]
+    np.testing.assert_allclose([e.dhat for e in c.events], [e.dhat for e in py.events], rtol=0, atol=1e-9)
 
 
 def test_replay_example_runs(library, compiled, tmp_path):
@@ -95,3 +97,42 @@ def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_
     assert "1000000 steps" in run.stdout and "runtime error" not in run.stderr
     processed = int(run.stdout.split(",")[1].split()[0])
     assert 500_000 < processed < 1_000_000  # most samples are used, the bad ones are skipped
+
+
+def test_compiled_fdi_checks_its_input(compiled):
+    fdi = CompiledFdi(compiled, FdiSettings())
+    with pytest.raises(MeasurementError, match="y must have 5"):
+        fdi.step(0.0, np.zeros(4), 30.0, np.zeros(5))
+    y = np.array([0.0, 0.0, 0.0, 0.05, 0.0])
+    assert fdi.step(0.0, y, 30.0, np.zeros(5))
+    assert not fdi.step(0.01, np.r_[np.nan, y[1:]], 30.0, np.zeros(5))   # NaN measurement: skipped
+    assert not fdi.step(0.01, y, 2.0, np.zeros(5))                       # airspeed below V_min: skipped
+    assert fdi.skipped == 2 and np.all(np.isfinite(fdi.p))
+    with pytest.raises(MeasurementError, match="time must increase"):
+        fdi.step(0.0, y, 30.0, np.zeros(5))
+    with pytest.raises(MeasurementError, match="must have 12 columns"):
+        fdi.run(np.zeros((3, 5)))
+    with pytest.raises(FdiSettingsError, match="floor"):
+        CompiledFdi(compiled, FdiSettings(floor=0.2))
+
+
+def test_compiled_fdi_library_is_built_once(compiled, tmp_path):
+    a = compiled_fdi_library(compiled.registry, tmp_path)
+    mtime = a.stat().st_mtime_ns
+    b = compiled_fdi_library(compiled.registry, tmp_path)
+    assert a == b and b.stat().st_mtime_ns == mtime and len(list(tmp_path.iterdir())) == 1
+
+
+def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
+    st = FdiSettings()
+    st.supervisor.enabled = True
+    faults = FaultSchedule([Fault("da2", "lock", 2.0, 20.0, value=-3 * DEG), Fault("dr", "lock", 6.0, 20.0, value=4 * DEG)])
+    runs = {}
+    for engine in ("c", "python"):
+        cfg = SimConfig(duration=20.0, faults=faults, fdi=st, seed=5, turbulence="light", fdi_engine=engine)
+        runs[engine] = Simulation(cfg, compiled).run()
+    c, py = runs["c"], runs["python"]
+    assert [e.kind for e in py.events].count("declared") >= 2  # both faults isolated: the logic was exercised
+    np.testing.assert_allclose(c.data, py.data, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c.fdi_table(), py.fdi_table(), rtol=0, atol=1e-9)
+    assert [(e.t, e.surface, e.kind, e.role) for e in c.events] == [(e.t, e.surface, e.kind, e.role) for e in py.events]

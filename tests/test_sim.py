@@ -6,10 +6,14 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import welch
 
+from emmae.codegen import FunctionSet
+from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.models import SURFACES, trim_straight_level
 from emmae.sim import (
     Fault, FaultSchedule, FaultScheduleError, Sensors, SensorSettings, SimConfig, Simulation, WindModel,
 )
+from emmae.sim.errors import SimulationError
+from emmae.sim.simulation import make_fdi
 from emmae.sim.wind import shaping_filters
 
 DEG = math.pi / 180
@@ -121,6 +125,20 @@ def test_bad_fault_schedules():
     with pytest.raises(FaultScheduleError, match="contradictory faults on de1"):
         FaultSchedule([Fault("de1", "lock", 1.0, 5.0), Fault("de1", "float_square", 4.0, 8.0, period=1.0)])
     FaultSchedule([Fault("de1", "lock", 1.0, 5.0), Fault("de1", "lock", 5.0, 8.0)])  # back to back is fine
+
+
+def test_bad_fdi_engine_is_rejected():
+    with pytest.raises(SimulationError, match="fdi_engine must be one of"):
+        SimConfig(fdi_engine="fortran").validate()
+    with pytest.raises(SimulationError, match="EMMAE bank only"):
+        SimConfig(fdi=FdiSettings(), fdi_kind="mmae", fdi_engine="c").validate()
+
+
+def test_auto_engine_picks_c_for_emmae_and_python_otherwise(compiled, registry):
+    assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), compiled), CompiledFdi)
+    assert isinstance(make_fdi(SimConfig(fdi=FdiSettings(), fdi_kind="mmae"), compiled), EmmaeFdi)
+    vm = FunctionSet(registry=registry, backend="casadi")
+    assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), vm), EmmaeFdi)
 
 
 def test_airspeed_near_zero_stops_the_run(compiled):

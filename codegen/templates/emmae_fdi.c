@@ -79,32 +79,41 @@ static int bank_step(emmae_fdi *f, const double *y, double V, double dt) {
     return 1;
 }
 
-static void log_event(emmae_fdi *f, double t, int i, int kind, double d) {
+static void log_event(emmae_fdi *f, double t, int i, int kind, int role, double d) {
     int k = (int)(f->n_events % EMMAE_MAX_EVENTS);
     f->event_t[k] = t;
     f->event_surface[k] = i;
     f->event_kind[k] = kind;
+    f->event_role[k] = role;
     f->event_dhat[k] = d;
     f->n_events++;
+}
+
+static int any_declared(const emmae_fdi *f) {
+    int j;
+    for (j = 0; j < EMMAE_NSURF; ++j)
+        if (f->declared[j]) return 1;
+    return 0;
 }
 
 double emmae_estimate(const emmae_fdi *f, int i) { return i == f->first ? f->frozen : f->dhat[i]; }
 
 static void declare(emmae_fdi *f, double t, int i) {
     double d;
+    int role = f->first < 0 && !any_declared(f);
     f->declared[i] = 1;
     d = f->dhat[i];
     if (f->s.second_fault && f->first < 0) {
         f->first = i;
         f->frozen = d;
     }
-    log_event(f, t, i, 1, d);
+    log_event(f, t, i, 1, role, d);
 }
 
 static void remove_fault(emmae_fdi *f, double t, int i) {
     int j;
     f->declared[i] = 0;
-    log_event(f, t, i, 0, emmae_estimate(f, i));
+    log_event(f, t, i, 0, i == f->first || f->first < 0, emmae_estimate(f, i));
     if (i == f->first) {
         f->first = -1;
         f->frozen = NAN;
@@ -155,9 +164,12 @@ static void update_logic(emmae_fdi *f, double dt) {
 
 int emmae_init(emmae_fdi *f, const emmae_settings *s) {
     int i;
-    if (!(s->Ts > 0 && s->q_delta > 0 && s->floor_value > 0 && s->floor_value < 1.0 / 7 && s->V_min > 0 &&
-          s->max_gap >= s->Ts && s->remove_threshold < s->declare_threshold && s->declare_threshold < 1 &&
-          s->P0_state > 0 && s->P0_delta > 0 && s->cutoff > 0 && s->low > 0 && s->low < s->high && s->high < 1))
+    if (!(s->Ts > 0 && s->q_delta > 0 && s->floor_value > 0 && s->floor_value < 1.0 / 7 &&
+          s->floor_value * EMMAE_NFILT < 1 && s->V_min > 0 && s->max_gap >= s->Ts &&
+          s->remove_threshold < s->declare_threshold && s->declare_threshold < 1 && s->declare_dwell >= 0 &&
+          s->remove_dwell >= 0 && s->P0_state > 0 && s->P0_delta > 0 && s->trigger > 0 && s->trigger < 1 &&
+          s->trigger_dwell >= 0 && s->release_dwell >= 0 && s->base_deg >= 0 && s->gain_deg >= 0 &&
+          s->frequency > 0 && s->cutoff > 0 && s->low > 0 && s->low < s->high && s->high < 1))
         return EMMAE_ERR_SETTINGS;
     for (i = 0; i < 5; ++i)
         if (!(s->Rw[i] > 0 && s->Rv[i] > 0)) return EMMAE_ERR_SETTINGS;
@@ -238,12 +250,15 @@ const double *emmae_probabilities(const emmae_fdi *f) { return f->p; }
 const double *emmae_surface_probabilities(const emmae_fdi *f) { return f->surface_p; }
 const double *emmae_filtered(const emmae_fdi *f) { return f->filtered; }
 const double *emmae_state_estimate(const emmae_fdi *f) { return f->xhat; }
+const double *emmae_deflections(const emmae_fdi *f) { return f->dhat; }
+const int *emmae_declared_flags(const emmae_fdi *f) { return f->declared; }
+const int *emmae_excited_flags(const emmae_fdi *f) { return f->excited; }
 int emmae_declared(const emmae_fdi *f, int i) { return f->declared[i]; }
 int emmae_first_fault(const emmae_fdi *f) { return f->first; }
 long emmae_skipped(const emmae_fdi *f) { return f->skipped; }
 long emmae_event_count(const emmae_fdi *f) { return f->n_events; }
 
-int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, double *dhat) {
+int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, int *role, double *dhat) {
     long oldest = f->n_events > EMMAE_MAX_EVENTS ? f->n_events - EMMAE_MAX_EVENTS : 0;
     int j;
     if (k < oldest || k >= f->n_events) return 0;
@@ -251,6 +266,7 @@ int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, 
     *t = f->event_t[j];
     *surface = f->event_surface[j];
     *kind = f->event_kind[j];
+    *role = f->event_role[j];
     *dhat = f->event_dhat[j];
     return 1;
 }

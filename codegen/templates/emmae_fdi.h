@@ -44,7 +44,9 @@ typedef struct {
     long skipped, n_events;
     /* the most recent events (ring buffer) */
     double event_t[EMMAE_MAX_EVENTS], event_dhat[EMMAE_MAX_EVENTS];
-    int event_surface[EMMAE_MAX_EVENTS], event_kind[EMMAE_MAX_EVENTS];   /* kind: 1 declared, 0 removed */
+    int event_surface[EMMAE_MAX_EVENTS];
+    int event_kind[EMMAE_MAX_EVENTS];   /* 1 declared, 0 removed */
+    int event_role[EMMAE_MAX_EVENTS];   /* 1 first fault (no other declared), 0 second */
 } emmae_fdi;
 
 #define EMMAE_OK 0
@@ -76,12 +78,16 @@ const double *emmae_probabilities(const emmae_fdi *f);         /* EMMAE_NFILT: n
 const double *emmae_surface_probabilities(const emmae_fdi *f); /* EMMAE_NSURF */
 const double *emmae_filtered(const emmae_fdi *f);              /* EMMAE_NSURF + 1, second stage (0 or 1) */
 const double *emmae_state_estimate(const emmae_fdi *f);        /* 5: p q r alpha beta */
+const double *emmae_deflections(const emmae_fdi *f);           /* EMMAE_NSURF: the surface filters' estimates [rad] */
+const int *emmae_declared_flags(const emmae_fdi *f);           /* EMMAE_NSURF */
+const int *emmae_excited_flags(const emmae_fdi *f);            /* EMMAE_NSURF: supervisor exciting the surface */
 int emmae_declared(const emmae_fdi *f, int i);
 int emmae_first_fault(const emmae_fdi *f);                     /* -1 if none */
 long emmae_skipped(const emmae_fdi *f);
 long emmae_event_count(const emmae_fdi *f);
-/* Event k (0 = oldest kept); returns 0 if it is no longer kept. kind: 1 declared, 0 removed. */
-int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, double *dhat);
+/* Event k (0 = the first ever; only the last EMMAE_MAX_EVENTS are kept); returns 0 if it is
+ * not kept.  kind: 1 declared, 0 removed; role: 1 first fault, 0 second; dhat [rad]. */
+int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, int *role, double *dhat);
 
 #ifdef __cplusplus
 }
