@@ -159,6 +159,7 @@ def kkt_certificate_function(n: int, swaps: int) -> ca.Function:
     """
     x0, y0, q, l, u = (ca.SX.sym(nm, n) for nm in ("x0", "y0", "q", "l", "u"))
     H, tol = ca.SX.sym("H", n, n), ca.SX.sym("tol")
+    c, D, lb, ub = (ca.SX.sym(nm, n) for nm in ("c", "D", "lb", "ub"))
     one = ca.SX.ones(n)
     fixed = l >= u
     lower = ca.logic_or(ca.logic_or(x0 <= l + tol, y0 < -tol), fixed)
@@ -183,20 +184,45 @@ def kkt_certificate_function(n: int, swaps: int) -> ca.Function:
     for x, ok in reversed(candidates):
         x_out = ca.if_else(ok, x, x_out)
         ok_out = ca.logic_or(ok, ok_out)
-    return ca.Function(f"box_qp_certificate_{n}_{swaps}", [x0, y0, q, l, u, H, tol], [x_out, ok_out],
-                       ["x0", "y0", "q", "l", "u", "H", "tol"], ["x", "ok"])
+    delta = ca.fmin(ca.fmax(c + D * x_out, lb), ub)  # merged surfaces exactly at their value
+    return ca.Function(f"box_qp_certificate_{n}_{swaps}", [x0, y0, q, l, u, H, tol, c, D, lb, ub],
+                       [x_out, ok_out, delta],
+                       ["x0", "y0", "q", "l", "u", "H", "tol", "c", "D", "lb", "ub"], ["x", "ok", "delta"])
 
 
-_CERTIFICATES: dict = {}
+def box_qp_prepare_function(n: int, m: int) -> ca.Function:
+    """CasADi function: the bounds and the scaled QP data of one allocation.
+
+    Inputs ``(v, prev, fixed, value, Mv, q0, c, D_inv, lower, upper, step)``:
+    the virtual control (m), the previous deflections, a 0/1 mask of merged
+    surfaces and their values, the scaled linear term q = Mv v + q0, the
+    scaling delta = c + D x, the position limits and the per-step rate
+    limits (``inf`` for none).  Outputs ``(q, l, u, lb, ub)``: the scaled QP
+    data and the bounds in radians, lb = clip(prev - step), ub = clip(prev +
+    step) within the position limits (a previous deflection outside them
+    collapses the window onto the nearest limit), merged surfaces at their value.
+    """
+    v, Mv = ca.SX.sym("v", m), ca.SX.sym("Mv", n, m)
+    prev, fixed, value, q0, c, D_inv, lower, upper, step = (
+        ca.SX.sym(nm, n) for nm in ("prev", "fixed", "value", "q0", "c", "D_inv", "lower", "upper", "step"))
+    lb = ca.if_else(fixed, value, ca.fmin(ca.fmax(prev - step, lower), upper))
+    ub = ca.if_else(fixed, value, ca.fmin(ca.fmax(prev + step, lower), upper))
+    q = Mv @ v + q0
+    return ca.Function(f"box_qp_prepare_{n}_{m}", [v, prev, fixed, value, Mv, q0, c, D_inv, lower, upper, step],
+                       [q, (lb - c) * D_inv, (ub - c) * D_inv, lb, ub],
+                       ["v", "prev", "fixed", "value", "Mv", "q0", "c", "D_inv", "lower", "upper", "step"],
+                       ["q", "l", "u", "lb", "ub"])
 
 
-def _certificate(n: int, swaps: int) -> FastFunction:
-    """A compiled certificate function (built once per process and (n, swaps))."""
-    key = (n, swaps)
-    if key not in _CERTIFICATES:
-        f = kkt_certificate_function(n, swaps)
-        _CERTIFICATES[key] = compile_functions(f.name(), [f])[f.name()]
-    return FastFunction(_CERTIFICATES[key])
+_COMPILED: dict = {}
+
+
+def _compiled(builder, *key) -> FastFunction:
+    """A compiled allocator function (built once per process and key)."""
+    if (builder, key) not in _COMPILED:
+        f = builder(*key)
+        _COMPILED[builder, key] = compile_functions(f.name(), [f])[f.name()]
+    return FastFunction(_COMPILED[builder, key])
 
 
 class ControlAllocator:
@@ -271,9 +297,13 @@ class ControlAllocator:
         self._D_inv = 1.0 / self._D
         self._osqp_solver = None
         guess_tol = 10 * max(s.osqp.get("eps_abs", 1e-5), s.osqp.get("eps_rel", 1e-5))
-        self._cert = _certificate(self.n, s.max_swaps)
-        self._cert.args[5][:] = self._Hx.ravel(order="F")
-        self._cert.args[6][:] = guess_tol
+        self._cert = _compiled(kkt_certificate_function, self.n, s.max_swaps)
+        a = self._cert.args
+        a[5][:], a[6][:], a[7][:], a[8][:] = self._Hx.ravel(order="F"), guess_tol, self._c, self._D
+        self._prep = _compiled(box_qp_prepare_function, self.n, len(VIRTUAL_CONTROL))
+        a = self._prep.args
+        a[4][:], a[5][:], a[6][:], a[7][:] = self._Mv.ravel(order="F"), self._q0, self._c, self._D_inv
+        a[8][:], a[9][:] = self.lower, self.upper
         self._WB = WB
         self._osqp = None
         if solver == "osqp":
@@ -313,19 +343,44 @@ class ControlAllocator:
         limits; a previous deflection outside them collapses the window onto
         the nearest limit.
         """
+        out = self._prepare(np.zeros(len(VIRTUAL_CONTROL)), delta_prev)
+        return out[3].copy(), out[4].copy()
+
+    def scaled_problem(self, v, delta_prev=None) -> tuple:
+        """The scaled QP this allocator solves for ``v``, to hand to another solver.
+
+        Returns ``(H, q, l, u, c, D)``: minimize 0.5 x'Hx + q'x subject to
+        l <= x <= u, then delta = c + D x [rad] (surfaces scaled to [-1, 1]
+        by their position limits, objective by its largest curvature).
+        """
+        v = np.asarray(v, dtype=float)
+        if v.shape != (len(VIRTUAL_CONTROL),):
+            raise AllocationError(f"v must have {len(VIRTUAL_CONTROL)} elements, got shape {v.shape}")
+        q, l, u, _, _ = self._prepare(v, delta_prev)
+        return self._Hx.copy(), q.copy(), l.copy(), u.copy(), self._c.copy(), self._D.copy()
+
+    def _prepare(self, v, delta_prev) -> list:
+        """Evaluate :func:`box_qp_prepare_function`; returns its output buffers (q, l, u, lb, ub)."""
+        f = self._prep
+        a = f.args
+        a[0][:] = v
         if self.rate is not None and delta_prev is not None:
             prev = np.asarray(delta_prev, dtype=float)
             if prev.shape != (self.n,):
                 raise AllocationError(f"delta_prev must have {self.n} elements, got shape {prev.shape}")
             if not math.isfinite(fast_sum(prev)):
                 raise AllocationError("delta_prev has non-finite entries")
-            lb = np.minimum(np.maximum(prev - self._step, self.lower), self.upper)
-            ub = np.minimum(np.maximum(prev + self._step, self.lower), self.upper)
+            a[1][:] = prev
+            a[10][:] = self._step
         else:
-            lb, ub = self.lower.copy(), self.upper.copy()
+            a[1][:] = 0.0
+            a[10][:] = math.inf
+        fixed, value = a[2], a[3]
+        fixed[:] = 0.0
         for i, d in self.failed.items():
-            lb[i] = ub[i] = d
-        return lb, ub
+            fixed[i], value[i] = 1.0, d
+        f.eval()
+        return f.out
 
     # ------------------------------------------------------------------ solve
     def _setup_osqp(self) -> None:
@@ -360,33 +415,29 @@ class ControlAllocator:
             raise AllocationError(f"v must have 3 elements, got shape {v.shape}")
         if not math.isfinite(fast_sum(v)):
             raise AllocationError(f"virtual control is not finite: {v}")
-        lb, ub = self.bounds(delta_prev)
+        qx, lx, ux, lb, ub = self._prepare(v, delta_prev)
         if lower is not None or upper is not None:
-            lb = lb if lower is None else _vec(lower, self.n, "lower")
-            ub = ub if upper is None else _vec(upper, self.n, "upper")
+            lb = lb.copy() if lower is None else _vec(lower, self.n, "lower")
+            ub = ub.copy() if upper is None else _vec(upper, self.n, "upper")
             if not np.isfinite(lb.sum() + ub.sum()):
                 raise AllocationError("bounds are not finite")
             if (lb > ub).any():  # bounds() itself always returns lb <= ub
                 i = int(np.argmax(lb > ub))
                 raise AllocationError(f"inconsistent bounds for {SURFACES.names[i]}: lower {lb[i]} > upper {ub[i]}")
+            lx, ux = (lb - self._c) * self._D_inv, (ub - self._c) * self._D_inv
+        else:
+            lb, ub = lb.copy(), ub.copy()
         name, iters = self.solver, 0
         if self.solver == "osqp":
-            delta, ok, iters = self._solve_osqp(v, lb, ub)
+            delta, ok, iters = self._solve_osqp(qx, lx, ux, lb, ub)
             if not ok:
-                delta, name = self._solve_exact(v, lb, ub), "bvls-fallback"
+                delta, name = np.minimum(np.maximum(self._solve_exact(v, lb, ub), lb), ub), "bvls-fallback"
         else:
-            delta = self._solve_qpsolvers(v, lb, ub)
-        delta = np.minimum(np.maximum(delta, lb), ub)  # merged surfaces exactly at their value
+            delta = np.minimum(np.maximum(self._solve_qpsolvers(qx, lx, ux), lb), ub)
         return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol)
 
-    def _scaled_q(self, v):
-        """Linear term of the scaled QP: D (q_delta(v) + H_delta c) / kappa."""
-        return self._Mv @ v + self._q0
-
-    def _solve_osqp(self, v, lb, ub):
-        c, D = self._c, self._D
-        qx = self._scaled_q(v)
-        lx, ux = (lb - c) * self._D_inv, (ub - c) * self._D_inv
+    def _solve_osqp(self, qx, lx, ux, lb, ub):
+        """OSQP on the scaled QP, made exact by the KKT certificate; returns (delta, ok, iterations)."""
         solver = self._osqp_solver
         if solver is not None:  # the wrapper's own update/solve add ~25 us of Python per call
             solver.update_data_vec(q=qx, l=lx, u=ux)
@@ -400,28 +451,25 @@ class ControlAllocator:
         # 1 solved, 2 solved to reduced accuracy: both only seed the exact step below
         if status not in (1, 2) or x0 is None or not math.isfinite(fast_sum(x0)):
             return None, False, iters
-        x = self._certified(x0, y0, qx, lx, ux)
-        if x is None:
-            return None, False, iters
-        return c + D * x, True, iters
+        delta = self._certified(x0, y0, qx, lx, ux, lb, ub)
+        return delta, delta is not None, iters
 
-    def _certified(self, x0, y0, q, l, u):
-        """Exact solution on the active set suggested by OSQP's (x0, y0), or None.
+    def _certified(self, x0, y0, q, l, u, lb, ub):
+        """Exact deflections [rad] on the active set suggested by OSQP's (x0, y0), or None.
 
         See :func:`kkt_certificate_function`; evaluated as compiled code.
         """
         f = self._cert
         a = f.args
         a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = x0, y0, q, l, u
+        a[9][:], a[10][:] = lb, ub
         f.eval()
-        return f.out[0].copy() if f.out[1][0] > 0.5 else None
+        return f.out[2].copy() if f.out[1][0] > 0.5 else None
 
-    def _solve_qpsolvers(self, v, lb, ub):
+    def _solve_qpsolvers(self, qx, lx, ux):
         import qpsolvers
 
         c, D = self._c, self._D
-        qx = self._scaled_q(v)
-        lx, ux = (lb - c) / D, (ub - c) / D
         # merged (lb == ub) surfaces are eliminated: some backends reject equal bounds
         free = lx < ux
         x = lx.copy()

@@ -48,11 +48,9 @@ def cases(n, seed):
 
 def fresh_osqp(al):
     """qpsolvers' OSQP, set up from scratch every solve, at tight tolerances (no polishing: it prints)."""
-    P = sp.csc_matrix(al._Hx)
-
-    def solve(v, lb, ub):
-        c, D = al._c, al._D
-        x = qpsolvers.solve_qp(P, al._scaled_q(v), lb=(lb - c) / D, ub=(ub - c) / D, solver="osqp",
+    def solve(v, prev):
+        H, q, l, u, c, D = al.scaled_problem(v, prev)
+        x = qpsolvers.solve_qp(sp.csc_matrix(H), q, lb=l, ub=u, solver="osqp",
                                eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, verbose=False)
         return c + D * x
     return solve
@@ -71,7 +69,7 @@ def run(name, al, data, solve=None):
             fallbacks += r.solver != al.solver
         else:
             t = time.perf_counter()
-            delta = solve(v, lb, ub)
+            delta = solve(v, prev)
             times.append(time.perf_counter() - t)
         errs.append(np.max(np.abs(delta - reference(al, v, lb, ub))))
     us = np.array(times) * 1e6
@@ -91,8 +89,8 @@ def main(argv=None):
     print(f"{'solver':34s} {'median us':>9s} {'p90 us':>9s} {'max us':>9s} {'max error':>11s} {'>1e-6':>9s} {'fallbacks':>9s}")
     al = ControlAllocator.from_functions(fs)
     run("emmae persistent OSQP (default)", al, data)
-    run("qpsolvers OSQP, fresh each solve", ControlAllocator.from_functions(fs), data,
-        fresh_osqp(ControlAllocator.from_functions(fs)))
+    fresh = ControlAllocator.from_functions(fs)
+    run("qpsolvers OSQP, fresh each solve", fresh, data, fresh_osqp(fresh))
     if "daqp" in qpsolvers.available_solvers:
         run("qpsolvers DAQP", ControlAllocator.from_functions(fs, solver="daqp"), data)
     else:

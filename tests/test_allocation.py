@@ -190,3 +190,26 @@ def test_nonconvergence_falls_back_exactly(compiled):
         names.add(r.solver)
         assert np.max(np.abs(r.delta - bvls_reference(al, v, r.lower, r.upper))) <= 1e-6
     assert "bvls-fallback" in names
+
+
+def test_bounds_and_scaled_problem_match_numpy(compiled, aircraft):
+    al = make(compiled)
+    rng = np.random.default_rng(23)
+    lo, hi, step = aircraft.surface_min, aircraft.surface_max, aircraft.surface_rate * al.Ts
+    for v, prev in random_cases(rng, al, 300):
+        if prev is None:
+            lb, ub = lo.copy(), hi.copy()
+        else:  # a previous deflection outside the limits collapses the window onto the nearest one
+            lb, ub = np.clip(prev - step, lo, hi), np.clip(prev + step, lo, hi)
+        for i, d in al.failed.items():
+            lb[i] = ub[i] = d
+        got_lb, got_ub = al.bounds(prev)
+        np.testing.assert_array_equal(got_lb, lb)
+        np.testing.assert_array_equal(got_ub, ub)
+        H, q, l, u, c, D = al.scaled_problem(v, prev)
+        np.testing.assert_allclose(c + D * l, lb, atol=1e-15)
+        np.testing.assert_allclose(c + D * u, ub, atol=1e-15)
+        x = enumerate_qp(H, q, l, u)
+        np.testing.assert_allclose(c + D * x, al.allocate(v, prev).delta, atol=1e-6)
+    with pytest.raises(AllocationError, match="v must have 3 elements"):
+        al.scaled_problem(np.zeros(2))
