@@ -110,6 +110,7 @@ class Plant:
         self.theta_max = theta_max
         self.state = np.zeros(len(SIXDOF_STATE))
         self.thrust = 0.0
+        self._theta = SIXDOF_STATE.index("theta")
 
     def reset(self, state, surfaces, thrust) -> None:
         self.state = np.array(state, dtype=float)
@@ -152,7 +153,7 @@ class Plant:
         if not math.isfinite(fast_sum(s)):
             raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
         self.state = s
-        if abs(s[SIXDOF_STATE.index("theta")]) > self.theta_max:
+        if abs(s[self._theta]) > self.theta_max:
             raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
 
     def check_airspeed(self, V: float, t: float) -> None:

@@ -205,6 +205,7 @@ class Simulation:
             log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
         u_prev = trim.surfaces.copy()
         alloc_prev = trim.surfaces.copy()
+        x_true = np.zeros(5)
         iterator = range(n)
         if cfg.progress and n > 500:
             from tqdm import tqdm
@@ -217,9 +218,11 @@ class Simulation:
                 t = k * cfg.Ts
                 s = plant.state
                 w_ned = wind.ned(s[8])
-                V, alpha, beta = plant.airdata(w_ned)
+                air = plant.airdata(w_ned)
+                V, alpha = float(air[0]), float(air[1])
                 plant.check_airspeed(V, t)
-                x_true = np.array([s[9], s[10], s[11], alpha, beta])
+                x_true[:3] = s[9:12]
+                x_true[3:] = air[1:]
                 y, V_meas = sensors.measure(x_true, V)
                 climb = -float(plant.ned_velocity[2])
                 nav = sensors.navigate(s, climb)
@@ -236,7 +239,7 @@ class Simulation:
                 row = data[k]
                 row[0] = t
                 row[1:13] = s
-                row[13:16] = (V, alpha, beta)
+                row[13:16] = air
                 row[16:21] = y
                 row[21] = V_meas
                 row[22:27] = u
