@@ -17,8 +17,11 @@ Rows (each says what it measures):
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
   are compared with the Python FDI's;
 * allocator: persistent OSQP solve (median over random cases);
+* FDI step on the C library from Python: ``CompiledFdi.step``, what the
+  closed loop uses;
 * closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
-  FDI, supervisor, allocator).
+  FDI, supervisor, allocator), with the FDI on the C library (the default)
+  and on :class:`EmmaeFdi`.
 
 Results that must be identical across paths are compared in the same run.
 """
@@ -94,26 +97,34 @@ def synthetic_log(fs, n, seed=1):
     return sim
 
 
-def fdi_history(fs, settings, rows):
-    """Probabilities of the Python FDI after each log row, NaN where it skipped the row."""
-    fdi = EmmaeFdi(fs, settings)
-    out = np.full((len(rows), 6), np.nan)
+def fdi_history(fdi, rows):
+    """Probabilities of an FDI after each log row, NaN where it skipped the row.
+
+    Each row is processed with the previous finite row's commands (the
+    replay contract); the slicing is done before the loop, so the loop times
+    the FDI steps and little else.
+    """
+    out = np.full((len(rows), fdi.n_filters), np.nan)
+    t, V = rows[:, 0].tolist(), rows[:, 6].tolist()
+    y, u = list(rows[:, 1:6]), list(rows[:, 7:12])
+    u_ok = np.isfinite(rows[:, 7:12]).all(axis=1).tolist()
     u_prev = np.zeros(5)
-    for k, r in enumerate(rows):
-        if fdi.step(r[0], r[1:6], r[6], u_prev):
+    for k in range(len(rows)):
+        if fdi.step(t[k], y[k], V[k], u_prev):
             out[k] = fdi.p
-        if np.all(np.isfinite(r[7:12])):
-            u_prev = r[7:12]
+        if u_ok[k]:
+            u_prev = u[k]
     return out
 
 
 def c_loop(lib, logf, arch, p_py):
-    """ns per step of ``replay_example --bench`` built with ARCH=arch, and its max |dp| vs p_py."""
+    """ns per step of ``replay_example --bench`` built with ARCH=arch (best of three runs), and its max |dp| vs p_py."""
     subprocess.run(["make", "-s", "-C", str(lib), "clean"], check=True, capture_output=True)
     if subprocess.run(["make", "-s", "-C", str(lib), f"ARCH={arch}"], capture_output=True).returncode != 0:
         return None, None
     exe = str(lib / "replay_example")
-    ns = float(subprocess.run([exe, str(logf), "--bench", "20"], capture_output=True, text=True, check=True).stdout.split()[0])
+    ns = min(float(subprocess.run([exe, str(logf), "--bench", "20"], capture_output=True, text=True,
+                                  check=True).stdout.split()[0]) for _ in range(3))
     printed = np.loadtxt(subprocess.run([exe, str(logf)], capture_output=True, text=True, check=True).stdout.splitlines(),
                          delimiter=",", ndmin=2)
     ok = ~np.isnan(p_py[:, 0])
@@ -156,13 +167,12 @@ def main(argv=None):
     same = np.max(np.abs(P[:m] - ref))
     row("emmae bank step from Python", f"{t_bank:.2f}", "us/step", f"{t_ref / t_bank:.0f}x numpy; max |dp| vs numpy {same:.1e}")
 
-    fdi = EmmaeFdi(fs, st)
+    rows = np.column_stack([log.t, log.data[:, 16:21], log.data[:, 21], log.data[:, 22:27]])
     t0 = time.perf_counter()
-    fdi.step(0.0, y0, V[0], U[0])
-    for k in range(n):
-        fdi.step((k + 1) * 0.01, Y[k], V[k + 1] if k + 1 < n else V[k], U[k])
-    t_fdi = (time.perf_counter() - t0) / n * 1e6
-    row("emmae FDI step from Python (bank + logic)", f"{t_fdi:.2f}", "us/step")
+    p_py = fdi_history(EmmaeFdi(fs, st), rows)
+    t_fdi = (time.perf_counter() - t0) / len(rows) * 1e6
+    ok = ~np.isnan(p_py[:, 0])
+    row("emmae FDI step from Python (bank + logic)", f"{t_fdi:.2f}", "us/step", "EmmaeFdi")
 
     mm = FilterBank(fs, st, kind="mmae")
     mm.initialize(y0, U[0])
@@ -176,24 +186,26 @@ def main(argv=None):
         lib = Path(tmp) / "lib"
         generate_library(Registry(fs.aircraft), lib, st)
         so = compile_library(lib, Path(tmp) / "libfdi.so")
-        rows = np.column_stack([log.t, log.data[:, 16:21], log.data[:, 21], log.data[:, 22:27]])
-        c = CompiledFdi(fs, st, library=so)
         t0 = time.perf_counter()
-        pc = c.run(rows)
+        p_c = fdi_history(CompiledFdi(fs, st, library=so), rows)
+        t_cstep = (time.perf_counter() - t0) / len(rows) * 1e6
+        row("FDI step on the C library from Python", f"{t_cstep:.2f}", "us/step",
+            f"CompiledFdi (the closed loop's); max |dp| vs EmmaeFdi {np.max(np.abs(p_c[ok] - p_py[ok])):.1e}")
+        t0 = time.perf_counter()
+        pc = CompiledFdi(fs, st, library=so).run(rows)
         t_batch = (time.perf_counter() - t0) / len(rows) * 1e6
         row("batch replay, C library, one call", f"{t_batch:.2f}", "us/step",
-            f"max |dp| vs Python FDI {np.max(np.abs(pc[-1] - fdi.p)):.1e}")
+            f"CompiledFdi.run; max |dp| vs EmmaeFdi {np.max(np.abs(pc[ok] - p_py[ok])):.1e}")
         if shutil.which("make"):
             logf = Path(tmp) / "log.csv"
             log.write_log(logf)
-            p_py = fdi_history(fs, st, rows)
             for arch, label in (("", "portable -O2"), ("-march=native", "-O2 -march=native")):
                 ns, dp = c_loop(lib, logf, arch, p_py)
                 if ns is None:
                     row(f"C library in a C loop, {label}", "n/a", "", "this compiler cannot build it")
                     continue
                 row(f"C library in a C loop, {label}", f"{ns / 1000:.2f}", "us/step",
-                    f"replay_example, 20 passes; max |dp| vs Python FDI {dp:.1e}")
+                    f"replay_example, best of 3 x 20 passes; max |dp| vs EmmaeFdi {dp:.1e} (12 digits printed)")
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases
@@ -209,11 +221,16 @@ def main(argv=None):
         ts.append(time.perf_counter() - t0)
     row("allocator, persistent OSQP (median)", f"{np.median(ts) * 1e6:.1f}", "us/solve", "3000 random cases")
 
-    sc = load_scenario("paper-vii")
-    t0 = time.perf_counter()
-    Simulation(sc.config, fs).run()
-    wall = time.perf_counter() - t0
-    row("paper-vii, 300 s closed loop (FDI + allocator)", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time")
+    events = {}
+    for engine, label in (("auto", "C library FDI"), ("python", "EmmaeFdi")):
+        sc = load_scenario("paper-vii")
+        sc.config.fdi_engine = engine
+        t0 = time.perf_counter()
+        r = Simulation(sc.config, fs).run()
+        wall = time.perf_counter() - t0
+        events[engine] = [(e.t, e.surface, e.kind) for e in r.events]
+        same = "" if engine == "auto" else f"; same events: {events['python'] == events['auto']}"
+        row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}")
 
 
 if __name__ == "__main__":
