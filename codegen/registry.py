@@ -55,11 +55,17 @@ def _symmetric(M):
 COVARIANCE_UPDATES = ("standard", "joseph")
 
 
+def _check_covariance_update(form: str) -> None:
+    if form not in COVARIANCE_UPDATES:
+        raise ValueError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {form!r}")
+
+
 def cholesky_upper(S):
     """Upper triangular R with S = R' R, as lists of expressions, and 1 / diag(R).
 
     Only the reciprocals of the diagonal are formed (one division and one
-    square root per row); every later use of the factor multiplies by them.
+    square root per row; ``R[i][i]`` is left None); every later use of the
+    factor multiplies by them.
     CasADi rewrites ``a * (1 / d)`` as ``a / d``, so the reciprocal is built
     as ``sqrt(1 / d)``.  A non-positive pivot gives NaN, never an exception.
     """
@@ -120,19 +126,19 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv, covaria
 
     * ``"standard"``: P - K S K' = P - W' W, the paper's (I - K H) P written
       so that it is symmetric by construction (only its lower triangle is
-      computed); about 40 % cheaper than the Joseph form;
+      computed); about a third fewer operations than the Joseph form;
     * ``"joseph"``: (I - K H) P (I - K H)' + K Rv K', which stays positive
       definite for any gain.
 
     The two are the same matrix for the optimal gain used here; they differ
-    only in rounding.
+    only in rounding.  log det S = -2 log prod(1 / diag R), one logarithm
+    per filter (the product stays in range for noise variances above 1e-100).
 
     Returns
     -------
     z_post, P_post, z_pred, r, S, loglik
     """
-    if covariance_update not in COVARIANCE_UPDATES:
-        raise ValueError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {covariance_update!r}")
+    _check_covariance_update(covariance_update)
     n = am.z.numel()
     m = am.h.numel()
     subs_from = [am.z] + am.input_symbols
@@ -199,8 +205,7 @@ class Registry:
     """
 
     def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard"):
-        if covariance_update not in COVARIANCE_UPDATES:
-            raise ValueError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {covariance_update!r}")
+        _check_covariance_update(covariance_update)
         self.covariance_update = covariance_update
         self.aircraft = aircraft
         self.model_name = aircraft.name

@@ -1,4 +1,5 @@
 """The embeddable C FDI library: strict build, equality with the Python FDI, sanitizers."""
+import dataclasses
 import math
 import shutil
 import subprocess
@@ -8,7 +9,7 @@ import pytest
 
 from emmae.cli.main import main
 from emmae.codegen import find_compiler
-from emmae.codegen.library import compile_library, compiled_fdi_library
+from emmae.codegen.library import SETTINGS_FIELDS, compile_library, compiled_fdi_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
 from emmae.fdi.replay import read_log
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
@@ -136,3 +137,16 @@ def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
     np.testing.assert_allclose(c.data, py.data, rtol=0, atol=1e-9)
     np.testing.assert_allclose(c.fdi_table(), py.fdi_table(), rtol=0, atol=1e-9)
     assert [(e.t, e.surface, e.kind, e.role) for e in c.events] == [(e.t, e.surface, e.kind, e.role) for e in py.events]
+
+
+def test_every_fdi_setting_reaches_the_c_library():
+    """A setting the C struct does not carry would make CompiledFdi silently differ from EmmaeFdi."""
+    st = FdiSettings()
+    expected = set()
+    for f in dataclasses.fields(st):
+        v = getattr(st, f.name)
+        if dataclasses.is_dataclass(v):
+            expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
+        else:
+            expected.add(f.name)
+    assert {path for _, _, path in SETTINGS_FIELDS} == expected
