@@ -133,8 +133,13 @@ def c_loop(lib, logf, arch, p_py):
     return ns, float(np.max(np.abs(printed[:, 1:7] - p_py[ok])))
 
 
-def row(name, value, unit, note=""):
-    print(f"{name:44s} {value:>10s} {unit:10s} {note}")
+def row(name, value, unit, note="", target=None):
+    """One table row; ``target`` = (limit, text): the issue's speed target for it, met or not."""
+    check = ""
+    if target is not None:
+        limit, text = target
+        check = f"{text}: {'met' if float(value) <= limit else 'NOT met'}"
+    print(f"{name:44s} {value:>10s} {unit:10s} {check:22s} {note}")
 
 
 def main(argv=None):
@@ -148,7 +153,7 @@ def main(argv=None):
     y0, Y = log.data[0, 16:21], log.data[1:, 16:21]
     U, V = log.data[:-1, 22:27], log.data[:-1, 21]
     print(f"emmae benchmarks ({n} steps of a closed-loop log, Ts = 0.01 s)")
-    print(f"{'what':44s} {'value':>10s} {'unit':10s} note")
+    print(f"{'what':44s} {'value':>10s} {'unit':10s} {'target':22s} note")
 
     m = min(n, 300)
     t0 = time.perf_counter()
@@ -165,7 +170,8 @@ def main(argv=None):
         P[k] = bank.p
     t_bank = (time.perf_counter() - t0) / n * 1e6
     same = np.max(np.abs(P[:m] - ref))
-    row("emmae bank step from Python", f"{t_bank:.2f}", "us/step", f"{t_ref / t_bank:.0f}x numpy; max |dp| vs numpy {same:.1e}")
+    row("emmae bank step from Python", f"{t_bank:.2f}", "us/step", f"{t_ref / t_bank:.0f}x numpy (target >= 50x); max |dp| vs numpy {same:.1e}",
+        target=(15, "<= 15"))
 
     rows = np.column_stack([log.t, log.data[:, 16:21], log.data[:, 21], log.data[:, 22:27]])
     t0 = time.perf_counter()
@@ -195,7 +201,7 @@ def main(argv=None):
         pc = CompiledFdi(fs, st, library=so).run(rows)
         t_batch = (time.perf_counter() - t0) / len(rows) * 1e6
         row("batch replay, C library, one call", f"{t_batch:.2f}", "us/step",
-            f"CompiledFdi.run; max |dp| vs EmmaeFdi {np.max(np.abs(pc[ok] - p_py[ok])):.1e}")
+            f"CompiledFdi.run; max |dp| vs EmmaeFdi {np.max(np.abs(pc[ok] - p_py[ok])):.1e}", target=(4, "<= 4"))
         if shutil.which("make"):
             logf = Path(tmp) / "log.csv"
             log.write_log(logf)
@@ -205,7 +211,8 @@ def main(argv=None):
                     row(f"C library in a C loop, {label}", "n/a", "", "this compiler cannot build it")
                     continue
                 row(f"C library in a C loop, {label}", f"{ns / 1000:.2f}", "us/step",
-                    f"replay_example, best of 3 x 20 passes; max |dp| vs EmmaeFdi {dp:.1e} (12 digits printed)")
+                    f"replay_example, best of 3 x 20 passes; max |dp| vs EmmaeFdi {dp:.1e} (12 digits printed)",
+                    target=(1.7, "<= 1.7"))
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases
@@ -230,7 +237,8 @@ def main(argv=None):
         wall = time.perf_counter() - t0
         events[engine] = [(e.t, e.surface, e.kind) for e in r.events]
         same = "" if engine == "auto" else f"; same events: {events['python'] == events['auto']}"
-        row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}")
+        row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}",
+            target=(2, "<= 2") if engine == "auto" else None)
 
 
 if __name__ == "__main__":
