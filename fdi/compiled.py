@@ -20,7 +20,7 @@ from emmae.models import SURFACES
 
 from .errors import FdiSettingsError, MeasurementError
 from .settings import FdiSettings
-from .system import FdiEvent
+from .system import FdiEvent, FdiOutputs
 
 N = len(SURFACES)
 _DP = ctypes.POINTER(ctypes.c_double)
@@ -69,7 +69,7 @@ def _bind(lib) -> None:
         fn.restype, fn.argtypes = res, args
 
 
-class CompiledFdi:
+class CompiledFdi(FdiOutputs):
     """EMMAE FDI on the compiled C library, with the interface of :class:`EmmaeFdi`.
 
     Parameters
@@ -119,7 +119,7 @@ class CompiledFdi:
         self._sp = np.ctypeslib.as_array(lib.emmae_surface_probabilities(buf), (N,))
         self._filtered = np.ctypeslib.as_array(lib.emmae_filtered(buf), (N + 1,))
         self._xhat = np.ctypeslib.as_array(lib.emmae_state_estimate(buf), (5,))
-        self._dhat = np.ctypeslib.as_array(lib.emmae_deflections(buf), (N,))
+        self._raw_dhat = np.ctypeslib.as_array(lib.emmae_deflections(buf), (N,))
         self._declared = np.ctypeslib.as_array(lib.emmae_declared_flags(buf), (N,))
         self._excited = np.ctypeslib.as_array(lib.emmae_excited_flags(buf), (N,))
         self._step = lib.emmae_step
@@ -198,41 +198,16 @@ class CompiledFdi:
     @property
     def dhat(self) -> np.ndarray:
         """The surface filters' deflection estimates [rad] (NaN before the first commands)."""
-        return self._dhat.copy()
+        return self._raw_dhat.copy()
 
     @property
     def skipped(self) -> int:
         return self._lib.emmae_skipped(self._buf)
 
-    def estimate(self, i: int) -> float:
-        """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
-        return self.frozen if i == self.first else float(self._dhat[i])
-
     def excitation(self, t: float) -> np.ndarray:
         """Supervisor's excitation [rad] to add to the commands issued at ``t`` (Sec. VII.A)."""
         self._lib.emmae_excitation(self._buf, t, self._excp)
         return self._exc.copy()
-
-    def apply_to(self, allocator) -> None:
-        """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""
-        declared = self._declared
-        for i in range(N):
-            e = self.estimate(i)
-            if declared[i] and not math.isnan(e):
-                allocator.merge_limits(i, e)
-            else:
-                allocator.restore(i)
-
-    def record_into(self, p, surface_p, filtered, declared, dhat, xhat) -> None:
-        """Write the current outputs into preallocated rows (the simulation's logs)."""
-        p[:] = self._p
-        surface_p[:] = self._sp
-        filtered[:] = self._filtered
-        declared[:] = self._declared
-        dhat[:] = self._dhat
-        if self.first is not None:
-            dhat[self.first] = self.frozen
-        xhat[:] = self._xhat
 
     def run(self, rows) -> np.ndarray:
         """Replay log rows (columns of :data:`emmae.fdi.replay.LOG_COLUMNS`) in one C call.

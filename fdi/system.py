@@ -52,7 +52,40 @@ class FdiEvent:
         return d
 
 
-class EmmaeFdi:
+class FdiOutputs:
+    """Outputs shared by :class:`EmmaeFdi` and :class:`emmae.fdi.CompiledFdi`.
+
+    Uses their ``p``, ``xhat``, ``first``, ``frozen`` and the per-surface
+    arrays ``_sp`` (surface probabilities), ``_filtered``, ``_declared`` and
+    ``_raw_dhat`` (the surface filters' estimates).
+    """
+
+    def estimate(self, i: int) -> float:
+        """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
+        return self.frozen if i == self.first else float(self._raw_dhat[i])
+
+    def apply_to(self, allocator) -> None:
+        """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""
+        for i in range(N):
+            e = self.estimate(i)
+            if self._declared[i] and not math.isnan(e):
+                allocator.merge_limits(i, e)
+            else:
+                allocator.restore(i)
+
+    def record_into(self, p, surface_p, filtered, declared, dhat, xhat) -> None:
+        """Write the current outputs into preallocated rows (the simulation's logs)."""
+        p[:] = self.p
+        surface_p[:] = self._sp
+        filtered[:] = self._filtered
+        declared[:] = self._declared
+        dhat[:] = self._raw_dhat
+        if self.first is not None:
+            dhat[self.first] = self.frozen
+        xhat[:] = self.xhat
+
+
+class EmmaeFdi(FdiOutputs):
     """EMMAE fault detection and isolation with supervision.
 
     Parameters
@@ -132,9 +165,9 @@ class EmmaeFdi:
     def xhat(self) -> np.ndarray:
         return self.bank.xhat
 
-    def estimate(self, i: int) -> float:
-        """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
-        return self.frozen if i == self.first else float(self.dhat[i])
+    @property
+    def _raw_dhat(self) -> np.ndarray:
+        return self.dhat
 
     def excitation(self, t: float) -> np.ndarray:
         """Supervisor's excitation [rad] to add to the commands issued at ``t`` (Sec. VII.A)."""
@@ -147,14 +180,6 @@ class EmmaeFdi:
             if self._excited[i]:
                 out[i] = (sup.base_deg + sup.gain_deg * (1.0 - self._sp[i])) * DEG * c
         return out
-
-    def apply_to(self, allocator) -> None:
-        """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""
-        for i in range(N):
-            if self._declared[i] and not math.isnan(self.estimate(i)):
-                allocator.merge_limits(i, self.estimate(i))
-            else:
-                allocator.restore(i)
 
     # ------------------------------------------------------------------ step
     def step(self, t: float, y, V: float, u_prev) -> bool:
@@ -278,17 +303,6 @@ class EmmaeFdi:
             others = [j for j in range(N) if self._declared[j]]
             if self.second_fault and others:  # the remaining fault becomes the first
                 self.first, self.frozen = others[0], float(self.dhat[others[0]])
-
-    def record_into(self, p, surface_p, filtered, declared, dhat, xhat) -> None:
-        """Write the current outputs into preallocated rows (the simulation's logs)."""
-        p[:] = self.bank.p
-        surface_p[:] = self._sp
-        filtered[:] = self._filtered
-        declared[:] = self._declared
-        dhat[:] = self.dhat
-        if self.first is not None:
-            dhat[self.first] = self.frozen
-        xhat[:] = self.bank.xhat
 
     def combined_probabilities(self) -> dict:
         """Probabilities labelled with the faults they assume (Sec. X: Pbaf11, Pbaf13 ...)."""
