@@ -19,8 +19,8 @@ from scipy.optimize import lsq_linear
 
 from emmae.allocation import ControlAllocator
 from emmae.codegen import FunctionSet
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 
 
 def reference(al, v, lb, ub):

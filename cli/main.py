@@ -48,20 +48,6 @@ def _functions(aircraft):
     return FunctionSet(aircraft)
 
 
-def run_scenario(spec, seed=None, progress=False, aircraft=None, fdi_engine="auto"):
-    """Load and fly a scenario; returns (scenario, result, metrics)."""
-    from emmae.sim import Simulation
-    from emmae.sim.metrics import metrics
-    from emmae.sim.scenario import load_scenario, with_seed
-
-    sc = with_seed(load_scenario(spec), seed)
-    sc.config.progress = progress
-    sc.config.fdi_engine = fdi_engine
-    fs = _functions(aircraft or sc.aircraft)
-    result = Simulation(sc.config, fs).run()
-    return sc, result, metrics(result, sc.name)
-
-
 def _fmt(v) -> str:
     return "-" if v is None else f"{v:.2f}"
 
@@ -71,6 +57,8 @@ def _cmd_simulate(args) -> int:
 
     from emmae.fdi.replay import write_outputs
     from emmae.sim.figures import write_all
+
+    from emmae.sim.runner import run_scenario
 
     sc, r, m = run_scenario(args.scenario, args.seed, progress=not args.no_progress, aircraft=args.aircraft,
                             fdi_engine=args.fdi_engine)
@@ -128,6 +116,8 @@ def _cmd_table(args) -> int:
 
 def _cmd_golden(args) -> int:
     import json
+
+    from emmae.sim.runner import run_scenario
 
     _, _, m = run_scenario(args.scenario)
     text = json.dumps(m, indent=2, sort_keys=True) + "\n"

@@ -1,10 +1,9 @@
 """Tuning and logic settings of the EMMAE FDI system, in one place."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 @dataclass

@@ -24,8 +24,8 @@ import casadi as ca
 import numpy as np
 
 from emmae.codegen import FastFunction, FunctionSet, compile_functions
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 
 
 def wrap(a: float) -> float:

@@ -1,15 +1,14 @@
 """Figures like the paper's, written as PNG (matplotlib, Agg backend)."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 
 from emmae.models import SURFACES
+from emmae.models.units import RAD
 
 from .simulation import SimResult
 
-DEG = 180 / math.pi
 LABELS = {"nf": "no fault", "da1": "aileron 1", "da2": "aileron 2", "de1": "elevator 1", "de2": "elevator 2", "dr": "rudder"}
 
 
@@ -34,8 +33,8 @@ def controls(r: SimResult, path):
     fig, axes = plt.subplots(5, 1, figsize=(9, 10), sharex=True)
     for ax, s in zip(axes, SURFACES):
         _shade(ax, r, s)
-        ax.plot(r.t, r[f"cmd_{s}"] * DEG, lw=0.6, label="command")
-        ax.plot(r.t, r[f"true_{s}"] * DEG, lw=1.0, label="true")
+        ax.plot(r.t, r[f"cmd_{s}"] * RAD, lw=0.6, label="command")
+        ax.plot(r.t, r[f"true_{s}"] * RAD, lw=1.0, label="true")
         ax.set_ylabel(f"{LABELS[s]} [deg]")
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("time [s]")
@@ -69,9 +68,9 @@ def state_estimate(r: SimResult, path):
     units = ("deg/s",) * 3 + ("deg",) * 2
     fig, axes = plt.subplots(5, 1, figsize=(9, 10), sharex=True)
     for k, (ax, n, u) in enumerate(zip(axes, names, units)):
-        ax.plot(r.t, r[f"y_{n}"] * DEG, lw=0.3, color="0.7", label="measured")
-        ax.plot(r.t, r[n] * DEG, lw=1.0, color="k", label="truth")
-        ax.plot(r.t, r.fdi_xhat[:, k] * DEG, lw=0.8, color="tab:blue", label="estimate")
+        ax.plot(r.t, r[f"y_{n}"] * RAD, lw=0.3, color="0.7", label="measured")
+        ax.plot(r.t, r[n] * RAD, lw=1.0, color="k", label="truth")
+        ax.plot(r.t, r.fdi_xhat[:, k] * RAD, lw=0.8, color="tab:blue", label="estimate")
         ax.set_ylabel(f"{n} [{u}]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
@@ -86,8 +85,8 @@ def deflections(r: SimResult, path):
     fig, axes = plt.subplots(5, 1, figsize=(9, 10), sharex=True)
     for k, (ax, s) in enumerate(zip(axes, SURFACES)):
         _shade(ax, r, s)
-        ax.plot(r.t, r[f"true_{s}"] * DEG, lw=1.0, color="k", label="true")
-        ax.plot(r.t, r.fdi_dhat[:, k] * DEG, lw=0.8, color="tab:orange", label="estimate")
+        ax.plot(r.t, r[f"true_{s}"] * RAD, lw=1.0, color="k", label="true")
+        ax.plot(r.t, r.fdi_dhat[:, k] * RAD, lw=0.8, color="tab:orange", label="estimate")
         ax.set_ylabel(f"{LABELS[s]} [deg]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")

@@ -11,7 +11,7 @@ BEGIN, END = "<!-- emmae table: begin -->", "<!-- emmae table: end -->"
 
 
 def _run(name):
-    from emmae.cli.main import run_scenario
+    from .runner import run_scenario
 
     _, r, m = run_scenario(name)
     return name, m

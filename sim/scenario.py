@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from emmae.fdi import FdiSettings
+from emmae.models.units import DEG
 
 from .autopilot import Guidance, Waypoint
 from .errors import FaultScheduleError, ScenarioFileError
@@ -26,7 +27,6 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-DEG = math.pi / 180
 
 _SIM_KEYS = {
     "duration": float, "Ts": float, "integrator": str, "substeps": int, "speed": float, "altitude": float,

@@ -1,12 +1,11 @@
 """Sensors: the FDI's noisy air-data and rate sensors (Sec. VI.A) and a navigation solution."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 @dataclass(frozen=True)

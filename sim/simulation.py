@@ -33,7 +33,6 @@ from .sensors import Sensors, SensorSettings
 from .wind import WindModel
 
 N = len(SURFACES)
-DEG = math.pi / 180
 FDI_ENGINES = ("auto", "c", "python")
 
 

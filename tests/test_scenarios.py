@@ -12,7 +12,8 @@ else:
 
 import pytest
 
-from emmae.cli.main import main, run_scenario
+from emmae.cli.main import main
+from emmae.sim.runner import run_scenario
 from emmae.sim import ScenarioFileError, Simulation
 from emmae.sim.metrics import metrics
 from emmae.sim.report import BEGIN, END, update_readme
