@@ -38,10 +38,11 @@ from scipy.optimize import lsq_linear
 
 from emmae.codegen import fast_sum, FastFunction, compile_functions
 from emmae.models import SURFACES, VIRTUAL_CONTROL
+from emmae.models.errors import ConfigurationError
 
 
 
-class AllocationError(ValueError):
+class AllocationError(ConfigurationError):
     """Invalid allocation request: non-finite v, inconsistent bounds or dimensions."""
 
 
@@ -298,12 +299,16 @@ class ControlAllocator:
         self._osqp_solver = None
         guess_tol = 10 * max(s.osqp.get("eps_abs", 1e-5), s.osqp.get("eps_rel", 1e-5))
         self._cert = _compiled(kkt_certificate_function, self.n, s.max_swaps)
-        a = self._cert.args
-        a[5][:], a[6][:], a[7][:], a[8][:] = self._Hx.ravel(order="F"), guess_tol, self._c, self._D
+        f = self._cert
+        f.arg("H")[:], f.arg("tol")[:], f.arg("c")[:], f.arg("D")[:] = self._Hx.ravel(order="F"), guess_tol, self._c, self._D
         self._prep = _compiled(box_qp_prepare_function, self.n, len(VIRTUAL_CONTROL))
-        a = self._prep.args
-        a[4][:], a[5][:], a[6][:], a[7][:] = self._Mv.ravel(order="F"), self._q0, self._c, self._D_inv
-        a[8][:], a[9][:] = self.lower, self.upper
+        f = self._prep
+        f.arg("Mv")[:], f.arg("q0")[:], f.arg("c")[:], f.arg("D_inv")[:] = self._Mv.ravel(order="F"), self._q0, self._c, self._D_inv
+        f.arg("lower")[:], f.arg("upper")[:] = self.lower, self.upper
+        self._prep_in = {n: f.arg(n) for n in ("v", "prev", "fixed", "value", "step")}
+        self._prep_out = [f.res(n) for n in ("q", "l", "u", "lb", "ub")]
+        self._cert_in = {n: self._cert.arg(n) for n in ("x0", "y0", "q", "l", "u", "lb", "ub")}
+        self._cert_ok, self._cert_delta = self._cert.res("ok"), self._cert.res("delta")
         self._WB = WB
         self._osqp = None
         if solver == "osqp":
@@ -361,26 +366,25 @@ class ControlAllocator:
 
     def _prepare(self, v, delta_prev) -> list:
         """Evaluate :func:`box_qp_prepare_function`; returns its output buffers (q, l, u, lb, ub)."""
-        f = self._prep
-        a = f.args
-        a[0][:] = v
+        a = self._prep_in
+        a["v"][:] = v
         if self.rate is not None and delta_prev is not None:
             prev = np.asarray(delta_prev, dtype=float)
             if prev.shape != (self.n,):
                 raise AllocationError(f"delta_prev must have {self.n} elements, got shape {prev.shape}")
             if not math.isfinite(fast_sum(prev)):
                 raise AllocationError("delta_prev has non-finite entries")
-            a[1][:] = prev
-            a[10][:] = self._step
+            a["prev"][:] = prev
+            a["step"][:] = self._step
         else:
-            a[1][:] = 0.0
-            a[10][:] = math.inf
-        fixed, value = a[2], a[3]
+            a["prev"][:] = 0.0
+            a["step"][:] = math.inf
+        fixed, value = a["fixed"], a["value"]
         fixed[:] = 0.0
         for i, d in self.failed.items():
             fixed[i], value[i] = 1.0, d
-        f.eval()
-        return f.out
+        self._prep.eval()
+        return self._prep_out
 
     # ------------------------------------------------------------------ solve
     def _setup_osqp(self) -> None:
@@ -459,12 +463,11 @@ class ControlAllocator:
 
         See :func:`kkt_certificate_function`; evaluated as compiled code.
         """
-        f = self._cert
-        a = f.args
-        a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = x0, y0, q, l, u
-        a[9][:], a[10][:] = lb, ub
-        f.eval()
-        return f.out[2].copy() if f.out[1][0] > 0.5 else None
+        a = self._cert_in
+        a["x0"][:], a["y0"][:], a["q"][:], a["l"][:], a["u"][:] = x0, y0, q, l, u
+        a["lb"][:], a["ub"][:] = lb, ub
+        self._cert.eval()
+        return self._cert_delta.copy() if self._cert_ok[0] > 0.5 else None
 
     def _solve_qpsolvers(self, qx, lx, ux):
         import qpsolvers

@@ -98,7 +98,7 @@ def _cmd_replay(args) -> int:
     st = FdiSettings(Ts=args.Ts)
     st.supervisor.enabled = args.supervisor
     fdi, table = replay(read_log(args.log), _functions(args.aircraft), st, args.kind)
-    write_outputs(args.out, fdi.bank.names, table, fdi.events, fdi.skipped, fdi.kind)
+    write_outputs(args.out, fdi.names, table, fdi.events, fdi.skipped, fdi.kind)
     print(f"replayed {len(table)} samples ({fdi.skipped} skipped): {len(fdi.events)} events; wrote {args.out}/fdi.csv, events.json")
     return 0
 

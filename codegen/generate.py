@@ -19,6 +19,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from emmae.models.errors import EmmaeError
+
 from .registry import Registry
 
 #: Flags the generated C must compile cleanly with.
@@ -33,7 +35,7 @@ _PRAGMA = """\
 """
 
 
-class CodegenError(RuntimeError):
+class CodegenError(EmmaeError, RuntimeError):
     """Generation or compilation of C code failed."""
 
 

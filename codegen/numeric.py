@@ -89,23 +89,43 @@ class FunctionSet:
                 self._cache[full] = self.registry.entries[full].function
         return self._cache[full]
 
-    def fast(self, name: str) -> "FastFunction":
-        """A :class:`FastFunction` around ``self[name]``."""
-        return FastFunction(self[name])
+    def fast(self, name: str, bind: dict | None = None) -> "FastFunction":
+        """A :class:`FastFunction` around ``self[name]`` (``bind``: arrays for named inputs)."""
+        return FastFunction(self[name], bind)
 
 
 class FastFunction:
     """Zero-copy caller of a CasADi function with dense inputs and outputs.
 
-    ``args[i]`` and ``out[i]`` are flat float64 arrays (column-major for
-    matrices) bound once to the function's buffers: write inputs into
-    ``args``, call :meth:`eval`, read ``out``.  ``__call__`` copies its
-    arguments into ``args`` first and returns ``out``.
+    ``arg(name)`` and ``res(name)`` are flat float64 arrays (column-major for
+    matrices) bound once to the function's buffers: write inputs into them,
+    call :meth:`eval`, read the outputs.  ``__call__`` copies its arguments
+    into the inputs first and returns the list of outputs.
+
+    Parameters
+    ----------
+    f : casadi.Function
+    bind : dict of str to ndarray, optional
+        Arrays to use as the named inputs (shared with other functions or
+        with the caller), float64, contiguous and of the input's size.
     """
 
-    def __init__(self, f: ca.Function):
+    def __init__(self, f: ca.Function, bind: dict | None = None):
         self.function = f
-        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.name_in = [f.name_in(i) for i in range(f.n_in())]
+        self.name_out = [f.name_out(i) for i in range(f.n_out())]
+        bind = dict(bind or {})
+        unknown = [k for k in bind if k not in self.name_in]
+        if unknown:
+            raise CodegenError(f"{f.name()}: no input named {', '.join(unknown)}; inputs: {', '.join(self.name_in)}")
+        self.args = []
+        for i, n in enumerate(self.name_in):
+            a = bind.get(n)
+            if a is None:
+                a = np.zeros(f.nnz_in(i))
+            elif a.dtype != np.float64 or not a.flags.c_contiguous or a.size != f.nnz_in(i):
+                raise CodegenError(f"{f.name()}: array bound to {n} must be contiguous float64 of size {f.nnz_in(i)}")
+            self.args.append(a)
         self.out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         for i in range(f.n_in()):
             if f.sparsity_in(i).nnz() != f.sparsity_in(i).numel():
@@ -118,8 +138,20 @@ class FastFunction:
             self._buf.set_arg(i, memoryview(a))
         for i, o in enumerate(self.out):
             self._buf.set_res(i, memoryview(o))
-        self.name_in = [f.name_in(i) for i in range(f.n_in())]
-        self.name_out = [f.name_out(i) for i in range(f.n_out())]
+
+    def arg(self, name: str) -> np.ndarray:
+        """The input array called ``name``."""
+        try:
+            return self.args[self.name_in.index(name)]
+        except ValueError:
+            raise CodegenError(f"{self.function.name()}: no input {name!r}; inputs: {', '.join(self.name_in)}") from None
+
+    def res(self, name: str) -> np.ndarray:
+        """The output array called ``name``."""
+        try:
+            return self.out[self.name_out.index(name)]
+        except ValueError:
+            raise CodegenError(f"{self.function.name()}: no output {name!r}; outputs: {', '.join(self.name_out)}") from None
 
     def eval(self) -> None:
         self._eval()

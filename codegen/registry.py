@@ -22,6 +22,8 @@ from emmae.models import (
     ReducedModel, SixDofModel, augment, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
 )
 
+from .fdi_logic import StepBuilder
+
 #: Default fault levels lambda of the classical MMAE bank (k = 3 per surface, Sec. IV.G).
 DEFAULT_MMAE_LEVELS = (0.0, 1.0 / 3.0, 2.0 / 3.0)
 
@@ -216,6 +218,7 @@ class Registry:
         self.second = second_fault_hypotheses()
         self.mmae = mmae_hypotheses()
         self._augmented: dict[str, AugmentedModel] = {}
+        self._steps: dict[str, StepBuilder] = {}
 
     # ------------------------------------------------------------------ models
     def augmented(self, hyp: Hypothesis) -> AugmentedModel:
@@ -363,9 +366,37 @@ class Registry:
             out += self._hypothesis_entries(h, "second_fault", with_ekf=False)
         for h in self.mmae:
             out += self._hypothesis_entries(h, "mmae", with_ekf=True)
-        out.append(self._bank_entry("emmae"))
-        out.append(self._bank_entry("mmae"))
+        for kind in ("emmae", "mmae"):
+            bank = self._bank_entry(kind)
+            out.append(bank)
+            out += self._step_entries(kind, bank.function)
         return {e.name: e for e in out}
+
+    def surface_of(self, kind: str = "emmae") -> list:
+        """Surface index of each filter of a bank (None for the no-fault filter)."""
+        if kind == "emmae":
+            return [None] + list(range(len(SURFACES)))
+        return [None] + [i for i in range(len(SURFACES)) for _ in self.mmae_levels]
+
+    def step_builder(self, kind: str = "emmae") -> StepBuilder:
+        """The builder of a bank's logic and step functions (its :attr:`StepBuilder.layout` names the state)."""
+        self.entries  # builds them
+        return self._steps[kind]
+
+    def _step_entries(self, kind: str, bank: ca.Function) -> list[Entry]:
+        b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(SURFACES))
+        self._steps[kind] = b
+        K = kind.upper()
+        return [
+            Entry(self.name(kind, "logic"), b.logic_function(self.name(kind, "logic")),
+                  f"{K} logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)", "fdi"),
+            Entry(self.name(kind, "init"), b.init_function(self.name(kind, "init")),
+                  f"initial {K} FDI state from the settings", "fdi"),
+            Entry(self.name(kind, "step"), b.step_function(self.name(kind, "step")),
+                  f"one {K} FDI step: input checks, bank, Bayes test and logic", "fdi"),
+            Entry(self.name(kind, "excitation"), b.excitation_function(self.name(kind, "excitation")),
+                  f"{K} supervisor excitation at time t (Sec. VII.A)", "fdi"),
+        ]
 
     def function(self, name: str) -> ca.Function:
         """The CasADi function called ``name`` (full or without the model prefix)."""

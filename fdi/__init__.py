@@ -1,9 +1,9 @@
 """EMMAE fault detection and isolation (Secs. III-X of the paper)."""
 from .bank import FilterBank
-from .errors import FdiError, FdiSettingsError, LogFormatError, MeasurementError
+from .errors import FdiError, FdiSettingsError, LogFormatError, MeasurementError, TimeOrderError
 from .settings import FdiSettings, SecondStageSettings, SupervisorSettings
 from .system import EmmaeFdi, FdiEvent
 from .compiled import CompiledFdi
 
 __all__ = ["CompiledFdi", "EmmaeFdi", "FdiError", "FdiEvent", "FdiSettings", "FdiSettingsError", "FilterBank", "LogFormatError",
-           "MeasurementError", "SecondStageSettings", "SupervisorSettings"]
+           "MeasurementError", "SecondStageSettings", "SupervisorSettings", "TimeOrderError"]

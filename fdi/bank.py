@@ -1,9 +1,11 @@
-"""Filter banks: the N+1 EMMAE filters and the classical kN+1 MMAE bank.
+"""Filter banks on their own: the N+1 EMMAE filters and the classical kN+1 MMAE bank.
 
 Each step is one call of a generated, compiled function (``<model>_emmae_bank``
 or ``<model>_mmae_bank``) through CasADi's buffer interface: all EKF cycles
 (Sec. IV.C), the log-domain Bayes recursion with floor (Eqs. 23-24) and the
-probability-weighted state estimate (Sec. V).
+probability-weighted state estimate (Sec. V).  The FDI system
+(:class:`emmae.fdi.EmmaeFdi`) calls the same bank inside its generated step;
+this class serves studies of the bank alone.
 """
 from __future__ import annotations
 
@@ -67,20 +69,19 @@ class FilterBank:
             raise FdiSettingsError(
                 f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
                 f"(floor x filters must stay below 1)")
-        self._f = functions.fast(f"{kind}_bank")
-        a = self._f.args
+        f = self._f = functions.fast(f"{kind}_bank")
         s = self.settings
         self._Rw = np.asarray(s.Rw, dtype=float)
         self._dt = None
         self._set_period(s.Ts)
-        a[9][:] = s.Rv
-        a[10][:] = s.floor
-        self._Z, self._P, self._p = a[0], a[1], a[2]
-        self._y, self._U, self._V = a[3], a[4].reshape(self.n_filters, len(SURFACES)), a[5]
-        out = self._f.out
-        self._out_Z, self._out_P, self._out_p, self._out_xhat, self._out_R, self._out_ll = out[:6]
-        self._out_dhat = out[6] if kind == "emmae" else None
-        self._out_S = out[-1]
+        f.arg("Rv")[:] = s.Rv
+        f.arg("floor")[:] = s.floor
+        self._Z, self._P, self._p = f.arg("Z_prev"), f.arg("P_prev"), f.arg("p_prior")
+        self._y, self._U, self._V = f.arg("y"), f.arg("U").reshape(self.n_filters, len(SURFACES)), f.arg("V")
+        self._out_Z, self._out_P, self._out_p = f.res("Z"), f.res("P"), f.res("p")
+        self._out_xhat, self._out_R, self._out_ll = f.res("xhat"), f.res("R"), f.res("loglik")
+        self._out_dhat = f.res("dhat") if kind == "emmae" else None
+        self._out_S = f.res("S")
         self.initialized = False
         self.reset_probabilities()
 
@@ -148,10 +149,10 @@ class FilterBank:
     def _set_period(self, dt: float) -> None:
         """Prediction period and the process noise it accumulates (Q = intensity x dt)."""
         if dt != self._dt:
-            a = self._f.args
-            a[6][0] = dt
-            a[7][:] = self._Rw * dt
-            a[8][0] = self.settings.q_delta * dt
+            f = self._f
+            f.arg("Ts")[0] = dt
+            f.arg("Rw")[:] = self._Rw * dt
+            f.arg("qd")[0] = self.settings.q_delta * dt
             self._dt = dt
 
     @property

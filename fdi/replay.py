@@ -10,8 +10,9 @@ forward, y right, z down; alpha = atan2(w, u), beta = asin(v / V); a positive
 deflection produces the moment of the sign of its effectiveness coefficient
 (default aircraft: +da1 rolls right, +da2 rolls left, +de pitches nose up,
 +dr yaws nose left).  Row k's measurements are processed with row k-1's
-commands, exactly as online.  Rows with a missing or non-finite value, or an
-airspeed below the FDI's ``V_min``, are skipped and counted.
+commands, exactly as online.  Rows with a missing or non-finite value, an
+airspeed below the FDI's ``V_min`` or a time stamp that does not increase are
+skipped and counted.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ import numpy as np
 from emmae.codegen import FunctionSet
 from emmae.models import SURFACES
 
-from .errors import LogFormatError
+from .errors import LogFormatError, TimeOrderError
 from .settings import FdiSettings
 from .system import EmmaeFdi
 
@@ -83,15 +84,13 @@ def replay(rows: np.ndarray, functions: FunctionSet, settings: FdiSettings | Non
     fdi = EmmaeFdi(functions, settings, kind)
     table = []
     u_prev = np.zeros(len(SURFACES))  # unused by the first valid sample
-    last_t = None
     for row in rows:
         t, y, V, u = row[0], row[1:6], row[6], row[7:12]
-        if not math.isfinite(t) or (last_t is not None and t <= last_t):
-            fdi.skipped += 1  # a missing or repeated (non-increasing) time stamp
-            continue
-        if fdi.step(t, y, V, u_prev):
-            table.append(fdi_row(t, fdi))
-            last_t = t
+        try:
+            if fdi.step(t, y, V, u_prev):
+                table.append(fdi_row(t, fdi))
+        except TimeOrderError:
+            pass  # a repeated or backward time stamp: skipped and counted by the step
         if np.isfinite(u).all():
             u_prev = u
     if not table:

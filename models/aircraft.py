@@ -19,6 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
+from .errors import ConfigurationError
 from .layout import SURFACES
 
 if sys.version_info >= (3, 11):
@@ -29,7 +30,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
 BUILTIN_AIRCRAFT = ("paper_uav", "paper_uav_as_extracted")
 
 
-class AircraftFileError(ValueError):
+class AircraftFileError(ConfigurationError):
     """An aircraft file is malformed; ``key`` is the dotted name of the bad key."""
 
     def __init__(self, key: str, message: str, source: str = "<aircraft>"):

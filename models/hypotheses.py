@@ -18,11 +18,12 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 
+from .errors import ConfigurationError
 from .layout import FILTER_STATE, SURFACES, Layout
 from .reduced import ReducedModel
 
 
-class HypothesisError(ValueError):
+class HypothesisError(ConfigurationError):
     """A hypothesis names an unknown surface or uses one surface twice."""
 
 

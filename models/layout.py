@@ -12,8 +12,10 @@ from typing import Iterator, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .errors import EmmaeError
 
-class LayoutError(KeyError):
+
+class LayoutError(EmmaeError, KeyError):
     """A name that is not part of a layout was asked for."""
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it readable
@@ -170,3 +172,65 @@ VIRTUAL_CONTROL = Layout(
     ("-", "-", "-"),
     ("control roll-moment coefficient", "control pitch-moment coefficient", "control yaw-moment coefficient"),
 )
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """An ordered set of named blocks of a flat vector (e.g. the FDI state).
+
+    Parameters
+    ----------
+    name : str
+    blocks : sequence of (name, size)
+    """
+
+    name: str
+    blocks: tuple[tuple[str, int], ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "blocks", tuple((str(n), int(s)) for n, s in self.blocks))
+        names = [n for n, _ in self.blocks]
+        if len(set(names)) != len(names):
+            raise ValueError(f"blocks {self.name!r}: duplicate names in {names}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n for n, _ in self.blocks)
+
+    def __len__(self) -> int:
+        return sum(s for _, s in self.blocks)
+
+    def __contains__(self, item: object) -> bool:
+        return item in self.names
+
+    def offset(self, name: str) -> int:
+        o = 0
+        for n, s in self.blocks:
+            if n == name:
+                return o
+            o += s
+        raise LayoutError(f"{name!r} is not a block of {self.name!r}; expected one of {', '.join(self.names)}")
+
+    def size(self, name: str) -> int:
+        self.offset(name)
+        return dict(self.blocks)[name]
+
+    def slice(self, name: str) -> slice:
+        """The slice of block ``name`` in the flat vector."""
+        o = self.offset(name)
+        return slice(o, o + dict(self.blocks)[name])
+
+    def split(self, vec) -> dict:
+        """Map block names to the parts of ``vec`` (symbolic or numeric)."""
+        n = vec.numel() if isinstance(vec, (ca.SX, ca.MX, ca.DM)) else np.shape(vec)[-1]
+        if n != len(self):
+            raise ValueError(f"blocks {self.name!r} have {len(self)} entries, vector has {n}")
+        return {b: vec[self.slice(b)] for b in self.names}
+
+    def join(self, parts: Mapping[str, object]):
+        """Symbolic vector of the blocks, in order, from a mapping naming each exactly."""
+        missing = [n for n in self.names if n not in parts]
+        extra = [k for k in parts if k not in self.names]
+        if missing or extra:
+            raise LayoutError(f"blocks {self.name!r}: missing {missing or 'nothing'}, unknown {extra or 'nothing'}")
+        return ca.vertcat(*[parts[n] for n in self.names])

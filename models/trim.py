@@ -8,11 +8,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .aircraft import Aircraft
+from .errors import EmmaeError
 from .layout import SIXDOF_STATE, SURFACES
 from .sixdof import SixDofModel
 
 
-class TrimError(RuntimeError):
+class TrimError(EmmaeError, RuntimeError):
     """No straight-level trim exists within the surface and throttle limits."""
 
 

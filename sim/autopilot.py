@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from emmae.codegen import FastFunction, FunctionSet, compile_functions
+from emmae.models import SIXDOF_STATE
 from emmae.models.units import DEG
 
 
@@ -110,15 +111,17 @@ class Autopilot:
     Ts: float = 0.01
 
     def __post_init__(self):
-        self._law = FastFunction(control_law(self.functions, self.gains, self.Ts))
-        a = self._law.args
-        a[7][:] = [self.trim.V, self.trim.throttle, self.trim.state[7], 0.0]  # V_f, thr_int, theta_int, beta_int
+        f = self._law = FastFunction(control_law(self.functions, self.gains, self.Ts))
+        self._in = {n: f.arg(n) for n in f.name_in}
+        self._v, self._thr, self._next = f.res("v"), f.res("throttle"), f.res("state_next")
+        # V_f, thr_int, theta_int, beta_int
+        self._in["state"][:] = [self.trim.V, self.trim.throttle, self.trim.state[SIXDOF_STATE.index("theta")], 0.0]
 
     @property
     def state(self) -> np.ndarray:
         """Controller states: filtered airspeed [m/s], throttle integrator, pitch integrator [rad],
         sideslip integral [rad s]."""
-        return self._law.args[7]
+        return self._in["state"]
 
     def references(self, north, east):
         if self.guidance is None:
@@ -131,15 +134,15 @@ class Autopilot:
         ``nav`` = (phi, theta, psi, north, east, altitude, climb rate)."""
         phi, theta, psi, north, east, h, hdot = nav
         V_ref, h_ref, psi_ref = self.references(north, east)
-        f = self._law
-        a = f.args
-        a[0][:] = x
-        a[1][0] = V_meas
-        a[2][0], a[2][1], a[2][2] = phi, theta, wrap(psi_ref - psi)
-        a[3][0], a[4][0], a[5][0], a[6][0] = h, hdot, V_ref, h_ref
-        f.eval()
-        a[7][:] = f.out[2]
-        return f.out[0].copy(), float(f.out[1][0])
+        a = self._in
+        a["x"][:] = x
+        a["V_meas"][0] = V_meas
+        att = a["att"]
+        att[0], att[1], att[2] = phi, theta, wrap(psi_ref - psi)
+        a["h"][0], a["hdot"][0], a["V_ref"][0], a["h_ref"][0] = h, hdot, V_ref, h_ref
+        self._law.eval()
+        a["state"][:] = self._next
+        return self._v.copy(), float(self._thr[0])
 
 
 def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.Function:

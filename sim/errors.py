@@ -1,7 +1,8 @@
 """Typed errors of the simulation package."""
+from emmae.models.errors import ConfigurationError, EmmaeError
 
 
-class SimulationError(RuntimeError):
+class SimulationError(EmmaeError, RuntimeError):
     """The simulation cannot go on (documented stop)."""
 
 
@@ -13,11 +14,11 @@ class AttitudeLimitError(SimulationError):
     """Pitch angle reached the Euler-angle singularity guard."""
 
 
-class FaultScheduleError(ValueError):
+class FaultScheduleError(ConfigurationError):
     """A fault schedule names an unknown surface, a negative duration or contradictory faults."""
 
 
-class ScenarioFileError(ValueError):
+class ScenarioFileError(ConfigurationError):
     """A scenario file is malformed; ``key`` names the bad key."""
 
     def __init__(self, key: str, message: str, source: str = "<scenario>"):

@@ -14,7 +14,10 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from emmae.codegen import DEFAULT_MMAE_LEVELS
+from emmae.codegen.fdi_settings import schema, set_path
 from emmae.fdi import FdiSettings
+from emmae.models import SURFACES
 from emmae.models.units import DEG
 
 from .autopilot import Guidance, Waypoint
@@ -33,13 +36,12 @@ _SIM_KEYS = {
     "heading_deg": float, "seed": int, "turbulence": str, "steady_wind": list, "reconfigure": bool,
     "control_source": str, "aircraft": str,
 }
-_FDI_KEYS = {
-    "enabled": bool, "kind": str, "supervisor": bool, "second_stage": bool, "second_fault": bool,
-    "q_delta": float, "floor": float, "declare_threshold": float, "declare_dwell": float,
-    "remove_threshold": float, "remove_dwell": float, "Rw": list, "Rv": list,
-    "trigger": float, "trigger_dwell": float, "release_dwell": float, "base_deg": float, "gain_deg": float,
-    "frequency": float, "cutoff": float, "high": float, "low": float,
-}
+#: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
+#: the settings schema (emmae.codegen.fdi_settings), one per field.
+_FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool}
+_FDI_SETTING_FIELDS = {f.key: f for f in schema()}
+_FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
+                                 for k, f in _FDI_SETTING_FIELDS.items()}}
 _FAULT_KEYS = {
     "surface": str, "kind": str, "start": float, "end": float, "value_deg": float, "low_deg": float,
     "high_deg": float, "period": float, "amplitude_deg": float, "offset_deg": float, "gain": float,
@@ -115,20 +117,14 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     if fdi.get("enabled", True):
         st = FdiSettings(Ts=cfg.Ts)
         for k, v in fdi.items():
-            if k in ("enabled", "kind", "second_stage"):
+            if k in _FDI_RUN_KEYS:
                 continue
-            if k == "supervisor":
-                st.supervisor.enabled = v
-            elif k in ("trigger", "trigger_dwell", "release_dwell", "base_deg", "gain_deg", "frequency"):
-                setattr(st.supervisor, k, v)
-            elif k in ("cutoff", "high", "low"):
-                setattr(st.second_stage, k, v)
-            elif k in ("Rw", "Rv"):
-                if len(v) != 5:
-                    raise ScenarioFileError(f"fdi.{k}", "expected 5 variances", source)
-                setattr(st, k, tuple(float(x) for x in v))
-            else:
-                setattr(st, k, v)
+            f = _FDI_SETTING_FIELDS[k]
+            if f.size > 1:
+                if len(v) != f.size or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                    raise ScenarioFileError(f"fdi.{k}", f"expected {f.size} numbers [{f.unit}]", source)
+                v = tuple(float(x) for x in v)
+            set_path(st, f.path, v)
         try:
             st.validate()
         except ValueError as exc:
@@ -137,6 +133,9 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         cfg.fdi_kind = fdi.get("kind", "emmae")
         if cfg.fdi_kind not in ("emmae", "mmae"):
             raise ScenarioFileError("fdi.kind", "expected emmae or mmae", source)
+        n_filters = 1 + len(SURFACES) * (1 if cfg.fdi_kind == "emmae" else len(DEFAULT_MMAE_LEVELS))
+        if not st.floor * n_filters < 1:
+            raise ScenarioFileError("fdi.floor", f"{st.floor} x {n_filters} filters must stay below 1", source)
         second_stage = fdi.get("second_stage", False)
     else:
         cfg.fdi = None

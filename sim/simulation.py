@@ -82,8 +82,6 @@ class SimConfig:
             raise SimulationError(f"control_source must be 'estimate' or 'measurement', got {self.control_source!r}")
         if self.fdi_engine not in FDI_ENGINES:
             raise SimulationError(f"fdi_engine must be one of {FDI_ENGINES}, got {self.fdi_engine!r}")
-        if self.fdi_engine == "c" and self.fdi_kind != "emmae":
-            raise SimulationError("the C library runs the EMMAE bank only: use fdi_engine 'python' for 'mmae'")
         if self.fdi is not None and abs(self.fdi.Ts - self.Ts) > 1e-12:
             raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
 
@@ -159,9 +157,9 @@ def make_fdi(cfg: SimConfig, functions: FunctionSet):
     """The FDI of a run: :class:`CompiledFdi` or :class:`EmmaeFdi` as ``cfg.fdi_engine`` says."""
     engine = cfg.fdi_engine
     if engine == "auto":
-        engine = "c" if cfg.fdi_kind == "emmae" and functions.backend == "compiled" else "python"
+        engine = "c" if functions.backend == "compiled" else "python"
     if engine == "c":
-        return CompiledFdi(functions, cfg.fdi)
+        return CompiledFdi(functions, cfg.fdi, cfg.fdi_kind)
     return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
 
 

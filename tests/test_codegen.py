@@ -8,6 +8,7 @@ import pytest
 
 from emmae.cli.main import main
 from emmae.codegen import FastFunction, Registry, find_compiler, generate_c
+from emmae.codegen.fdi_settings import FdiSettings, settings_vector
 from emmae.models import load_aircraft
 
 COMMITTED = Path(str(resources.files("emmae.codegen").joinpath("generated")))
@@ -69,21 +70,59 @@ def bank_P(registry, kind, rng):
     return np.concatenate(blocks)
 
 
+def fdi_input(registry, kind, name, rng):
+    """Inputs of the FDI step functions: an FDI state with filters in mid-flight, default settings."""
+    b = registry.step_builder(kind)
+    if name == "settings":
+        return np.array(settings_vector(FdiSettings.paper()))
+    if name == "state":
+        x = np.asarray(registry.function(f"{kind}_init")(settings_vector(FdiSettings.paper()))).ravel()
+        lay = b.layout
+        x[lay.slice("Z")] = rng.normal(0, 0.05, lay.size("Z"))
+        x[lay.slice("P")] = bank_P(registry, kind, rng) * 0.01
+        p = rng.uniform(0.05, 1, lay.size("p"))
+        x[lay.slice("p")] = p / p.sum()
+        x[lay.slice("dhat")] = rng.normal(0, 0.05, lay.size("dhat"))
+        x[lay.slice("first")] = rng.integers(-1, 5)
+        x[lay.slice("frozen")] = rng.normal(0, 0.05)
+        x[lay.slice("declared")] = rng.integers(0, 2, lay.size("declared"))
+        x[lay.slice("started")], x[lay.slice("t_last")], x[lay.slice("V_last")] = 1, 0.0, 30.0
+        return x
+    if name == "L":
+        return fdi_input(registry, kind, "state", rng)[b.layout.offset("sp"):b.layout.offset("frozen") + 1]
+    if name == "p":
+        p = rng.uniform(0.01, 1, len(b.sizes))
+        return p / p.sum()
+    if name == "t":
+        return np.array([0.01])
+    if name == "y":
+        return rng.normal(0, 0.05, 5)
+    if name in ("dhat", "u_prev"):
+        return rng.normal(0, 0.05, b.N)
+    return None
+
+
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 def test_compiled_equals_casadi(registry, compiled):
     rng = np.random.default_rng(3)
     for name, entry in registry.entries.items():
         f_sx, f_c = entry.function, compiled[name]
+        kind = "emmae" if "emmae" in name else "mmae"
         for _ in range(3):
             args = []
             for i in range(f_sx.n_in()):
-                a = random_input(f_sx.name_in(i), f_sx.sparsity_in(i), rng)
+                a = fdi_input(registry, kind, f_sx.name_in(i), rng) if entry.group == "fdi" else None
                 if a is None:
-                    a = bank_P(registry, "emmae" if "emmae" in name else "mmae", rng)
+                    a = random_input(f_sx.name_in(i), f_sx.sparsity_in(i), rng)
+                if a is None:
+                    a = bank_P(registry, kind, rng)
                 args.append(a)
             out_sx = [np.asarray(o) for o in f_sx.call(args)]
             out_c = [np.asarray(o) for o in f_c.call(args)]
             for a, b in zip(out_sx, out_c):
+                if entry.group == "fdi":  # an FDI state holds NaN where no estimate exists yet
+                    assert np.array_equal(np.isnan(a), np.isnan(b)), name
+                    a, b = np.nan_to_num(a), np.nan_to_num(b)
                 assert np.all(np.isfinite(a)), name
                 np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12, err_msg=name)
 

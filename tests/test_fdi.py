@@ -76,12 +76,12 @@ def test_probabilities_stay_valid_and_P_stays_positive_definite_for_an_hour(comp
         if int(round(t * 100)) % 20_000 == 0:
             p = fdi.p
             assert np.all(p >= 0.001 - 1e-15) and abs(p.sum() - 1) < 1e-12
-            for k in range(fdi.bank.n_filters):
-                P = fdi.bank.covariance(k)
+            for k in range(fdi.n_filters):
+                P = fdi.covariance(k)
                 worst_asym = max(worst_asym, np.max(np.abs(P - P.T)))
                 worst_eig = min(worst_eig, np.min(np.linalg.eigvalsh(P)))
     assert worst_asym == 0.0 and worst_eig > 0
-    assert fdi.bank.n_filters == bank.n_filters == 6
+    assert fdi.n_filters == bank.n_filters == 6
 
 
 def closed_loop(compiled, faults, duration, seed=5, **fdi_kw):
@@ -141,7 +141,7 @@ def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):
     fdi, table = replay(read_log(log), compiled, r.config.fdi)
     np.testing.assert_allclose(table[:, 1:7], r.fdi_p, rtol=0, atol=1e-12)
     assert [(e.surface, e.kind) for e in fdi.events] == [(e.surface, e.kind) for e in r.events]
-    write_outputs(tmp_path / "out", fdi.bank.names, table, fdi.events, fdi.skipped, fdi.kind)
+    write_outputs(tmp_path / "out", fdi.names, table, fdi.events, fdi.skipped, fdi.kind)
     header = (tmp_path / "out" / "fdi.csv").read_text().splitlines()[0].split(",")
     assert header[:7] == ["t", "P_nf", "P_da1", "P_da2", "P_de1", "P_de2", "P_dr"]
     assert "Pf_nf" in header and "fault_de2" in header and "dhat_dr" in header and header[-1] == "xhat_beta"

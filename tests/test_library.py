@@ -9,7 +9,8 @@ import pytest
 
 from emmae.cli.main import main
 from emmae.codegen import find_compiler
-from emmae.codegen.library import SETTINGS_FIELDS, compile_library, compiled_fdi_library
+from emmae.codegen.fdi_settings import schema
+from emmae.codegen.library import compile_library, compiled_fdi_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
 from emmae.fdi.replay import read_log
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
@@ -86,7 +87,7 @@ def test_replay_example_runs(library, compiled, tmp_path):
 def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path):
     cc = find_compiler()
     exe = tmp_path / "fuzz"
-    srcs = [str(FUZZ), str(library / "emmae_fdi.c"), str(library / "paper_uav_bank.c")]
+    srcs = [str(FUZZ), str(library / "emmae_fdi.c"), str(library / "paper_uav_fdi.c")]
     cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-g", "-fno-omit-frame-pointer",
            "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", f"-I{library}", *srcs, "-o", str(exe), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -149,4 +150,7 @@ def test_every_fdi_setting_reaches_the_c_library():
             expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
         else:
             expected.add(f.name)
-    assert {path for _, _, path in SETTINGS_FIELDS} == expected
+    assert {f.path for f in schema()} == expected
+    from emmae.fdi.compiled import CSettings
+
+    assert [name for name, _ in CSettings._fields_] == [f.c_name for f in schema()]

@@ -73,7 +73,8 @@ def test_every_builtin_scenario_flies(compiled, name):
     ({"faults": [{"surface": "da1", "kind": "jam", "start": 1.0}]}, "faults[0].kind"),
     ({"faults": [{"surface": "da1", "kind": "lock", "start": 1.0, "end": 5.0},
                  {"surface": "da1", "kind": "lock", "start": 2.0, "end": 3.0}]}, "faults"),
-    ({"fdi": {"floor": 0.5}}, "fdi"),
+    ({"fdi": {"floor": 0.5}}, "fdi.floor"),
+    ({"fdi": {"declare_threshold": 1.5}}, "fdi"),
     ({"guidance": {"waypoints": [[0, 0, 100]]}}, "guidance.waypoints[0]"),
     ({"extra": 1}, "extra"),
 ])

@@ -130,13 +130,12 @@ def test_bad_fault_schedules():
 def test_bad_fdi_engine_is_rejected():
     with pytest.raises(SimulationError, match="fdi_engine must be one of"):
         SimConfig(fdi_engine="fortran").validate()
-    with pytest.raises(SimulationError, match="EMMAE bank only"):
-        SimConfig(fdi=FdiSettings(), fdi_kind="mmae", fdi_engine="c").validate()
 
 
-def test_auto_engine_picks_c_for_emmae_and_python_otherwise(compiled, registry):
+def test_auto_engine_picks_c_when_compiled_and_python_otherwise(compiled, registry):
     assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), compiled), CompiledFdi)
-    assert isinstance(make_fdi(SimConfig(fdi=FdiSettings(), fdi_kind="mmae"), compiled), EmmaeFdi)
+    mmae = make_fdi(SimConfig(fdi=FdiSettings(), fdi_kind="mmae"), compiled)
+    assert isinstance(mmae, CompiledFdi) and mmae.kind == "mmae" and mmae.n_filters == 16
     vm = FunctionSet(registry=registry, backend="casadi")
     assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), vm), EmmaeFdi)
 

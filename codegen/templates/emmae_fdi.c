@@ -1,15 +1,9 @@
-/* emmae_fdi.c -- see emmae_fdi.h.  A line-by-line port of
- * emmae.fdi.system.EmmaeFdi and emmae.fdi.bank.FilterBank (same order of
- * floating-point operations, so both give the same numbers). */
+/* emmae_fdi.c -- see emmae_fdi.h.  The API around the generated step: every
+ * FDI rule is in the generated EMMAE_STEP (emmae.codegen.fdi_logic). */
 #include <math.h>
 #include <string.h>
 
 #include "emmae_fdi.h"
-
-#define EMMAE_PI 3.14159265358979323846
-
-static const int sizes[EMMAE_NFILT] = EMMAE_SIZES;
-static const int surface_of[EMMAE_NFILT] = EMMAE_SURFACE_OF;
 
 unsigned long emmae_size(void) { return (unsigned long)sizeof(emmae_fdi); }
 
@@ -17,66 +11,22 @@ void emmae_default_settings(emmae_settings *s) {
 @SETTINGS_DEFAULTS@
 }
 
-static int finite_all(const double *v, int n) {
-    int i;
-    for (i = 0; i < n; ++i)
-        if (!isfinite(v[i])) return 0;
-    return 1;
+static int settings_ok(const emmae_settings *s) {
+    return @SETTINGS_CHECKS@ &&
+          s->floor_value * EMMAE_NFILT < 1;
 }
 
-static void bank_reset_probabilities(emmae_fdi *f) {
-    int i;
-    for (i = 0; i < EMMAE_NFILT; ++i) f->p[i] = f->s.floor_value;
-    f->p[0] = 1 - (EMMAE_NFILT - 1) * f->s.floor_value;
-}
-
-static void bank_initialize(emmae_fdi *f, const double *y, const double *u) {
-    int k, i, j, oz = 0, op = 0;
-    for (k = 0; k < EMMAE_NFILT; ++k) {
-        int n = sizes[k];
-        for (i = 0; i < 5; ++i) f->Z[oz + i] = y[i];
-        if (n > 5) f->Z[oz + 5] = u[surface_of[k]];
-        for (i = 0; i < n * n; ++i) f->P[op + i] = 0.0;
-        for (j = 0; j < n; ++j) f->P[op + j * n + j] = j < 5 ? f->s.P0_state : f->s.P0_delta;
-        oz += n;
-        op += n * n;
-    }
-    memcpy(f->out_Z, f->Z, sizeof f->Z);
-    memcpy(f->out_p, f->p, sizeof f->p);
-    memcpy(f->xhat, y, 5 * sizeof(double));
-    for (i = 0; i < EMMAE_NSURF; ++i) f->out_dhat[i] = u[i];
-    for (i = 0; i < 5 * EMMAE_NFILT; ++i) f->R[i] = 0.0;
-    for (i = 0; i < EMMAE_NFILT; ++i) f->loglik[i] = 0.0;
-}
-
-static void bank_set_period(emmae_fdi *f, double dt) {
-    int i;
-    if (dt != f->dt_set) {
-        f->Ts = dt;
-        for (i = 0; i < 5; ++i) f->Rw[i] = f->s.Rw[i] * dt;
-        f->qd = f->s.q_delta * dt;
-        f->dt_set = dt;
-    }
-}
-
-/* returns 1 on success; the state is untouched when the update is not finite */
-static int bank_step(emmae_fdi *f, const double *y, double V, double dt) {
-    const double *arg[11];
-    double *res[8];
-    memcpy(f->y, y, 5 * sizeof(double));
-    f->V = V;
-    bank_set_period(f, dt);
-    arg[0] = f->Z; arg[1] = f->P; arg[2] = f->p; arg[3] = f->y; arg[4] = f->U; arg[5] = &f->V;
-    arg[6] = &f->Ts; arg[7] = f->Rw; arg[8] = &f->qd; arg[9] = f->Rv; arg[10] = &f->floor_;
-    res[0] = f->out_Z; res[1] = f->out_P; res[2] = f->out_p; res[3] = f->xhat; res[4] = f->R;
-    res[5] = f->loglik; res[6] = f->out_dhat; res[7] = f->S;
-    EMMAE_BANK(arg, res, f->iw, f->w, 0);
-    if (!finite_all(f->out_Z, EMMAE_NZ) || !finite_all(f->out_P, EMMAE_NP) || !finite_all(f->out_p, EMMAE_NFILT))
-        return 0;
-    memcpy(f->Z, f->out_Z, sizeof f->Z);
-    memcpy(f->P, f->out_P, sizeof f->P);
-    memcpy(f->p, f->out_p, sizeof f->p);
-    return 1;
+int emmae_init(emmae_fdi *f, const emmae_settings *s) {
+    const double *arg[EMMAE_SZ_ARG];
+    double *res[EMMAE_SZ_RES];
+    if (!settings_ok(s)) return EMMAE_ERR_SETTINGS;
+    memset(f, 0, sizeof *f);
+    f->s = *s;
+@SETTINGS_PACK@
+    arg[EMMAE_INIT_IN_SETTINGS] = f->settings;
+    res[EMMAE_INIT_OUT_STATE] = f->state;
+    EMMAE_INIT(arg, res, f->iw, f->w, 0);
+    return EMMAE_OK;
 }
 
 static void log_event(emmae_fdi *f, double t, int i, int kind, int role, double d) {
@@ -89,174 +39,78 @@ static void log_event(emmae_fdi *f, double t, int i, int kind, int role, double 
     f->n_events++;
 }
 
-static int any_declared(const emmae_fdi *f) {
-    int j;
-    for (j = 0; j < EMMAE_NSURF; ++j)
-        if (f->declared[j]) return 1;
-    return 0;
-}
-
-double emmae_estimate(const emmae_fdi *f, int i) { return i == f->first ? f->frozen : f->dhat[i]; }
-
-static void declare(emmae_fdi *f, double t, int i) {
-    double d;
-    int role = f->first < 0 && !any_declared(f);
-    f->declared[i] = 1;
-    d = f->dhat[i];
-    if (f->s.second_fault && f->first < 0) {
-        f->first = i;
-        f->frozen = d;
-    }
-    log_event(f, t, i, 1, role, d);
-}
-
-static void remove_fault(emmae_fdi *f, double t, int i) {
-    int j;
-    f->declared[i] = 0;
-    log_event(f, t, i, 0, i == f->first || f->first < 0, emmae_estimate(f, i));
-    if (i == f->first) {
-        f->first = -1;
-        f->frozen = NAN;
-        for (j = 0; j < EMMAE_NSURF; ++j) {
-            if (f->declared[j] && f->s.second_fault) {
-                f->first = j;
-                f->frozen = f->dhat[j];
-                break;
-            }
-        }
-    }
-}
-
-static void update_logic(emmae_fdi *f, double dt) {
-    const emmae_settings *s = &f->s;
-    const double *p = f->p;
-    double *sp = f->surface_p, a;
-    int i;
-    for (i = 0; i < EMMAE_NSURF; ++i) sp[i] = p[i + 1];
-    if (f->first >= 0) {
-        sp[f->first] = 1.0 - p[0];
-        if (p[f->first + 1] > s->declare_threshold) f->frozen = f->dhat[f->first];
-    }
-    for (i = 0; i < EMMAE_NSURF; ++i) {
-        f->above[i] = sp[i] > s->declare_threshold ? f->above[i] + dt : 0.0;
-        f->below[i] = sp[i] < s->remove_threshold ? f->below[i] + dt : 0.0;
-    }
-    for (i = 0; i < EMMAE_NSURF; ++i) {
-        if (!f->declared[i] && f->above[i] >= s->declare_dwell && sp[i] > s->declare_threshold)
-            declare(f, f->t_last, i);
-        else if (f->declared[i] && f->below[i] >= s->remove_dwell && sp[i] < s->remove_threshold)
-            remove_fault(f, f->t_last, i);
-    }
-    if (s->supervisor) {
-        for (i = 0; i < EMMAE_NSURF; ++i) {
-            f->ex_above[i] = sp[i] > s->trigger ? f->ex_above[i] + dt : 0.0;
-            f->ex_below[i] = sp[i] <= s->trigger ? f->ex_below[i] + dt : 0.0;
-            if (f->ex_above[i] >= s->trigger_dwell) f->excited[i] = 1;
-            if (f->ex_below[i] >= s->release_dwell) f->excited[i] = 0;
-        }
-    }
-    a = dt > 0 ? dt / (1.0 / (2 * EMMAE_PI * s->cutoff) + dt) : 1.0;
-    f->lowpass[0] += a * (p[0] - f->lowpass[0]);
-    for (i = 0; i < EMMAE_NSURF; ++i) f->lowpass[i + 1] += a * (sp[i] - f->lowpass[i + 1]);
-    for (i = 0; i < EMMAE_NSURF + 1; ++i)
-        f->filtered[i] = f->lowpass[i] > s->high ? 1.0 : (f->lowpass[i] < s->low ? 0.0 : f->filtered[i]);
-}
-
-int emmae_init(emmae_fdi *f, const emmae_settings *s) {
-    int i;
-    if (!(s->Ts > 0 && s->q_delta > 0 && s->floor_value > 0 && s->floor_value < 1.0 / 7 &&
-          s->floor_value * EMMAE_NFILT < 1 && s->V_min > 0 && s->max_gap >= s->Ts &&
-          s->remove_threshold < s->declare_threshold && s->declare_threshold < 1 && s->declare_dwell >= 0 &&
-          s->remove_dwell >= 0 && s->P0_state > 0 && s->P0_delta > 0 && s->trigger > 0 && s->trigger < 1 &&
-          s->trigger_dwell >= 0 && s->release_dwell >= 0 && s->base_deg >= 0 && s->gain_deg >= 0 &&
-          s->frequency > 0 && s->cutoff > 0 && s->low > 0 && s->low < s->high && s->high < 1))
-        return EMMAE_ERR_SETTINGS;
-    for (i = 0; i < 5; ++i)
-        if (!(s->Rw[i] > 0 && s->Rv[i] > 0)) return EMMAE_ERR_SETTINGS;
-    memset(f, 0, sizeof *f);
-    f->s = *s;
-    for (i = 0; i < 5; ++i) f->Rv[i] = s->Rv[i];
-    f->floor_ = s->floor_value;
-    f->dt_set = -1.0;
-    bank_set_period(f, s->Ts);
-    bank_reset_probabilities(f);
-    f->filtered[0] = 1.0;
-    f->lowpass[0] = 1.0;
-    f->first = -1;
-    f->frozen = NAN;
-    for (i = 0; i < EMMAE_NSURF; ++i) f->dhat[i] = NAN;
-    return EMMAE_OK;
-}
-
 int emmae_step(emmae_fdi *f, double t, const double y[5], double V, const double u_prev[EMMAE_NSURF]) {
-    static const double zeros[EMMAE_NSURF] = {0};
-    double dt;
-    int k, i;
-    if (!finite_all(y, 5) || !isfinite(V) || !finite_all(u_prev, EMMAE_NSURF) || !isfinite(t) || V < f->s.V_min) {
-        f->skipped++;
-        return 0;
-    }
-    if (!f->started) {
-        bank_initialize(f, y, zeros);
-        memcpy(f->y_first, y, 5 * sizeof(double));
-        f->pending_first = 1;
-        f->started = 1;
-        f->t_last = t;
-        f->V_last = V;
-        update_logic(f, 0.0);
-        return 1;
-    }
-    dt = t - f->t_last;
-    if (!(dt > 0)) return EMMAE_ERR_TIME;
-    if (f->pending_first) {
-        bank_initialize(f, f->y_first, u_prev);
-        f->pending_first = 0;
-    }
-    if (dt > f->s.max_gap) {
-        bank_initialize(f, y, u_prev);
-    } else {
-        for (k = 0; k < EMMAE_NFILT; ++k)
-            for (i = 0; i < EMMAE_NSURF; ++i) f->U[k * EMMAE_NSURF + i] = u_prev[i];
-        if (f->first >= 0) {
-            for (k = 1; k < EMMAE_NFILT; ++k) f->U[k * EMMAE_NSURF + f->first] = f->frozen;
-            for (i = 0; i < EMMAE_NSURF; ++i) f->U[(f->first + 1) * EMMAE_NSURF + i] = u_prev[i];
-        }
-        if (!bank_step(f, y, f->V_last, dt)) {
-            f->skipped++;
-            return 0;
-        }
-    }
-    f->t_last = t;
-    f->V_last = V;
-    for (i = 0; i < EMMAE_NSURF; ++i) f->dhat[i] = f->out_dhat[i];
-    update_logic(f, dt);
-    return 1;
+    const double *arg[EMMAE_SZ_ARG];
+    double *res[EMMAE_SZ_RES];
+    int i;
+    f->in_t = t;
+    memcpy(f->in_y, y, sizeof f->in_y);
+    f->in_V = V;
+    memcpy(f->in_u, u_prev, sizeof f->in_u);
+    arg[EMMAE_STEP_IN_STATE] = f->state;
+    arg[EMMAE_STEP_IN_T] = &f->in_t;
+    arg[EMMAE_STEP_IN_Y] = f->in_y;
+    arg[EMMAE_STEP_IN_V] = &f->in_V;
+    arg[EMMAE_STEP_IN_U_PREV] = f->in_u;
+    arg[EMMAE_STEP_IN_SETTINGS] = f->settings;
+    res[EMMAE_STEP_OUT_STATE_NEXT] = f->out_state;
+    res[EMMAE_STEP_OUT_STATUS] = &f->out_status;
+    res[EMMAE_STEP_OUT_N_EVENTS] = &f->out_n_events;
+    res[EMMAE_STEP_OUT_EVENT] = f->out_event;
+    res[EMMAE_STEP_OUT_EVENT_ROLE] = f->out_event_role;
+    res[EMMAE_STEP_OUT_EVENT_DHAT] = f->out_event_dhat;
+    res[EMMAE_STEP_OUT_R] = f->out_R;
+    res[EMMAE_STEP_OUT_LOGLIK] = f->out_loglik;
+    res[EMMAE_STEP_OUT_S] = f->out_S;
+    EMMAE_STEP(arg, res, f->iw, f->w, 0);
+    memcpy(f->state, f->out_state, sizeof f->state);
+    if (f->out_n_events > 0)
+        for (i = 0; i < EMMAE_NSURF; ++i)
+            if (f->out_event[i] != 0)
+                log_event(f, t, i, f->out_event[i] > 0, f->out_event_role[i] != 0, f->out_event_dhat[i]);
+    if (f->out_status > 0) return 1;
+    return f->out_status < 0 ? EMMAE_ERR_TIME : 0;
 }
 
-void emmae_excitation(const emmae_fdi *f, double t, double out[EMMAE_NSURF]) {
-    int i, any = 0;
-    double c;
-    for (i = 0; i < EMMAE_NSURF; ++i) {
-        out[i] = 0.0;
-        any |= f->excited[i];
-    }
-    if (!f->s.supervisor || !any) return;
-    c = cos(2 * EMMAE_PI * f->s.frequency * t);
-    for (i = 0; i < EMMAE_NSURF; ++i)
-        if (f->excited[i]) out[i] = (f->s.base_deg + f->s.gain_deg * (1.0 - f->surface_p[i])) * (EMMAE_PI / 180) * c;
+void emmae_excitation(emmae_fdi *f, double t, double out[EMMAE_NSURF]) {
+    const double *arg[EMMAE_SZ_ARG];
+    double *res[EMMAE_SZ_RES];
+    f->in_t = t;
+    arg[EMMAE_EXCITATION_IN_STATE] = f->state;
+    arg[EMMAE_EXCITATION_IN_T] = &f->in_t;
+    arg[EMMAE_EXCITATION_IN_SETTINGS] = f->settings;
+    res[EMMAE_EXCITATION_OUT_EXCITATION] = out;
+    EMMAE_EXCITATION(arg, res, f->iw, f->w, 0);
 }
 
-const double *emmae_probabilities(const emmae_fdi *f) { return f->p; }
-const double *emmae_surface_probabilities(const emmae_fdi *f) { return f->surface_p; }
-const double *emmae_filtered(const emmae_fdi *f) { return f->filtered; }
-const double *emmae_state_estimate(const emmae_fdi *f) { return f->xhat; }
-const double *emmae_deflections(const emmae_fdi *f) { return f->dhat; }
-const int *emmae_declared_flags(const emmae_fdi *f) { return f->declared; }
-const int *emmae_excited_flags(const emmae_fdi *f) { return f->excited; }
-int emmae_declared(const emmae_fdi *f, int i) { return f->declared[i]; }
-int emmae_first_fault(const emmae_fdi *f) { return f->first; }
-long emmae_skipped(const emmae_fdi *f) { return f->skipped; }
+double emmae_estimate(const emmae_fdi *f, int i) { return f->state[EMMAE_STATE_estimate + i]; }
+const double *emmae_state(const emmae_fdi *f) { return f->state; }
+const double *emmae_probabilities(const emmae_fdi *f) { return f->state + EMMAE_STATE_p; }
+const double *emmae_surface_probabilities(const emmae_fdi *f) { return f->state + EMMAE_STATE_sp; }
+const double *emmae_filtered(const emmae_fdi *f) { return f->state + EMMAE_STATE_filtered; }
+const double *emmae_state_estimate(const emmae_fdi *f) { return f->state + EMMAE_STATE_xhat; }
+const double *emmae_deflections(const emmae_fdi *f) { return f->state + EMMAE_STATE_dhat; }
+const double *emmae_declared_flags(const emmae_fdi *f) { return f->state + EMMAE_STATE_declared; }
+const double *emmae_excited_flags(const emmae_fdi *f) { return f->state + EMMAE_STATE_excited; }
+int emmae_declared(const emmae_fdi *f, int i) { return f->state[EMMAE_STATE_declared + i] != 0; }
+int emmae_first_fault(const emmae_fdi *f) { return (int)f->state[EMMAE_STATE_first]; }
+long emmae_skipped(const emmae_fdi *f) { return (long)f->state[EMMAE_STATE_skipped]; }
 long emmae_event_count(const emmae_fdi *f) { return f->n_events; }
+
+const double *emmae_step_output(const emmae_fdi *f, int k) {
+    switch (k) {
+    case EMMAE_STEP_OUT_STATE_NEXT: return f->out_state;
+    case EMMAE_STEP_OUT_STATUS: return &f->out_status;
+    case EMMAE_STEP_OUT_N_EVENTS: return &f->out_n_events;
+    case EMMAE_STEP_OUT_EVENT: return f->out_event;
+    case EMMAE_STEP_OUT_EVENT_ROLE: return f->out_event_role;
+    case EMMAE_STEP_OUT_EVENT_DHAT: return f->out_event_dhat;
+    case EMMAE_STEP_OUT_R: return f->out_R;
+    case EMMAE_STEP_OUT_LOGLIK: return f->out_loglik;
+    case EMMAE_STEP_OUT_S: return f->out_S;
+    default: return 0;
+    }
+}
 
 int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, int *role, double *dhat) {
     long oldest = f->n_events > EMMAE_MAX_EVENTS ? f->n_events - EMMAE_MAX_EVENTS : 0;
@@ -275,13 +129,12 @@ long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const dou
                double *p_out) {
     double u_prev[EMMAE_NSURF] = {0};
     long k, done = 0;
-    int i, r;
+    int i;
     for (k = 0; k < n; ++k) {
-        r = emmae_step(f, t[k], y + 5 * k, V[k], u_prev);
-        if (r < 0) return r;
-        done += r;
-        for (i = 0; i < EMMAE_NFILT; ++i) p_out[EMMAE_NFILT * k + i] = f->p[i];
-        if (finite_all(u + EMMAE_NSURF * k, EMMAE_NSURF))
+        done += emmae_step(f, t[k], y + 5 * k, V[k], u_prev) == 1;
+        for (i = 0; i < EMMAE_NFILT; ++i) p_out[EMMAE_NFILT * k + i] = f->state[EMMAE_STATE_p + i];
+        for (i = 0; i < EMMAE_NSURF && isfinite(u[EMMAE_NSURF * k + i]); ++i) {}
+        if (i == EMMAE_NSURF)
             for (i = 0; i < EMMAE_NSURF; ++i) u_prev[i] = u[EMMAE_NSURF * k + i];
     }
     return done;

@@ -47,6 +47,9 @@ int main(int argc, char **argv) {
             sum += p[i];
         }
         if (fabs(sum - 1) > 1e-9) { printf("probabilities sum to %g at step %ld\n", sum, k); return 1; }
+        p = emmae_state_estimate(&f);
+        for (i = 0; i < 5; ++i)
+            if (!isfinite(p[i])) { printf("non-finite state estimate at step %ld\n", k); return 1; }
         emmae_excitation(&f, t, ex);
         for (i = 0; i < EMMAE_NSURF; ++i)
             if (!isfinite(ex[i])) { printf("bad excitation at step %ld\n", k); return 1; }

@@ -1,0 +1,360 @@
+"""The FDI logic and the whole FDI step, written once as CasADi expressions.
+
+Everything the EMMAE system decides after the filter bank -- declaration and
+removal with dwell times (Sec. VI.A), the active supervisor's trigger,
+release and adaptive excitation (Sec. VII.A), the second filtering stage
+(Sec. IX) and the first-fault / frozen-estimate switch of Sec. X -- is the
+generated function ``<model>_<kind>_logic``.  ``<model>_<kind>_step`` wraps
+the bank (``<model>_<kind>_bank``) and the logic with the input checks and
+the sample bookkeeping (first sample, missing samples, long gaps,
+non-finite updates), so a binding only copies its inputs in, calls the step
+and copies the next state back.  The Python :class:`emmae.fdi.EmmaeFdi` and
+the C library (:class:`emmae.fdi.CompiledFdi`) are two bindings of these
+same generated functions, and so agree by construction.
+
+The FDI state is one flat vector whose blocks :func:`state_layout` names.
+Booleans are stored as 0.0 / 1.0, the first-fault index as a number (-1: none).
+
+Step status (output ``status``): 1 the sample was processed, 0 it was
+skipped (non-finite input, airspeed below ``V_min``, or a bank update that
+would not be finite: the state is kept and ``skipped`` counts it), -2 the
+time stamp does not increase (state kept, counted in ``skipped`` too).
+Events (output ``event``, one per surface): 1 declared, -1 removed, 0 none;
+``event_role`` 1 for the first fault (no other fault declared), 0 second;
+``event_dhat`` the estimate at that moment [rad].
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from emmae.models.layout import Blocks
+from emmae.models.units import DEG
+
+from .fdi_settings import settings_names
+
+#: Largest finite double: ``fabs(x) <= DBL_MAX`` is false exactly for NaN and +-Inf.
+DBL_MAX = float(np.finfo(float).max)
+
+STATUS_PROCESSED, STATUS_SKIPPED, STATUS_TIME = 1, 0, -2
+
+#: Blocks of the logic state (a part of the FDI state).
+LOGIC_BLOCKS = ("sp", "filtered", "lowpass", "above", "below", "ex_above", "ex_below", "declared", "excited",
+                "first", "frozen")
+
+
+def logic_layout(n_surf: int) -> Blocks:
+    """Blocks of the logic state: surface probabilities ``sp``, second-stage ``filtered`` and
+    ``lowpass`` (no fault first), dwell accumulators [s], flags, first-fault index and frozen estimate [rad]."""
+    N = n_surf
+    sizes = dict(sp=N, filtered=N + 1, lowpass=N + 1, above=N, below=N, ex_above=N, ex_below=N, declared=N,
+                 excited=N, first=1, frozen=1)
+    return Blocks("logic", tuple((b, sizes[b]) for b in LOGIC_BLOCKS))
+
+
+def state_layout(sizes, n_surf: int, n_y: int = 5) -> Blocks:
+    """Blocks of the whole FDI state of a bank with filter state sizes ``sizes``.
+
+    ``Z``/``P`` stacked corrected filter states and covariances (column-major),
+    ``p`` probabilities, ``xhat`` probability-weighted state estimate,
+    ``dhat`` the surface filters' deflection estimates [rad], ``estimate`` the best
+    estimate of each surface [rad] (the frozen value for the first fault), the logic blocks,
+    ``t_last`` [s] and ``V_last`` [m/s] of the last processed sample, ``started``,
+    ``pending`` (the deflection states await the first commands) and the
+    ``skipped`` count.
+    """
+    nz, npp = sum(sizes), sum(n * n for n in sizes)
+    head = (("Z", nz), ("P", npp), ("p", len(sizes)), ("xhat", n_y), ("dhat", n_surf), ("estimate", n_surf))
+    tail = (("t_last", 1), ("V_last", 1), ("started", 1), ("pending", 1), ("skipped", 1))
+    return Blocks("state", head + logic_layout(n_surf).blocks + tail)
+
+
+def _finite(x):
+    return ca.fabs(x) <= DBL_MAX
+
+
+def _all(conds):
+    out = conds[0]
+    for c in conds[1:]:
+        out = ca.logic_and(out, c)
+    return out
+
+
+def _pick(index, values, default):
+    """values[index] for a symbolic integer index (``default`` when it matches none); NaN-safe."""
+    out = default
+    for j in reversed(range(len(values))):
+        out = ca.if_else(index == j, values[j], out)
+    return out
+
+
+class LogicExpressions:
+    """The logic of one step, as expressions of the logic state, probabilities and estimates.
+
+    Parameters
+    ----------
+    kind : {"emmae", "mmae"}
+    surface_of : list of int or None
+        Surface index of each filter (None for the no-fault filter).
+    settings : dict of SX
+        The settings vector's entries by name (:func:`emmae.codegen.fdi_settings.settings_names`).
+    """
+
+    def __init__(self, kind: str, surface_of, settings: dict):
+        self.kind, self.surface_of, self.s = kind, list(surface_of), settings
+        self.N = max(i for i in surface_of if i is not None) + 1
+
+    def surface_probabilities(self, p):
+        """P(surface i failed): the EMMAE filter's p_i, or the MMAE levels of surface i summed."""
+        if self.kind == "emmae":
+            return [p[k] for k in range(1, self.N + 1)]
+        sp = [ca.SX(0)] * self.N
+        for k, i in enumerate(self.surface_of):
+            if i is not None:
+                sp[i] = sp[i] + p[k]
+        return sp
+
+    def __call__(self, L: dict, p, dhat, dt):
+        """One logic update (Secs. VI.A, VII.A, IX, X).  Returns (L_next, event, role, event_dhat)."""
+        s, N = self.s, self.N
+        second_fault = s["second_fault"] if self.kind == "emmae" else ca.SX(0)
+        thr, rthr = s["declare_threshold"], s["remove_threshold"]
+        p0 = p[0]
+        sp = self.surface_probabilities(p)
+        first, frozen = L["first"], L["frozen"]
+        dh = [dhat[i] for i in range(N)]
+        if self.kind == "emmae":
+            # Sec. X: with fault i isolated, every filter but the no-fault one contains i
+            has_first = first >= 0
+            sp = [ca.if_else(first == i, 1.0 - p0, sp[i]) for i in range(N)]
+            p_first = _pick(first, [p[i + 1] for i in range(N)], ca.SX(0))
+            # "i alone" still dominant: keep tracking the estimate that is frozen
+            frozen = ca.if_else(ca.logic_and(has_first, p_first > thr), _pick(first, dh, frozen), frozen)
+
+        # declaration and removal with dwell times, Sec. VI.A
+        dec = [L["declared"][i] for i in range(N)]
+        above, below = [], []
+        event, role, ev_dhat = [], [], []
+        for i in range(N):
+            a_i = ca.if_else(sp[i] > thr, L["above"][i] + dt, 0)
+            b_i = ca.if_else(sp[i] < rthr, L["below"][i] + dt, 0)
+            above.append(a_i)
+            below.append(b_i)
+            do_decl = _all([ca.logic_not(dec[i]), a_i >= s["declare_dwell"], sp[i] > thr])
+            do_rem = _all([dec[i], b_i >= s["remove_dwell"], sp[i] < rthr])
+            none_first = first < 0
+            any_dec = _all([ca.logic_not(d) for d in dec])  # "no surface declared"
+            is_first = first == i
+            role_decl = ca.logic_and(none_first, any_dec)
+            role_rem = ca.logic_or(is_first, none_first)
+            ed_rem = ca.if_else(is_first, frozen, dh[i])
+            event.append(ca.if_else(do_decl, 1, ca.if_else(do_rem, -1, 0)))
+            role.append(ca.if_else(do_decl, role_decl, ca.if_else(do_rem, role_rem, 0)))
+            ev_dhat.append(ca.if_else(do_decl, dh[i], ed_rem))
+            dec[i] = ca.if_else(do_decl, 1, ca.if_else(do_rem, 0, dec[i]))
+            # a first fault freezes its estimate ...
+            take = _all([do_decl, second_fault, none_first])
+            first_d, frozen_d = ca.if_else(take, i, first), ca.if_else(take, dh[i], frozen)
+            # ... and its removal hands the role to the lowest-numbered fault still declared
+            lo, lo_d = ca.SX(-1), ca.SX(np.nan)
+            for j in reversed(range(N)):
+                lo = ca.if_else(dec[j], j, lo)
+                lo_d = ca.if_else(dec[j], dh[j], lo_d)
+            hand = ca.logic_and(second_fault, lo >= 0)
+            repl = ca.logic_and(do_rem, is_first)
+            first = ca.if_else(repl, ca.if_else(hand, lo, -1), first_d)
+            frozen = ca.if_else(repl, ca.if_else(hand, lo_d, np.nan), frozen_d)
+
+        # active supervisor, Sec. VII.A
+        en = s["supervisor"]
+        ea_n, eb_n, ex_n = [], [], []
+        for i in range(N):
+            up = sp[i] > s["trigger"]
+            ea = ca.if_else(up, L["ex_above"][i] + dt, 0)
+            eb = ca.if_else(up, 0, L["ex_below"][i] + dt)
+            ex = ca.if_else(ea >= s["trigger_dwell"], 1, L["excited"][i])
+            ex = ca.if_else(eb >= s["release_dwell"], 0, ex)
+            ea_n.append(ca.if_else(en, ea, L["ex_above"][i]))
+            eb_n.append(ca.if_else(en, eb, L["ex_below"][i]))
+            ex_n.append(ca.if_else(en, ex, L["excited"][i]))
+
+        # second filtering stage, Sec. IX: first-order low-pass, then hysteresis
+        a = ca.if_else(dt > 0, dt / (1.0 / ((2 * np.pi) * s["cutoff"]) + dt), 1.0)
+        lp_in = [p0] + sp
+        lp, fl = [], []
+        for k in range(N + 1):
+            x = L["lowpass"][k]
+            x = x + a * (lp_in[k] - x)
+            lp.append(x)
+            fl.append(ca.if_else(x > s["high"], 1.0, ca.if_else(x < s["low"], 0.0, L["filtered"][k])))
+
+        L_next = dict(sp=ca.vertcat(*sp), filtered=ca.vertcat(*fl), lowpass=ca.vertcat(*lp),
+                      above=ca.vertcat(*above), below=ca.vertcat(*below), ex_above=ca.vertcat(*ea_n),
+                      ex_below=ca.vertcat(*eb_n), declared=ca.vertcat(*dec), excited=ca.vertcat(*ex_n),
+                      first=first, frozen=frozen)
+        return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat)
+
+
+def excitation_expression(sp, excited, t, s: dict):
+    """Supervisor's excitation [rad] on each surface at time ``t``, Sec. VII.A:
+    {base + gain (1 - p_i)} deg x cos(2 pi f t) on every excited surface."""
+    c = ca.cos((2 * np.pi) * s["frequency"] * t)
+    out = []
+    for i in range(sp.numel()):
+        amp = (s["base_deg"] + s["gain_deg"] * (1.0 - sp[i])) * DEG * c
+        out.append(ca.if_else(ca.logic_and(s["supervisor"], excited[i]), amp, 0))
+    return ca.vertcat(*out)
+
+
+class StepBuilder:
+    """Generated functions of one bank kind: ``logic``, ``init``, ``step`` and ``excitation``.
+
+    Parameters
+    ----------
+    kind : {"emmae", "mmae"}
+    bank : casadi.Function
+        ``<model>_<kind>_bank`` (inlined into the step).
+    sizes : list of int
+        State size of each filter.
+    surface_of : list of int or None
+        Surface index of each filter (None: the no-fault filter).
+    n_surf : int
+    """
+
+    def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int):
+        self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        self.layout = state_layout(self.sizes, n_surf)
+        self.logic_layout = logic_layout(n_surf)
+        self.names = settings_names()
+        self.settings = ca.SX.sym("settings", len(self.names))
+        self.S = {n: self.settings[i] for i, n in enumerate(self.names)}
+        self.logic = LogicExpressions(kind, self.surface_of, self.S)
+
+    # -------------------------------------------------------------- pieces
+    def _init_Z(self, y, u):
+        """Filter states from a measurement; deflection states at the commands [rad]."""
+        parts = []
+        for k, n in enumerate(self.sizes):
+            parts.append(y)
+            if n > 5:
+                parts.append(u[self.surface_of[k]])
+        return ca.vertcat(*parts)
+
+    def _with_deflections(self, Z, u, cond):
+        """Z with each surface filter's deflection state set to its command where ``cond`` holds."""
+        parts, o = [], 0
+        for k, n in enumerate(self.sizes):
+            parts.append(Z[o:o + 5])
+            if n > 5:
+                parts.append(ca.if_else(cond, u[self.surface_of[k]], Z[o + 5]))
+            o += n
+        return ca.vertcat(*parts)
+
+    def _init_P(self):
+        s, parts = self.S, []
+        for n in self.sizes:
+            d = [s["P0_state"]] * 5 + [s["P0_delta"]] * (n - 5)
+            parts.append(ca.reshape(ca.diag(ca.vertcat(*d)), n * n, 1))
+        return ca.densify(ca.vertcat(*parts))
+
+    def _initial_state(self):
+        """The state of a new FDI: no sample yet, all probability on no fault (within the floor)."""
+        lay, s, N, nf = self.layout, self.S, self.N, len(self.sizes)
+        fl = s["floor_value"]
+        parts = {b: ca.SX.zeros(n) for b, n in lay.blocks}
+        parts["p"] = ca.vertcat(1 - (nf - 1) * fl, *([fl] * (nf - 1)))
+        parts["dhat"] = ca.SX(np.full(N, np.nan))
+        parts["estimate"] = ca.SX(np.full(N, np.nan))
+        parts["filtered"] = ca.vertcat(1.0, ca.SX.zeros(N))
+        parts["lowpass"] = ca.vertcat(1.0, ca.SX.zeros(N))
+        parts["first"] = ca.SX(-1)
+        parts["frozen"] = ca.SX(np.nan)
+        return lay.join(parts)
+
+    def _bank_inputs_U(self, u_prev, first, frozen):
+        """Inputs fed to each filter (column k for filter k): the commands, except that with a
+        first fault i isolated every filter but the no-fault one and filter i gets its frozen
+        estimate in place of u_i (Sec. X)."""
+        nf, cols = len(self.sizes), []
+        for k in range(nf):
+            col = []
+            for i in range(self.N):
+                if self.kind == "emmae" and k >= 1 and k != i + 1:
+                    col.append(ca.if_else(first == i, frozen, u_prev[i]))
+                else:
+                    col.append(u_prev[i])
+            cols.append(ca.vertcat(*col))
+        return ca.horzcat(*cols)
+
+    # ------------------------------------------------------------ functions
+    def logic_function(self, name: str) -> ca.Function:
+        L = ca.SX.sym("L", len(self.logic_layout))
+        nf = len(self.sizes)
+        p, dhat, dt = ca.SX.sym("p", nf), ca.SX.sym("dhat", self.N), ca.SX.sym("dt")
+        L_next, ev, role, evd = self.logic(self.logic_layout.split(L), p, dhat, dt)
+        return ca.Function(name, [L, p, dhat, dt, self.settings],
+                           [ca.densify(self.logic_layout.join(L_next)), ca.densify(ev), ca.densify(role), ca.densify(evd)],
+                           ["L", "p", "dhat", "dt", "settings"], ["L_next", "event", "event_role", "event_dhat"])
+
+    def init_function(self, name: str) -> ca.Function:
+        return ca.Function(name, [self.settings], [ca.densify(self._initial_state())], ["settings"], ["state"])
+
+    def excitation_function(self, name: str) -> ca.Function:
+        x, t = ca.SX.sym("state", len(self.layout)), ca.SX.sym("t")
+        X = self.layout.split(x)
+        return ca.Function(name, [x, t, self.settings], [ca.densify(excitation_expression(X["sp"], X["excited"], t, self.S))],
+                           ["state", "t", "settings"], ["excitation"])
+
+    def step_function(self, name: str) -> ca.Function:
+        lay, s, N = self.layout, self.S, self.N
+        x = ca.SX.sym("state", len(lay))
+        t, y, V, u = ca.SX.sym("t"), ca.SX.sym("y", 5), ca.SX.sym("V"), ca.SX.sym("u_prev", N)
+        X = lay.split(x)
+        valid = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)]
+                     + [_finite(u[i]) for i in range(N)] + [V >= s["V_min"]])
+        started = X["started"] != 0
+        dt = t - X["t_last"]
+        m_first = ca.logic_and(valid, ca.logic_not(started))
+        run = _all([valid, started, dt > 0])
+        m_time = _all([valid, started, ca.logic_not(dt > 0)])
+        pending = X["pending"] != 0
+        # the first sample set the states from its measurement and the deflection states to 0;
+        # the first commands start the deflection states (their covariance is already P0)
+        Zb = self._with_deflections(X["Z"], u, pending)
+        U = self._bank_inputs_U(u, X["first"], X["frozen"])
+        Rw = ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)])  # Q = intensity x dt
+        Rv = ca.vertcat(*[s[f"Rv_{i}"] for i in range(5)])
+        out = self.bank.call({"Z_prev": Zb, "P_prev": X["P"], "p_prior": X["p"], "y": y, "U": U, "V": X["V_last"],
+                              "Ts": dt, "Rw": Rw, "qd": s["q_delta"] * dt, "Rv": Rv, "floor": s["floor_value"]})
+        ok = _finite(ca.sum1(out["Z"]) + ca.sum1(out["P"]) + ca.sum1(out["p"]))
+        gap = dt > s["max_gap"]
+        m_gap = ca.logic_and(run, gap)
+        m_step = _all([run, ca.logic_not(gap), ok])
+        m_proc = ca.logic_or(m_first, ca.logic_or(m_gap, m_step))
+        m_reinit = ca.logic_or(m_first, m_gap)
+        u_init = ca.if_else(m_first, ca.SX.zeros(N), u)
+        new = dict(X)
+        new["Z"] = ca.if_else(m_reinit, self._init_Z(y, u_init), ca.if_else(m_step, out["Z"], X["Z"]))
+        new["P"] = ca.if_else(m_reinit, self._init_P(), ca.if_else(m_step, out["P"], X["P"]))
+        new["p"] = ca.if_else(m_step, out["p"], X["p"])
+        new["xhat"] = ca.if_else(m_reinit, y, ca.if_else(m_step, out["xhat"], X["xhat"]))
+        dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
+        new["dhat"] = ca.if_else(m_gap, u, ca.if_else(m_step, dhat_bank, X["dhat"]))
+        new["pending"] = ca.if_else(m_first, 1, ca.if_else(ca.logic_or(m_gap, m_step), 0, X["pending"]))
+        new["started"] = ca.if_else(m_first, 1, X["started"])
+        new["t_last"] = ca.if_else(m_proc, t, X["t_last"])
+        new["V_last"] = ca.if_else(m_proc, V, X["V_last"])
+        new["skipped"] = X["skipped"] + ca.if_else(m_proc, 0, 1)
+        L = {b: X[b] for b in LOGIC_BLOCKS}
+        L_next, ev, role, evd = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
+        for b in LOGIC_BLOCKS:
+            new[b] = ca.if_else(m_proc, L_next[b], X[b])
+        new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"], new["dhat"][i]) for i in range(N)])
+        status = ca.if_else(m_proc, STATUS_PROCESSED, ca.if_else(m_time, STATUS_TIME, STATUS_SKIPPED))
+        ev = ca.if_else(m_proc, ev, 0)
+        n_events = sum(ev[i] != 0 for i in range(N))
+        outs = [lay.join(new), status, n_events, ev, ca.if_else(m_proc, role, 0), evd,
+                out["R"], out["loglik"], out["S"]]
+        return ca.Function(name, [x, t, y, V, u, self.settings], [ca.densify(o) for o in ca.cse(outs)],
+                           ["state", "t", "y", "V", "u_prev", "settings"],
+                           ["state_next", "status", "n_events", "event", "event_role", "event_dhat", "R", "loglik", "S"])

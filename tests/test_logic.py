@@ -1,0 +1,297 @@
+"""Closed-form tests of every rule of the FDI logic, on the generated functions themselves.
+
+Each rule the paper states (or emmae chooses) is driven with a synthetic
+probability sequence through ``<model>_<kind>_logic`` (and the step and
+excitation functions), and its outcome is computed by hand here: a mutation
+of any rule fails one of these tests, not only the golden file.  Time steps
+are powers of two so dwell times accumulate exactly.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from emmae.codegen.fdi_settings import FdiSettings, settings_vector
+from emmae.models import SURFACES
+
+DEG = math.pi / 180
+N = len(SURFACES)
+DT = 0.125  # exact in binary: a 0.5 s dwell is exactly four steps
+
+
+class Logic:
+    """Drives the generated logic function with hand-made probabilities."""
+
+    def __init__(self, registry, settings=None, kind="emmae"):
+        self.registry, self.kind = registry, kind
+        self.settings = settings or FdiSettings.paper()
+        self.sv = np.array(settings_vector(self.settings))
+        b = registry.step_builder(kind)
+        self.lay, self.state_lay = b.logic_layout, b.layout
+        self.f = registry.function(f"{kind}_logic")
+        x0 = np.asarray(registry.function(f"{kind}_init")(self.sv)).ravel()
+        o = self.state_lay.offset("sp")
+        self.L = x0[o:o + len(self.lay)]
+        self.nf = len(b.sizes)
+        self.events = []
+        self.t = 0.0
+
+    def block(self, name):
+        return self.L[self.lay.slice(name)]
+
+    def step(self, p_surf=None, p=None, dhat=None, dt=DT):
+        """One logic update with surface probabilities ``p_surf`` (the no-fault filter gets the rest)."""
+        if p is None:
+            p = np.zeros(self.nf)
+            p[1:N + 1] = p_surf
+            p[0] = 1 - sum(p_surf)
+        dhat = np.zeros(N) if dhat is None else np.asarray(dhat, float)
+        out = self.f(self.L, p, dhat, dt, self.sv)
+        self.L = np.asarray(out[0]).ravel()
+        self.t += dt
+        ev, role, d = (np.asarray(o).ravel() for o in out[1:])
+        for i in range(N):
+            if ev[i]:
+                self.events.append((self.t, SURFACES.names[i], "declared" if ev[i] > 0 else "removed",
+                                    "first" if role[i] else "second", d[i]))
+        return ev
+
+    @property
+    def declared(self):
+        return self.block("declared").astype(bool)
+
+    @property
+    def first(self):
+        return int(self.block("first")[0])
+
+
+def only(i, value):
+    p = np.full(N, 0.001)
+    p[i] = value
+    return p
+
+
+def test_declaration_after_exactly_the_dwell_above_the_threshold(registry):
+    lg = Logic(registry)
+    for k in range(3):  # 0.375 s above 0.9: not yet
+        lg.step(only(0, 0.95))
+        assert not lg.declared[0], k
+    lg.step(only(0, 0.95))  # 0.5 s: declared at this sample
+    assert lg.declared[0] and lg.events == [(0.5, "da1", "declared", "first", 0.0)]
+
+
+def test_a_dip_below_the_threshold_restarts_the_dwell_and_the_threshold_is_strict(registry):
+    lg = Logic(registry)
+    for v in (0.95, 0.95, 0.95, 0.9, 0.95, 0.95, 0.95):  # exactly 0.9 is not above it
+        lg.step(only(1, v))
+    assert not lg.declared[1]
+    lg.step(only(1, 0.95))
+    assert lg.declared[1]
+
+
+def test_removal_after_the_dwell_below_the_removal_threshold(registry):
+    lg = Logic(registry)
+    for _ in range(4):
+        lg.step(only(2, 0.95))
+    assert lg.declared[2]
+    for v in (0.5, 0.04, 0.04, 0.04, 0.06, 0.04, 0.04, 0.04):  # 0.06 restarts the removal dwell
+        lg.step(only(2, v))
+        assert lg.declared[2]
+    lg.step(only(2, 0.04))
+    assert not lg.declared[2]
+    assert lg.events[-1][:3] == (lg.t, "de1", "removed")
+
+
+def test_supervisor_starts_after_its_dwell_above_five_percent_and_releases_after_one_second(registry):
+    st = FdiSettings.paper()
+    st.supervisor.trigger_dwell = 0.25
+    lg = Logic(registry, st)
+    lg.step(only(4, 0.06))
+    assert not lg.block("excited")[4]
+    lg.step(only(4, 0.06))  # 0.25 s above 5 %
+    assert lg.block("excited")[4] and not lg.block("excited")[:4].any()
+    for _ in range(7):  # 0.875 s at or below 5 % (exactly 5 % counts as below)
+        lg.step(only(4, 0.05))
+        assert lg.block("excited")[4]
+    lg.step(only(4, 0.01))  # 1 s
+    assert not lg.block("excited")[4]
+
+
+def test_supervisor_off_never_excites(registry):
+    st = FdiSettings()
+    assert not st.supervisor.enabled
+    lg = Logic(registry, st)
+    for _ in range(20):
+        lg.step(only(0, 0.5))
+    assert not lg.block("excited").any()
+
+
+@pytest.mark.parametrize("p_i", [0.06, 0.3, 0.9])
+def test_excitation_amplitude_is_one_plus_three_times_one_minus_p_deg_at_one_hertz(registry, p_i):
+    b = registry.step_builder("emmae")
+    sv = np.array(settings_vector(FdiSettings.paper()))
+    x = np.asarray(registry.function("emmae_init")(sv)).ravel()
+    x[b.layout.slice("sp")] = [p_i, 0.2, 0.0, 0.0, 0.0]
+    x[b.layout.slice("excited")] = [1, 0, 0, 0, 0]
+    exc = registry.function("emmae_excitation")
+    amp = (1 + 3 * (1 - p_i)) * DEG
+    for t in (0.0, 0.1, 0.25, 0.5, 1.0, 1.37):
+        e = np.asarray(exc(x, t, sv)).ravel()
+        np.testing.assert_allclose(e, [amp * math.cos(2 * math.pi * t), 0, 0, 0, 0], rtol=1e-14, atol=1e-17)
+    off = FdiSettings()
+    assert not np.asarray(exc(x, 0.0, np.array(settings_vector(off)))).any()  # supervisor disabled
+
+
+def test_second_stage_low_pass_step_response_and_hysteresis(registry):
+    """Pf follows a first-order low-pass of cutoff 0.2 Hz, then the 0.6 / 0.4 hysteresis (Sec. IX)."""
+    st = FdiSettings.paper()
+    st.second_fault = False  # surface probabilities stay the raw ones
+    lg = Logic(registry, st)
+    dt = 1 / 64
+    tau = 1 / (2 * math.pi * 0.2)
+    a = dt / (tau + dt)
+    lp_expected, pf = 0.0, 0.0
+    for k in range(1, 800):
+        v = 0.999 if k < 400 else 0.001  # a step up, then down
+        lg.step(only(0, v), dt=dt)
+        lp_expected += a * (v - lp_expected)
+        lp = lg.block("lowpass")[1]
+        assert lp == pytest.approx(lp_expected, rel=1e-12, abs=1e-15)
+        pf = 1.0 if lp > 0.6 else (0.0 if lp < 0.4 else pf)
+        assert lg.block("filtered")[1] == pf, k
+    # the step response reaches 1 - 1/e of the way after about one time constant
+    lg2 = Logic(registry, st)
+    for _ in range(round(tau / dt)):
+        lg2.step(only(0, 1.0 - 4 * 0.001), dt=dt)
+    assert lg2.block("lowpass")[1] == pytest.approx((1 - 0.004) * (1 - math.exp(-1)), rel=0.02)
+
+
+def test_hysteresis_holds_inside_the_band(registry):
+    lg = Logic(registry)
+    # (low-pass value, expected output): into the band from below stays 0, from above stays 1
+    for lp, expected in ((0.59, 0.0), (0.61, 1.0), (0.41, 1.0), (0.39, 0.0)):
+        lg.L[lg.lay.slice("lowpass")][1] = lp
+        lg.step(only(0, lp), dt=1e-9)
+        assert lg.block("filtered")[1] == expected, lp
+
+
+def test_first_fault_freezes_its_estimate_and_the_other_filters_mean_both(registry):
+    """Sec. X: once da1 is declared alone its estimate is frozen while 'da1 alone' dominates;
+    then P(da1 failed) = 1 - p_nf and filter j means 'da1 and j'."""
+    lg = Logic(registry)
+    for k in range(4):
+        lg.step(only(0, 0.95), dhat=[0.01 * (k + 1), 0, 0, 0, 0])
+    assert lg.first == 0 and lg.block("frozen")[0] == pytest.approx(0.04)
+    lg.step(only(0, 0.95), dhat=[0.07, 0, 0, 0, 0])  # still dominant: the frozen value follows
+    assert lg.block("frozen")[0] == pytest.approx(0.07)
+    p = np.array([0.02, 0.08, 0.001, 0.897, 0.001, 0.001])  # de1 filter dominant: da1 and de1
+    lg.step(p=p, dhat=[0.5, 0, 0.03, 0, 0])
+    assert lg.block("frozen")[0] == pytest.approx(0.07)  # no longer tracked
+    sp = lg.block("sp")
+    assert sp[0] == pytest.approx(1 - 0.02) and sp[2] == pytest.approx(0.897)
+    for _ in range(4):
+        lg.step(p=np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    assert lg.declared[0] and lg.declared[2]
+    assert [e[1:4] for e in lg.events] == [("da1", "declared", "first"), ("de1", "declared", "second")]
+
+
+def test_removing_the_first_fault_hands_the_role_to_the_remaining_one(registry):
+    """Removals are processed in surface order; removing the first fault makes the lowest-numbered
+    fault still declared the first (its estimate frozen), within the same sample."""
+    lg = Logic(registry)
+    for _ in range(4):
+        lg.step(only(0, 0.95), dhat=[0.05, 0, 0, 0, 0])
+    for _ in range(4):
+        lg.step(p=np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    assert lg.first == 0 and lg.declared[2]
+    # with da1 the first fault, 1 - p_nf < 0.05 means every filter containing da1 is below 0.05:
+    # both are removed at the same sample, da1 (frozen 0.05) first, then de1, which became the first
+    for _ in range(3):
+        lg.step(p=np.array([0.96, 0.001, 0.001, 0.036, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+        assert lg.declared[0] and lg.declared[2]
+    lg.step(p=np.array([0.96, 0.001, 0.001, 0.036, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    assert not lg.declared.any() and lg.first == -1 and math.isnan(lg.block("frozen")[0])
+    assert [e[1:4] for e in lg.events[-2:]] == [("da1", "removed", "first"), ("de1", "removed", "first")]
+    assert lg.events[-2][4] == pytest.approx(0.05) and lg.events[-1][4] == pytest.approx(0.03)
+
+
+def test_the_remaining_fault_keeps_the_role_when_it_stays_declared(registry):
+    """The same rule with probabilities that need not sum to one (the logic does not assume it):
+    da1's removal leaves de1 declared as the first fault, its estimate frozen."""
+    lg = Logic(registry)
+    for _ in range(4):
+        lg.step(only(0, 0.95), dhat=[0.05, 0, 0, 0, 0])
+    for _ in range(4):
+        lg.step(p=np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    for _ in range(4):
+        lg.step(p=np.array([0.96, 0.001, 0.001, 0.3, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    assert not lg.declared[0] and lg.declared[2] and lg.first == 2
+    assert lg.block("frozen")[0] == pytest.approx(0.03)
+    lg.step(p=np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001]), dhat=[0.5, 0, 0.04, 0, 0])
+    assert lg.block("frozen")[0] == pytest.approx(0.04)  # "de1 alone" dominant: tracked again
+
+
+def test_without_second_fault_handling_nothing_is_frozen(registry):
+    st = FdiSettings.paper()
+    st.second_fault = False
+    lg = Logic(registry, st)
+    for _ in range(4):
+        lg.step(only(0, 0.95), dhat=[0.05, 0, 0, 0, 0])
+    assert lg.declared[0] and lg.first == -1 and math.isnan(lg.block("frozen")[0])
+    for _ in range(4):  # a second declaration while another surface is declared: role "second"
+        lg.step(p=np.array([0.001, 0.95, 0.95, 0.001, 0.001, 0.001]))
+    assert [e[1:4] for e in lg.events] == [("da1", "declared", "first"), ("da2", "declared", "second")]
+
+
+def test_mmae_surface_probability_is_the_sum_of_its_levels(registry):
+    lg = Logic(registry, kind="mmae")
+    p = np.full(lg.nf, 0.001)
+    p[1:4] = [0.3, 0.3, 0.35]  # the three levels of da1
+    p[0] = 1 - p[1:].sum()
+    for _ in range(4):
+        lg.step(p=p)
+    assert lg.block("sp")[0] == pytest.approx(0.95) and lg.declared[0] and lg.first == -1
+
+
+def test_process_noise_is_the_intensity_times_the_period(registry, compiled):
+    """Q = Rw Ts (Sec. VI.A read as an intensity): the step's covariance prediction equals the
+    bank's with Q = diag(Rw dt) passed explicitly, for two periods."""
+    from emmae.fdi import EmmaeFdi
+
+    st = FdiSettings()
+    y = np.array([0.01, -0.02, 0.005, 0.08, 0.01])
+    bank = compiled.fast("emmae_bank")
+    for dt in (0.01, 0.04):
+        fdi = EmmaeFdi(compiled, st)
+        fdi.step(0.0, y, 30.0, np.zeros(5))
+        Z0, P0, p0 = fdi._v_Z.copy(), fdi._v_P.copy(), fdi.p.copy()
+        u = np.full(5, 0.01)
+        Z0[np.cumsum([0] + fdi.sizes[:-1])[1:] + 5] = u  # deflection states start at the first commands
+        fdi.step(dt, y, 30.0, u)
+        bank.arg("Z_prev")[:], bank.arg("P_prev")[:], bank.arg("p_prior")[:] = Z0, P0, p0
+        bank.arg("y")[:], bank.arg("U")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, np.tile(u, 6), 30.0, dt
+        bank.arg("Rw")[:] = np.array(st.Rw) * dt
+        bank.arg("qd")[:] = st.q_delta * dt
+        bank.arg("Rv")[:], bank.arg("floor")[:] = st.Rv, st.floor
+        bank.eval()
+        np.testing.assert_array_equal(fdi._v_P, bank.res("P"))
+        bank.arg("Rw")[:] = np.array(st.Rw)  # the per-step reading gives another covariance
+        bank.eval()
+        assert not np.allclose(fdi._v_P, bank.res("P"))
+
+
+def test_probability_floor_is_clip_and_share(registry):
+    """Eq. (23) with the floor: hypotheses below 0.001 are raised to it, the others share the rest."""
+    import casadi as ca
+
+    from emmae.codegen import bayes_update
+
+    ll, lp = ca.SX.sym("ll", 4), ca.SX.sym("lp", 4)
+    f = ca.Function("b", [lp, ll], [bayes_update(lp, ll, 0.001)])
+    prior = np.log([0.25, 0.25, 0.25, 0.25])
+    p = np.asarray(f(prior, [0.0, -30.0, -40.0, math.log(0.5)])).ravel()
+    q = np.array([1.0, 0.5])
+    np.testing.assert_allclose(p, [(1 - 0.002) * q[0] / q.sum(), 0.001, 0.001, (1 - 0.002) * q[1] / q.sum()], rtol=1e-14)
+    p = np.asarray(f(prior, [0.0, -30.0, -40.0, -50.0])).ravel()
+    np.testing.assert_allclose(p, [0.997, 0.001, 0.001, 0.001], rtol=1e-14)
+    assert p.sum() == pytest.approx(1, abs=1e-15)
