@@ -41,6 +41,8 @@ import numpy as np
 from emmae.codegen import FunctionSet, Registry
 from emmae.codegen.library import compile_library, generate_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FilterBank
+from emmae.fdi.replay import ROW_T, ROW_U, ROW_V, ROW_Y
+from emmae.models import MEASUREMENT, SURFACES
 from emmae.sim import SimConfig, Simulation
 from emmae.sim.scenario import load_scenario
 
@@ -105,9 +107,9 @@ def fdi_history(fdi, rows):
     the FDI steps and little else.
     """
     out = np.full((len(rows), fdi.n_filters), np.nan)
-    t, V = rows[:, 0].tolist(), rows[:, 6].tolist()
-    y, u = list(rows[:, 1:6]), list(rows[:, 7:12])
-    u_ok = np.isfinite(rows[:, 7:12]).all(axis=1).tolist()
+    t, V = rows[:, ROW_T].tolist(), rows[:, ROW_V].tolist()
+    y, u = list(rows[:, ROW_Y]), list(rows[:, ROW_U])
+    u_ok = np.isfinite(rows[:, ROW_U]).all(axis=1).tolist()
     u_prev = np.zeros(5)
     for k in range(len(rows)):
         if fdi.step(t[k], y[k], V[k], u_prev):
@@ -150,8 +152,10 @@ def main(argv=None):
     fs = FunctionSet()
     st = FdiSettings()
     log = synthetic_log(fs, n + 1)
-    y0, Y = log.data[0, 16:21], log.data[1:, 16:21]
-    U, V = log.data[:-1, 22:27], log.data[:-1, 21]
+    y_all = np.column_stack([log[f"y_{m}"] for m in MEASUREMENT])
+    u_all = np.column_stack([log[f"cmd_{s}"] for s in SURFACES])
+    y0, Y = y_all[0], y_all[1:]
+    U, V = u_all[:-1], log["y_V"][:-1]
     print(f"emmae benchmarks ({n} steps of a closed-loop log, Ts = 0.01 s)")
     print(f"{'what':44s} {'value':>10s} {'unit':10s} {'target':22s} note")
 
@@ -173,7 +177,7 @@ def main(argv=None):
     row("emmae bank step from Python", f"{t_bank:.2f}", "us/step", f"{t_ref / t_bank:.0f}x numpy (target >= 50x); max |dp| vs numpy {same:.1e}",
         target=(15, "<= 15"))
 
-    rows = np.column_stack([log.t, log.data[:, 16:21], log.data[:, 21], log.data[:, 22:27]])
+    rows = np.column_stack([log.t, y_all, log["y_V"], u_all])  # the columns of emmae.fdi.replay.LOG_ROW
     t0 = time.perf_counter()
     p_py = fdi_history(EmmaeFdi(fs, st), rows)
     t_fdi = (time.perf_counter() - t0) / len(rows) * 1e6

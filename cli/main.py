@@ -117,10 +117,9 @@ def _cmd_table(args) -> int:
 def _cmd_golden(args) -> int:
     import json
 
-    from emmae.sim.runner import run_scenario
+    from emmae.sim.runner import golden_record
 
-    _, _, m = run_scenario(args.scenario)
-    text = json.dumps(m, indent=2, sort_keys=True) + "\n"
+    text = json.dumps(golden_record(args.scenario), indent=2, sort_keys=True) + "\n"
     if args.write:
         Path(args.write).write_text(text)
         print(f"wrote {args.write}")

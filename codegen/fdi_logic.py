@@ -8,17 +8,21 @@ generated function ``<model>_<kind>_logic``.  ``<model>_<kind>_step`` wraps
 the bank (``<model>_<kind>_bank``) and the logic with the input checks and
 the sample bookkeeping (first sample, missing samples, long gaps,
 non-finite updates), so a binding only copies its inputs in, calls the step
-and copies the next state back.  The Python :class:`emmae.fdi.EmmaeFdi` and
-the C library (:class:`emmae.fdi.CompiledFdi`) are two bindings of these
-same generated functions, and so agree by construction.
+and acts on its ``status``: 1, commit ``state_next``; otherwise keep the
+state and add one to its ``skipped`` entry (:func:`commit`).  The Python
+:class:`emmae.fdi.EmmaeFdi` and the C library (:class:`emmae.fdi.CompiledFdi`)
+are two bindings of these same generated functions, and so agree by
+construction.
 
 The FDI state is one flat vector whose blocks :func:`state_layout` names.
 Booleans are stored as 0.0 / 1.0, the first-fault index as a number (-1: none).
 
 Step status (output ``status``): 1 the sample was processed, 0 it was
 skipped (non-finite input, airspeed below ``V_min``, or a bank update that
-would not be finite: the state is kept and ``skipped`` counts it), -2 the
-time stamp does not increase (state kept, counted in ``skipped`` too).
+would not be finite), -2 the time stamp does not increase.  A skipped sample
+leaves the state as it was (its estimates included) and is counted in
+``skipped``; ``state_next`` is meaningful only with status 1 (leaving the
+choice to the binding saves the step a select on every state entry).
 Events (output ``event``, one per surface): 1 declared, -1 removed, 0 none;
 ``event_role`` 1 for the first fault (no other fault declared), 0 second;
 ``event_dhat`` the estimate at that moment [rad].
@@ -250,6 +254,14 @@ class StepBuilder:
             o += n
         return ca.vertcat(*parts)
 
+    def _lower_sum(self, Pv):
+        """Sum of the lower triangles of the stacked covariances (the upper ones are the same entries)."""
+        terms, o = [], 0
+        for n in self.sizes:
+            terms += [Pv[o + j * n + i] for j in range(n) for i in range(j, n)]
+            o += n * n
+        return sum(terms[1:], terms[0])
+
     def _init_P(self):
         s, parts = self.S, []
         for n in self.sizes:
@@ -293,7 +305,7 @@ class StepBuilder:
         p, dhat, dt = ca.SX.sym("p", nf), ca.SX.sym("dhat", self.N), ca.SX.sym("dt")
         L_next, ev, role, evd = self.logic(self.logic_layout.split(L), p, dhat, dt)
         return ca.Function(name, [L, p, dhat, dt, self.settings],
-                           [ca.densify(self.logic_layout.join(L_next)), ca.densify(ev), ca.densify(role), ca.densify(evd)],
+                           [ca.densify(o) for o in [self.logic_layout.join(L_next), ev, role, evd]],
                            ["L", "p", "dhat", "dt", "settings"], ["L_next", "event", "event_role", "event_dhat"])
 
     def init_function(self, name: str) -> ca.Function:
@@ -326,7 +338,7 @@ class StepBuilder:
         Rv = ca.vertcat(*[s[f"Rv_{i}"] for i in range(5)])
         out = self.bank.call({"Z_prev": Zb, "P_prev": X["P"], "p_prior": X["p"], "y": y, "U": U, "V": X["V_last"],
                               "Ts": dt, "Rw": Rw, "qd": s["q_delta"] * dt, "Rv": Rv, "floor": s["floor_value"]})
-        ok = _finite(ca.sum1(out["Z"]) + ca.sum1(out["P"]) + ca.sum1(out["p"]))
+        ok = _finite(ca.sum1(out["Z"]) + self._lower_sum(out["P"]) + ca.sum1(out["p"]))
         gap = dt > s["max_gap"]
         m_gap = ca.logic_and(run, gap)
         m_step = _all([run, ca.logic_not(gap), ok])
@@ -334,27 +346,26 @@ class StepBuilder:
         m_reinit = ca.logic_or(m_first, m_gap)
         u_init = ca.if_else(m_first, ca.SX.zeros(N), u)
         new = dict(X)
-        new["Z"] = ca.if_else(m_reinit, self._init_Z(y, u_init), ca.if_else(m_step, out["Z"], X["Z"]))
-        new["P"] = ca.if_else(m_reinit, self._init_P(), ca.if_else(m_step, out["P"], X["P"]))
-        new["p"] = ca.if_else(m_step, out["p"], X["p"])
-        new["xhat"] = ca.if_else(m_reinit, y, ca.if_else(m_step, out["xhat"], X["xhat"]))
+        # the next state of a processed sample (a binding commits it only when status is 1)
+        new["Z"] = ca.if_else(m_reinit, self._init_Z(y, u_init), out["Z"])
+        new["P"] = ca.if_else(m_reinit, self._init_P(), out["P"])
+        new["p"] = ca.if_else(m_reinit, X["p"], out["p"])
+        new["xhat"] = ca.if_else(m_reinit, y, out["xhat"])
         dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
-        new["dhat"] = ca.if_else(m_gap, u, ca.if_else(m_step, dhat_bank, X["dhat"]))
-        new["pending"] = ca.if_else(m_first, 1, ca.if_else(ca.logic_or(m_gap, m_step), 0, X["pending"]))
-        new["started"] = ca.if_else(m_first, 1, X["started"])
-        new["t_last"] = ca.if_else(m_proc, t, X["t_last"])
-        new["V_last"] = ca.if_else(m_proc, V, X["V_last"])
-        new["skipped"] = X["skipped"] + ca.if_else(m_proc, 0, 1)
+        new["dhat"] = ca.if_else(m_first, X["dhat"], ca.if_else(m_gap, u, dhat_bank))
+        new["pending"] = ca.if_else(m_first, 1, 0)
+        new["started"] = ca.SX(1)
+        new["t_last"], new["V_last"] = t, V
         L = {b: X[b] for b in LOGIC_BLOCKS}
         L_next, ev, role, evd = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
-        for b in LOGIC_BLOCKS:
-            new[b] = ca.if_else(m_proc, L_next[b], X[b])
+        new.update(L_next)
         new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"], new["dhat"][i]) for i in range(N)])
         status = ca.if_else(m_proc, STATUS_PROCESSED, ca.if_else(m_time, STATUS_TIME, STATUS_SKIPPED))
         ev = ca.if_else(m_proc, ev, 0)
+        role = ca.if_else(m_proc, role, 0)
         n_events = sum(ev[i] != 0 for i in range(N))
-        outs = [lay.join(new), status, n_events, ev, ca.if_else(m_proc, role, 0), evd,
+        outs = [lay.join(new), status, n_events, ev, role, evd,
                 out["R"], out["loglik"], out["S"]]
-        return ca.Function(name, [x, t, y, V, u, self.settings], [ca.densify(o) for o in ca.cse(outs)],
+        return ca.Function(name, [x, t, y, V, u, self.settings], [ca.densify(o) for o in outs],
                            ["state", "t", "y", "V", "u_prev", "settings"],
                            ["state_next", "status", "n_events", "event", "event_role", "event_dhat", "R", "loglik", "S"])

@@ -18,6 +18,7 @@ from emmae.codegen.library import compiled_fdi_library
 from emmae.models import SURFACES
 
 from .errors import FdiSettingsError, MeasurementError
+from .replay import LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y
 from .settings import FdiSettings
 from .system import FdiBinding, FdiEvent
 
@@ -137,11 +138,11 @@ class CompiledFdi(FdiBinding):
         collects every event).
         """
         rows = np.ascontiguousarray(rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != 7 + N:
-            raise MeasurementError(f"log rows must have {7 + N} columns, got shape {rows.shape}")
+        if rows.ndim != 2 or rows.shape[1] != len(LOG_ROW):
+            raise MeasurementError(f"log rows must have {len(LOG_ROW)} columns, got shape {rows.shape}")
         n = rows.shape[0]
-        t, V = np.ascontiguousarray(rows[:, 0]), np.ascontiguousarray(rows[:, 6])
-        y, u = np.ascontiguousarray(rows[:, 1:6]), np.ascontiguousarray(rows[:, 7:7 + N])
+        t, V = np.ascontiguousarray(rows[:, ROW_T]), np.ascontiguousarray(rows[:, ROW_V])
+        y, u = np.ascontiguousarray(rows[:, ROW_Y]), np.ascontiguousarray(rows[:, ROW_U])
         out = np.zeros((n, self.n_filters))
         n0 = self._lib.emmae_event_count(self._buf)
         self._lib.emmae_run(self._buf, n, *(a.ctypes.data_as(_DP) for a in (t, y, V, u, out)))

@@ -24,14 +24,19 @@ from pathlib import Path
 import numpy as np
 
 from emmae.codegen import FunctionSet
-from emmae.models import SURFACES
+from emmae.models import AIRDATA, FILTER_STATE, MEASUREMENT, SURFACES, Layout
 
 from .errors import LogFormatError, TimeOrderError
 from .settings import FdiSettings
 from .system import EmmaeFdi
 
-LOG_COLUMNS = ("t", "p", "q", "r", "alpha", "beta", "V") + SURFACES.names
-STATE_NAMES = ("p", "q", "r", "alpha", "beta")
+LOG_COLUMNS = ("t",) + MEASUREMENT.names + AIRDATA.names + SURFACES.names
+#: A log row as a layout: time, measurement, airspeed, the commands issued at t.
+LOG_ROW = Layout("row", LOG_COLUMNS, ("s",) + MEASUREMENT.units + AIRDATA.units + SURFACES.units)
+ROW_T, ROW_V = LOG_ROW.index("t"), LOG_ROW.index("V")
+ROW_Y = LOG_ROW.range(MEASUREMENT.names[0], MEASUREMENT.names[-1])
+ROW_U = LOG_ROW.range(SURFACES.names[0], SURFACES.names[-1])
+STATE_NAMES = FILTER_STATE.names
 
 
 def read_log(path) -> np.ndarray:
@@ -85,7 +90,7 @@ def replay(rows: np.ndarray, functions: FunctionSet, settings: FdiSettings | Non
     table = []
     u_prev = np.zeros(len(SURFACES))  # unused by the first valid sample
     for row in rows:
-        t, y, V, u = row[0], row[1:6], row[6], row[7:12]
+        t, y, V, u = row[ROW_T], row[ROW_Y], row[ROW_V], row[ROW_U]
         try:
             if fdi.step(t, y, V, u_prev):
                 table.append(fdi_row(t, fdi))

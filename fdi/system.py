@@ -297,10 +297,13 @@ class EmmaeFdi(FdiBinding):
         self._V[0] = V
         self._u[:] = u
         self._f.eval()
-        self._state[:] = self._next
+        if self._status[0] > 0:  # the step's contract: commit a processed sample, count a skipped one
+            self._state[:] = self._next
+        else:
+            self._v_skipped[0] += 1
 
     def excitation(self, t: float) -> np.ndarray:
         """Supervisor's excitation [rad] to add to the commands issued at ``t`` (Sec. VII.A)."""
         self._exc.arg("t")[0] = t
         self._exc.eval()
-        return self._exc.out[0].copy()
+        return self._exc.res("excitation").copy()

@@ -75,6 +75,13 @@ class Layout:
     def unit(self, name: str) -> str:
         return self.units[self.index(name)]
 
+    def range(self, first: str, last: str) -> slice:
+        """The slice from element ``first`` to element ``last``, both included."""
+        a, b = self.index(first), self.index(last)
+        if b < a:
+            raise LayoutError(f"layout {self.name!r}: {last!r} comes before {first!r}")
+        return slice(a, b + 1)
+
     def sym(self, prefix: str | None = None) -> ca.SX:
         """Column of CasADi symbols, one per element, named ``<prefix>_<element>``."""
         prefix = self.name if prefix is None else prefix

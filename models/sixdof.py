@@ -36,10 +36,20 @@ def body_from_wind(alpha, beta):
     )
 
 
+_EULER = SIXDOF_STATE.range("phi", "psi")
+_VELOCITY = SIXDOF_STATE.range("u", "w")
+_RATES = SIXDOF_STATE.range("p", "r")
+
+
+def _euler(s):
+    e = s[_EULER]
+    return e[0], e[1], e[2]
+
+
 def air_data(s, wind_ned):
     """Airspeed [m/s], angle of attack [rad] and sideslip [rad] of a 6-DOF state."""
-    phi, theta, psi = s[6], s[7], s[8]
-    v_air = s[3:6] - body_from_ned(phi, theta, psi) @ wind_ned
+    phi, theta, psi = _euler(s)
+    v_air = s[_VELOCITY] - body_from_ned(phi, theta, psi) @ wind_ned
     V = ca.norm_2(v_air)
     alpha = ca.atan2(v_air[2], v_air[0])
     beta = ca.asin(v_air[1] / V)
@@ -48,15 +58,15 @@ def air_data(s, wind_ned):
 
 def ned_velocity(s):
     """Inertial velocity in NED [m/s] of a 6-DOF state (position kinematics)."""
-    return body_from_ned(s[6], s[7], s[8]).T @ s[3:6]
+    return body_from_ned(*_euler(s)).T @ s[_VELOCITY]
 
 
 def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned):
     """Right-hand side sdot of the 6-DOF model."""
-    phi, theta, psi = s[6], s[7], s[8]
-    vb = s[3:6]
-    omega = s[9:12]
-    p, q, r = s[9], s[10], s[11]
+    phi, theta, psi = _euler(s)
+    vb = s[_VELOCITY]
+    omega = s[_RATES]
+    p, q, r = omega[0], omega[1], omega[2]
     V, alpha, beta = air_data(s, wind_ned)
     qbar = 0.5 * ac.rho * V**2
     CX, CY, CZ = wind_force_coefficients(ac, alpha, beta)

@@ -3,6 +3,7 @@ comparison table, the golden files and campaigns."""
 from __future__ import annotations
 
 import copy
+import math
 
 from emmae.codegen import FunctionSet
 
@@ -40,3 +41,28 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft)
     result = Simulation(sc.config, fs).run()
     return sc, result, metrics(result, sc.name)
+
+
+def golden_record(spec="golden-short") -> dict:
+    """What a golden file stores of a scenario: every metric and the list of FDI events
+    (times and estimates rounded to 1e-6 s and 1e-6 deg)."""
+    _, result, m = run_scenario(spec)
+    events = [{"t": round(e.t, 6), "surface": e.surface, "kind": e.kind, "role": e.role,
+               "dhat_deg": None if e.dhat != e.dhat else round(e.dhat * 180 / math.pi, 6)} for e in result.events]
+    return {"metrics": m, "events": events}
+
+
+def golden_differences(new, old, path: str = "") -> list[str]:
+    """Where two golden records differ (numbers within 1e-6), as ``path: new vs stored`` lines."""
+    if isinstance(new, dict) and isinstance(old, dict):
+        out = [f"{path}.{k}: missing in {'new' if k in old else 'stored'}" for k in sorted(set(new) ^ set(old))]
+        for k in sorted(set(new) & set(old)):
+            out += golden_differences(new[k], old[k], f"{path}.{k}" if path else k)
+        return out
+    if isinstance(new, list) and isinstance(old, list):
+        if len(new) != len(old):
+            return [f"{path}: {len(new)} entries vs stored {len(old)}"]
+        return [d for i, (a, b) in enumerate(zip(new, old)) for d in golden_differences(a, b, f"{path}[{i}]")]
+    if isinstance(new, (int, float)) and isinstance(old, (int, float)) and not isinstance(new, bool):
+        return [] if abs(new - old) <= 1e-6 else [f"{path}: {new} vs stored {old}"]
+    return [] if new == old else [f"{path}: {new!r} vs stored {old!r}"]

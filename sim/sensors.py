@@ -5,7 +5,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from emmae.models import MEASUREMENT, SIXDOF_STATE
 from emmae.models.units import DEG
+
+_EULER = SIXDOF_STATE.range("phi", "psi")
+_POSITION = SIXDOF_STATE.range("pn", "pd")
 
 
 @dataclass(frozen=True)
@@ -43,14 +47,16 @@ class Sensors:
         self.bias_y = np.asarray(s.bias_y, dtype=float)
 
     def measure(self, x_true, V_true: float):
-        noise = self._rng.standard_normal(6)
-        y = x_true + self.bias_y + self.sigma_y * noise[:5]
-        return y, V_true + self.settings.bias_V + self.settings.sigma_V * noise[5]
+        noise = self._rng.standard_normal(len(MEASUREMENT) + 1)  # the measurement, then the airspeed
+        y = x_true + self.bias_y + self.sigma_y * noise[:len(MEASUREMENT)]
+        return y, V_true + self.settings.bias_V + self.settings.sigma_V * noise[len(MEASUREMENT)]
 
     def navigate(self, state, climb_rate: float):
         """(phi, theta, psi, north, east, altitude, climb rate) with navigation noise."""
         s = self.settings
-        n = self._nav.standard_normal(7)
-        return (state[6] + s.sigma_attitude * n[0], state[7] + s.sigma_attitude * n[1], state[8] + s.sigma_attitude * n[2],
-                state[0] + s.sigma_position * n[3], state[1] + s.sigma_position * n[4],
-                -state[2] + s.sigma_position * n[5], climb_rate + s.sigma_climb * n[6])
+        n = self._nav.standard_normal(7)  # phi, theta, psi, north, east, altitude, climb rate
+        phi, theta, psi = state[_EULER]
+        north, east, down = state[_POSITION]
+        return (phi + s.sigma_attitude * n[0], theta + s.sigma_attitude * n[1], psi + s.sigma_attitude * n[2],
+                north + s.sigma_position * n[3], east + s.sigma_position * n[4],
+                -down + s.sigma_position * n[5], climb_rate + s.sigma_climb * n[6])

@@ -23,7 +23,7 @@ import numpy as np
 from emmae.allocation import AllocatorSettings, ControlAllocator
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
-from emmae.models import SIXDOF_STATE, SURFACES, trim_straight_level
+from emmae.models import SIXDOF_STATE, SURFACES, Layout, trim_straight_level
 
 from .autopilot import Autopilot, AutopilotGains, Guidance
 from .errors import SimulationError
@@ -100,6 +100,16 @@ COLUMNS = (
     + [("wind_n", "m/s"), ("wind_e", "m/s"), ("wind_d", "m/s")]
 )
 COLUMN_INDEX = {n: i for i, (n, _) in enumerate(COLUMNS)}
+#: The time history's columns as a layout (slices of its groups below).
+LOG_ROW = Layout("log", tuple(n for n, _ in COLUMNS), tuple(u for _, u in COLUMNS))
+_STATE_COLS = LOG_ROW.range(SIXDOF_STATE.names[0], SIXDOF_STATE.names[-1])
+_AIR_COLS, _Y_COLS = LOG_ROW.range("V", "beta"), LOG_ROW.range("y_p", "y_beta")
+_CMD_COLS = LOG_ROW.range(f"cmd_{SURFACES.names[0]}", f"cmd_{SURFACES.names[-1]}")
+_TRUE_COLS = LOG_ROW.range(f"true_{SURFACES.names[0]}", f"true_{SURFACES.names[-1]}")
+_EXC_COLS = LOG_ROW.range(f"exc_{SURFACES.names[0]}", f"exc_{SURFACES.names[-1]}")
+_V_COLS, _WIND_COLS = LOG_ROW.range("v_CL", "v_CN"), LOG_ROW.range("wind_n", "wind_d")
+_RATES, _PSI = SIXDOF_STATE.range("p", "r"), SIXDOF_STATE.index("psi")
+_COL = {n: LOG_ROW.index(n) for n in ("t", "y_V", "throttle", "thrust")}
 
 
 @dataclass
@@ -214,14 +224,14 @@ class Simulation:
             for k in iterator:
                 t = k * cfg.Ts
                 s = plant.state
-                w_ned = wind.ned(s[8])
-                air = plant.airdata(w_ned)
+                w_ned = wind.ned(s[_PSI])
+                air = plant.airdata(w_ned)  # V, alpha, beta
                 V, alpha = float(air[0]), float(air[1])
                 plant.check_airspeed(V, t)
-                x_true[:3] = s[9:12]
+                x_true[:3] = s[_RATES]  # [p q r alpha beta]
                 x_true[3:] = air[1:]
                 y, V_meas = sensors.measure(x_true, V)
-                climb = -float(plant.ned_velocity[2])
+                climb = -float(plant.ned_velocity[2])  # NED: up is minus down
                 nav = sensors.navigate(s, climb)
                 if fdi is not None:
                     fdi.step(t, y, V_meas, u_prev)
@@ -234,17 +244,17 @@ class Simulation:
                 exc = fdi.excitation(t) if fdi is not None else np.zeros(N)
                 u = res.delta + exc
                 row = data[k]
-                row[0] = t
-                row[1:13] = s
-                row[13:16] = air
-                row[16:21] = y
-                row[21] = V_meas
-                row[22:27] = u
-                row[27:32] = plant.actuators.position
-                row[32:37] = exc
-                row[37:40] = v
-                row[40], row[41] = thr, plant.thrust
-                row[42:45] = w_ned
+                row[_COL["t"]] = t
+                row[_STATE_COLS] = s
+                row[_AIR_COLS] = air
+                row[_Y_COLS] = y
+                row[_COL["y_V"]] = V_meas
+                row[_CMD_COLS] = u
+                row[_TRUE_COLS] = plant.actuators.position
+                row[_EXC_COLS] = exc
+                row[_V_COLS] = v
+                row[_COL["throttle"]], row[_COL["thrust"]] = thr, plant.thrust
+                row[_WIND_COLS] = w_ned
                 if fdi is not None:
                     fdi.record_into(log_p[k], log_sp[k], log_f[k], log_dec[k], log_dhat[k], log_xhat[k])
                     log_first[k] = -1 if fdi.first is None else fdi.first

@@ -13,7 +13,7 @@ else:
 import pytest
 
 from emmae.cli.main import main
-from emmae.sim.runner import run_scenario
+from emmae.sim.runner import golden_differences, golden_record
 from emmae.sim import ScenarioFileError, Simulation
 from emmae.sim.metrics import metrics
 from emmae.sim.report import BEGIN, END, update_readme
@@ -85,22 +85,27 @@ def test_malformed_scenarios_name_the_key(patch, key):
     assert err.value.key == key and key in str(err.value)
 
 
-def test_golden_scenario_metrics_are_unchanged():
+def test_golden_scenario_metrics_and_events_are_unchanged():
     stored = json.loads((GOLDEN / "golden-short.json").read_text())
-    _, _, m = run_scenario("golden-short")
-    m = json.loads(json.dumps(m))  # the same rounding and types as the stored file
-    msg = f"golden-short metrics changed; if deliberate, update with: {UPDATE}"
-    assert len(m["faults"]) == len(stored["faults"]), msg
-    for new, old in zip(m["faults"], stored["faults"]):
-        for field in ("detection", "isolation", "declared", "removal", "isolation_filtered", "removal_filtered"):
-            a, b = new[field], old[field]
-            assert (a is None) == (b is None), f"{new['surface']} {field}: {a} vs stored {b}. {msg}"
-            if a is not None:
-                assert abs(a - b) < 1e-6, f"{new['surface']} {field}: {a} vs stored {b}. {msg}"
-        assert new["wrong_isolation"] == old["wrong_isolation"], msg
-    assert m["false_alarm_time"] == stored["false_alarm_time"], msg
+    new = json.loads(json.dumps(golden_record("golden-short")))  # the same rounding and types as the file
+    diffs = golden_differences(new, stored)
+    assert not diffs, f"golden-short changed ({len(diffs)} differences: {'; '.join(diffs[:8])}); " \
+                      f"if deliberate, update with: {UPDATE}"
     # and what the stored values say
-    assert all(f["declared"] is not None and not f["wrong_isolation"] for f in stored["faults"])
+    assert all(f["declared"] is not None and not f["wrong_isolation"] for f in stored["metrics"]["faults"])
+    declared = {e["surface"] for e in stored["events"] if e["kind"] == "declared"}
+    assert {f["surface"] for f in stored["metrics"]["faults"]} <= declared
+
+
+def test_golden_comparison_sees_every_field():
+    rec = {"metrics": {"faults": [{"isolation": 1.0, "kind": "lock"}], "seed": 1}, "events": [{"t": 1.0}]}
+    assert golden_differences(rec, rec) == []
+    changed = json.loads(json.dumps(rec))
+    changed["metrics"]["faults"][0]["isolation"] = 1.1
+    changed["events"].append({"t": 2.0})
+    changed["metrics"]["seed"] = 2
+    d = golden_differences(changed, rec)
+    assert len(d) == 3 and any("isolation" in x for x in d) and any("events" in x for x in d)
 
 
 def test_simulate_command_writes_everything(tmp_path):

@@ -63,7 +63,10 @@ int emmae_step(emmae_fdi *f, double t, const double y[5], double V, const double
     res[EMMAE_STEP_OUT_LOGLIK] = f->out_loglik;
     res[EMMAE_STEP_OUT_S] = f->out_S;
     EMMAE_STEP(arg, res, f->iw, f->w, 0);
-    memcpy(f->state, f->out_state, sizeof f->state);
+    if (f->out_status > 0) /* the step's contract: commit a processed sample, count a skipped one */
+        memcpy(f->state, f->out_state, sizeof f->state);
+    else
+        f->state[EMMAE_STATE_skipped] += 1;
     if (f->out_n_events > 0)
         for (i = 0; i < EMMAE_NSURF; ++i)
             if (f->out_event[i] != 0)

@@ -1,0 +1,68 @@
+"""Project structure: imports flow one way, one units module, one error root."""
+import ast
+import inspect
+from pathlib import Path
+
+import pytest
+
+import emmae.allocation
+import emmae.cli.main
+import emmae.codegen
+import emmae.fdi
+import emmae.models
+import emmae.sim
+from emmae.models.errors import ConfigurationError, EmmaeError
+
+ROOT = Path(__file__).resolve().parents[1]
+#: models -> codegen -> fdi / allocation -> sim -> cli
+RANK = {"models": 0, "codegen": 1, "fdi": 2, "allocation": 2, "sim": 3, "cli": 4}
+
+
+def imported_packages(path: Path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 0 and node.module and node.module.startswith("emmae."):
+                yield node.lineno, node.module.split(".")[1]
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("emmae."):
+                    yield node.lineno, a.name.split(".")[1]
+
+
+@pytest.mark.parametrize("package", sorted(RANK))
+def test_imports_flow_one_way(package):
+    bad = []
+    for path in sorted((ROOT / package).glob("*.py")):
+        for line, target in imported_packages(path):
+            if target != package and RANK[target] >= RANK[package]:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports emmae.{target}")
+    assert not bad, "; ".join(bad)
+
+
+def test_one_units_module():
+    offenders = []
+    for package in RANK:
+        for path in (ROOT / package).glob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id in ("DEG", "RAD")
+                                                        for t in node.targets):
+                    if path.name != "units.py":
+                        offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not offenders, offenders
+
+
+def test_every_typed_error_has_one_root():
+    classes = []
+    for mod in (emmae.models, emmae.codegen, emmae.fdi, emmae.allocation, emmae.sim):
+        for name, obj in inspect.getmembers(mod, inspect.isclass):
+            if issubclass(obj, Exception):
+                classes.append(obj)
+    from emmae.allocation.allocator import AllocationError
+    from emmae.codegen.fdi_settings import FdiSettingsError
+
+    classes += [AllocationError, FdiSettingsError]
+    assert len(classes) >= 12
+    for c in classes:
+        assert issubclass(c, EmmaeError), c
+        if issubclass(c, ValueError):
+            assert issubclass(c, ConfigurationError), c
