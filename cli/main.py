@@ -18,7 +18,7 @@ def _cmd_codegen(args) -> int:
     if args.library:
         from emmae.codegen.library import generate_library
 
-        files = generate_library(reg, args.out)
+        files = generate_library(reg, args.out, kind=args.kind)
         print(f"wrote the embeddable FDI library for '{ac.name}' to {args.out}: {', '.join(p.name for p in files)}")
         print(f"build it with: make -C {args.out}")
         return 0
@@ -114,6 +114,18 @@ def _cmd_table(args) -> int:
     return 0
 
 
+def _cmd_settings(args) -> int:
+    from emmae.codegen.fdi_settings import settings_markdown
+    from emmae.sim.report import update_block
+
+    text = settings_markdown()
+    print(text)
+    if args.update_readme:
+        update_block(args.update_readme, "settings", text)
+        print(f"updated {args.update_readme}")
+    return 0
+
+
 def _cmd_golden(args) -> int:
     import json
 
@@ -138,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-compile", action="store_true", help="write the C sources only")
     c.add_argument("--opt", default="-O2", help="optimization flag for the compiler")
     c.add_argument("--library", action="store_true", help="write the embeddable C FDI library instead")
+    c.add_argument("--kind", choices=("emmae", "mmae"), default="emmae", help="bank of the C library (with --library)")
     c.set_defaults(func=_cmd_codegen)
 
     t = sub.add_parser("trim", help="straight-level trim of an aircraft")
@@ -173,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--update-readme", default=None, metavar="README", help="replace the table in this file")
     s.add_argument("--jobs", type=int, default=2)
     s.set_defaults(func=_cmd_table)
+
+    s = sub.add_parser("settings", help="list every FDI setting: scenario key, default, unit, range, paper reference")
+    s.add_argument("--update-readme", default=None, metavar="README", help="replace the settings table in this file")
+    s.set_defaults(func=_cmd_settings)
 
     s = sub.add_parser("golden", help="metrics of a golden scenario (to update tests/golden deliberately)")
     s.add_argument("scenario", nargs="?", default="golden-short")

@@ -47,7 +47,7 @@ class SettingField:
     """One scalar or vector setting, flattened out of the dataclasses."""
 
     path: str       #: attribute path in FdiSettings, e.g. ``supervisor.trigger``
-    key: str        #: key in a scenario file's ``[fdi]`` table
+    key: str        #: key in a scenario file's ``[fdi]`` table (dotted: set in another table)
     c_name: str     #: field of the C ``emmae_settings`` struct
     kind: str       #: "float" or "bool"
     size: int
@@ -110,7 +110,8 @@ class FdiSettings:
       (probabilities are kept).
     """
 
-    Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period", gt=0)
+    Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period (a scenario sets it once, for the loop and the FDI)",
+                        gt=0, key="simulation.Ts")
     Rw: tuple = setting((0.002,) * 5, "rad^2/s^3, rad^2/s", "Sec. VI.A (0.002 I5, read as an intensity)",
                         "process noise intensity of p q r and alpha beta; Q = Rw Ts per step", gt=0, size=5)
     q_delta: float = setting(1e-4, "rad^2/s", "not given", "process noise intensity of each estimated deflection", gt=0)

@@ -54,12 +54,20 @@ def comparison_table(jobs: int = 2) -> str:
     return "\n".join(lines)
 
 
-def update_readme(path, table: str) -> None:
+def update_block(path, name: str, text: str) -> None:
+    """Replace the block between ``<!-- emmae NAME: begin -->`` and ``<!-- emmae NAME: end -->``
+    in a file (appended when the markers are missing)."""
+    begin, end = f"<!-- emmae {name}: begin -->", f"<!-- emmae {name}: end -->"
     path = Path(path)
-    text = path.read_text()
-    block = f"{BEGIN}\n{table}\n{END}"
-    if BEGIN in text and END in text:
-        text = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: block, text, flags=re.S)
+    doc = path.read_text()
+    block = f"{begin}\n{text}\n{end}"
+    if begin in doc and end in doc:
+        doc = re.sub(re.escape(begin) + r".*?" + re.escape(end), lambda _: block, doc, flags=re.S)
     else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    path.write_text(text)
+        doc = doc.rstrip() + "\n\n" + block + "\n"
+    path.write_text(doc)
+
+
+def update_readme(path, table: str) -> None:
+    """Replace the paper-vs-emmae table in a README."""
+    update_block(path, "table", table)

@@ -39,7 +39,7 @@ _SIM_KEYS = {
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
 _FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool}
-_FDI_SETTING_FIELDS = {f.key: f for f in schema()}
+_FDI_SETTING_FIELDS = {f.key: f for f in schema() if "." not in f.key}
 _FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
                                  for k, f in _FDI_SETTING_FIELDS.items()}}
 _FAULT_KEYS = {

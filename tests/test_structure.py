@@ -66,3 +66,18 @@ def test_every_typed_error_has_one_root():
         assert issubclass(c, EmmaeError), c
         if issubclass(c, ValueError):
             assert issubclass(c, ConfigurationError), c
+
+
+def test_readme_settings_table_is_the_generated_one():
+    from emmae.codegen.fdi_settings import settings_markdown
+
+    text = (ROOT / "README.md").read_text()
+    block = text.split("<!-- emmae settings: begin -->\n")[1].split("\n<!-- emmae settings: end -->")[0]
+    assert block == settings_markdown(), "update with: emmae settings --update-readme README.md"
+
+
+def test_scenario_fdi_keys_come_from_the_settings_schema():
+    from emmae.codegen.fdi_settings import schema
+    from emmae.sim.scenario import _FDI_KEYS
+
+    assert {f.key for f in schema() if "." not in f.key} | {"enabled", "kind", "second_stage"} == set(_FDI_KEYS)
