@@ -137,6 +137,7 @@ class LogicExpressions:
 
         # declaration and removal with dwell times, Sec. VI.A
         dec = [L["declared"][i] for i in range(N)]
+        removed_first = ca.SX(0)
         above, below = [], []
         event, role, ev_dhat = [], [], []
         for i in range(N):
@@ -152,35 +153,40 @@ class LogicExpressions:
             role_decl = ca.logic_and(none_first, any_dec)
             role_rem = ca.logic_or(is_first, none_first)
             ed_rem = ca.if_else(is_first, frozen, dh[i])
-            event.append(ca.if_else(do_decl, 1, ca.if_else(do_rem, -1, 0)))
-            role.append(ca.if_else(do_decl, role_decl, ca.if_else(do_rem, role_rem, 0)))
+            # flags are 0.0 / 1.0: boolean algebra instead of selects (do_decl and do_rem exclude each other)
+            event.append(do_decl - do_rem)
+            role.append(ca.logic_or(ca.logic_and(do_decl, role_decl), ca.logic_and(do_rem, role_rem)))
             ev_dhat.append(ca.if_else(do_decl, dh[i], ed_rem))
-            dec[i] = ca.if_else(do_decl, 1, ca.if_else(do_rem, 0, dec[i]))
+            dec[i] = ca.logic_or(do_decl, ca.logic_and(dec[i], ca.logic_not(do_rem)))
             # a first fault freezes its estimate ...
             take = _all([do_decl, second_fault, none_first])
-            first_d, frozen_d = ca.if_else(take, i, first), ca.if_else(take, dh[i], frozen)
-            # ... and its removal hands the role to the lowest-numbered fault still declared
-            lo, lo_d = ca.SX(-1), ca.SX(np.nan)
-            for j in reversed(range(N)):
-                lo = ca.if_else(dec[j], j, lo)
-                lo_d = ca.if_else(dec[j], dh[j], lo_d)
-            hand = ca.logic_and(second_fault, lo >= 0)
             repl = ca.logic_and(do_rem, is_first)
-            first = ca.if_else(repl, ca.if_else(hand, lo, -1), first_d)
-            frozen = ca.if_else(repl, ca.if_else(hand, lo_d, np.nan), frozen_d)
+            removed_first = ca.logic_or(removed_first, repl)
+            first = ca.if_else(take, i, ca.if_else(repl, -1, first))
+            frozen = ca.if_else(take, dh[i], ca.if_else(repl, np.nan, frozen))
+        # ... and its removal, once this sample's removals are done, hands the role to the
+        # lowest-numbered fault still declared (unless a fault declared at this sample took it)
+        lo, lo_d = ca.SX(-1), ca.SX(np.nan)
+        for j in reversed(range(N)):
+            lo = ca.if_else(dec[j], j, lo)
+            lo_d = ca.if_else(dec[j], dh[j], lo_d)
+        hand = _all([removed_first, first < 0, second_fault, lo >= 0])
+        first = ca.if_else(hand, lo, first)
+        frozen = ca.if_else(hand, lo_d, frozen)
 
         # active supervisor, Sec. VII.A
+        # (the dwell accumulators run whether or not it is enabled; only an enabled one excites)
         en = s["supervisor"]
         ea_n, eb_n, ex_n = [], [], []
         for i in range(N):
             up = sp[i] > s["trigger"]
             ea = ca.if_else(up, L["ex_above"][i] + dt, 0)
             eb = ca.if_else(up, 0, L["ex_below"][i] + dt)
-            ex = ca.if_else(ea >= s["trigger_dwell"], 1, L["excited"][i])
-            ex = ca.if_else(eb >= s["release_dwell"], 0, ex)
-            ea_n.append(ca.if_else(en, ea, L["ex_above"][i]))
-            eb_n.append(ca.if_else(en, eb, L["ex_below"][i]))
-            ex_n.append(ca.if_else(en, ex, L["excited"][i]))
+            start = ca.logic_or(L["excited"][i], ea >= s["trigger_dwell"])
+            ex = ca.logic_and(en, ca.logic_and(start, ca.logic_not(eb >= s["release_dwell"])))
+            ea_n.append(ea)
+            eb_n.append(eb)
+            ex_n.append(ex)
 
         # second filtering stage, Sec. IX: first-order low-pass, then hysteresis
         a = ca.if_else(dt > 0, dt / (1.0 / ((2 * np.pi) * s["cutoff"]) + dt), 1.0)
@@ -190,7 +196,7 @@ class LogicExpressions:
             x = L["lowpass"][k]
             x = x + a * (lp_in[k] - x)
             lp.append(x)
-            fl.append(ca.if_else(x > s["high"], 1.0, ca.if_else(x < s["low"], 0.0, L["filtered"][k])))
+            fl.append(ca.logic_or(x > s["high"], ca.logic_and(L["filtered"][k], ca.logic_not(x < s["low"]))))
 
         L_next = dict(sp=ca.vertcat(*sp), filtered=ca.vertcat(*fl), lowpass=ca.vertcat(*lp),
                       above=ca.vertcat(*above), below=ca.vertcat(*below), ex_above=ca.vertcat(*ea_n),
@@ -262,6 +268,23 @@ class StepBuilder:
             o += n * n
         return sum(terms[1:], terms[0])
 
+    def _reinit_P(self, cond, Pv):
+        """The stacked covariances: P0 where ``cond`` holds, else ``Pv``; one select per entry of
+        each lower triangle, the upper triangle the same entries (the covariances are symmetric)."""
+        s, parts, o = self.S, [], 0
+        for n in self.sizes:
+            M = [[None] * n for _ in range(n)]
+            for j in range(n):
+                for i in range(j, n):
+                    v = Pv[o + j * n + i]
+                    if i == j:
+                        M[i][j] = ca.if_else(cond, s["P0_state"] if i < 5 else s["P0_delta"], v)
+                    else:
+                        M[i][j] = M[j][i] = ca.if_else(cond, 0, v)
+            parts += [M[i][j] for j in range(n) for i in range(n)]
+            o += n * n
+        return ca.vertcat(*parts)
+
     def _init_P(self):
         s, parts = self.S, []
         for n in self.sizes:
@@ -288,13 +311,11 @@ class StepBuilder:
         first fault i isolated every filter but the no-fault one and filter i gets its frozen
         estimate in place of u_i (Sec. X)."""
         nf, cols = len(self.sizes), []
+        frozen_in = [ca.if_else(first == i, frozen, u_prev[i]) for i in range(self.N)]
         for k in range(nf):
             col = []
             for i in range(self.N):
-                if self.kind == "emmae" and k >= 1 and k != i + 1:
-                    col.append(ca.if_else(first == i, frozen, u_prev[i]))
-                else:
-                    col.append(u_prev[i])
+                col.append(frozen_in[i] if self.kind == "emmae" and k >= 1 and k != i + 1 else u_prev[i])
             cols.append(ca.vertcat(*col))
         return ca.horzcat(*cols)
 
@@ -348,7 +369,7 @@ class StepBuilder:
         new = dict(X)
         # the next state of a processed sample (a binding commits it only when status is 1)
         new["Z"] = ca.if_else(m_reinit, self._init_Z(y, u_init), out["Z"])
-        new["P"] = ca.if_else(m_reinit, self._init_P(), out["P"])
+        new["P"] = self._reinit_P(m_reinit, out["P"])
         new["p"] = ca.if_else(m_reinit, X["p"], out["p"])
         new["xhat"] = ca.if_else(m_reinit, y, out["xhat"])
         dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
