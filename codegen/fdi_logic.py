@@ -9,7 +9,7 @@ the bank (``<model>_<kind>_bank``) and the logic with the input checks and
 the sample bookkeeping (first sample, missing samples, long gaps,
 non-finite updates), so a binding only copies its inputs in, calls the step
 and acts on its ``status``: 1, commit ``state_next``; otherwise keep the
-state and add one to its ``skipped`` entry (:func:`commit`).  The Python
+state and add one to its ``skipped`` entry.  The Python
 :class:`emmae.fdi.EmmaeFdi` and the C library (:class:`emmae.fdi.CompiledFdi`)
 are two bindings of these same generated functions, and so agree by
 construction.
@@ -229,10 +229,14 @@ class StepBuilder:
     surface_of : list of int or None
         Surface index of each filter (None: the no-fault filter).
     n_surf : int
+    limits : (array, array), optional
+        Surface position limits [rad]: commands enter the filters clipped to them (a surface
+        cannot go further, and one wild command must not look like a fault).
     """
 
-    def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int):
+    def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        self.limits = None if limits is None else (np.asarray(limits[0], float), np.asarray(limits[1], float))
         self.layout = state_layout(self.sizes, n_surf)
         self.logic_layout = logic_layout(n_surf)
         self.names = settings_names()
@@ -341,10 +345,13 @@ class StepBuilder:
     def step_function(self, name: str) -> ca.Function:
         lay, s, N = self.layout, self.S, self.N
         x = ca.SX.sym("state", len(lay))
-        t, y, V, u = ca.SX.sym("t"), ca.SX.sym("y", 5), ca.SX.sym("V"), ca.SX.sym("u_prev", N)
+        t, y, V, u_in = ca.SX.sym("t"), ca.SX.sym("y", 5), ca.SX.sym("V"), ca.SX.sym("u_prev", N)
         X = lay.split(x)
         valid = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)]
-                     + [_finite(u[i]) for i in range(N)] + [V >= s["V_min"]])
+                     + [_finite(u_in[i]) for i in range(N)] + [V >= s["V_min"]])
+        u = u_in
+        if self.limits is not None:
+            u = ca.vertcat(*[ca.fmin(ca.fmax(u_in[i], self.limits[0][i]), self.limits[1][i]) for i in range(N)])
         started = X["started"] != 0
         dt = t - X["t_last"]
         m_first = ca.logic_and(valid, ca.logic_not(started))
@@ -387,6 +394,6 @@ class StepBuilder:
         n_events = sum(ev[i] != 0 for i in range(N))
         outs = [lay.join(new), status, n_events, ev, role, evd,
                 out["R"], out["loglik"], out["S"]]
-        return ca.Function(name, [x, t, y, V, u, self.settings], [ca.densify(o) for o in outs],
+        return ca.Function(name, [x, t, y, V, u_in, self.settings], [ca.densify(o) for o in outs],
                            ["state", "t", "y", "V", "u_prev", "settings"],
                            ["state_next", "status", "n_events", "event", "event_role", "event_dhat", "R", "loglik", "S"])

@@ -384,7 +384,8 @@ class Registry:
         return self._steps[kind]
 
     def _step_entries(self, kind: str, bank: ca.Function) -> list[Entry]:
-        b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(SURFACES))
+        b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(SURFACES),
+                        limits=(self.aircraft.surface_min, self.aircraft.surface_max))
         self._steps[kind] = b
         K = kind.upper()
         return [

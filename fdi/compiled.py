@@ -13,7 +13,7 @@ import ctypes
 import numpy as np
 
 from emmae.codegen import FunctionSet
-from emmae.codegen.fdi_settings import schema
+from emmae.codegen.fdi_settings import get_path, schema
 from emmae.codegen.library import compiled_fdi_library
 from emmae.models import SURFACES
 
@@ -35,8 +35,7 @@ class CSettings(ctypes.Structure):
 
 
 def c_settings(settings: FdiSettings) -> CSettings:
-    from emmae.codegen.fdi_settings import get_path
-
+    """The C struct of ``settings``."""
     s = CSettings()
     for f in schema():
         v = get_path(settings, f.path)

@@ -84,6 +84,9 @@ def test_the_two_bindings_agree_exactly(compiled, case):
         assert np.array_equal(ea, eb), k
     assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events]
     assert len(py.events) >= 6, "the logic was not exercised"
+    kinds = {(e.kind, e.role) for e in py.events}
+    if kind == "emmae" and st.second_fault:  # second faults declared, first faults removed under them
+        assert {("declared", "second"), ("removed", "first"), ("removed", "second")} <= kinds
     assert py.skipped == c.skipped > 0
     assert np.array_equal(py.declared, c.declared) and np.array_equal(py.p, c.p)
     assert py.first == c.first and py.combined_probabilities() == c.combined_probabilities()

@@ -208,3 +208,31 @@ def test_classical_mmae_bank_runs_on_the_same_loop(compiled):
     assert r.fdi_p.shape[1] == 16 == 3 * 5 + 1
     assert np.allclose(r.fdi_p.sum(axis=1), 1.0)
     assert r.stopped is None
+
+
+def test_one_wild_command_does_not_latch_a_fault(compiled):
+    """A single 10 ms command of pi rad on da1 (a glitch the surface cannot follow) enters the
+    filters clipped to the surface's limits and declares nothing."""
+    fdi = EmmaeFdi(compiled, FdiSettings())
+    u_prev = None
+    for k, (t, y, cmd) in enumerate(synthetic_flight(compiled, 800, seed=4)):
+        u = cmd if u_prev is None else u_prev
+        if k == 300:
+            u = u.copy()
+            u[0] = math.pi
+        fdi.step(t, y, 30.0, u)
+        u_prev = cmd
+    assert not any(e.kind == "declared" for e in fdi.events), fdi.events
+
+
+def test_a_sample_skipped_for_overflow_keeps_the_estimates(compiled):
+    fdi = EmmaeFdi(compiled, FdiSettings())
+    flight = synthetic_flight(compiled, 100, seed=2)
+    for t, y, cmd in flight:
+        fdi.step(t, y, 30.0, cmd)
+    before = (fdi.xhat.copy(), fdi.p.copy(), fdi.dhat.copy(), fdi.skipped)
+    y_bad = np.array([1e300, 0.0, 0.0, 0.05, 0.0])  # finite, but its update overflows
+    assert not fdi.step(1.0, y_bad, 30.0, cmd)
+    assert np.array_equal(fdi.xhat, before[0]) and np.all(np.isfinite(fdi.xhat))
+    assert np.array_equal(fdi.p, before[1]) and np.array_equal(fdi.dhat, before[2])
+    assert fdi.skipped == before[3] + 1
