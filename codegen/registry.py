@@ -372,6 +372,12 @@ class Registry:
             out += self._step_entries(kind, bank.function)
         return {e.name: e for e in out}
 
+    def filter_names(self, kind: str = "emmae") -> list[str]:
+        """One label per filter of a bank: ``nf``, the surface names (EMMAE) or ``<surface>@<lambda>`` (MMAE)."""
+        if kind == "emmae":
+            return ["nf"] + list(SURFACES.names)
+        return ["nf"] + [f"{s}@{lam:.3g}" for s in SURFACES for lam in self.mmae_levels]
+
     def surface_of(self, kind: str = "emmae") -> list:
         """Surface index of each filter of a bank (None for the no-fault filter)."""
         if kind == "emmae":

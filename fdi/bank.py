@@ -21,7 +21,42 @@ from .settings import FdiSettings
 
 
 
-class FilterBank:
+class BankViews:
+    """Per-filter views of a bank's arrays, shared by :class:`FilterBank` and the FDI bindings.
+
+    Uses ``sizes``, ``n_filters`` and the flat arrays ``_Z_view``, ``_P_view`` (corrected
+    states and column-major covariances) and ``_R_view``, ``_ll_view``, ``_S_view`` (the last
+    update's residuals, log-likelihoods and residual covariances).
+    """
+
+    @property
+    def residuals(self) -> np.ndarray:
+        """Residuals y_k - h(z(k|k-1)) of the last update, shape (n_filters, 5)."""
+        return self._R_view.reshape(self.n_filters, len(FILTER_STATE))
+
+    @property
+    def loglik(self) -> np.ndarray:
+        """Gaussian log-likelihood of each filter's residual, Eq. (24)."""
+        return self._ll_view
+
+    @property
+    def residual_covariances(self) -> np.ndarray:
+        """Residual covariance S = H P H' + Rv of each filter, shape (n_filters, 5, 5)."""
+        return self._S_view.reshape(self.n_filters, len(FILTER_STATE), len(FILTER_STATE))
+
+    def covariance(self, k: int) -> np.ndarray:
+        """Corrected covariance matrix of filter ``k``."""
+        op = sum(n * n for n in self.sizes[:k])
+        n = self.sizes[k]
+        return self._P_view[op:op + n * n].reshape(n, n, order="F")
+
+    def filter_state(self, k: int) -> np.ndarray:
+        """Corrected state of filter ``k``."""
+        oz = sum(self.sizes[:k])
+        return self._Z_view[oz:oz + self.sizes[k]]
+
+
+class FilterBank(BankViews):
     """A bank of EKFs with its hypothesis probabilities.
 
     Parameters
@@ -59,10 +94,7 @@ class FilterBank:
         reg = functions.registry
         self.sizes = reg.bank_sizes(kind)
         self.n_filters = len(self.sizes)
-        if kind == "emmae":
-            self.names = ["nf"] + list(SURFACES.names)
-        else:
-            self.names = ["nf"] + [f"{s}@{lam:.3g}" for s in SURFACES for lam in reg.mmae_levels]
+        self.names = reg.filter_names(kind)
         self.surface_of = [None] + ([s for s in SURFACES] if kind == "emmae"
                                     else [s for s in SURFACES for _ in reg.mmae_levels])
         if not self.settings.floor * self.n_filters < 1:
@@ -82,6 +114,8 @@ class FilterBank:
         self._out_xhat, self._out_R, self._out_ll = f.res("xhat"), f.res("R"), f.res("loglik")
         self._out_dhat = f.res("dhat") if kind == "emmae" else None
         self._out_S = f.res("S")
+        self._Z_view, self._P_view = self._Z, self._P
+        self._R_view, self._ll_view, self._S_view = self._out_R, self._out_ll, self._out_S
         self.initialized = False
         self.reset_probabilities()
 
@@ -167,30 +201,9 @@ class FilterBank:
     def dhat(self) -> np.ndarray:
         return self._out_dhat if self._out_dhat is not None else np.full(len(SURFACES), np.nan)
 
-    @property
-    def residuals(self) -> np.ndarray:
-        return self._out_R.reshape(self.n_filters, len(FILTER_STATE))
-
-    @property
-    def loglik(self) -> np.ndarray:
-        """Gaussian log-likelihood of each filter's residual, Eq. (24)."""
-        return self._out_ll
-
-    @property
-    def residual_covariances(self) -> np.ndarray:
-        """Residual covariance S = H P H' + Rv of each filter, shape (n_filters, 5, 5)."""
-        return self._out_S.reshape(self.n_filters, 5, 5)
-
-    def covariance(self, k: int) -> np.ndarray:
-        """Corrected covariance matrix of filter ``k``."""
-        op = sum(n * n for n in self.sizes[:k])
-        n = self.sizes[k]
-        return self._P[op:op + n * n].reshape(n, n, order="F")
-
     def state(self, k: int) -> np.ndarray:
-        """Corrected state of filter ``k``."""
-        oz = sum(self.sizes[:k])
-        return self._Z[oz:oz + self.sizes[k]]
+        """Corrected state of filter ``k`` (:meth:`filter_state`)."""
+        return self.filter_state(k)
 
     def surface_probabilities(self) -> np.ndarray:
         """Probability that each surface has failed (MMAE: summed over its fault levels)."""

@@ -24,6 +24,7 @@ from emmae.codegen.fdi_logic import STATUS_TIME
 from emmae.codegen.fdi_settings import settings_vector
 from emmae.models import SURFACES
 
+from .bank import BankViews
 from .errors import FdiSettingsError, MeasurementError, TimeOrderError
 from .settings import FdiSettings
 
@@ -53,7 +54,7 @@ class FdiEvent:
         return d
 
 
-class FdiBinding:
+class FdiBinding(BankViews):
     """What :class:`EmmaeFdi` and :class:`emmae.fdi.CompiledFdi` share: the two are
     bindings of the same generated step (``<model>_<kind>_step``) and differ only in
     how they call it (CasADi's buffer interface or the C library).
@@ -75,10 +76,7 @@ class FdiBinding:
         self.layout = builder.layout
         self.sizes = list(builder.sizes)
         self.n_filters = len(self.sizes)
-        if kind == "emmae":
-            self.names = ["nf"] + list(SURFACES.names)
-        else:
-            self.names = ["nf"] + [f"{s}@{lam:.3g}" for s in SURFACES for lam in reg.mmae_levels]
+        self.names = reg.filter_names(kind)
         if not self.settings.floor * self.n_filters < 1:
             raise FdiSettingsError(
                 f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
@@ -92,6 +90,8 @@ class FdiBinding:
                   "skipped", "t_last", "started", "Z", "P"):
             setattr(self, "_v_" + b, st[lay.slice(b)])
         self._ev, self._role, self._evd = self._out["event"], self._out["event_role"], self._out["event_dhat"]
+        self._Z_view, self._P_view = self._v_Z, self._v_P
+        self._R_view, self._ll_view, self._S_view = self._out["R"], self._out["loglik"], self._out["S"]
 
     def reset(self) -> None:
         """Back to the state before the first sample (events cleared)."""
@@ -175,32 +175,6 @@ class FdiBinding:
     @property
     def skipped(self) -> int:
         return int(self._v_skipped[0])
-
-    @property
-    def residuals(self) -> np.ndarray:
-        """Residuals y_k - h(z(k|k-1)) of the last bank update, shape (n_filters, 5)."""
-        return self._out["R"].reshape(self.n_filters, 5)
-
-    @property
-    def loglik(self) -> np.ndarray:
-        """Gaussian log-likelihood of each filter's residual, Eq. (24), of the last bank update."""
-        return self._out["loglik"]
-
-    @property
-    def residual_covariances(self) -> np.ndarray:
-        """Residual covariance S = H P H' + Rv of each filter, shape (n_filters, 5, 5)."""
-        return self._out["S"].reshape(self.n_filters, 5, 5)
-
-    def covariance(self, k: int) -> np.ndarray:
-        """Corrected covariance matrix of filter ``k``."""
-        op = sum(n * n for n in self.sizes[:k])
-        n = self.sizes[k]
-        return self._v_P[op:op + n * n].reshape(n, n, order="F")
-
-    def filter_state(self, k: int) -> np.ndarray:
-        """Corrected state of filter ``k``."""
-        oz = sum(self.sizes[:k])
-        return self._v_Z[oz:oz + self.sizes[k]]
 
     def estimate(self, i: int) -> float:
         """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
