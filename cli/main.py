@@ -7,12 +7,51 @@ from pathlib import Path
 
 import numpy as np
 
+from emmae.models.errors import ConfigurationError, EmmaeError
+
+
+class UsageError(ConfigurationError):
+    """A command-line argument that cannot work (checked before any work starts)."""
+
+
+def _out_dir(path, inputs=()) -> Path:
+    """``--out``: a directory (created if missing), never an existing file nor one holding an input."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {path}: exists and is not a directory")
+    for f in inputs:
+        f = Path(f)
+        if f.exists() and f.resolve().parent == out.resolve() and f.name in ("fdi.csv", "events.json"):
+            raise UsageError(f"--out {path}: would write over the input {f}")
+    return out
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return v
+
 
 def _cmd_codegen(args) -> int:
     from emmae.codegen import Registry, compile_shared, generate_c
     from emmae.codegen.generate import library_suffix
     from emmae.models import load_aircraft
 
+    _out_dir(args.out)
     ac = load_aircraft(args.aircraft)
     reg = Registry(ac)
     if args.library:
@@ -60,9 +99,10 @@ def _cmd_simulate(args) -> int:
 
     from emmae.sim.runner import run_scenario
 
-    sc, r, m = run_scenario(args.scenario, args.seed, progress=not args.no_progress, aircraft=args.aircraft,
+    out = _out_dir(args.out)
+    progress = not args.no_progress and sys.stderr.isatty()
+    sc, r, m = run_scenario(args.scenario, args.seed, progress=progress, aircraft=args.aircraft,
                             fdi_engine=args.fdi_engine)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     r.write_timeseries(out / "timeseries.csv")
     if r.fdi_p is not None:
@@ -95,8 +135,10 @@ def _cmd_replay(args) -> int:
     from emmae.fdi import FdiSettings
     from emmae.fdi.replay import read_log, replay, write_outputs
 
+    _out_dir(args.out, inputs=[args.log])
     st = FdiSettings(Ts=args.Ts)
     st.supervisor.enabled = args.supervisor
+    st.validate()
     fdi, table = replay(read_log(args.log), _functions(args.aircraft), st, args.kind)
     write_outputs(args.out, fdi.names, table, fdi.events, fdi.skipped, fdi.kind)
     print(f"replayed {len(table)} samples ({fdi.skipped} skipped): {len(fdi.events)} events; wrote {args.out}/fdi.csv, events.json")
@@ -141,11 +183,20 @@ def _cmd_golden(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="emmae", description="EMMAE actuator fault detection, isolation and reconfiguration")
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = argparse.ArgumentParser(prog="emmae", description="EMMAE actuator fault detection, isolation and reconfiguration",
+                                formatter_class=fmt)
+    p.add_argument("--version", action="version", version=f"emmae {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
+    _add = sub.add_parser
+
+    def add_parser(name, **kw):
+        return _add(name, formatter_class=fmt, **kw)
+
+    sub.add_parser = add_parser
 
     c = sub.add_parser("codegen", help="generate (and compile) the C code of an aircraft")
-    c.add_argument("--aircraft", default=None, help="built-in name or TOML file (default: paper_uav)")
+    c.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
     c.add_argument("--out", default="emmae_generated", help="output directory")
     c.add_argument("--no-compile", action="store_true", help="write the C sources only")
     c.add_argument("--opt", default="-O2", help="optimization flag for the compiler")
@@ -154,18 +205,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_codegen)
 
     t = sub.add_parser("trim", help="straight-level trim of an aircraft")
-    t.add_argument("--aircraft", default=None)
-    t.add_argument("--speed", type=float, default=30.0, help="airspeed [m/s]")
+    t.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
+    t.add_argument("--speed", type=_positive_float, default=30.0, help="airspeed [m/s]")
     t.add_argument("--altitude", type=float, default=100.0, help="altitude [m]")
     t.set_defaults(func=_cmd_trim)
 
     s = sub.add_parser("simulate", help="fly a scenario closed loop with the FDI")
     s.add_argument("scenario", nargs="?", default="paper-vii", help="built-in name (emmae scenarios) or TOML file")
-    s.add_argument("--seed", type=int, default=None)
-    s.add_argument("--out", default="emmae_out")
-    s.add_argument("--aircraft", default=None)
-    s.add_argument("--no-figures", action="store_true")
-    s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--seed", type=_nonnegative_int, default=None, help="noise seed (None: the scenario's)")
+    s.add_argument("--out", default="emmae_out", help="output directory (created)")
+    s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav, or the scenario's)")
+    s.add_argument("--no-figures", action="store_true", help="write no figures")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",
                    help="FDI implementation: the compiled C library or the Python EmmaeFdi (same numbers)")
     s.set_defaults(func=_cmd_simulate)
@@ -175,16 +226,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("replay", help="run the FDI offline on a recorded flight log")
     s.add_argument("log", help="CSV with t, p, q, r, alpha, beta, V, da1, da2, de1, de2, dr (SI, rad)")
-    s.add_argument("--out", default="emmae_replay")
-    s.add_argument("--aircraft", default=None)
-    s.add_argument("--kind", choices=("emmae", "mmae"), default="emmae")
-    s.add_argument("--Ts", type=float, default=0.01, help="nominal sampling period [s]")
+    s.add_argument("--out", default="emmae_replay", help="output directory (created; never the log's own)")
+    s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
+    s.add_argument("--kind", choices=("emmae", "mmae"), default="emmae", help="filter bank")
+    s.add_argument("--Ts", type=_positive_float, default=0.01, help="nominal sampling period [s]")
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
     s.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("table", help="run the paper scenarios and print the paper-vs-emmae table")
     s.add_argument("--update-readme", default=None, metavar="README", help="replace the table in this file")
-    s.add_argument("--jobs", type=int, default=2)
+    s.add_argument("--jobs", type=int, default=2, help="parallel runs")
     s.set_defaults(func=_cmd_table)
 
     s = sub.add_parser("settings", help="list every FDI setting: scenario key, default, unit, range, paper reference")
@@ -192,24 +243,56 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_settings)
 
     s = sub.add_parser("golden", help="metrics of a golden scenario (to update tests/golden deliberately)")
-    s.add_argument("scenario", nargs="?", default="golden-short")
-    s.add_argument("--write", default=None, metavar="JSON")
+    s.add_argument("scenario", nargs="?", default="golden-short", help="built-in name or TOML file")
+    s.add_argument("--write", default=None, metavar="JSON", help="write the record to this file (None: print it)")
     s.set_defaults(func=_cmd_golden)
     return p
 
 
-def main(argv=None) -> int:
-    from emmae.fdi import LogFormatError
-    from emmae.models import AircraftFileError
-    from emmae.sim import ScenarioFileError
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
+        return version("emmae")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "unknown"
+
+
+def main(argv=None) -> int:
+    """Run one command; every expected failure is one line on stderr and exit code 2.
+
+    Expected failures: any :class:`~emmae.models.errors.EmmaeError` (malformed
+    files, settings out of range, a refused trim, an impossible allocation, a
+    compiler failure), OS errors (missing or unwritable files) and files that
+    are not UTF-8 text.  Ctrl-C exits with 130, a closed output pipe quietly.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
-    except (AircraftFileError, ScenarioFileError, LogFormatError) as exc:
-        print(f"emmae: {exc}", file=sys.stderr)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler
+        return code
+    except (EmmaeError, OSError, UnicodeDecodeError) as exc:
+        if isinstance(exc, BrokenPipeError):
+            return _broken_pipe()
+        text = str(exc).strip().splitlines()
+        print(f"emmae: {text[0] if text else type(exc).__name__}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("emmae: interrupted", file=sys.stderr)
+        return 130
+
+
+def _broken_pipe() -> int:
+    """The reader of our output went away (``emmae scenarios | head``): stop quietly."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except OSError:
+        pass
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

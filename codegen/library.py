@@ -142,7 +142,7 @@ def compiled_fdi_library(registry: Registry, directory=None, kind: str = "emmae"
     ``emmae_init``) and cached in :func:`emmae.codegen.cache_dir` under the
     hash of its sources, like the compiled generated functions.
     """
-    from .numeric import cache_dir
+    from .numeric import cache_dir, cached_build
 
     directory = Path(directory) if directory is not None else cache_dir()
     with tempfile.TemporaryDirectory() as tmp:
@@ -152,6 +152,5 @@ def compiled_fdi_library(registry: Registry, directory=None, kind: str = "emmae"
             if f.suffix in (".c", ".h"):
                 h.update(f.name.encode() + b"\0" + f.read_bytes())
         so = directory / f"libemmae_fdi_{registry.model_name}_{kind}_{h.hexdigest()[:16]}{library_suffix()}"
-        if not so.exists():
-            compile_library(tmp, so)
+        cached_build(so, lambda target: compile_library(tmp, target))
     return so

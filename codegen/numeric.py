@@ -38,6 +38,32 @@ def cache_dir() -> Path:
     return Path(base) / "emmae"
 
 
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def cached_build(so: Path, build) -> Path:
+    """A cached shared library, built by ``build(so)`` when it is missing or damaged.
+
+    The digest of every library built is kept beside it (``<name>.sha256``); a
+    library whose bytes no longer match it (cut short, overwritten) is rebuilt
+    before anything loads it, since loading a damaged shared object can crash
+    the process.
+    """
+    side = so.with_name(so.name + ".sha256")
+    if so.exists() and side.exists():
+        try:
+            if side.read_text().strip() == _file_digest(so):
+                return so
+        except OSError:
+            pass
+    build(so)
+    tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+    tmp.write_text(_file_digest(so) + "\n")
+    os.replace(tmp, side)
+    return so
+
+
 def compiled_library(registry: Registry, directory: str | Path | None = None) -> Path:
     """Generate, compile (once, keyed by the C source's hash) and return the library path."""
     directory = Path(directory) if directory is not None else cache_dir()
@@ -45,8 +71,7 @@ def compiled_library(registry: Registry, directory: str | Path | None = None) ->
         c_path, _ = generate_c(registry, tmp)
         digest = hashlib.sha256(c_path.read_bytes()).hexdigest()[:16]
         so = directory / f"lib{registry.model_name}_{digest}{library_suffix()}"
-        if not so.exists():
-            compile_shared(c_path, so)
+        cached_build(so, lambda target: compile_shared(c_path, target))
     return so
 
 
@@ -58,8 +83,9 @@ class FunctionSet:
     aircraft : Aircraft, str, Path or None
         An :class:`Aircraft`, a built-in name or a TOML path (default aircraft if None).
     backend : {"auto", "compiled", "casadi"}
-        ``auto`` compiles when a C compiler is present and falls back to the
-        CasADi virtual machine (slower, same numbers) with a warning otherwise.
+        ``auto`` compiles when a C compiler is present and works, and falls
+        back to the CasADi virtual machine (slower, same numbers) with a
+        warning otherwise; ``compiled`` raises :class:`CodegenError` instead.
     """
 
     def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None):
@@ -70,12 +96,23 @@ class FunctionSet:
             registry = Registry(ac)
         self.registry = registry
         self.aircraft = registry.aircraft
+        self.library: Path | None = None
         if backend == "auto":
-            backend = "compiled" if find_compiler() else "casadi"
-            if backend == "casadi":
+            if find_compiler() is None:
                 warnings.warn("no C compiler found: using CasADi's virtual machine (slower)", RuntimeWarning)
+                backend = "casadi"
+            else:
+                try:
+                    self.library = compiled_library(registry)
+                    backend = "compiled"
+                except CodegenError as exc:
+                    first = str(exc).splitlines()[0]
+                    warnings.warn(f"the C compiler failed ({first}): using CasADi's virtual machine (slower)",
+                                  RuntimeWarning)
+                    backend = "casadi"
+        elif backend == "compiled":
+            self.library = compiled_library(registry)
         self.backend = backend
-        self.library: Path | None = compiled_library(registry) if backend == "compiled" else None
         self._cache: dict[str, ca.Function] = {}
 
     def __getitem__(self, name: str) -> ca.Function:
@@ -172,6 +209,15 @@ def compile_functions(name: str, functions: list[ca.Function], directory: str | 
     """
     if find_compiler() is None:
         return {f.name(): f for f in functions}
+    try:
+        return _compile_functions(name, functions, directory)
+    except CodegenError as exc:
+        warnings.warn(f"the C compiler failed ({str(exc).splitlines()[0]}): {name} runs on CasADi's virtual machine",
+                      RuntimeWarning)
+        return {f.name(): f for f in functions}
+
+
+def _compile_functions(name: str, functions: list[ca.Function], directory) -> dict:
     directory = Path(directory) if directory is not None else cache_dir()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{name}.c")
@@ -182,6 +228,5 @@ def compile_functions(name: str, functions: list[ca.Function], directory: str | 
         c_path.write_text(_PRAGMA + c_path.read_text())
         digest = hashlib.sha256(c_path.read_bytes()).hexdigest()[:16]
         so = directory / f"lib{name}_{digest}{library_suffix()}"
-        if not so.exists():
-            compile_shared(c_path, so)
+        cached_build(so, lambda target: compile_shared(c_path, target))
     return {f.name(): ca.external(f.name(), str(so)) for f in functions}

@@ -44,7 +44,14 @@ def read_log(path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
-    with open(path, newline="") as fh:
+    try:
+        return _read_rows(path)
+    except UnicodeDecodeError:
+        raise LogFormatError(f"{path}: not a UTF-8 text (CSV) file") from None
+
+
+def _read_rows(path: Path) -> np.ndarray:
+    with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.reader(fh)
         try:
             header = [h.strip() for h in next(reader)]

@@ -17,13 +17,13 @@ from pathlib import Path
 from emmae.codegen import DEFAULT_MMAE_LEVELS
 from emmae.codegen.fdi_settings import schema, set_path
 from emmae.fdi import FdiSettings
-from emmae.models import SURFACES
+from emmae.models import BUILTIN_AIRCRAFT, SURFACES
 from emmae.models.units import DEG
 
 from .autopilot import Guidance, Waypoint
 from .errors import FaultScheduleError, ScenarioFileError
 from .faults import KINDS, Fault, FaultSchedule
-from .simulation import SimConfig
+from .simulation import MAX_LOG_BYTES, SimConfig
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -113,6 +113,11 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioFileError("simulation.control_source", "expected estimate or measurement", source)
     if cfg.integrator not in ("rk4", "euler"):
         raise ScenarioFileError("simulation.integrator", "expected rk4 or euler", source)
+    if cfg.seed < 0:
+        raise ScenarioFileError("simulation.seed", f"must be >= 0, got {cfg.seed}", source)
+    if cfg.log_bytes() > MAX_LOG_BYTES:
+        raise ScenarioFileError("simulation.duration", f"{cfg.duration:g} s at Ts = {cfg.Ts:g} s would log "
+                                f"{cfg.log_bytes() / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:.0f} GiB)", source)
     second_stage = False
     if fdi.get("enabled", True):
         st = FdiSettings(Ts=cfg.Ts)
@@ -195,12 +200,21 @@ def load_scenario(spec: str | Path) -> Scenario:
         path = Path(spec)
         if not path.is_file():
             raise ScenarioFileError("<file>", f"no such scenario file or built-in (built-ins: {', '.join(builtin_scenarios())})", spec)
-        text, source = path.read_text(), path.name
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise ScenarioFileError("<file>", "not a UTF-8 text file", spec) from None
+        source = path.name
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioFileError("<toml>", f"not valid TOML: {exc}", source) from None
-    return scenario_from_dict(data, source)
+    sc = scenario_from_dict(data, source)
+    if sc.aircraft is not None and sc.aircraft not in BUILTIN_AIRCRAFT and spec not in builtin_scenarios():
+        ac = Path(sc.aircraft)
+        if not ac.is_absolute():  # a scenario's aircraft file is relative to the scenario file
+            sc.aircraft = str(Path(spec).parent / ac)
+    return sc
 
 
 def with_seed(sc: Scenario, seed: int | None) -> Scenario:

@@ -16,12 +16,13 @@ from __future__ import annotations
 import copy
 import csv
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from emmae.allocation import AllocatorSettings, ControlAllocator
-from emmae.codegen import FunctionSet
+from emmae.codegen import CodegenError, FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.models import SIXDOF_STATE, SURFACES, Layout, trim_straight_level
 
@@ -84,7 +85,22 @@ class SimConfig:
             raise SimulationError(f"fdi_engine must be one of {FDI_ENGINES}, got {self.fdi_engine!r}")
         if self.fdi is not None and abs(self.fdi.Ts - self.Ts) > 1e-12:
             raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise SimulationError(f"seed must be a whole number >= 0, got {self.seed!r}")
+        need = self.log_bytes()
+        if need > MAX_LOG_BYTES:
+            raise SimulationError(f"a {self.duration:g} s run at Ts = {self.Ts:g} s would log {need / 2**30:.1f} GiB "
+                                  f"(limit {MAX_LOG_BYTES / 2**30:.0f} GiB): shorten the duration or raise Ts")
 
+    def log_bytes(self) -> int:
+        """Memory the run's time history and FDI logs take [bytes], checked before allocating them."""
+        steps = int(round(self.duration / self.Ts)) + 1
+        per_step = len(COLUMNS) + (0 if self.fdi is None else 48 + 4 * len(SURFACES))
+        return steps * per_step * 8
+
+
+#: Largest time history a run may allocate [bytes] (a typo in a duration must not exhaust memory).
+MAX_LOG_BYTES = 4 * 2**30
 
 #: Columns of the time history, with units.
 COLUMNS = (
@@ -167,7 +183,14 @@ def make_fdi(cfg: SimConfig, functions: FunctionSet):
     """The FDI of a run: :class:`CompiledFdi` or :class:`EmmaeFdi` as ``cfg.fdi_engine`` says."""
     engine = cfg.fdi_engine
     if engine == "auto":
-        engine = "c" if functions.backend == "compiled" else "python"
+        if functions.backend != "compiled":
+            return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
+        try:
+            return CompiledFdi(functions, cfg.fdi, cfg.fdi_kind)
+        except CodegenError as exc:
+            warnings.warn(f"the C FDI library could not be built ({str(exc).splitlines()[0]}): using EmmaeFdi",
+                          RuntimeWarning)
+            return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
     if engine == "c":
         return CompiledFdi(functions, cfg.fdi, cfg.fdi_kind)
     return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)

@@ -122,7 +122,8 @@ def test_compiled_fdi_library_is_built_once(compiled, tmp_path):
     a = compiled_fdi_library(compiled.registry, tmp_path)
     mtime = a.stat().st_mtime_ns
     b = compiled_fdi_library(compiled.registry, tmp_path)
-    assert a == b and b.stat().st_mtime_ns == mtime and len(list(tmp_path.iterdir())) == 1
+    assert a == b and b.stat().st_mtime_ns == mtime
+    assert sorted(p.name for p in tmp_path.iterdir()) == [a.name, a.name + ".sha256"]  # the library and its digest
 
 
 def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
