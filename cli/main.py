@@ -133,15 +133,23 @@ def _cmd_scenarios(args) -> int:
 
 def _cmd_replay(args) -> int:
     from emmae.fdi import FdiSettings
-    from emmae.fdi.replay import read_log, replay, write_outputs
+    from emmae.fdi.replay import check_log, read_log, replay, write_outputs
 
     _out_dir(args.out, inputs=[args.log])
     st = FdiSettings(Ts=args.Ts)
     st.supervisor.enabled = args.supervisor
     st.validate()
-    fdi, table = replay(read_log(args.log), _functions(args.aircraft), st, args.kind)
-    write_outputs(args.out, fdi.names, table, fdi.events, fdi.skipped, fdi.kind)
-    print(f"replayed {len(table)} samples ({fdi.skipped} skipped): {len(fdi.events)} events; wrote {args.out}/fdi.csv, events.json")
+    fs = _functions(args.aircraft)
+    checked = check_log(read_log(args.log), st, (fs.aircraft.surface_min, fs.aircraft.surface_max), args.time_unit)
+    for w in checked.warnings:
+        print(f"emmae: warning: {w}", file=sys.stderr)
+    fdi, table = replay(checked.rows, fs, st, args.kind)
+    write_outputs(args.out, fdi.names, table, fdi.events, fdi.skipped, fdi.kind,
+                  extra={"samples": fdi.sample_counts, "log_warnings": checked.warnings})
+    print(f"replayed {len(checked.rows)} rows: {len(table)} processed, {fdi.skipped} skipped; {len(fdi.events)} events")
+    for text, n in fdi.sample_counts.items():
+        print(f"  {n:8d}  {text}")
+    print(f"wrote {args.out}/fdi.csv, events.json")
     return 0
 
 
@@ -230,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
     s.add_argument("--kind", choices=("emmae", "mmae"), default="emmae", help="filter bank")
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="nominal sampling period [s]")
+    s.add_argument("--time-unit", choices=("s", "ms", "us"), default="s", help="unit of the log's t column")
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
     s.set_defaults(func=_cmd_replay)
 

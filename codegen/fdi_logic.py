@@ -19,7 +19,8 @@ Booleans are stored as 0.0 / 1.0, the first-fault index as a number (-1: none).
 
 Step status (output ``status``): 1 the sample was processed, 0 it was
 skipped (non-finite input, airspeed below ``V_min``, or a bank update that
-would not be finite), -2 the time stamp does not increase.  A skipped sample
+would not be finite), -2 the time stamp does not increase; ``reason`` says
+which case it was (:data:`REASONS`).  A skipped sample
 leaves the state as it was (its estimates included) and is counted in
 ``skipped``; ``state_next`` is meaningful only with status 1 (leaving the
 choice to the binding saves the step a select on every state entry).
@@ -41,6 +42,18 @@ from .fdi_settings import settings_names
 DBL_MAX = float(np.finfo(float).max)
 
 STATUS_PROCESSED, STATUS_SKIPPED, STATUS_TIME = 1, 0, -2
+
+#: What happened to a sample (the step's ``reason`` output), by code.
+REASONS = {
+    1: "processed",
+    2: "processed after a gap, bridged by one prediction",
+    3: "re-initialized the filter states after a gap longer than max_gap",
+    4: "first sample",
+    -1: "skipped: a non-finite value",
+    -2: "skipped: airspeed below V_min",
+    -3: "skipped: the update would not be finite",
+    -4: "skipped: the time stamp does not increase",
+}
 
 #: Blocks of the logic state (a part of the FDI state).
 LOGIC_BLOCKS = ("sp", "filtered", "lowpass", "above", "below", "ex_above", "ex_below", "declared", "excited",
@@ -81,6 +94,14 @@ def _all(conds):
     out = conds[0]
     for c in conds[1:]:
         out = ca.logic_and(out, c)
+    return out
+
+
+def _pick_first(cases, default):
+    """The value of the first (condition, value) pair whose condition holds, else ``default``."""
+    out = ca.SX(default)
+    for cond, value in reversed(cases):
+        out = ca.if_else(cond, value, out)
     return out
 
 
@@ -389,11 +410,16 @@ class StepBuilder:
         new.update(L_next)
         new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"], new["dhat"][i]) for i in range(N)])
         status = ca.if_else(m_proc, STATUS_PROCESSED, ca.if_else(m_time, STATUS_TIME, STATUS_SKIPPED))
+        finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)] + [_finite(u_in[i]) for i in range(N)])
+        bridged = ca.logic_and(m_step, dt > 1.5 * s["Ts"])
+        reason = _pick_first([(m_first, 4), (m_gap, 3), (bridged, 2), (m_step, 1), (ca.logic_not(finite_in), -1),
+                              (ca.logic_not(valid), -2), (m_time, -4)], -3)
         ev = ca.if_else(m_proc, ev, 0)
         role = ca.if_else(m_proc, role, 0)
         n_events = sum(ev[i] != 0 for i in range(N))
-        outs = [lay.join(new), status, n_events, ev, role, evd,
+        outs = [lay.join(new), status, reason, n_events, ev, role, evd,
                 out["R"], out["loglik"], out["S"]]
         return ca.Function(name, [x, t, y, V, u_in, self.settings], [ca.densify(o) for o in outs],
                            ["state", "t", "y", "V", "u_prev", "settings"],
-                           ["state_next", "status", "n_events", "event", "event_role", "event_dhat", "R", "loglik", "S"])
+                           ["state_next", "status", "reason", "n_events", "event", "event_role", "event_dhat",
+                            "R", "loglik", "S"])

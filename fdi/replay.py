@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -108,6 +109,96 @@ def replay(rows: np.ndarray, functions: FunctionSet, settings: FdiSettings | Non
     if not table:
         raise LogFormatError("no valid sample in the log")
     return fdi, np.array(table)
+
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+
+
+@dataclass
+class LogCheck:
+    """What :func:`check_log` found in a log and did about it.
+
+    rows : the rows with time in seconds and isolated time glitches set to NaN;
+    warnings : one line per finding that does not stop the replay (with counts).
+    """
+
+    rows: np.ndarray
+    warnings: list = field(default_factory=list)
+
+
+def _p99(a) -> float:
+    """99th percentile of the finite entries (0 when there are none)."""
+    a = np.asarray(a)[np.isfinite(a)]
+    return float(np.percentile(a, 99)) if a.size else 0.0
+
+
+def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: str = "s") -> LogCheck:
+    """Sanity checks of a log before it is replayed.
+
+    * time: converted from ``time_unit``; a median step far from the FDI's
+      ``Ts`` that matches milliseconds or microseconds is an error (the filters
+      would see every sample as a long gap); an isolated time stamp far ahead
+      of both neighbours (a glitch that would make the rest of the log look
+      backwards) is treated as missing, and counted;
+    * angles that look like degrees (alpha, beta or rates far beyond what a
+      fixed-wing UAV flies) are an error: the FDI would declare false faults;
+    * commands beyond the surfaces' position ``limits`` [rad]: counted (the
+      FDI clips them); far beyond, as if in degrees, an error;
+    * airspeed outside 0-150 m/s: counted.
+
+    Raises
+    ------
+    LogFormatError
+        Where the replay would be meaningless, naming the column and the fix.
+    """
+    if time_unit not in TIME_UNITS:
+        raise LogFormatError(f"time unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+    rows = np.array(rows, dtype=float)
+    out = LogCheck(rows)
+    t = rows[:, ROW_T] = rows[:, ROW_T] * TIME_UNITS[time_unit]
+    ok = np.isfinite(t)
+    steps = np.diff(t[ok])
+    steps = steps[steps > 0]
+    if steps.size:
+        med = float(np.median(steps))
+        for unit, scale in (("ms", 1e3), ("us", 1e6)):
+            if 0.5 * scale * settings.Ts < med < 2 * scale * settings.Ts:
+                raise LogFormatError(f"column t: the median time step is {med:g} against Ts = {settings.Ts:g} s; "
+                                     f"the time looks like {unit}: replay with --time-unit {unit}")
+        if not 0.2 * settings.Ts <= med <= 5 * settings.Ts:
+            out.warnings.append(f"the log's median time step {med:g} s differs from the FDI's Ts = {settings.Ts:g} s")
+    k = np.flatnonzero(ok)
+    if k.size >= 3:
+        tk = t[k]
+        glitch = np.zeros(k.size, bool)
+        glitch[1:-1] = (tk[1:-1] > tk[2:]) & (tk[:-2] <= tk[2:])
+        if glitch.any():
+            rows[k[glitch], ROW_T] = np.nan
+            out.warnings.append(f"{int(glitch.sum())} time stamp(s) far ahead of both neighbours treated as missing")
+    y = rows[:, ROW_Y]
+    with np.errstate(invalid="ignore"):
+        rates, angles = np.abs(y[:, :3]), np.abs(y[:, 3:])
+        if _p99(angles) > 1.2:
+            raise LogFormatError("columns alpha, beta: values beyond 1.2 rad (69 deg) in more than 1 % of the rows: "
+                                 "the angles look like degrees; the log must be in radians")
+        if _p99(rates) > 15:
+            raise LogFormatError("columns p, q, r: rates beyond 15 rad/s in more than 1 % of the rows: "
+                                 "they look like deg/s; the log must be in rad/s")
+        if limits is not None:
+            u = rows[:, ROW_U]
+            lo, hi = np.asarray(limits[0]), np.asarray(limits[1])
+            beyond = (u < lo - 1e-6) | (u > hi + 1e-6)
+            if _p99(np.abs(u)) > 3 * max(np.max(np.abs(lo)), np.max(hi)):
+                raise LogFormatError("surface columns: commands far beyond the position limits: they look like degrees; "
+                                     "the log must be in radians")
+            if beyond.any():
+                out.warnings.append(f"{int(beyond.any(axis=1).sum())} row(s) command a surface beyond its position "
+                                    f"limits (clipped by the FDI)")
+        V = rows[:, ROW_V]
+        odd = (V < 0) | (V > 150)
+        if odd.any():
+            out.warnings.append(f"{int(odd.sum())} row(s) with an airspeed outside 0-150 m/s")
+    return out
 
 
 def write_outputs(out_dir, filter_names, table: np.ndarray, events, skipped: int, kind: str,

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from emmae.codegen import FunctionSet
-from emmae.codegen.fdi_logic import STATUS_TIME
+from emmae.codegen.fdi_logic import REASONS, STATUS_TIME
 from emmae.codegen.fdi_settings import settings_vector
 from emmae.models import SURFACES
 
@@ -97,6 +97,12 @@ class FdiBinding(BankViews):
         """Back to the state before the first sample (events cleared)."""
         self._initial_state()
         self.events: list[FdiEvent] = []
+        self._reason_counts = dict.fromkeys(REASONS, 0)
+
+    @property
+    def sample_counts(self) -> dict:
+        """How many samples each case of :data:`emmae.codegen.fdi_logic.REASONS` took, by its text."""
+        return {REASONS[k]: n for k, n in self._reason_counts.items() if n}
 
     # ------------------------------------------------------------------ step
     def step(self, t: float, y, V: float, u_prev) -> bool:
@@ -116,6 +122,7 @@ class FdiBinding(BankViews):
         t_last = self._v_t_last[0]
         self._call(t, y, V, u_prev)
         status = self._status[0]
+        self._reason_counts[int(self._out["reason"][0])] += 1
         if status > 0:
             if self._n_events[0]:
                 self._collect_events(float(t))
@@ -162,6 +169,11 @@ class FdiBinding(BankViews):
     def dhat(self) -> np.ndarray:
         """The surface filters' deflection estimates [rad] (NaN before the first commands)."""
         return self._v_dhat.copy()
+
+    @property
+    def last_reason(self) -> int:
+        """What happened to the last sample (a code of :data:`emmae.codegen.fdi_logic.REASONS`)."""
+        return int(self._out["reason"][0])
 
     @property
     def first(self) -> int | None:

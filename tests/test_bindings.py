@@ -64,7 +64,7 @@ def drive(fdi, rows, replay=False):
             r = fdi.step(t, y, V, u_prev)
         except TimeOrderError:
             r = "time"
-        out.append((r, fdi._state.copy(), fdi.excitation(t if math.isfinite(t) else 0.0)))
+        out.append(((r, fdi.last_reason), fdi._state.copy(), fdi.excitation(t if math.isfinite(t) else 0.0)))
         if not replay or np.isfinite(u).all():
             u_prev = u
     return out
@@ -88,6 +88,7 @@ def test_the_two_bindings_agree_exactly(compiled, case):
     if kind == "emmae" and st.second_fault:  # second faults declared, first faults removed under them
         assert {("declared", "second"), ("removed", "first"), ("removed", "second")} <= kinds
     assert py.skipped == c.skipped > 0
+    assert py.sample_counts == c.sample_counts and len(py.sample_counts) >= 6  # most cases of a sample occurred
     assert np.array_equal(py.declared, c.declared) and np.array_equal(py.p, c.p)
     assert py.first == c.first and py.combined_probabilities() == c.combined_probabilities()
     np.testing.assert_array_equal(py.residuals, c.residuals)

@@ -126,3 +126,71 @@ def test_a_scenarios_aircraft_file_is_relative_to_the_scenario(tmp_path):
     (d / "s.toml").write_text('name = "s"\n[simulation]\nduration = 1.0\naircraft = "my_uav.toml"\n')
     sc = load_scenario(d / "s.toml")
     assert Path(sc.aircraft) == d / "my_uav.toml"
+
+
+@pytest.fixture(scope="module")
+def flight_log(tmp_path_factory, compiled):
+    """A 20 s simulated log with a da1 lock (10 s), written as emmae replay reads it."""
+    import math
+
+    from emmae.fdi import FdiSettings
+    from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
+
+    faults = FaultSchedule([Fault("da1", "lock", 5.0, 15.0, value=4 * math.pi / 180)])
+    st = FdiSettings.paper()
+    r = Simulation(SimConfig(duration=20.0, faults=faults, fdi=st, seed=2), compiled).run()
+    d = tmp_path_factory.mktemp("log")
+    r.write_log(d / "log.csv")
+    return d / "log.csv"
+
+
+def rewrite(src, dst, fn):
+    import numpy as np
+
+    lines = Path(src).read_text().splitlines()
+    header = lines[0].split(",")
+    rows = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:] if not ln.startswith("[")])
+    rows = fn(header, rows)
+    Path(dst).write_text(",".join(header) + "\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n")
+
+
+def test_a_log_in_milliseconds_is_refused_then_replays_with_its_unit(flight_log, tmp_path):
+    import json
+
+    ms = tmp_path / "ms.csv"
+    rewrite(flight_log, ms, lambda h, r: (r.__setitem__((slice(None), h.index("t")), r[:, h.index("t")] * 1000), r)[1])
+    assert_clean_failure(emmae("replay", ms, "--out", tmp_path / "a"), "--time-unit ms")
+    assert emmae("replay", flight_log, "--out", tmp_path / "s").returncode == 0
+    assert emmae("replay", ms, "--out", tmp_path / "b", "--time-unit", "ms").returncode == 0
+    ev_s = json.loads((tmp_path / "s" / "events.json").read_text())
+    ev_ms = json.loads((tmp_path / "b" / "events.json").read_text())
+    assert ev_s["events"] and [e["surface"] for e in ev_ms["events"]] == [e["surface"] for e in ev_s["events"]]
+    assert ev_s["samples"]["processed"] > 1900
+
+
+def test_a_log_in_degrees_is_refused(flight_log, tmp_path):
+    deg = tmp_path / "deg.csv"
+
+    def to_deg(h, r):
+        for c in ("alpha", "beta", "p", "q", "r"):
+            r[:, h.index(c)] *= 180 / 3.141592653589793
+        return r
+    rewrite(flight_log, deg, to_deg)
+    assert_clean_failure(emmae("replay", deg, "--out", tmp_path / "o"), "degrees")
+
+
+def test_one_forward_time_glitch_does_not_drop_the_rest_of_the_log(flight_log, tmp_path):
+    import json
+
+    bad = tmp_path / "glitch.csv"
+
+    def glitch(h, r):
+        r[700, h.index("t")] += 1000.0
+        return r
+    rewrite(flight_log, bad, glitch)
+    proc = emmae("replay", bad, "--out", tmp_path / "o")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 time stamp(s) far ahead" in proc.stderr
+    doc = json.loads((tmp_path / "o" / "events.json").read_text())
+    assert doc["skipped_samples"] == 1 and doc["samples"]["skipped: a non-finite value"] == 1
+    assert any(e["surface"] == "da1" and e["kind"] == "declared" for e in doc["events"])

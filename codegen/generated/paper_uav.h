@@ -3371,7 +3371,7 @@ const casadi_int* paper_uav_emmae_step_sparsity_out(casadi_int i);
 int paper_uav_emmae_step_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_emmae_step_SZ_ARG 6
-#define paper_uav_emmae_step_SZ_RES 9
+#define paper_uav_emmae_step_SZ_RES 10
 #define paper_uav_emmae_step_SZ_IW 0
 #define paper_uav_emmae_step_SZ_W 0
 int paper_uav_emmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
@@ -3461,7 +3461,7 @@ const casadi_int* paper_uav_mmae_step_sparsity_out(casadi_int i);
 int paper_uav_mmae_step_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_mmae_step_SZ_ARG 6
-#define paper_uav_mmae_step_SZ_RES 9
+#define paper_uav_mmae_step_SZ_RES 10
 #define paper_uav_mmae_step_SZ_IW 0
 #define paper_uav_mmae_step_SZ_W 0
 int paper_uav_mmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);

@@ -55,6 +55,7 @@ int emmae_step(emmae_fdi *f, double t, const double y[5], double V, const double
     arg[EMMAE_STEP_IN_SETTINGS] = f->settings;
     res[EMMAE_STEP_OUT_STATE_NEXT] = f->out_state;
     res[EMMAE_STEP_OUT_STATUS] = &f->out_status;
+    res[EMMAE_STEP_OUT_REASON] = &f->out_reason;
     res[EMMAE_STEP_OUT_N_EVENTS] = &f->out_n_events;
     res[EMMAE_STEP_OUT_EVENT] = f->out_event;
     res[EMMAE_STEP_OUT_EVENT_ROLE] = f->out_event_role;
@@ -104,6 +105,7 @@ const double *emmae_step_output(const emmae_fdi *f, int k) {
     switch (k) {
     case EMMAE_STEP_OUT_STATE_NEXT: return f->out_state;
     case EMMAE_STEP_OUT_STATUS: return &f->out_status;
+    case EMMAE_STEP_OUT_REASON: return &f->out_reason;
     case EMMAE_STEP_OUT_N_EVENTS: return &f->out_n_events;
     case EMMAE_STEP_OUT_EVENT: return f->out_event;
     case EMMAE_STEP_OUT_EVENT_ROLE: return f->out_event_role;

@@ -32,7 +32,7 @@ typedef struct {
     double in_t, in_y[5], in_V, in_u[EMMAE_NSURF];
     /* step outputs */
     double out_state[EMMAE_NSTATE];
-    double out_status, out_n_events;
+    double out_status, out_reason, out_n_events;
     double out_event[EMMAE_NSURF], out_event_role[EMMAE_NSURF], out_event_dhat[EMMAE_NSURF];
     double out_R[EMMAE_STEP_OUT_R_LEN], out_loglik[EMMAE_NFILT], out_S[EMMAE_STEP_OUT_S_LEN];
     /* CasADi work arrays */
@@ -81,7 +81,9 @@ const double *emmae_state_estimate(const emmae_fdi *f);        /* 5: p q r alpha
 const double *emmae_deflections(const emmae_fdi *f);           /* EMMAE_NSURF: the surface filters' estimates [rad] */
 const double *emmae_declared_flags(const emmae_fdi *f);        /* EMMAE_NSURF: 1.0 declared, 0.0 not */
 const double *emmae_excited_flags(const emmae_fdi *f);         /* EMMAE_NSURF: 1.0 while the supervisor excites it */
-const double *emmae_step_output(const emmae_fdi *f, int k);    /* output k (EMMAE_STEP_OUT_*) of the last step */
+const double *emmae_step_output(const emmae_fdi *f, int k);    /* output k (EMMAE_STEP_OUT_*) of the last step;
+                                                                  EMMAE_STEP_OUT_REASON says what happened to
+                                                                  the sample (emmae.codegen.fdi_logic.REASONS) */
 int emmae_declared(const emmae_fdi *f, int i);
 int emmae_first_fault(const emmae_fdi *f);                     /* -1 if none */
 long emmae_skipped(const emmae_fdi *f);
