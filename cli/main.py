@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -106,7 +107,7 @@ def _cmd_replay(args) -> int:
 def _cmd_table(args) -> int:
     from emmae.sim.report import comparison_table, update_readme
 
-    text = comparison_table(jobs=args.jobs)
+    text = comparison_table(jobs=args.jobs, out=args.campaign_dir)
     print(text)
     if args.update_readme:
         update_readme(args.update_readme, text)
@@ -126,6 +127,66 @@ def _cmd_golden(args) -> int:
         print(f"wrote {args.write}")
     else:
         print(text)
+    return 0
+
+
+def _campaign_errors():
+    from emmae.sim.errors import CampaignError, CampaignFileError
+
+    return CampaignError, CampaignFileError
+
+
+def _cmd_campaign(args) -> int:
+    try:
+        return _campaign(args)
+    except _campaign_errors() as exc:
+        print(f"emmae: {exc}", file=sys.stderr)
+        return 2
+
+
+def _campaign(args) -> int:
+    from emmae.sim.campaign import load_campaign, run_campaign, write_summary
+    from emmae.sim.errors import CampaignError
+
+    if args.spec == "summarize":
+        if args.dir is None:
+            raise CampaignError("campaign summarize: give the campaign directory (emmae campaign summarize DIR)")
+        s = write_summary(args.dir)
+        print(f"{args.dir}: {s['runs']} runs ({s['failed']} failed); wrote summary.md, summary.json"
+              + (f" and {', '.join(s['figures'])}" if s["figures"] else ""))
+        return 0
+    if args.dir is not None:
+        raise CampaignError(f"campaign {args.spec}: unexpected argument {args.dir!r} (the output goes to --out DIR)")
+    camp = load_campaign(args.spec)
+    if args.dry_run:
+        print(f"campaign {camp.name}: {camp.n_runs} runs ({len(camp.variants)} variants x "
+              f"{camp.seeds[1] - camp.seeds[0] + 1} seeds {camp.seeds[0]}-{camp.seeds[1]})")
+        for run in itertools.islice(camp.runs(), args.show):
+            print(f"  {run.run_id}  seed {run.seed:3d}  {Path(run.base).stem}  "
+                  + "  ".join(f"{k}={v}" for k, v in run.values.items()))
+        if camp.n_runs > args.show:
+            print(f"  ... and {camp.n_runs - args.show} more")
+        return 0
+    if args.out is None:
+        raise CampaignError(f"campaign {args.spec}: --out DIR is required")
+    if args.workers is not None and args.workers < 1:
+        raise CampaignError(f"--workers must be >= 1, got {args.workers}")
+    o = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                     keep_logs=args.keep_logs, progress=False if args.no_progress else None)
+    print(f"campaign {camp.name}: {o.flown} runs flown in {o.wall:.1f} s, {o.skipped} done before, "
+          f"{o.failed} failed; results in {o.out}/results.parquet, results.csv, summary.md")
+    if o.interrupted:
+        print(f"interrupted: {o.skipped + o.flown} of {o.total} runs kept; continue with --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _cmd_campaigns(args) -> int:
+    from emmae.sim.campaign import builtin_campaigns, load_campaign
+
+    for name in builtin_campaigns():
+        c = load_campaign(name)
+        print(f"{name:14s} {c.n_runs:6d} runs  {c.description}")
     return 0
 
 
@@ -170,15 +231,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
     s.set_defaults(func=_cmd_replay)
 
-    s = sub.add_parser("table", help="run the paper scenarios and print the paper-vs-emmae table")
+    s = sub.add_parser("table", help="fly the paper scenarios over 20 seeds and print the paper-vs-emmae table")
     s.add_argument("--update-readme", default=None, metavar="README", help="replace the table in this file")
-    s.add_argument("--jobs", type=int, default=2)
+    s.add_argument("--jobs", type=int, default=2, help="worker processes of the paper-seeds campaign")
+    s.add_argument("--campaign-dir", default=None, metavar="DIR",
+                   help="keep the paper-seeds runs in DIR (resumed if it holds some); default: a temporary directory")
     s.set_defaults(func=_cmd_table)
 
     s = sub.add_parser("golden", help="metrics of a golden scenario (to update tests/golden deliberately)")
     s.add_argument("scenario", nargs="?", default="golden-short")
     s.add_argument("--write", default=None, metavar="JSON")
     s.set_defaults(func=_cmd_golden)
+
+    s = sub.add_parser("campaign", help="fly many runs on Dask and summarize them (emmae campaign summarize DIR rebuilds a summary)")
+    s.add_argument("spec", help="built-in campaign (emmae campaigns), a campaign TOML file, or 'summarize'")
+    s.add_argument("dir", nargs="?", default=None, help="with 'summarize': the campaign directory")
+    s.add_argument("--out", default=None, metavar="DIR", help="output directory (results, summary, figures)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, help="local worker processes (default: the machine's cores)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a running dask scheduler, tcp://HOST:PORT")
+    s.add_argument("--resume", action="store_true", help="keep DIR's results and fly only the missing runs")
+    s.add_argument("--keep-logs", action="store_true", help="write each run's time series, FDI outputs and events to DIR/runs/")
+    s.add_argument("--dry-run", action="store_true", help="print the number of runs and the first variants")
+    s.add_argument("--show", type=int, default=10, help="variants printed by --dry-run")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=_cmd_campaign)
+
+    s = sub.add_parser("campaigns", help="list the built-in campaigns")
+    s.set_defaults(func=_cmd_campaigns)
     return p
 
 

@@ -24,3 +24,16 @@ class ScenarioFileError(ValueError):
         self.key = key
         self.source = source
         super().__init__(f"{source}: {key}: {message}")
+
+
+class CampaignFileError(ValueError):
+    """A campaign file is malformed; ``key`` names the bad key."""
+
+    def __init__(self, key: str, message: str, source: str = "<campaign>"):
+        self.key = key
+        self.source = source
+        super().__init__(f"{source}: {key}: {message}")
+
+
+class CampaignError(RuntimeError):
+    """A campaign cannot start or go on: the output path, the scheduler or earlier results are unusable."""

@@ -1,8 +1,13 @@
-"""The paper-vs-emmae comparison table (``emmae table``), regenerated, never typed."""
+"""The paper-vs-emmae comparison table (``emmae table``), regenerated, never typed.
+
+Every paper scenario is flown over the seeds of the built-in ``paper-seeds``
+campaign (through the campaign engine); the table gives the median and the
+worst over those seeds beside the paper's values.
+"""
 from __future__ import annotations
 
 import re
-from multiprocessing import get_context
+import tempfile
 from pathlib import Path
 
 from .paper import PAPER_RESULTS, TABLE_SCENARIOS
@@ -10,48 +15,84 @@ from .paper import PAPER_RESULTS, TABLE_SCENARIOS
 BEGIN, END = "<!-- emmae table: begin -->", "<!-- emmae table: end -->"
 
 
-def _run(name):
-    from .runner import run_scenario
+def _worst(d: dict) -> str:
+    from .campaign.summary import fmt
 
-    _, r, m = run_scenario(name)
-    return name, m
-
-
-def _f(v):
-    return "not isolated" if v is None else f"{v:.2f}"
+    if d["never"]:
+        return f"never ({d['never']}/{d['n']})"
+    return fmt(d["worst"])
 
 
-def _r(v):
-    return "not removed" if v is None else f"{v:.2f}"
+def table_from_results(df, seeds: tuple[int, int]) -> str:
+    """Format the markdown table from a ``paper-seeds`` results table (a ``pandas.DataFrame``).
 
+    Isolation and declaration medians count a fault never isolated as
+    infinitely late (``never``); removal covers the runs in which the fault
+    was isolated (for paper-ix: reached Pf_i = 1).
+    """
+    from .campaign.summary import describe, fmt
 
-def comparison_table(jobs: int = 2) -> str:
-    """Run the paper scenarios (seed of each file) and format the markdown table."""
-    if jobs > 1:
-        with get_context("spawn").Pool(jobs) as pool:
-            results = dict(pool.map(_run, TABLE_SCENARIOS))
-    else:
-        results = dict(map(_run, TABLE_SCENARIOS))
-    lines = ["| scenario | fault | paper isolation [s] | emmae isolation [s] | paper removal [s] | emmae removal [s] | emmae declared [s] |",
-             "|---|---|---|---|---|---|---|"]
+    n_seeds = seeds[1] - seeds[0] + 1
+    lines = [f"| scenario | fault | paper isolation [s] | emmae isolation, median [s] | worst of {n_seeds} [s] | paper removal [s] "
+             f"| emmae removal, median [s] | worst [s] | emmae declared, median [s] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    failed = df[df["error"].notna()]
+    if len(failed):
+        raise RuntimeError(f"{len(failed)} runs of the table failed; first: {failed['error'].iloc[0]}")
     for name in TABLE_SCENARIOS:
-        m, paper = results[name], PAPER_RESULTS[name]
+        paper = PAPER_RESULTS[name]
         fig = paper["figure"]
-        if not m.get("faults"):
-            lines.append(f"| {name} ({fig}) | none | false alarms: {paper.get('false_alarms', '-')} | "
-                         f"false-alarm time {m['false_alarm_time']:.2f} s, {m['declarations']} declarations | | | |")
+        d = df[df["base"] == name]
+        runs = d.drop_duplicates("run_id")
+        fa = runs["false_alarm_time"]
+        n_fa = int((fa > 0).sum())
+        fa_text = (f"false-alarm time median {fa.median():.2f} s, worst {fa.max():.2f} s; "
+                   f"false alarms in {n_fa}/{len(runs)} runs")
+        faults = d[d["fault_index"].notna()]
+        if faults.empty:
+            lines.append(f"| {name} ({fig}) | none | false alarms: {paper.get('false_alarms', '-')} | {fa_text} "
+                         f"| | | | | |")
             continue
         filtered = "isolation_filtered" in paper
-        for f in m["faults"]:
+        iso_col, rem_col = ("isolation_filtered", "removal_filtered") if filtered else ("isolation", "removal")
+        for idx, g in faults.groupby("fault_index", sort=True):
+            f = g.iloc[0]
             s = f["surface"]
             p_iso = (paper.get("isolation_filtered") if filtered else paper.get("isolation", {})).get(s, "-")
-            iso = f["isolation_filtered"] if filtered else f["isolation"]
             p_rem = paper.get("removal", {}).get(s, "-")
-            rem = f["removal_filtered"] if filtered else f["removal"]
-            lines.append(f"| {name} ({fig}{', second stage' if filtered else ''}) | {s} {f['kind']} {f['start']:g}-{f['end']:g} s "
-                         f"| {p_iso} | {_f(iso)} | {p_rem} | {_r(rem)} | {_f(f['declared'])} |")
-        lines.append(f"| {name} | false-alarm time | | {m['false_alarm_time']:.2f} s | | | |")
+            iso = describe(g[iso_col])
+            rem = describe(g.loc[g[iso_col].notna(), rem_col])
+            dec = describe(g["declared"])
+            lines.append(f"| {name} ({fig}{', second stage' if filtered else ''}) | {s} {f['kind']} "
+                         f"{f['start']:g}-{f['end']:g} s | {p_iso} | {fmt(iso['median'])} | {_worst(iso)} "
+                         f"| {p_rem} | {fmt(rem['median'])} | {_worst(rem) if rem['n'] else '-'} | {fmt(dec['median'])} |")
+        lines.append(f"| {name} | false-alarm time | | {fa_text} | | | | | |")
     return "\n".join(lines)
+
+
+def comparison_table(jobs: int = 2, out=None, progress: bool | None = None) -> str:
+    """Fly the ``paper-seeds`` campaign on ``jobs`` local workers and format the markdown table.
+
+    Parameters
+    ----------
+    jobs : int
+        Worker processes.
+    out : str or Path, optional
+        Campaign directory to keep (and resume) the runs in; a temporary one by default.
+    """
+    from .campaign import load_campaign, read_results, run_campaign
+
+    camp = load_campaign("paper-seeds")
+    if out is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            done = run_campaign(camp, tmp, workers=jobs, progress=progress)
+            df = read_results(tmp)
+    else:
+        done = run_campaign(camp, out, workers=jobs, resume=True, progress=progress)
+        df = read_results(out)
+    if done.interrupted:
+        raise KeyboardInterrupt
+    return table_from_results(df, camp.seeds)
 
 
 def update_readme(path, table: str) -> None:

@@ -1,0 +1,613 @@
+"""Campaigns: many closed-loop runs on Dask distributed, one tidy results table.
+
+A campaign file (TOML) names a base scenario, a range of seeds and the
+variants to fly::
+
+    name = "speeds"
+    base = "paper-vii"          # built-in scenario or a path relative to this file
+    seeds = [1, 5]              # inclusive
+    duration = 70.0             # [s], optional: overrides simulation.duration
+    [grid]
+    "simulation.speed" = [22.0, 28.0, 32.0, 38.0]
+    "faults.0.surface" = ["da1", "da2", "de1", "de2", "dr"]
+
+The runs are the Cartesian product of the grid's values times the seeds.
+``[[grids]]`` (an array of grid tables) adds further products, ``[[cases]]``
+explicit variants (a table of dotted keys and single values).  The key
+``base`` may itself be a grid axis.  A grid key is a dotted path into the
+base scenario's TOML table (``faults.0.value_deg`` is the first fault's
+``value_deg``); every variant is built with
+:func:`emmae.sim.scenario.scenario_from_dict` when the campaign is loaded,
+so a key the scenario schema does not know is reported before any run.
+
+:func:`run_campaign` flies the runs on a ``distributed`` cluster, a few runs
+per task; each worker process builds the generated functions once.
+Results go to ``DIR/results.parquet`` and ``DIR/results.csv`` after every
+finished task: a row per (run, injected fault), or one row for a run
+without faults or one that failed (``error`` holds the exception).
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from ..errors import CampaignError, CampaignFileError, ScenarioFileError
+from ..scenario import builtin_scenarios, load_scenario, scenario_from_dict
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+_TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration": (int, float),
+        "grid": dict, "grids": list, "cases": list}
+
+SURFACE_NAMES = ("p", "q", "r", "alpha", "beta")
+FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
+                 "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation"]
+RUN_COLUMNS = (["run_id", "campaign", "variant", "case", "seed", "base", "scenario", "second_stage", "error",
+                "wall_time", "sim_time", "duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"]
+               + [f"state_rmse_{n}" for n in SURFACE_NAMES] + [f"measurement_rmse_{n}" for n in SURFACE_NAMES])
+_TYPES = {"run_id": "string", "campaign": "string", "variant": "int64", "case": "int64", "seed": "int64",
+          "base": "string", "scenario": "string", "second_stage": "bool", "error": "string", "stopped": "string",
+          "declarations": "int64", "skipped_samples": "int64", "fault_index": "int64", "surface": "string",
+          "kind": "string", "wrong_isolation": "bool"}
+
+
+def builtin_campaigns() -> list[str]:
+    """Names of the built-in campaign files (``sim/campaigns/*.toml``)."""
+    files = resources.files("emmae.sim").joinpath("campaigns")
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+@dataclass
+class Run:
+    """One run of a campaign: a scenario table (the variant applied to its base) and a seed."""
+
+    run_id: str
+    variant: int
+    case: int | None
+    seed: int
+    base: str
+    values: dict
+    raw: dict
+    source: str
+
+
+@dataclass
+class Campaign:
+    """A loaded, checked campaign file.
+
+    ``variants`` holds, per variant, the base and the overrides applied;
+    ``axes`` the grid keys in file order (``base`` included when it varies);
+    ``column_types`` the results-table type of each axis column.
+    """
+
+    name: str
+    description: str
+    source: str
+    seeds: tuple[int, int]
+    duration: float | None
+    axes: list[str]
+    variants: list[dict] = field(default_factory=list)
+    column_types: dict = field(default_factory=dict)
+    _bases: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.variants) * (self.seeds[1] - self.seeds[0] + 1)
+
+    def runs(self):
+        """Every run, variant by variant, seeds inner (a generator of :class:`Run`)."""
+        for v in self.variants:
+            raw = self.variant_raw(v)
+            for seed in range(self.seeds[0], self.seeds[1] + 1):
+                yield Run(run_id(v["values"], v["base"], seed, self.duration), v["index"], v["case"], seed,
+                          v["base"], v["values"], raw, f"{self.name}:{v['index']}")
+
+    def variant_raw(self, v: dict) -> dict:
+        raw = copy.deepcopy(self._bases[v["base"]][0])
+        if self.duration is not None:
+            raw.setdefault("simulation", {})["duration"] = float(self.duration)
+        for key, value in v["overrides"]:
+            _apply(raw, key, value)
+        return raw
+
+
+def run_id(values: dict, base: str, seed: int, duration) -> str:
+    """A stable id: a hash of the base, the variant's values and the duration, then the seed."""
+    text = json.dumps({"base": base, "values": values, "duration": duration}, sort_keys=True, default=str)
+    return f"{hashlib.sha1(text.encode()).hexdigest()[:12]}-s{seed}"
+
+
+def _apply(raw: dict, key: str, value) -> None:
+    """Set ``raw[a][b][c] = value`` for ``key = "a.b.c"`` (integer parts index arrays)."""
+    parts = key.split(".")
+    node = raw
+    for n, part in enumerate(parts):
+        last = n == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise KeyError(".".join(parts[:n + 1]))
+            if last:
+                node[int(part)] = copy.deepcopy(value)
+            else:
+                node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = copy.deepcopy(value)
+            else:
+                node = node.setdefault(part, {})
+        else:
+            raise KeyError(".".join(parts[:n + 1]))
+
+
+def _column_type(values: list) -> str:
+    if all(isinstance(v, bool) for v in values):
+        return "bool"
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        return "float64"
+    return "string"
+
+
+def column_value(value, kind: str):
+    """A grid value as stored in the results table."""
+    if kind == "float64":
+        return float(value)
+    if kind == "bool":
+        return bool(value)
+    return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+
+
+def _check_top(data: dict, source: str) -> None:
+    for k, v in data.items():
+        if k not in _TOP:
+            raise CampaignFileError(k, f"unknown key (expected {', '.join(_TOP)})", source)
+        want = _TOP[k]
+        if not isinstance(v, want) or isinstance(v, bool):
+            name = want.__name__ if isinstance(want, type) else "number"
+            raise CampaignFileError(k, f"expected {name}, got {v!r}", source)
+    if not isinstance(data.get("name"), str) or not data["name"]:
+        raise CampaignFileError("name", "missing or not a string", source)
+    seeds = data.get("seeds")
+    if seeds is None:
+        raise CampaignFileError("seeds", "missing: seeds = [first, last]", source)
+    if len(seeds) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise CampaignFileError("seeds", f"expected [first, last] (two integers), got {seeds!r}", source)
+    if seeds[0] > seeds[1]:
+        raise CampaignFileError("seeds", f"out of order: first {seeds[0]} > last {seeds[1]}", source)
+    if seeds[0] < 0:
+        raise CampaignFileError("seeds", f"seeds must be >= 0, got {seeds[0]}", source)
+    if "duration" in data and not (math.isfinite(data["duration"]) and data["duration"] > 0):
+        raise CampaignFileError("duration", f"must be positive [s], got {data['duration']}", source)
+
+
+def _grid_products(data: dict, source: str) -> list[tuple[str, list[tuple[str, object]]]]:
+    """(origin, overrides) of every grid variant, grids in file order."""
+    grids = []
+    if "grid" in data:
+        grids.append(("grid", data["grid"]))
+    for n, g in enumerate(data.get("grids", [])):
+        if not isinstance(g, dict):
+            raise CampaignFileError(f"grids[{n}]", "expected a table", source)
+        grids.append((f"grids[{n}]", g))
+    out = []
+    for origin, g in grids:
+        if not g:
+            raise CampaignFileError(origin, "empty grid: give at least one dotted key with a list of values", source)
+        for k, vals in g.items():
+            if not isinstance(vals, list):
+                hint = " (quote dotted keys: \"simulation.speed\" = [...])" if isinstance(vals, dict) else ""
+                raise CampaignFileError(f"{origin}.{k}", f"expected a list of values, got {vals!r}{hint}", source)
+            if not vals:
+                raise CampaignFileError(f"{origin}.{k}", "empty list of values", source)
+        keys = list(g)
+        for combo in itertools.product(*(g[k] for k in keys)):
+            out.append((origin, list(zip(keys, combo))))
+    return out
+
+
+def _resolve_base(spec: str, here: Path | None, key: str, source: str) -> tuple[dict, str]:
+    if spec in builtin_scenarios():
+        sc = load_scenario(spec)
+        return sc.raw, spec
+    path = Path(spec)
+    if not path.is_absolute() and here is not None:
+        path = here / path
+    if not path.is_file():
+        raise CampaignFileError(key, f"{spec!r} is neither a built-in scenario ({', '.join(builtin_scenarios())}) "
+                                     f"nor a scenario file", source)
+    try:
+        sc = load_scenario(path)
+    except ScenarioFileError as exc:
+        raise CampaignFileError(key, f"base scenario: {exc}", source) from None
+    return sc.raw, str(path)
+
+
+def campaign_from_dict(data: dict, source: str = "<campaign>", here: Path | None = None) -> Campaign:
+    """Check a campaign table key by key and build (and check) every variant.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed campaign TOML.
+    source : str
+        The file name used in error messages.
+    here : Path, optional
+        Directory that relative ``base`` paths start from.
+
+    Raises
+    ------
+    CampaignFileError
+        Naming the file and the bad key.
+    """
+    _check_top(data, source)
+    specs = _grid_products(data, source)
+    for n, case in enumerate(data.get("cases", [])):
+        if not isinstance(case, dict) or not case:
+            raise CampaignFileError(f"cases[{n}]", "expected a non-empty table of dotted keys", source)
+        specs.append((f"cases[{n}]", list(case.items())))
+    if not specs:
+        specs = [("", [])]
+    if "base" not in data and any(not any(k == "base" for k, _ in ov) for _, ov in specs):
+        raise CampaignFileError("base", "missing (a built-in scenario name or a path)", source)
+
+    camp = Campaign(data["name"], data.get("description", ""), source, tuple(data["seeds"]),
+                    float(data["duration"]) if "duration" in data else None, [])
+    axes: dict[str, list] = {}
+    for origin, ov in specs:
+        for k, v in ov:
+            axes.setdefault(k, []).append(v)
+    camp.axes = [k for k in axes if not (k == "base" and len(set(map(str, axes[k]))) == 1)]
+    camp.column_types = {k: _column_type(axes[k]) for k in camp.axes if k != "base"}
+    clash = [k for k in camp.column_types if k in RUN_COLUMNS or k in FAULT_COLUMNS]
+    if clash:
+        raise CampaignFileError(clash[0], "not a dotted scenario key", source)
+
+    seen = {}
+    for index, (origin, ov) in enumerate(specs):
+        base = data.get("base")
+        rest = []
+        for k, v in ov:
+            if k == "base":
+                if not isinstance(v, str):
+                    raise CampaignFileError(f"{origin}.base", f"expected a scenario name or path, got {v!r}", source)
+                base = v
+            else:
+                rest.append((k, v))
+        if base not in camp._bases:
+            camp._bases[base] = _resolve_base(base, here, f"{origin}.base" if origin else "base", source)
+        values = {k: column_value(v, camp.column_types[k]) for k, v in rest}
+        variant = {"index": index, "origin": origin, "case": int(origin[6:-1]) if origin.startswith("cases") else None,
+                   "base": base, "overrides": rest, "values": values}
+        try:
+            raw = camp.variant_raw(variant)
+        except KeyError as exc:
+            bad = next(k for k, _ in rest if k.startswith(exc.args[0]))
+            raise CampaignFileError(f"{origin}.{bad}", f"names no key of the base scenario ({exc.args[0]} does not exist)",
+                                    source) from None
+        try:
+            scenario_from_dict(raw, f"{Path(base).name} with {origin}")
+        except ScenarioFileError as exc:
+            key = next((k for k, _ in rest if _same_key(k, exc.key)), None)
+            where = f"{origin}.{key}" if key else (origin or "base")
+            raise CampaignFileError(where, f"variant {dict(rest)!r}: {exc}", source) from None
+        rid = run_id(values, base, 0, camp.duration)
+        if rid in seen:
+            raise CampaignFileError(origin, f"the same variant as {seen[rid]}", source)
+        seen[rid] = f"{origin} {dict(rest)!r}"
+        camp.variants.append(variant)
+    return camp
+
+
+def _same_key(grid_key: str, scenario_key: str) -> bool:
+    """Whether a scenario error key (``faults[0].value_deg``) lies under a grid key (``faults.0``)."""
+    norm = scenario_key.replace("[", ".").replace("]", "")
+    return norm == grid_key or norm.startswith(grid_key + ".") or grid_key.startswith(norm + ".")
+
+
+def load_campaign(spec: str | Path) -> Campaign:
+    """A built-in campaign by name, or a campaign TOML file."""
+    spec = str(spec)
+    if spec in builtin_campaigns():
+        path = Path(str(resources.files("emmae.sim").joinpath("campaigns", f"{spec}.toml")))
+    else:
+        path = Path(spec)
+        if not path.is_file():
+            raise CampaignFileError("<file>", f"no such campaign file or built-in (built-ins: {', '.join(builtin_campaigns())})",
+                                    spec)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignFileError("<toml>", f"not valid TOML: {exc}", path.name) from None
+    return campaign_from_dict(data, path.name, path.parent)
+
+
+# --------------------------------------------------------------------------- worker side
+
+_FUNCTIONS: dict = {}
+
+
+def _functions(aircraft):
+    """The generated functions of an aircraft, built once per worker process."""
+    if aircraft not in _FUNCTIONS:
+        from emmae.codegen import FunctionSet
+
+        _FUNCTIONS[aircraft] = FunctionSet(aircraft)
+    return _FUNCTIONS[aircraft]
+
+
+def result_rows(run: Run, campaign: str, column_types: dict, metrics: dict | None, second_stage=None,
+                error: str | None = None, wall: float | None = None, sim: float | None = None) -> list[dict]:
+    """The results-table rows of one run: one per injected fault, or one if it has none or failed."""
+    base = {c: None for c in RUN_COLUMNS}
+    base.update(run_id=run.run_id, campaign=campaign, variant=run.variant, case=run.case, seed=run.seed,
+                base=Path(run.base).stem if run.base.endswith(".toml") else run.base, error=error, wall_time=wall,
+                sim_time=sim, second_stage=second_stage, scenario=run.raw.get("name"))
+    for k in column_types:
+        base[k] = run.values.get(k)
+    if metrics is not None:
+        for k in ("duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"):
+            base[k] = metrics.get(k)
+        for group in ("state_rmse", "measurement_rmse"):
+            for n, v in (metrics.get(group) or {}).items():
+                base[f"{group}_{n}"] = v
+    # a fault scheduled after the run's end was never injected
+    faults = [f for f in (metrics or {}).get("faults") or [] if f["start"] < metrics["duration"]]
+    if not faults:
+        return [{**base, **{c: None for c in FAULT_COLUMNS}}]
+    return [{**base, "fault_index": n, **{c: f.get(c) for c in FAULT_COLUMNS[1:]}} for n, f in enumerate(faults)]
+
+
+def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str | None = None) -> list[dict]:
+    """Fly runs one after the other in this process (a Dask task); never raises for a failing run."""
+    from ..runner import run_scenario
+
+    rows = []
+    for run in runs:
+        t0 = time.perf_counter()
+        try:
+            sc = scenario_from_dict(copy.deepcopy(run.raw), run.source)
+            fs = _functions(sc.aircraft)
+            t1 = time.perf_counter()
+            sc, result, m = run_scenario(sc, run.seed, functions=fs)
+            sim = time.perf_counter() - t1
+            if logs_dir is not None:
+                _write_logs(Path(logs_dir) / run.run_id, sc, result, m)
+            rows += result_rows(run, campaign, column_types, m, sc.second_stage,
+                                wall=time.perf_counter() - t0, sim=sim)
+        except Exception as exc:  # a failing run is a result, the campaign goes on
+            rows += result_rows(run, campaign, column_types, None, error=f"{type(exc).__name__}: {exc}",
+                                wall=time.perf_counter() - t0)
+    return rows
+
+
+def _write_logs(out: Path, sc, r, m) -> None:
+    from emmae.fdi.replay import write_outputs
+
+    out.mkdir(parents=True, exist_ok=True)
+    r.write_timeseries(out / "timeseries.csv")
+    if r.fdi_p is not None:
+        write_outputs(out, r.fdi_names, r.fdi_table(), r.events, r.skipped, r.config.fdi_kind,
+                      extra={"scenario": sc.name, "seed": r.config.seed})
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+
+
+# --------------------------------------------------------------------------- results store
+
+def columns_of(camp: Campaign) -> list[str]:
+    return RUN_COLUMNS[:7] + list(camp.column_types) + RUN_COLUMNS[7:] + FAULT_COLUMNS
+
+
+def arrow_schema(columns: list[str], column_types: dict):
+    import pyarrow as pa
+
+    types = {"string": pa.string(), "int64": pa.int64(), "bool": pa.bool_(), "float64": pa.float64()}
+    kinds = {**_TYPES, **column_types}
+    return pa.schema([(c, types[kinds.get(c, "float64")]) for c in columns])
+
+
+class ResultsStore:
+    """``results.parquet`` (rewritten after every task) and ``results.csv`` (appended) of a campaign directory."""
+
+    def __init__(self, out: Path, columns: list[str], column_types: dict):
+        self.out = out
+        self.columns = columns
+        self.schema = arrow_schema(columns, column_types)
+        self.rows: list[dict] = []
+        self.parquet = out / "results.parquet"
+        self.csv = out / "results.csv"
+
+    def load(self) -> set[str]:
+        """Read earlier results (``--resume``); the run ids already done."""
+        import pyarrow.parquet as pq
+
+        if self.parquet.exists():
+            table = pq.read_table(self.parquet)
+            if table.column_names != self.columns:
+                raise CampaignError(f"{self.parquet}: its columns are not this campaign's (another campaign's results?)")
+            self.rows = table.to_pylist()
+        self._write_parquet()
+        self._rewrite_csv()
+        return {r["run_id"] for r in self.rows}
+
+    def start(self) -> None:
+        self.rows = []
+        self._write_parquet()
+        self._rewrite_csv()
+
+    def add(self, rows: list[dict]) -> None:
+        self.rows += rows
+        with open(self.csv, "a", newline="") as fh:
+            w = csv.writer(fh)
+            for r in rows:
+                w.writerow(["" if r[c] is None else r[c] for c in self.columns])
+        self._write_parquet()
+
+    def _write_parquet(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        tmp = self.parquet.with_suffix(".parquet.tmp")
+        pq.write_table(pa.Table.from_pylist(self.rows, schema=self.schema), tmp)
+        os.replace(tmp, self.parquet)
+
+    def _rewrite_csv(self) -> None:
+        with open(self.csv, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(self.columns)
+            for r in self.rows:
+                w.writerow(["" if r[c] is None else r[c] for c in self.columns])
+
+
+# --------------------------------------------------------------------------- driver
+
+@dataclass
+class CampaignOutcome:
+    """What :func:`run_campaign` did: runs flown now, runs skipped (done before), failed runs, wall time [s]."""
+
+    out: Path
+    total: int
+    flown: int
+    skipped: int
+    failed: int
+    wall: float
+    interrupted: bool = False
+
+
+def prepare_out(out) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CampaignError(f"--out {out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CampaignError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    return out
+
+
+def connect(workers: int | None = None, scheduler: str | None = None, timeout: float = 8.0):
+    """A ``distributed.Client``: an in-process ``LocalCluster`` of ``workers`` processes, or the cluster at ``scheduler``.
+
+    Raises
+    ------
+    CampaignError
+        When the scheduler does not answer within ``timeout`` [s].
+    """
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout=f"{timeout}s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise CampaignError(f"scheduler {scheduler}: not reachable within {timeout:g} s ({type(exc).__name__})") from None
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def batch_size(n_runs: int, n_workers: int) -> int:
+    """Runs per task: enough tasks to balance the workers (about 8 per worker), at most 8 runs in one."""
+    return max(1, min(8, n_runs // max(1, 8 * n_workers)))
+
+
+def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
+                 keep_logs: bool = False, progress: bool | None = None, client=None, runs_per_task: int | None = None
+                 ) -> CampaignOutcome:
+    """Fly a campaign and write its results and summary into ``out``.
+
+    Parameters
+    ----------
+    camp : Campaign
+    out : str or Path
+        Output directory (created).
+    workers : int, optional
+        Worker processes of the local cluster (default: the machine's cores).
+    scheduler : str, optional
+        Address of a running ``dask scheduler`` (``tcp://host:port``) instead of a local cluster.
+    resume : bool
+        Keep ``out``'s results and fly only the runs missing from them.
+    keep_logs : bool
+        Write each run's time series, FDI outputs, events and metrics to ``out/runs/<run id>/``.
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+    client : distributed.Client, optional
+        An existing client to use (not closed here).
+    runs_per_task : int, optional
+        Runs per Dask task (default :func:`batch_size`).
+
+    Returns
+    -------
+    CampaignOutcome
+        A Ctrl-C ends the campaign early with ``interrupted`` set; what finished is kept.
+    """
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    out = prepare_out(out)
+    columns = columns_of(camp)
+    store = ResultsStore(out, columns, camp.column_types)
+    (out / "campaign.json").write_text(json.dumps(
+        {"name": camp.name, "description": camp.description, "source": camp.source, "seeds": list(camp.seeds),
+         "duration": camp.duration, "axes": camp.axes, "runs": camp.n_runs}, indent=2) + "\n")
+    done = store.load() if resume else (store.start() or set())
+    todo = [r for r in camp.runs() if r.run_id not in done]
+    skipped = camp.n_runs - len(todo)
+    logs = str(out / "runs") if keep_logs else None
+    t0 = time.perf_counter()
+    flown = failed = 0
+    interrupted = False
+    own = client is None
+    cluster = None
+    if todo:
+        if own:
+            client, cluster = connect(workers, scheduler)
+        try:
+            n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+            size = runs_per_task or batch_size(len(todo), n_workers)
+            batches = [todo[i:i + size] for i in range(0, len(todo), size)]
+            futures = [client.submit(run_batch, b, camp.name, camp.column_types, logs, pure=False) for b in batches]
+            sizes = {f.key: len(b) for f, b in zip(futures, batches)}
+            show = sys.stderr.isatty() if progress is None else progress
+            bar = tqdm(total=len(todo), unit="run", desc=camp.name, disable=not show, smoothing=0.1)
+            try:
+                for fut in as_completed(futures):
+                    try:
+                        rows = fut.result()
+                    except Exception as exc:  # the task itself died (worker lost): every run of it failed
+                        batch = batches[futures.index(fut)]
+                        rows = [row for r in batch for row in
+                                result_rows(r, camp.name, camp.column_types, None, error=f"{type(exc).__name__}: {exc}")]
+                    store.add(rows)
+                    flown += sizes[fut.key]
+                    failed += len({r["run_id"] for r in rows if r["error"]})
+                    bar.update(sizes[fut.key])
+            except KeyboardInterrupt:
+                interrupted = True
+                for f in futures:
+                    f.cancel()
+            finally:
+                bar.close()
+        finally:
+            if own:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    outcome = CampaignOutcome(out, camp.n_runs, flown, skipped, failed, time.perf_counter() - t0, interrupted)
+    from .summary import write_summary
+
+    write_summary(out)
+    return outcome

@@ -1,0 +1,253 @@
+"""Statistics of a campaign's results table: ``summary.md``, ``summary.json`` and figures.
+
+:func:`statistics` is a pure function of the table (a ``pandas.DataFrame``
+with the columns of ``results.parquet``).  Quantiles are order statistics
+(the smallest value at or below which at least the share q of the faults
+lie; numpy's ``inverted_cdf``), and a fault never isolated counts as
+isolated infinitely late: a median of ``never`` means fewer than half the
+faults were isolated.  Removal statistics cover the faults that were
+isolated and ended inside the run; one not removed counts as infinitely
+late.  False-alarm seconds per flight hour: the runs' ``false_alarm_time``
+summed over the summed flight time (each run once).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+WITHIN = (1.0, 2.0, 3.0)
+
+
+def order_stat(values, q: float) -> float:
+    """The q-quantile of ``values`` as an order statistic (``inf`` allowed); NaN for no values."""
+    v = np.sort(np.asarray(values, dtype=float))
+    if v.size == 0:
+        return math.nan
+    return float(v[max(0, math.ceil(q * v.size) - 1)])
+
+
+def _late(series) -> np.ndarray:
+    """Times [s] with missing ones (never happened) as +inf."""
+    return np.where(series.isna().to_numpy(), np.inf, series.to_numpy(dtype=float, na_value=np.nan))
+
+
+def describe(series) -> dict:
+    """Median, p90 and worst of event times with missing ones counted as never; and how many are missing."""
+    late = _late(series)
+    return {"n": int(late.size), "median": order_stat(late, 0.5), "p90": order_stat(late, 0.9),
+            "worst": float(late.max()) if late.size else math.nan, "never": int(np.isinf(late).sum())}
+
+
+def _false_alarms(runs) -> dict:
+    hours = float(runs["duration"].sum()) / 3600.0
+    fa = float(runs["false_alarm_time"].sum())
+    return {"runs": int(len(runs)), "flight_hours": round(hours, 4),
+            "false_alarm_s_per_hour": fa / hours if hours > 0 else math.nan,
+            "runs_with_false_alarm": int((runs["false_alarm_time"] > 0).sum()),
+            "false_alarm_time_worst": float(runs["false_alarm_time"].max()) if len(runs) else math.nan}
+
+
+def statistics(df, by=("surface", "kind")) -> list[dict]:
+    """Per group of injected faults (default: per surface and fault kind), and for the runs without faults.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The results table (``results.parquet``): a row per (run, fault), runs
+        without faults or that failed as one row with ``fault_index`` null.
+    by : tuple of str
+        Columns to group the fault rows by.
+
+    Returns
+    -------
+    list of dict
+        Per group: the ``by`` values, ``N`` faults, ``isolation_median``,
+        ``isolation_p90``, ``isolation_max`` [s] (``inf`` if one was never
+        isolated), ``isolation_max_isolated`` [s] (worst of those isolated),
+        ``isolated_within_1s`` / ``2s`` / ``3s`` (shares of N),
+        ``never_isolated``, ``wrong_isolations`` (faults during which another
+        surface's p_j passed 0.9), ``removal_n``, ``removal_median``,
+        ``removal_p90`` [s], ``runs``, ``flight_hours`` [h],
+        ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``.  The
+        group of fault-free runs has ``surface`` and ``kind`` "none" and
+        N = 0.
+    """
+    ok = df[df["error"].isna()]
+    faults = ok[ok["fault_index"].notna()]
+    out = []
+    for key, g in faults.groupby(list(by), sort=True, dropna=False):
+        key = key if isinstance(key, tuple) else (key,)
+        iso = describe(g["isolation"])
+        isolated = g["isolation"].dropna().to_numpy(dtype=float)
+        ended = g["end"].notna() & (g["end"] <= g["duration"] + 1e-9) & g["isolation"].notna()
+        rem = describe(g.loc[ended, "removal"])
+        row = dict(zip(by, key))
+        row.update({"N": iso["n"], "isolation_median": iso["median"], "isolation_p90": iso["p90"],
+                    "isolation_max": iso["worst"],
+                    "isolation_max_isolated": float(isolated.max()) if isolated.size else math.nan})
+        for t in WITHIN:
+            row[f"isolated_within_{t:g}s"] = float((isolated <= t).sum() / iso["n"])
+        row.update({"never_isolated": iso["never"], "wrong_isolations": int(g["wrong_isolation"].fillna(False).sum()),
+                    "removal_n": rem["n"], "removal_median": rem["median"], "removal_p90": rem["p90"]})
+        row.update(_false_alarms(g.drop_duplicates("run_id")))
+        out.append(row)
+    clean = ok[ok["fault_index"].isna()]
+    if len(clean):
+        row = {b: "none" for b in by}
+        row.update({"N": 0})
+        row.update(_false_alarms(clean))
+        out.append(row)
+    return out
+
+
+def overview(df) -> dict:
+    """Run counts: runs, failed runs (with their first error), flight hours of the runs that finished."""
+    runs = df.drop_duplicates("run_id")
+    failed = runs[runs["error"].notna()]
+    ok = runs[runs["error"].isna()]
+    return {"runs": int(len(runs)), "failed": int(len(failed)),
+            "first_error": None if failed.empty else str(failed["error"].iloc[0]),
+            "stopped_early": int(ok["stopped"].notna().sum()),
+            "flight_hours": round(float(ok["duration"].sum()) / 3600.0, 4)}
+
+
+def _json(v):
+    if isinstance(v, float):
+        return None if not math.isfinite(v) else round(v, 4)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return _json(float(v))
+    return v
+
+
+def fmt(v, digits: int = 2) -> str:
+    """A time [s] for a table: ``never`` for +inf, ``-`` for none."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, float) and math.isinf(v):
+        return "never"
+    return f"{v:.{digits}f}"
+
+
+def _group_by(df) -> tuple:
+    return ("base", "surface", "kind") if df["base"].nunique() > 1 else ("surface", "kind")
+
+
+def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list[str]) -> str:
+    lines = [f"# Campaign {meta.get('name', '')}", "", meta.get("description", ""), "",
+             f"{info['runs']} runs of {meta.get('runs', '?')} ({info['failed']} failed, {info['stopped_early']} stopped "
+             f"early), {info['flight_hours']:.2f} flight hours.  Times in seconds after the fault's start (removal: "
+             "after its end); a fault never isolated counts as infinitely late (`never`); quantiles are order "
+             "statistics.", ""]
+    if info["first_error"]:
+        lines += [f"First error: `{info['first_error']}`", ""]
+    head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never", "wrong iso",
+                       "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for s in stats:
+        if s["N"] == 0:
+            cells = [str(s[b]) for b in by] + [f"0 ({s['runs']} runs)"] + ["-"] * 10
+        else:
+            cells = [str(s[b]) for b in by] + [str(s["N"]), fmt(s["isolation_median"]), fmt(s["isolation_p90"]),
+                                               fmt(s["isolation_max"])]
+            cells += [f"{100 * s[f'isolated_within_{t:g}s']:.0f} %" for t in WITHIN]
+            cells += [str(s["never_isolated"]), str(s["wrong_isolations"]), fmt(s["removal_median"]),
+                      fmt(s["removal_p90"])]
+        cells += [fmt(s["false_alarm_s_per_hour"], 1), f"{s['runs_with_false_alarm']}/{s['runs']}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    if figures:
+        lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in figures)]
+    return "\n".join(lines) + "\n"
+
+
+def figures(df, out: Path, axes: list[str]) -> list[str]:
+    """Isolation-time CDF per surface, heat map over the first two grid axes, false-alarm time per seed."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    written = []
+    ok = df[df["error"].isna()]
+    faults = ok[ok["fault_index"].notna()]
+    if len(faults):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for s, g in faults.groupby("surface"):
+            t = np.sort(g["isolation"].dropna().to_numpy(dtype=float))
+            ax.step(np.r_[0.0, t], np.arange(t.size + 1) / len(g), where="post", label=f"{s} (N={len(g)})")
+        ax.set_xlabel("isolation time after the fault's start [s]")
+        ax.set_ylabel("share of faults isolated")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "isolation_cdf.png", dpi=110)
+        plt.close(fig)
+        written.append("isolation_cdf.png")
+        varying = [a for a in axes if a in faults and faults[a].nunique() > 1]
+        if len(varying) >= 2:
+            a, b = varying[:2]
+            med = faults.assign(_t=_late(faults["isolation"])).groupby([a, b])["_t"].median().unstack(b)
+            val = med.to_numpy(dtype=float)
+            fig, ax = plt.subplots(figsize=(1.2 + 0.9 * val.shape[1], 1.2 + 0.5 * val.shape[0]))
+            shown = np.where(np.isinf(val), np.nan, val)
+            im = ax.imshow(shown, aspect="auto", cmap="viridis")
+            for i in range(val.shape[0]):
+                for j in range(val.shape[1]):
+                    ax.text(j, i, fmt(val[i, j], 1), ha="center", va="center", fontsize=7,
+                            color="w" if not np.isfinite(val[i, j]) or val[i, j] < np.nanmax(shown) / 2 else "k")
+            ax.set_xticks(range(val.shape[1]), [str(c) for c in med.columns], rotation=45, fontsize=7)
+            ax.set_yticks(range(val.shape[0]), [str(r) for r in med.index], fontsize=7)
+            ax.set_xlabel(b)
+            ax.set_ylabel(a)
+            fig.colorbar(im, ax=ax, label="median isolation time [s]")
+            fig.tight_layout()
+            fig.savefig(out / "isolation_heatmap.png", dpi=110)
+            plt.close(fig)
+            written.append("isolation_heatmap.png")
+    runs = ok.drop_duplicates("run_id")
+    if len(runs):
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(runs["seed"], runs["false_alarm_time"], "o", alpha=0.5, ms=4)
+        ax.set_xlabel("seed")
+        ax.set_ylabel("false-alarm time per run [s]")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "false_alarm_per_seed.png", dpi=110)
+        plt.close(fig)
+        written.append("false_alarm_per_seed.png")
+    return written
+
+
+def read_results(out):
+    """The results table of a campaign directory as a ``pandas.DataFrame``."""
+    import pandas as pd
+
+    from ..errors import CampaignError
+
+    path = Path(out) / "results.parquet"
+    if not path.is_file():
+        raise CampaignError(f"{out}: no results.parquet (not a campaign directory?)")
+    return pd.read_parquet(path)
+
+
+def write_summary(out, with_figures: bool = True) -> dict:
+    """Rebuild ``summary.md``, ``summary.json`` and the figures of a campaign directory from its results."""
+    out = Path(out)
+    df = read_results(out)
+    meta_path = out / "campaign.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    by = _group_by(df) if len(df) else ("surface", "kind")
+    stats = statistics(df, by) if len(df) else []
+    info = overview(df) if len(df) else {"runs": 0, "failed": 0, "first_error": None, "stopped_early": 0,
+                                         "flight_hours": 0.0}
+    figs = figures(df, out, meta.get("axes", [])) if with_figures and len(df) else []
+    summary = {"campaign": meta.get("name"), **info, "group_by": list(by),
+               "groups": [{k: _json(v) for k, v in s.items()} for s in stats], "figures": figs}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.md").write_text(markdown(meta, info, stats, by, figs))
+    return summary
