@@ -1,0 +1,230 @@
+"""Campaigns: campaign files, a real two-worker LocalCluster, resume, failing runs, statistics."""
+import json
+import math
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from emmae.cli.main import main
+from emmae.sim.campaign import builtin_campaigns, load_campaign, order_stat, statistics
+from emmae.sim.errors import CampaignFileError
+from emmae.sim.runner import run_scenario
+from emmae.sim.scenario import scenario_from_dict
+
+BASE = """
+name = "tiny"
+description = "8 s straight and level, one lock at 2-6 s"
+[simulation]
+duration = 8.0
+seed = 1
+turbulence = "none"
+[fdi]
+supervisor = true
+[[faults]]
+surface = "da1"
+kind = "lock"
+start = 2.0
+end = 6.0
+value_deg = -5.0
+"""
+
+SMALL = """
+name = "small"
+description = "two surfaces x two seeds, and a case that cannot run"
+base = "tiny.toml"
+seeds = [1, 2]
+[grid]
+"faults.0.surface" = ["da1", "de1"]
+[[cases]]
+"simulation.aircraft" = "no-such-aircraft.toml"
+"""
+
+
+@pytest.fixture
+def spec(tmp_path):
+    (tmp_path / "tiny.toml").write_text(BASE)
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def _write(tmp_path, text):
+    (tmp_path / "tiny.toml").write_text(BASE)
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return p
+
+
+def test_builtin_campaigns_load_with_the_issues_run_counts():
+    assert builtin_campaigns() == ["nofault", "paper-seeds", "robustness"]
+    assert load_campaign("paper-seeds").n_runs == 7 * 20
+    nofault = load_campaign("nofault")
+    assert nofault.n_runs == 2 * 20 and nofault.duration == 300.0
+    rob = load_campaign("robustness")
+    # locks: 5 surfaces x 8 values x (4 speeds straight + circuit) x 3 turbulences; sine and square floats
+    # 5 x 4 periods x 3 amplitudes, hardovers 5 x 2, losses 5 x 3, each on both paths x 3 turbulences
+    assert len(rob.variants) == 5 * 8 * 5 * 3 + 2 * 3 * (60 + 60 + 10 + 15)
+    assert rob.n_runs == 3 * len(rob.variants)
+    raws = [rob.variant_raw(v) for v in rob.variants]
+    assert all(r["simulation"]["duration"] == 70.0 and r["fdi"]["supervisor"] for r in raws)
+    assert {r["faults"][0]["kind"] for r in raws} == {"lock", "float_sine", "float_square", "hardover", "loss"}
+    assert all(r["faults"][0]["start"] == 20.0 and r["faults"][0]["end"] == 50.0 for r in raws)
+
+
+def test_variants_apply_dotted_keys_and_run_ids_are_stable(spec):
+    camp = load_campaign(spec)
+    assert camp.n_runs == 6 and camp.axes == ["faults.0.surface", "simulation.aircraft"]
+    runs = list(camp.runs())
+    assert [r.raw["faults"][0]["surface"] for r in runs[:4]] == ["da1", "da1", "de1", "de1"]
+    assert runs[5].raw["simulation"]["aircraft"] == "no-such-aircraft.toml" and runs[5].case == 0
+    assert len({r.run_id for r in runs}) == 6
+    assert [r.run_id for r in load_campaign(spec).runs()] == [r.run_id for r in runs]
+
+
+def test_dry_run_prints_the_count(spec, capsys):
+    assert main(["campaign", str(spec), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "6 runs (3 variants x 2 seeds 1-2)" in out
+
+
+@pytest.mark.parametrize("text, key", [
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\ncolour = "red"\n', "colour"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\n"simulation.sped" = [1.0]\n', "grid.simulation.sped"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\n"faults.3.surface" = ["da1"]\n', "grid.faults.3.surface"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\n"faults.0.surface" = ["da9"]\n', "grid.faults.0.surface"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\n', "grid"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\n"simulation.speed" = []\n', "grid.simulation.speed"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\nsimulation.speed = [25.0]\n', "grid.simulation"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [5, 1]\n', "seeds"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1]\n', "seeds"),
+    ('name = "x"\nbase = "nowhere.toml"\nseeds = [1, 2]\n', "base"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nduration = -3.0\n', "duration"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[[cases]]\n"fdi.supervisr" = true\n', "cases[0].fdi.supervisr"),
+])
+def test_bad_campaign_files_are_one_line_typed_errors_and_exit_2(tmp_path, capsys, text, key):
+    path = _write(tmp_path, text)
+    with pytest.raises(CampaignFileError) as exc:
+        load_campaign(path)
+    assert exc.value.key == key and "bad.toml" in str(exc.value)
+    assert main(["campaign", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("emmae: bad.toml: ") and key in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_out_that_is_a_file_and_unreachable_scheduler_exit_2(spec, tmp_path, capsys):
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    assert main(["campaign", str(spec), "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "is not a directory" in err and err.count("\n") == 1 and "Traceback" not in err
+    t0 = time.perf_counter()
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "o"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert time.perf_counter() - t0 < 10.0
+    err = capsys.readouterr().err
+    assert "not reachable" in err and err.count("\n") == 1 and "Traceback" not in err
+    assert main(["campaign", "summarize", str(tmp_path)]) == 2
+    assert "no results.parquet" in capsys.readouterr().err
+
+
+def test_two_worker_campaign_failing_run_resume_and_summary(spec, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "2", "--keep-logs", "--no-progress"]) == 0
+    assert "6 runs flown" in capsys.readouterr().out
+    df = pd.read_parquet(out / "results.parquet")
+    assert len(df) == 6 and df["run_id"].nunique() == 6
+    failed = df[df["error"].notna()]
+    assert len(failed) == 2 and failed["error"].str.startswith("AircraftFileError").all()
+    ok = df[df["error"].isna()].sort_values(["faults.0.surface", "seed"])
+    assert list(ok["surface"]) == ["da1", "da1", "de1", "de1"] and list(ok["seed"]) == [1, 2, 1, 2]
+    assert (ok["duration"] == 8.0).all() and ok["isolation"].notna().all()
+    assert (ok["sim_time"] < ok["wall_time"]).all()
+    # a worker's run is the in-process run of the same scenario and seed
+    camp = load_campaign(spec)
+    run = next(r for r in camp.runs() if r.raw["faults"][0]["surface"] == "de1" and r.seed == 2)
+    _, _, m = run_scenario(scenario_from_dict(run.raw), run.seed)
+    row = ok[ok["run_id"] == run.run_id].iloc[0]
+    assert row["isolation"] == m["faults"][0]["isolation"] and row["false_alarm_time"] == m["false_alarm_time"]
+    assert json.loads((out / "runs" / run.run_id / "metrics.json").read_text())["faults"][0] == m["faults"][0]
+    assert (out / "runs" / run.run_id / "timeseries.csv").is_file()
+    csv = pd.read_csv(out / "results.csv")
+    assert sorted(csv["run_id"]) == sorted(df["run_id"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 6 and summary["failed"] == 2
+    assert {(g["surface"], g["N"]) for g in summary["groups"]} == {("da1", 2), ("de1", 2)}
+    for fig in ("isolation_cdf.png", "false_alarm_per_seed.png"):
+        assert (out / fig).stat().st_size > 1000
+
+    # an interruption after two runs: the files hold what had finished
+    keep = df[df["run_id"].isin(ok["run_id"].iloc[[0, 3]])]
+    pq.write_table(pq.read_table(out / "results.parquet").take(list(keep.index)), out / "results.parquet")
+    (out / "summary.md").unlink()
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "2", "--resume", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "4 runs flown in" in printed and "2 done before" in printed
+    again = pd.read_parquet(out / "results.parquet")
+    cols = ["run_id", "seed", "surface", "isolation", "declared", "removal", "false_alarm_time", "error"]
+    pd.testing.assert_frame_equal(again.sort_values("run_id")[cols].reset_index(drop=True),
+                                  df.sort_values("run_id")[cols].reset_index(drop=True))
+    assert len(pd.read_csv(out / "results.csv")) == 6 and (out / "summary.md").is_file()
+    # nothing left: resume flies nothing
+    assert main(["campaign", str(spec), "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert "0 runs flown" in capsys.readouterr().out
+
+    (out / "summary.md").unlink()
+    assert main(["campaign", "summarize", str(out)]) == 0
+    assert "| da1 | lock | 2 |" in (out / "summary.md").read_text()
+
+
+def _table():
+    """A hand-made results table: four da1 locks, two dr hardovers, one fault-free run, one failed run."""
+    rows = []
+    da1 = [(0.5, 1.0, False, 0.0), (1.5, None, True, 0.0), (2.5, 3.0, False, 1.4), (None, None, False, 0.0)]
+    for n, (iso, rem, wrong, fa) in enumerate(da1):
+        rows.append(dict(run_id=f"a{n}", error=None, base="b", fault_index=0, surface="da1", kind="lock", start=20.0,
+                         end=50.0, duration=70.0, isolation=iso, removal=rem, wrong_isolation=wrong,
+                         false_alarm_time=fa))
+    # dr: the second run stopped at 30 s, before the fault ended: its removal does not count
+    for n, (iso, rem, dur) in enumerate([(4.0, 2.0, 70.0), (3.0, None, 30.0)]):
+        rows.append(dict(run_id=f"r{n}", error=None, base="b", fault_index=0, surface="dr", kind="hardover",
+                         start=20.0, end=50.0, duration=dur, isolation=iso, removal=rem, wrong_isolation=False,
+                         false_alarm_time=0.0))
+    rows.append(dict(run_id="n0", error=None, base="b", fault_index=None, surface=None, kind=None, start=None, end=None,
+                     duration=360.0, isolation=None, removal=None, wrong_isolation=None, false_alarm_time=2.0))
+    rows.append(dict(run_id="x0", error="AircraftFileError: no", base="b", fault_index=None, surface=None, kind=None,
+                     start=None, end=None, duration=None, isolation=None, removal=None, wrong_isolation=None,
+                     false_alarm_time=None))
+    return pd.DataFrame(rows)
+
+
+def test_statistics_of_a_hand_made_table():
+    stats = {(s["surface"], s["kind"]): s for s in statistics(_table())}
+    assert set(stats) == {("da1", "lock"), ("dr", "hardover"), ("none", "none")}
+    a = stats["da1", "lock"]
+    # isolation times 0.5, 1.5, 2.5, never: order statistics
+    assert a["N"] == 4 and a["isolation_median"] == 1.5 and math.isinf(a["isolation_p90"])
+    assert math.isinf(a["isolation_max"]) and a["isolation_max_isolated"] == 2.5
+    assert (a["isolated_within_1s"], a["isolated_within_2s"], a["isolated_within_3s"]) == (0.25, 0.5, 0.75)
+    assert a["never_isolated"] == 1 and a["wrong_isolations"] == 1
+    # removal over the three isolated faults: 1.0, never, 3.0
+    assert a["removal_n"] == 3 and a["removal_median"] == 3.0 and math.isinf(a["removal_p90"])
+    assert a["false_alarm_s_per_hour"] == pytest.approx(1.4 / (4 * 70.0 / 3600.0))
+    assert a["runs_with_false_alarm"] == 1 and a["runs"] == 4
+    d = stats["dr", "hardover"]
+    assert d["N"] == 2 and d["isolation_median"] == 3.0 and d["isolation_max"] == 4.0
+    assert d["isolated_within_3s"] == 0.5 and d["never_isolated"] == 0
+    assert d["removal_n"] == 1 and d["removal_median"] == 2.0 and d["flight_hours"] == pytest.approx(100 / 3600, abs=1e-4)
+    n = stats["none", "none"]
+    assert n["N"] == 0 and n["runs"] == 1 and n["false_alarm_s_per_hour"] == pytest.approx(20.0)
+
+
+def test_order_statistic():
+    assert order_stat([3.0, 1.0, 2.0], 0.5) == 2.0
+    assert order_stat([1.0, 2.0, 3.0, 4.0], 0.5) == 2.0
+    assert order_stat([1.0, 2.0, 3.0, 4.0], 0.9) == 4.0
+    assert order_stat([1.0, np.inf], 1.0) == np.inf
+    assert math.isnan(order_stat([], 0.5))
