@@ -21,7 +21,16 @@ Rows (each says what it measures):
   closed loop uses;
 * closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
   FDI, supervisor, allocator), with the FDI on the C library (the default)
-  and on :class:`EmmaeFdi`.
+  and on :class:`EmmaeFdi`;
+* campaigns (``--no-campaign`` skips them): the same 20 runs (70 s of
+  paper-vii, seeds 1-20) on a 2-worker and a 1-worker ``LocalCluster``
+  (clusters started and warmed before the clock starts), beside the same 20
+  runs in 2 and 1 plain worker processes (what this machine allows two
+  processes); the worker-side overhead per run (everything the worker does
+  but ``run_scenario``) and the whole per-run overhead of the 1-worker
+  campaign against ``run_scenario`` in this process; a metrics-only 300 s
+  paper-viii run against the same run writing all of ``emmae simulate``'s
+  outputs.
 
 Results that must be identical across paths are compared in the same run.
 """
@@ -142,10 +151,107 @@ def row(name, value, unit, note="", target=None):
     print(f"{name:44s} {value:>10s} {unit:10s} {check:22s} {note}")
 
 
+_POOL_FS = None
+
+
+def _pool_init():
+    global _POOL_FS
+    _POOL_FS = FunctionSet()
+
+
+def _pool_run(seed):
+    from emmae.sim.runner import run_scenario
+
+    sc = load_scenario("paper-vii")
+    sc.config.duration = 70.0
+    return run_scenario(sc, seed, functions=_POOL_FS)[2]["false_alarm_time"]
+
+
+def campaign_rows(fs):
+    """Campaign throughput, per-run overhead and metrics-only runs (see the module docstring)."""
+    import json
+    import logging
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from distributed import Client, LocalCluster
+
+    from emmae.fdi.replay import write_outputs
+    from emmae.sim.campaign import campaign_from_dict, read_results, run_campaign
+    from emmae.sim.campaign.engine import warm
+    from emmae.sim.figures import write_all
+    from emmae.sim.runner import run_scenario
+
+    sc = load_scenario("paper-vii")
+    sc.config.duration = 70.0
+    t0 = time.perf_counter()
+    for seed in range(1, 21):
+        run_scenario(sc, seed, functions=fs)
+    alone = (time.perf_counter() - t0) / 20
+    camp = campaign_from_dict({"name": "bench", "base": "paper-vii", "seeds": [1, 20], "duration": 70.0}, "bench")
+    walls, tables = {}, {}
+    for n in (2, 1):
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client, \
+                tempfile.TemporaryDirectory() as tmp:
+            client.run(warm)
+            run_campaign(camp, Path(tmp) / "warm", client=client, progress=False, summary=False)
+            t0 = time.perf_counter()
+            run_campaign(camp, Path(tmp) / "c", client=client, progress=False, summary=False)
+            walls[n] = time.perf_counter() - t0
+            tables[n] = read_results(Path(tmp) / "c").drop_duplicates("run_id")
+    cols = ["run_id", "isolation", "declared", "removal", "false_alarm_time"]
+    same = tables[1][cols].sort_values("run_id").reset_index(drop=True).equals(
+        tables[2][cols].sort_values("run_id").reset_index(drop=True))
+    pool = {}
+    for n in (2, 1):
+        with ProcessPoolExecutor(n, mp_context=get_context("spawn"), initializer=_pool_init) as ex:
+            list(ex.map(_pool_run, range(1, n + 1)))
+            t0 = time.perf_counter()
+            list(ex.map(_pool_run, range(1, 21)))
+            pool[n] = time.perf_counter() - t0
+    row("campaign, 20 x 70 s runs, 2 workers", f"{walls[2]:.2f}", "s wall",
+        f"{walls[1] / walls[2]:.2f}x 1 worker ({walls[1]:.2f} s); same metrics: {same}; two plain processes "
+        f"{pool[1] / pool[2]:.2f}x one ({pool[2]:.2f} vs {pool[1]:.2f} s)")
+    print(f"{'':44s} {walls[1] / walls[2]:>10.2f} {'x':10s} {'>= 1.7x: ' + ('met' if walls[1] / walls[2] >= 1.7 else 'NOT met'):22s}")
+    t1 = tables[1]
+    sim = float(t1["sim_time"].mean())
+    worker_side = float((t1["wall_time"] - t1["sim_time"]).mean())
+    row("campaign worker-side overhead per run", f"{100 * worker_side / sim:.2f}", "% of run",
+        f"{worker_side * 1e3:.1f} ms beside run_scenario's {sim:.3f} s (scenario build, rows)", target=(5, "<= 5 %"))
+    whole = walls[1] / 20 - alone
+    row("campaign overhead per run, 1 worker, all in", f"{100 * whole / alone:.2f}", "% of run",
+        f"{walls[1] / 20:.3f} s per run in the campaign vs {alone:.3f} s in process (scheduling, results files)",
+        target=(5, "<= 5 %"))
+
+    sc8 = load_scenario("paper-viii")
+    t0 = time.perf_counter()
+    _, r, m = run_scenario(sc8, 1, functions=fs)
+    t_metrics = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        _, r, m = run_scenario(sc8, 1, functions=fs)
+        out = Path(tmp)
+        r.write_timeseries(out / "timeseries.csv")
+        write_outputs(out, r.fdi_names, r.fdi_table(), r.events, r.skipped, r.config.fdi_kind)
+        (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+        write_all(r, out, sc8.second_stage)
+        t_all = time.perf_counter() - t0
+    row("paper-viii 300 s, metrics only", f"{t_metrics:.2f}", "s wall",
+        f"{t_metrics / t_all:.2f}x the run writing all outputs ({t_all:.2f} s: time series, fdi.csv, events, figures)")
+    print(f"{'':44s} {t_metrics / t_all:>10.2f} {'x':10s} {'<= 0.6x: ' + ('met' if t_metrics / t_all <= 0.6 else 'NOT met'):22s}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description="emmae benchmarks")
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--no-campaign", action="store_true", help="skip the campaign rows")
+    ap.add_argument("--campaign-only", action="store_true", help="only the campaign rows")
     args = ap.parse_args(argv)
+    if args.campaign_only:
+        print(f"{'what':44s} {'value':>10s} {'unit':10s} {'target':22s} note")
+        campaign_rows(FunctionSet())
+        return
     n = args.steps
     fs = FunctionSet()
     st = FdiSettings()
@@ -239,6 +345,9 @@ def main(argv=None):
         same = "" if engine == "auto" else f"; same events: {events['python'] == events['auto']}"
         row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}",
             target=(2, "<= 2") if engine == "auto" else None)
+
+    if not args.no_campaign:
+        campaign_rows(fs)
 
 
 if __name__ == "__main__":

@@ -347,6 +347,12 @@ def _functions(aircraft):
     return _FUNCTIONS[aircraft]
 
 
+def warm(aircraft=None) -> bool:
+    """Build an aircraft's functions in this process now (``client.run(warm)`` on every worker)."""
+    _functions(aircraft)
+    return True
+
+
 def result_rows(run: Run, campaign: str, column_types: dict, metrics: dict | None, second_stage=None,
                 error: str | None = None, wall: float | None = None, sim: float | None = None) -> list[dict]:
     """The results-table rows of one run: one per injected fault, or one if it has none or failed."""
@@ -525,8 +531,8 @@ def batch_size(n_runs: int, n_workers: int) -> int:
 
 
 def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                 keep_logs: bool = False, progress: bool | None = None, client=None, runs_per_task: int | None = None
-                 ) -> CampaignOutcome:
+                 keep_logs: bool = False, progress: bool | None = None, client=None, runs_per_task: int | None = None,
+                 summary: bool = True) -> CampaignOutcome:
     """Fly a campaign and write its results and summary into ``out``.
 
     Parameters
@@ -548,6 +554,8 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
         An existing client to use (not closed here).
     runs_per_task : int, optional
         Runs per Dask task (default :func:`batch_size`).
+    summary : bool
+        Write ``summary.md``, ``summary.json`` and the figures at the end.
 
     Returns
     -------
@@ -607,7 +615,8 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
                 if cluster is not None:
                     cluster.close()
     outcome = CampaignOutcome(out, camp.n_runs, flown, skipped, failed, time.perf_counter() - t0, interrupted)
-    from .summary import write_summary
+    if summary:
+        from .summary import write_summary
 
-    write_summary(out)
+        write_summary(out)
     return outcome
