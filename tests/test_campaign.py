@@ -228,3 +228,12 @@ def test_order_statistic():
     assert order_stat([1.0, 2.0, 3.0, 4.0], 0.9) == 4.0
     assert order_stat([1.0, np.inf], 1.0) == np.inf
     assert math.isnan(order_stat([], 0.5))
+
+
+def test_statistics_group_by_base_and_fault_free_runs_apart():
+    df = _table()
+    other = df[df["run_id"] == "n0"].assign(run_id="n1", base="c", false_alarm_time=0.0)
+    stats = statistics(pd.concat([df, other], ignore_index=True), by=("base", "surface", "kind"))
+    assert [(s["base"], s["surface"], s["N"]) for s in stats if s["N"]] == [("b", "da1", 4), ("b", "dr", 2)]
+    clean = [(s["base"], s["runs"], s["runs_with_false_alarm"], s["false_alarm_time_worst"]) for s in stats if not s["N"]]
+    assert clean == [("b", 1, 1, 2.0), ("c", 1, 0, 0.0)]

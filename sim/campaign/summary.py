@@ -50,7 +50,7 @@ def _false_alarms(runs) -> dict:
             "false_alarm_time_worst": float(runs["false_alarm_time"].max()) if len(runs) else math.nan}
 
 
-def statistics(df, by=("surface", "kind")) -> list[dict]:
+def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
     """Per group of injected faults (default: per surface and fault kind), and for the runs without faults.
 
     Parameters
@@ -60,6 +60,9 @@ def statistics(df, by=("surface", "kind")) -> list[dict]:
         without faults or that failed as one row with ``fault_index`` null.
     by : tuple of str
         Columns to group the fault rows by.
+    clean_by : list of str, optional
+        Columns to group the runs without faults by (default: the ``by``
+        columns other than surface and kind).
 
     Returns
     -------
@@ -71,9 +74,10 @@ def statistics(df, by=("surface", "kind")) -> list[dict]:
         ``never_isolated``, ``wrong_isolations`` (faults during which another
         surface's p_j passed 0.9), ``removal_n``, ``removal_median``,
         ``removal_p90`` [s], ``runs``, ``flight_hours`` [h],
-        ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``.  The
-        group of fault-free runs has ``surface`` and ``kind`` "none" and
-        N = 0.
+        ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``,
+        ``false_alarm_time_worst`` [s].  Fault-free runs form groups (by the
+        ``by`` columns other than surface and kind) with ``surface`` and
+        ``kind`` "none" and N = 0.
     """
     ok = df[df["error"].isna()]
     faults = ok[ok["fault_index"].notna()]
@@ -95,10 +99,16 @@ def statistics(df, by=("surface", "kind")) -> list[dict]:
         row.update(_false_alarms(g.drop_duplicates("run_id")))
         out.append(row)
     clean = ok[ok["fault_index"].isna()]
-    if len(clean):
-        row = {b: "none" for b in by}
+    extra = list(clean_by) if clean_by is not None else [b for b in by if b not in ("surface", "kind")]
+    groups = clean.groupby(extra, sort=True, dropna=False) if extra and len(clean) else [((), clean)]
+    for key, g in groups:
+        if not len(g):
+            continue
+        key = key if isinstance(key, tuple) else (key,)
+        row = {b: "none" for b in by if b in ("surface", "kind")}
+        row.update(dict(zip(extra, key)))
         row.update({"N": 0})
-        row.update(_false_alarms(clean))
+        row.update(_false_alarms(g))
         out.append(row)
     return out
 
@@ -145,20 +155,33 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
              "statistics.", ""]
     if info["first_error"]:
         lines += [f"First error: `{info['first_error']}`", ""]
-    head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never", "wrong iso",
-                       "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm"]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for s in stats:
-        if s["N"] == 0:
-            cells = [str(s[b]) for b in by] + [f"0 ({s['runs']} runs)"] + ["-"] * 10
-        else:
+    faulty = [s for s in stats if s["N"] > 0]
+    clean = [s for s in stats if s["N"] == 0]
+    if faulty:
+        head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never",
+                           "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm"]
+        lines += ["Injected faults (a row per surface and fault kind):", "",
+                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for s in faulty:
             cells = [str(s[b]) for b in by] + [str(s["N"]), fmt(s["isolation_median"]), fmt(s["isolation_p90"]),
                                                fmt(s["isolation_max"])]
             cells += [f"{100 * s[f'isolated_within_{t:g}s']:.0f} %" for t in WITHIN]
             cells += [str(s["never_isolated"]), str(s["wrong_isolations"]), fmt(s["removal_median"]),
-                      fmt(s["removal_p90"])]
-        cells += [fmt(s["false_alarm_s_per_hour"], 1), f"{s['runs_with_false_alarm']}/{s['runs']}"]
-        lines.append("| " + " | ".join(cells) + " |")
+                      fmt(s["removal_p90"]), fmt(s["false_alarm_s_per_hour"], 1),
+                      f"{s['runs_with_false_alarm']}/{s['runs']}"]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    if clean:
+        keys = [k for k in clean[0] if k not in ("surface", "kind", "N", "runs", "flight_hours", "false_alarm_s_per_hour",
+                                                 "runs_with_false_alarm", "false_alarm_time_worst")]
+        head = keys + ["runs", "flight hours", "false alarm [s/h]", "runs with false alarm", "worst run [s]"]
+        lines += ["Runs without faults:", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for s in clean:
+            cells = [str(s[k]) for k in keys] + [str(s["runs"]), f"{s['flight_hours']:.2f}",
+                                                 fmt(s["false_alarm_s_per_hour"], 1),
+                                                 f"{s['runs_with_false_alarm']}/{s['runs']}",
+                                                 fmt(s["false_alarm_time_worst"])]
+            lines.append("| " + " | ".join(cells) + " |")
     if figures:
         lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in figures)]
     return "\n".join(lines) + "\n"
@@ -172,6 +195,7 @@ def figures(df, out: Path, axes: list[str]) -> list[str]:
     import matplotlib.pyplot as plt
 
     written = []
+    axes = list(axes)
     ok = df[df["error"].isna()]
     faults = ok[ok["fault_index"].notna()]
     if len(faults):
@@ -212,7 +236,12 @@ def figures(df, out: Path, axes: list[str]) -> list[str]:
     runs = ok.drop_duplicates("run_id")
     if len(runs):
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.plot(runs["seed"], runs["false_alarm_time"], "o", alpha=0.5, ms=4)
+        split = next((a for a in ["base"] + list(axes) if a in runs and 1 < runs[a].nunique() <= 8), None)
+        for label, g in (runs.groupby(split) if split else [(None, runs)]):
+            ax.plot(g["seed"], g["false_alarm_time"], "o", alpha=0.6, ms=4,
+                    label=None if split is None else f"{split} = {label}")
+        if split:
+            ax.legend(fontsize=7)
         ax.set_xlabel("seed")
         ax.set_ylabel("false-alarm time per run [s]")
         ax.grid(alpha=0.3)
@@ -242,7 +271,9 @@ def write_summary(out, with_figures: bool = True) -> dict:
     meta_path = out / "campaign.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     by = _group_by(df) if len(df) else ("surface", "kind")
-    stats = statistics(df, by) if len(df) else []
+    clean = df[df["fault_index"].isna() & df["error"].isna()] if len(df) else df
+    clean_by = [a for a in ["base"] + meta.get("axes", []) if a in clean and clean[a].nunique() > 1]
+    stats = statistics(df, by, clean_by) if len(df) else []
     info = overview(df) if len(df) else {"runs": 0, "failed": 0, "first_error": None, "stopped_early": 0,
                                          "flight_hours": 0.0}
     figs = figures(df, out, meta.get("axes", [])) if with_figures and len(df) else []
