@@ -191,7 +191,7 @@ def campaign_rows(fs):
     camp = campaign_from_dict({"name": "bench", "base": "paper-vii", "seeds": [1, 20], "duration": 70.0}, "bench")
     walls, tables = {}, {}
     for n in (2, 1):
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                           silence_logs=logging.ERROR) as cluster, Client(cluster) as client, \
                 tempfile.TemporaryDirectory() as tmp:
             client.run(warm)

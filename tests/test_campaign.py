@@ -171,6 +171,10 @@ def test_two_worker_campaign_failing_run_resume_and_summary(spec, tmp_path, caps
     pd.testing.assert_frame_equal(again.sort_values("run_id")[cols].reset_index(drop=True),
                                   df.sort_values("run_id")[cols].reset_index(drop=True))
     assert len(pd.read_csv(out / "results.csv")) == 6 and (out / "summary.md").is_file()
+    # results are never overwritten by accident
+    assert main(["campaign", str(spec), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "already holds results" in err and err.count("\n") == 1
     # nothing left: resume flies nothing
     assert main(["campaign", str(spec), "--out", str(out), "--resume", "--no-progress"]) == 0
     assert "0 runs flown" in capsys.readouterr().out

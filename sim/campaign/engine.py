@@ -520,7 +520,7 @@ def connect(workers: int | None = None, scheduler: str | None = None, timeout: f
         except (OSError, TimeoutError, ValueError) as exc:
             raise CampaignError(f"scheduler {scheduler}: not reachable within {timeout:g} s ({type(exc).__name__})") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
@@ -545,7 +545,8 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
     scheduler : str, optional
         Address of a running ``dask scheduler`` (``tcp://host:port``) instead of a local cluster.
     resume : bool
-        Keep ``out``'s results and fly only the runs missing from them.
+        Keep ``out``'s results and fly only the runs missing from them
+        (without it, a directory that holds results is refused).
     keep_logs : bool
         Write each run's time series, FDI outputs, events and metrics to ``out/runs/<run id>/``.
     progress : bool, optional
@@ -568,7 +569,13 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
     out = prepare_out(out)
     columns = columns_of(camp)
     store = ResultsStore(out, columns, camp.column_types)
-    (out / "campaign.json").write_text(json.dumps(
+    meta = out / "campaign.json"
+    if resume and meta.is_file() and json.loads(meta.read_text()).get("name") != camp.name:
+        raise CampaignError(f"--out {out}: holds the results of campaign {json.loads(meta.read_text()).get('name')!r}, "
+                            f"not {camp.name!r}")
+    if not resume and store.parquet.is_file():
+        raise CampaignError(f"--out {out}: already holds results; continue them with --resume or choose another directory")
+    meta.write_text(json.dumps(
         {"name": camp.name, "description": camp.description, "source": camp.source, "seeds": list(camp.seeds),
          "duration": camp.duration, "axes": camp.axes, "runs": camp.n_runs}, indent=2) + "\n")
     done = store.load() if resume else (store.start() or set())
