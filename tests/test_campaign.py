@@ -241,3 +241,39 @@ def test_statistics_group_by_base_and_fault_free_runs_apart():
     assert [(s["base"], s["surface"], s["N"]) for s in stats if s["N"]] == [("b", "da1", 4), ("b", "dr", 2)]
     clean = [(s["base"], s["runs"], s["runs_with_false_alarm"], s["false_alarm_time_worst"]) for s in stats if not s["N"]]
     assert clean == [("b", 1, 1, 2.0), ("c", 1, 0, 0.0)]
+
+
+def test_ctrl_c_keeps_the_finished_runs_and_resume_completes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    (tmp_path / "tiny.toml").write_text(BASE)
+    spec = tmp_path / "many.toml"
+    spec.write_text('name = "many"\nbase = "tiny.toml"\nseeds = [1, 30]\n[grid]\n"faults.0.surface" = ["da1", "dr"]\n')
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "emmae.cli", "campaign", str(spec), "--out", str(out), "--workers", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                if pq.read_metadata(out / "results.parquet").num_rows > 0:
+                    break
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "continue with --resume" in stderr and "Traceback" not in stderr
+    kept = pd.read_parquet(out / "results.parquet")
+    assert 0 < kept["run_id"].nunique() < 60 and kept["error"].isna().all()
+    assert len(pd.read_csv(out / "results.csv")) == len(kept)
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "2", "--resume", "--no-progress"]) == 0
+    final = pd.read_parquet(out / "results.parquet")
+    assert final["run_id"].nunique() == 60 and len(final) == 60
+    assert set(kept["run_id"]) <= set(final["run_id"])
