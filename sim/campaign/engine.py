@@ -35,7 +35,9 @@ import itertools
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from importlib import resources
@@ -520,8 +522,14 @@ def connect(workers: int | None = None, scheduler: str | None = None, timeout: f
         except (OSError, TimeoutError, ValueError) as exc:
             raise CampaignError(f"scheduler {scheduler}: not reachable within {timeout:g} s ({type(exc).__name__})") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
+    # the worker processes inherit an ignored SIGINT: a Ctrl-C reaches the driver only, which stops them cleanly
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
 
 
