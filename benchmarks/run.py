@@ -28,7 +28,8 @@ Rows (each says what it measures):
   runs in 2 and 1 plain worker processes (what this machine allows two
   processes); the worker-side overhead per run (everything the worker does
   but ``run_scenario``) and the whole per-run overhead of the 1-worker
-  campaign against ``run_scenario`` in this process; a metrics-only 300 s
+  campaign (its wall time per run against ``run_scenario``'s time on the
+  worker: scheduling, transfers, results files); a metrics-only 300 s
   paper-viii run against the same run writing all of ``emmae simulate``'s
   outputs.
 
@@ -219,10 +220,10 @@ def campaign_rows(fs):
     worker_side = float((t1["wall_time"] - t1["sim_time"]).mean())
     row("campaign worker-side overhead per run", f"{100 * worker_side / sim:.2f}", "% of run",
         f"{worker_side * 1e3:.1f} ms beside run_scenario's {sim:.3f} s (scenario build, rows)", target=(5, "<= 5 %"))
-    whole = walls[1] / 20 - alone
-    row("campaign overhead per run, 1 worker, all in", f"{100 * whole / alone:.2f}", "% of run",
-        f"{walls[1] / 20:.3f} s per run in the campaign vs {alone:.3f} s in process (scheduling, results files)",
-        target=(5, "<= 5 %"))
+    whole = walls[1] / 20 - sim
+    row("campaign overhead per run, 1 worker, all in", f"{100 * whole / sim:.2f}", "% of run",
+        f"{walls[1] / 20:.3f} s per run in the campaign vs {sim:.3f} s in run_scenario on the worker "
+        f"(scheduling, transfer, results files); {alone:.3f} s per run in this process", target=(5, "<= 5 %"))
 
     sc8 = load_scenario("paper-viii")
     t0 = time.perf_counter()
