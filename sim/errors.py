@@ -25,3 +25,16 @@ class ScenarioFileError(ConfigurationError):
         self.key = key
         self.source = source
         super().__init__(f"{source}: {key}: {message}")
+
+
+class CampaignFileError(ConfigurationError):
+    """A campaign file is malformed; ``key`` names the bad key."""
+
+    def __init__(self, key: str, message: str, source: str = "<campaign>"):
+        self.key = key
+        self.source = source
+        super().__init__(f"{source}: {key}: {message}")
+
+
+class CampaignError(EmmaeError, RuntimeError):
+    """A campaign cannot start or go on: the output path, the scheduler or earlier results are unusable."""

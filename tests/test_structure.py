@@ -32,7 +32,7 @@ def imported_packages(path: Path):
 @pytest.mark.parametrize("package", sorted(RANK))
 def test_imports_flow_one_way(package):
     bad = []
-    for path in sorted((ROOT / package).glob("*.py")):
+    for path in sorted((ROOT / package).rglob("*.py")):
         for line, target in imported_packages(path):
             if target != package and RANK[target] >= RANK[package]:
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports emmae.{target}")
@@ -42,7 +42,7 @@ def test_imports_flow_one_way(package):
 def test_one_units_module():
     offenders = []
     for package in RANK:
-        for path in (ROOT / package).glob("*.py"):
+        for path in (ROOT / package).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id in ("DEG", "RAD")
                                                         for t in node.targets):
