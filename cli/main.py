@@ -106,6 +106,9 @@ def _cmd_simulate(args) -> int:
                             fdi_engine=args.fdi_engine)
     out.mkdir(parents=True, exist_ok=True)
     r.write_timeseries(out / "timeseries.csv")
+    r.write_parquet(out / "timeseries.parquet")
+    if args.log:
+        r.write_log(out / "log.csv")
     if r.fdi_p is not None:
         write_outputs(out, r.fdi_names, r.fdi_table(), r.events, r.skipped, r.config.fdi_kind,
                       extra={"scenario": sc.name, "seed": r.config.seed})
@@ -120,7 +123,8 @@ def _cmd_simulate(args) -> int:
               f"detected {_fmt(f['detection'])} s, isolated {_fmt(iso)} s, removed {_fmt(f['removal'])} s")
     if "false_alarm_time" in m:
         print(f"  false-alarm time {m['false_alarm_time']:.2f} s, {m['declarations']} declarations")
-    print(f"wrote {out}/timeseries.csv, fdi.csv, events.json, metrics.json and {len(figs)} figures")
+    print(f"wrote {out}/timeseries.csv (and .parquet), fdi.csv, events.json, metrics.json"
+          f"{', log.csv' if args.log else ''} and {len(figs)} figures")
     return 0
 
 
@@ -271,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="emmae_out", help="output directory (created)")
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav, or the scenario's)")
     s.add_argument("--no-figures", action="store_true", help="write no figures")
+    s.add_argument("--log", action="store_true", help="also write log.csv, the flight log emmae replay reads")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",
                    help="FDI implementation: the compiled C library or the Python EmmaeFdi (same numbers)")

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import copy
 import csv
+import json
 import math
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -154,13 +156,43 @@ class SimResult:
         return self["t"]
 
     def write_timeseries(self, path) -> None:
-        """CSV with a header row of names and a second header row of units."""
+        """CSV with one header row of names (``pandas.read_csv`` reads it as it is); the units go to
+        a side-car ``<name>.units.json`` ({column: unit})."""
+        path = Path(path)
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow([n for n, _ in COLUMNS])
-            w.writerow([f"[{u}]" for _, u in COLUMNS])
             for row in self.data:
                 w.writerow([f"{v:.10g}" for v in row])
+        path.with_suffix(".units.json").write_text(json.dumps(dict(COLUMNS), indent=1) + "\n")
+
+    def to_dataframe(self):
+        """The time history and, with an FDI, its outputs (columns of ``fdi.csv``) as one
+        ``pandas.DataFrame``, a row per sample; ``df.attrs["units"]`` gives each column's unit."""
+        import pandas as pd
+
+        df = pd.DataFrame(self.data, columns=[n for n, _ in COLUMNS])
+        units = dict(COLUMNS)
+        if self.fdi_p is not None:
+            from emmae.fdi.replay import fdi_columns
+
+            cols = fdi_columns(self.fdi_names)[1:]
+            fdi = pd.DataFrame(self.fdi_table()[:, 1:], columns=cols)
+            df = pd.concat([df, fdi], axis=1)
+            units.update({c: ("rad" if c.startswith("dhat_") else "-") for c in cols})
+        df.attrs["units"] = units
+        return df
+
+    def write_parquet(self, path) -> None:
+        """:meth:`to_dataframe` as a Parquet file (units in the file's metadata)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        df = self.to_dataframe()
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        meta = dict(table.schema.metadata or {})
+        meta[b"emmae.units"] = json.dumps(df.attrs["units"]).encode()
+        pq.write_table(table.replace_schema_metadata(meta), path)
 
     def fdi_table(self) -> np.ndarray:
         """The FDI outputs in the column order of ``emmae.fdi.replay.fdi_columns``."""

@@ -118,11 +118,30 @@ def test_simulate_command_writes_everything(tmp_path):
                  "fig16_filtered_probabilities.png", "fig12_flight.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.reader(open(out / "timeseries.csv")))
-    assert rows[0][:3] == ["t", "pn", "pe"] and rows[1][0] == "[s]" and len(rows) == 2 + 1201
+    assert rows[0][:3] == ["t", "pn", "pe"] and len(rows) == 1 + 1201
+    assert json.loads((out / "timeseries.units.json").read_text())["V"] == "m/s"
     m = json.loads((out / "metrics.json").read_text())
     assert m["seed"] == 9 and m["faults"][0]["surface"] == "de2" and m["faults"][0]["declared"] is not None
     ev = json.loads((out / "events.json").read_text())
     assert ev["events"][0]["surface"] == "de2" and ev["scenario"] == "short"
+
+
+def test_outputs_load_in_one_pandas_call_and_the_log_replays(tmp_path):
+    import pandas as pd
+
+    sc = tmp_path / "short.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "out"
+    assert main(["simulate", str(sc), "--out", str(out), "--no-figures", "--log"]) == 0
+    ts, fdi = pd.read_csv(out / "timeseries.csv"), pd.read_csv(out / "fdi.csv")
+    assert len(ts) == 1201 and all(dt.kind in "fi" for dt in ts.dtypes) and ts["V"].between(20, 40).all()
+    assert len(fdi) == 1201 and all(dt.kind in "fi" for dt in fdi.dtypes)
+    pq = pd.read_parquet(out / "timeseries.parquet")
+    assert list(pq.columns[:len(ts.columns)]) == list(ts.columns) and "P_nf" in pq.columns
+    assert abs(pq["V"] - ts["V"]).max() < 1e-6 and abs(pq["P_nf"] - fdi["P_nf"]).max() < 1e-9
+    assert main(["replay", str(out / "log.csv"), "--out", str(tmp_path / "rep"), "--supervisor"]) == 0
+    rep = pd.read_csv(tmp_path / "rep" / "fdi.csv")
+    assert abs(rep["P_nf"].to_numpy() - fdi["P_nf"].to_numpy()).max() < 1e-9
 
 
 def test_replay_command(tmp_path, compiled):
