@@ -92,6 +92,10 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:.2f}"
 
 
+#: The fault-free circuit with the supervisor and without it (Fig. 13 draws both).
+NOFAULT_PAIR = {"paper-viii-nofault": "paper-viii-nofault-nosup", "paper-viii-nofault-nosup": "paper-viii-nofault"}
+
+
 def _cmd_simulate(args) -> int:
     import json
 
@@ -113,7 +117,13 @@ def _cmd_simulate(args) -> int:
         write_outputs(out, r.fdi_names, r.fdi_table(), r.events, r.skipped, r.config.fdi_kind,
                       extra={"scenario": sc.name, "seed": r.config.seed})
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
-    figs = [] if args.no_figures else write_all(r, out, sc.second_stage)
+    pair = None
+    if sc.name in NOFAULT_PAIR and not args.no_figures:  # Fig. 13 compares the two
+        other = NOFAULT_PAIR[sc.name]
+        _, r2, _ = run_scenario(other, r.config.seed, aircraft=args.aircraft, fdi_engine=args.fdi_engine)
+        pair = (r2, r) if sc.name == "paper-viii-nofault" else (r, r2)
+    figs = [] if args.no_figures else write_all(r, out, sc.second_stage, scenario=sc.name, fmt=args.format,
+                                                 dpi=args.dpi, nofault_pair=pair)
     print(f"scenario {sc.name}: {sc.description}")
     if r.stopped:
         print(f"  run stopped early: {r.stopped}")
@@ -275,6 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="emmae_out", help="output directory (created)")
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav, or the scenario's)")
     s.add_argument("--no-figures", action="store_true", help="write no figures")
+    s.add_argument("--format", choices=("png", "pdf", "svg"), default="png", help="figure file format")
+    s.add_argument("--dpi", type=_positive_float, default=150, help="figure resolution (at least 150)")
     s.add_argument("--log", action="store_true", help="also write log.csv, the flight log emmae replay reads")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",

@@ -113,9 +113,9 @@ def test_simulate_command_writes_everything(tmp_path):
     sc.write_text(SHORT)
     out = tmp_path / "out"
     assert main(["simulate", str(sc), "--out", str(out), "--no-progress", "--seed", "9"]) == 0
-    for name in ("timeseries.csv", "fdi.csv", "events.json", "metrics.json", "fig05_controls.png",
-                 "fig08_probabilities.png", "fig09_state_estimate.png", "fig10_deflections.png",
-                 "fig16_filtered_probabilities.png", "fig12_flight.png"):
+    for name in ("timeseries.csv", "fdi.csv", "events.json", "metrics.json", "controls.png",
+                 "probabilities.png", "state_estimate.png", "deflections.png",
+                 "filtered_probabilities.png", "flight.png", "wind.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.reader(open(out / "timeseries.csv")))
     assert rows[0][:3] == ["t", "pn", "pe"] and len(rows) == 1 + 1201
