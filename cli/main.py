@@ -107,7 +107,11 @@ def _cmd_replay(args) -> int:
 def _cmd_table(args) -> int:
     from emmae.sim.report import comparison_table, update_readme
 
-    text = comparison_table(jobs=args.jobs, out=args.campaign_dir)
+    try:
+        text = comparison_table(jobs=args.jobs, out=args.campaign_dir)
+    except _campaign_errors() as exc:
+        print(f"emmae: {exc}", file=sys.stderr)
+        return 2
     print(text)
     if args.update_readme:
         update_readme(args.update_readme, text)
