@@ -171,11 +171,7 @@ def _cmd_replay(args) -> int:
 def _cmd_table(args) -> int:
     from emmae.sim.report import comparison_table, update_readme
 
-    try:
-        text = comparison_table(jobs=args.jobs, out=args.campaign_dir)
-    except _campaign_errors() as exc:
-        print(f"emmae: {exc}", file=sys.stderr)
-        return 2
+    text = comparison_table(jobs=args.jobs, out=args.campaign_dir)  # campaign errors reach main's handler
     print(text)
     if args.update_readme:
         update_readme(args.update_readme, text)
