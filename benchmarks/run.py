@@ -17,11 +17,10 @@ Rows (each says what it measures):
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
   are compared with the Python FDI's;
 * allocator: persistent OSQP solve (median over random cases);
-* FDI step on the C library from Python: ``CompiledFdi.step``, what the
-  closed loop uses;
+* FDI step on the C library from Python: ``CompiledFdi.step``;
 * closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
-  FDI, supervisor, allocator), with the FDI on the C library (the default)
-  and on :class:`EmmaeFdi`;
+  FDI, supervisor, allocator), with :class:`EmmaeFdi` (the default) and with
+  the FDI on the C library;
 * campaigns (``--no-campaign`` skips them): the same 20 runs (70 s of
   paper-vii, seeds 1-20) on a 2-worker and a 1-worker ``LocalCluster``
   (clusters started and warmed before the clock starts), beside the same 20
@@ -307,7 +306,7 @@ def main(argv=None):
         p_c = fdi_history(CompiledFdi(fs, st, library=so), rows)
         t_cstep = (time.perf_counter() - t0) / len(rows) * 1e6
         row("FDI step on the C library from Python", f"{t_cstep:.2f}", "us/step",
-            f"CompiledFdi (the closed loop's); max |dp| vs EmmaeFdi {np.max(np.abs(p_c[ok] - p_py[ok])):.1e}")
+            f"CompiledFdi; max |dp| vs EmmaeFdi {np.max(np.abs(p_c[ok] - p_py[ok])):.1e}")
         t0 = time.perf_counter()
         pc = CompiledFdi(fs, st, library=so).run(rows)
         t_batch = (time.perf_counter() - t0) / len(rows) * 1e6
@@ -340,14 +339,14 @@ def main(argv=None):
     row("allocator, persistent OSQP (median)", f"{np.median(ts) * 1e6:.1f}", "us/solve", "3000 random cases")
 
     events = {}
-    for engine, label in (("auto", "C library FDI"), ("python", "EmmaeFdi")):
+    for engine, label in (("auto", "EmmaeFdi (the default)"), ("c", "C library FDI")):
         sc = load_scenario("paper-vii")
         sc.config.fdi_engine = engine
         t0 = time.perf_counter()
         r = Simulation(sc.config, fs).run()
         wall = time.perf_counter() - t0
         events[engine] = [(e.t, e.surface, e.kind) for e in r.events]
-        same = "" if engine == "auto" else f"; same events: {events['python'] == events['auto']}"
+        same = "" if engine == "auto" else f"; same events: {events['c'] == events['auto']}"
         row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}",
             target=(2, "<= 2") if engine == "auto" else None)
 

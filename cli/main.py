@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--log", action="store_true", help="also write log.csv, the flight log emmae replay reads")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",
-                   help="FDI implementation: the compiled C library or the Python EmmaeFdi (same numbers)")
+                   help="FDI binding: auto and python, EmmaeFdi; c, the C library (the same generated step and numbers)")
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")

@@ -363,30 +363,52 @@ class StepBuilder:
         return ca.Function(name, [x, t, self.settings], [ca.densify(excitation_expression(X["sp"], X["excited"], t, self.S))],
                            ["state", "t", "settings"], ["excitation"])
 
+    STEP_INPUTS = ("state", "t", "y", "V", "u_prev", "settings")
+    STEP_OUTPUTS = ("state_next", "status", "reason", "n_events", "event", "event_role", "event_dhat", "R", "loglik", "S")
+
+    def _step_symbols(self):
+        lay, N = self.layout, self.N
+        return [ca.SX.sym("state", len(lay)), ca.SX.sym("t"), ca.SX.sym("y", 5), ca.SX.sym("V"),
+                ca.SX.sym("u_prev", N), self.settings]
+
     def step_function(self, name: str) -> ca.Function:
-        lay, s, N = self.layout, self.S, self.N
-        x = ca.SX.sym("state", len(lay))
-        t, y, V, u_in = ca.SX.sym("t"), ca.SX.sym("y", 5), ca.SX.sym("V"), ca.SX.sym("u_prev", N)
-        X = lay.split(x)
-        valid = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)]
-                     + [_finite(u_in[i]) for i in range(N)] + [V >= s["V_min"]])
-        u = u_in
-        if self.limits is not None:
-            u = ca.vertcat(*[ca.fmin(ca.fmax(u_in[i], self.limits[0][i]), self.limits[1][i]) for i in range(N)])
+        """``<model>_<kind>_step``: one FDI step (input checks, the bank, the bookkeeping and the logic)."""
+        ins = self._step_symbols()
+        b_in = self._bank_inputs(*ins[:5])
+        out = self.bank.call({n: b_in[n] for n in self.bank.name_in()})
+        outs = self._step_outputs(*ins[:5], out)
+        return ca.Function(name, ins, [ca.densify(o) for o in outs], list(self.STEP_INPUTS), list(self.STEP_OUTPUTS))
+
+    def _clipped(self, u_in):
+        if self.limits is None:
+            return u_in
+        return ca.vertcat(*[ca.fmin(ca.fmax(u_in[i], self.limits[0][i]), self.limits[1][i]) for i in range(self.N)])
+
+    def _bank_inputs(self, x, t, y, V, u_in):
+        s, X = self.S, self.layout.split(x)
+        u = self._clipped(u_in)
+        dt = t - X["t_last"]
+        pending = X["pending"] != 0
+        # the first sample set the states from its measurement and the deflection states to 0;
+        # the first commands start the deflection states (their covariance is already P0)
+        return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
+                "U": self._bank_inputs_U(u, X["first"], X["frozen"]), "V": X["V_last"], "Ts": dt,
+                "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
+                "qd": s["q_delta"] * dt, "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(5)]),
+                "floor": s["floor_value"]}
+
+    def _step_outputs(self, x, t, y, V, u_in, out):
+        """The step's outputs from its inputs and the bank's outputs ``out``."""
+        s, N, X = self.S, self.N, self.layout.split(x)
+        u = self._clipped(u_in)
+        finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)]
+                         + [_finite(u_in[i]) for i in range(N)])
+        valid = ca.logic_and(finite_in, V >= s["V_min"])
         started = X["started"] != 0
         dt = t - X["t_last"]
         m_first = ca.logic_and(valid, ca.logic_not(started))
         run = _all([valid, started, dt > 0])
         m_time = _all([valid, started, ca.logic_not(dt > 0)])
-        pending = X["pending"] != 0
-        # the first sample set the states from its measurement and the deflection states to 0;
-        # the first commands start the deflection states (their covariance is already P0)
-        Zb = self._with_deflections(X["Z"], u, pending)
-        U = self._bank_inputs_U(u, X["first"], X["frozen"])
-        Rw = ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)])  # Q = intensity x dt
-        Rv = ca.vertcat(*[s[f"Rv_{i}"] for i in range(5)])
-        out = self.bank.call({"Z_prev": Zb, "P_prev": X["P"], "p_prior": X["p"], "y": y, "U": U, "V": X["V_last"],
-                              "Ts": dt, "Rw": Rw, "qd": s["q_delta"] * dt, "Rv": Rv, "floor": s["floor_value"]})
         ok = _finite(ca.sum1(out["Z"]) + self._lower_sum(out["P"]) + ca.sum1(out["p"]))
         gap = dt > s["max_gap"]
         m_gap = ca.logic_and(run, gap)
@@ -410,16 +432,10 @@ class StepBuilder:
         new.update(L_next)
         new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"], new["dhat"][i]) for i in range(N)])
         status = ca.if_else(m_proc, STATUS_PROCESSED, ca.if_else(m_time, STATUS_TIME, STATUS_SKIPPED))
-        finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)] + [_finite(u_in[i]) for i in range(N)])
         bridged = ca.logic_and(m_step, dt > 1.5 * s["Ts"])
         reason = _pick_first([(m_first, 4), (m_gap, 3), (bridged, 2), (m_step, 1), (ca.logic_not(finite_in), -1),
                               (ca.logic_not(valid), -2), (m_time, -4)], -3)
         ev = ca.if_else(m_proc, ev, 0)
         role = ca.if_else(m_proc, role, 0)
         n_events = sum(ev[i] != 0 for i in range(N))
-        outs = [lay.join(new), status, reason, n_events, ev, role, evd,
-                out["R"], out["loglik"], out["S"]]
-        return ca.Function(name, [x, t, y, V, u_in, self.settings], [ca.densify(o) for o in outs],
-                           ["state", "t", "y", "V", "u_prev", "settings"],
-                           ["state_next", "status", "reason", "n_events", "event", "event_role", "event_dhat",
-                            "R", "loglik", "S"])
+        return [self.layout.join(new), status, reason, n_events, ev, role, evd, out["R"], out["loglik"], out["S"]]

@@ -17,14 +17,13 @@ import copy
 import csv
 import json
 import math
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from emmae.allocation import AllocatorSettings, ControlAllocator
-from emmae.codegen import CodegenError, FunctionSet
+from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.models import SIXDOF_STATE, SURFACES, Layout, trim_straight_level
 
@@ -46,9 +45,9 @@ class SimConfig:
     duration [s]; Ts [s]; integrator "rk4" or "euler"; substeps; V0 [m/s];
     altitude [m]; heading [rad]; seed; turbulence ("none", "light", "moderate",
     "severe"); steady_wind NED [m/s]; faults; fdi (FdiSettings, None for no FDI);
-    fdi_kind ("emmae" or "mmae"); fdi_engine ("auto": the compiled C library
-    for EMMAE when the functions are compiled, else "python"; "c"; "python":
-    :class:`EmmaeFdi`; both give the same numbers); reconfigure (merge limits of declared faults);
+    fdi_kind ("emmae" or "mmae"); fdi_engine ("auto" or "python":
+    :class:`EmmaeFdi`; "c": :class:`CompiledFdi` on the C library; both give
+    the same numbers); reconfigure (merge limits of declared faults);
     control_source ("estimate": the FDI's weighted estimate, or "measurement");
     guidance (Guidance or None); allocator settings; solver; sensors; gains.
     """
@@ -212,18 +211,12 @@ class SimResult:
 
 
 def make_fdi(cfg: SimConfig, functions: FunctionSet):
-    """The FDI of a run: :class:`CompiledFdi` or :class:`EmmaeFdi` as ``cfg.fdi_engine`` says."""
-    engine = cfg.fdi_engine
-    if engine == "auto":
-        if functions.backend != "compiled":
-            return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
-        try:
-            return CompiledFdi(functions, cfg.fdi, cfg.fdi_kind)
-        except CodegenError as exc:
-            warnings.warn(f"the C FDI library could not be built ({str(exc).splitlines()[0]}): using EmmaeFdi",
-                          RuntimeWarning)
-            return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
-    if engine == "c":
+    """The FDI of a run: :class:`EmmaeFdi` (``"auto"``, ``"python"``) or :class:`CompiledFdi` (``"c"``).
+
+    Both are bindings of the same generated step and give the same numbers; from Python the
+    CasADi buffer interface calls it faster than ctypes calls the C library (benchmarks/run.py).
+    """
+    if cfg.fdi_engine == "c":
         return CompiledFdi(functions, cfg.fdi, cfg.fdi_kind)
     return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
 

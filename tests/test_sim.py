@@ -132,9 +132,9 @@ def test_bad_fdi_engine_is_rejected():
         SimConfig(fdi_engine="fortran").validate()
 
 
-def test_auto_engine_picks_c_when_compiled_and_python_otherwise(compiled, registry):
-    assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), compiled), CompiledFdi)
-    mmae = make_fdi(SimConfig(fdi=FdiSettings(), fdi_kind="mmae"), compiled)
+def test_engines_are_the_two_bindings(compiled, registry):
+    assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), compiled), EmmaeFdi)
+    mmae = make_fdi(SimConfig(fdi=FdiSettings(), fdi_kind="mmae", fdi_engine="c"), compiled)
     assert isinstance(mmae, CompiledFdi) and mmae.kind == "mmae" and mmae.n_filters == 16
     vm = FunctionSet(registry=registry, backend="casadi")
     assert isinstance(make_fdi(SimConfig(fdi=FdiSettings()), vm), EmmaeFdi)
