@@ -37,6 +37,13 @@ def _nonnegative_int(text: str) -> int:
     return v
 
 
+def _positive_int(text: str) -> int:
+    v = _nonnegative_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -308,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("table", help="fly the paper scenarios over 20 seeds and print the paper-vs-emmae table")
     s.add_argument("--update-readme", default=None, metavar="README", help="replace the table in this file")
-    s.add_argument("--jobs", type=int, default=2, help="worker processes of the paper-seeds campaign")
+    s.add_argument("--jobs", type=_positive_int, default=2, help="worker processes of the paper-seeds campaign")
     s.add_argument("--campaign-dir", default=None, metavar="DIR",
                    help="keep the paper-seeds runs in DIR (resumed if it holds some); default: a temporary directory")
     s.set_defaults(func=_cmd_table)
@@ -327,12 +334,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("dir", nargs="?", default=None, help="with 'summarize': the campaign directory")
     s.add_argument("--out", default=None, metavar="DIR", help="output directory (results, summary, figures)")
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, default=None, help="local worker processes (default: the machine's cores)")
+    g.add_argument("--workers", type=_positive_int, default=None, help="local worker processes (None: the machine's cores)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a running dask scheduler, tcp://HOST:PORT")
     s.add_argument("--resume", action="store_true", help="keep DIR's results and fly only the missing runs")
     s.add_argument("--keep-logs", action="store_true", help="write each run's time series, FDI outputs and events to DIR/runs/")
     s.add_argument("--dry-run", action="store_true", help="print the number of runs and the first variants")
-    s.add_argument("--show", type=int, default=10, help="variants printed by --dry-run")
+    s.add_argument("--show", type=_nonnegative_int, default=10, help="variants printed by --dry-run")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none off a terminal)")
     s.set_defaults(func=_cmd_campaign)
 

@@ -25,7 +25,8 @@ leaves the state as it was (its estimates included) and is counted in
 ``skipped``; ``state_next`` is meaningful only with status 1 (leaving the
 choice to the binding saves the step a select on every state entry).
 Events (output ``event``, one per surface): 1 declared, -1 removed, 0 none;
-``event_role`` 1 for the first fault (no other fault declared), 0 second;
+``event_role`` 1 for the first fault (a declaration with no other fault declared, the
+removal of the isolated first fault, or of the only declared one), 0 second;
 ``event_dhat`` the estimate at that moment [rad].
 """
 from __future__ import annotations
@@ -172,7 +173,10 @@ class LogicExpressions:
             any_dec = _all([ca.logic_not(d) for d in dec])  # "no surface declared"
             is_first = first == i
             role_decl = ca.logic_and(none_first, any_dec)
-            role_rem = ca.logic_or(is_first, none_first)
+            # a removal is the first fault's when it is the isolated first fault, or when no first
+            # fault is isolated and no other surface is declared
+            others = _all([ca.logic_not(dec[j]) for j in range(N) if j != i]) if N > 1 else ca.SX(1)
+            role_rem = ca.logic_or(is_first, ca.logic_and(none_first, others))
             ed_rem = ca.if_else(is_first, frozen, dh[i])
             # flags are 0.0 / 1.0: boolean algebra instead of selects (do_decl and do_rem exclude each other)
             event.append(do_decl - do_rem)

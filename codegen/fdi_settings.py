@@ -142,12 +142,12 @@ class FdiSettings:
         """
         for f in schema():
             v = get_path(self, f.path)
-            values = tuple(v) if f.size > 1 else (v,)
-            if f.size > 1 and len(values) != f.size:
+            if f.size > 1 and (not isinstance(v, (tuple, list)) or len(v) != f.size):
                 raise FdiSettingsError(f"FDI setting {f.path} must have {f.size} entries, got {v!r}")
+            values = tuple(v) if f.size > 1 else (v,)
             for x in values:
                 if f.kind == "bool":
-                    if not isinstance(x, (bool, int)):
+                    if not (isinstance(x, bool) or x in (0, 1)):
                         raise FdiSettingsError(f"FDI setting {f.path} must be true or false, got {x!r}")
                     continue
                 if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):

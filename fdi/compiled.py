@@ -4,7 +4,7 @@
 same step contract: both are bindings of the same generated step
 (``<model>_<kind>_step``), here called through the C library, one C call a
 step, with the outputs as numpy views into the C state.  The closed-loop
-simulation uses it when it can (``SimConfig.fdi_engine``).
+simulation uses it with ``SimConfig.fdi_engine = "c"``.
 """
 from __future__ import annotations
 
@@ -58,6 +58,7 @@ def _bind(lib) -> None:
         "emmae_run": (ctypes.c_long, [vp, ctypes.c_long, _DP, _DP, _DP, _DP, _DP]),
         "emmae_state": (_DP, [vp]),
         "emmae_step_output": (_DP, [vp, ctypes.c_int]),
+        "emmae_reason_counts": (ctypes.POINTER(ctypes.c_long), [vp]),
     }
     for name, (res, args) in sigs.items():
         fn = getattr(lib, name)
@@ -107,6 +108,7 @@ class CompiledFdi(FdiBinding):
         for k in range(step.n_out()):
             self._out[step.name_out(k)] = np.ctypeslib.as_array(lib.emmae_step_output(buf, k), (step.nnz_out(k),))
         self._status, self._n_events = self._out["status"], self._out["n_events"]
+        self._counts = np.ctypeslib.as_array(lib.emmae_reason_counts(buf), (9,))
         self._step = lib.emmae_step
         self._bind_views()
         self.reset()
@@ -115,6 +117,12 @@ class CompiledFdi(FdiBinding):
         if self._lib.emmae_init(self._buf, ctypes.byref(self._settings_c)) != 0:
             raise FdiSettingsError("emmae_init rejected the settings")
         self.events_lost = 0
+
+    def _count_reason(self) -> None:
+        pass  # emmae_step counts (emmae_run's samples too)
+
+    def _reason_counts(self) -> np.ndarray:
+        return self._counts
 
     def _call(self, t, y, V, u) -> None:
         self._y[:] = y
@@ -145,15 +153,21 @@ class CompiledFdi(FdiBinding):
         out = np.zeros((n, self.n_filters))
         n0 = self._lib.emmae_event_count(self._buf)
         self._lib.emmae_run(self._buf, n, *(a.ctypes.data_as(_DP) for a in (t, y, V, u, out)))
+        kept = self.ring_events(n0)
+        self.events_lost += self._lib.emmae_event_count(self._buf) - n0 - len(kept)
+        self.events += kept
+        return out
+
+    def ring_events(self, start: int = 0) -> list:
+        """The events the C library's ring still holds (its last 32), from event number ``start`` on."""
         tt, d = ctypes.c_double(), ctypes.c_double()
         surface, kind, role = ctypes.c_int(), ctypes.c_int(), ctypes.c_int()
         refs = [ctypes.byref(v) for v in (tt, surface, kind, role, d)]
-        for k in range(n0, self._lib.emmae_event_count(self._buf)):
-            if not self._lib.emmae_event(self._buf, k, *refs):
-                self.events_lost += 1
-                continue
-            self.events.append(FdiEvent(tt.value, SURFACES.names[surface.value], "declared" if kind.value else "removed",
-                                        "first" if role.value else "second", d.value))
+        out = []
+        for k in range(start, self._lib.emmae_event_count(self._buf)):
+            if self._lib.emmae_event(self._buf, k, *refs):
+                out.append(FdiEvent(tt.value, SURFACES.names[surface.value], "declared" if kind.value else "removed",
+                                    "first" if role.value else "second", d.value))
         return out
 
 

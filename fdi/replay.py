@@ -137,9 +137,9 @@ def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: s
 
     * time: converted from ``time_unit``; a median step far from the FDI's
       ``Ts`` that matches milliseconds or microseconds is an error (the filters
-      would see every sample as a long gap); an isolated time stamp far ahead
-      of both neighbours (a glitch that would make the rest of the log look
-      backwards) is treated as missing, and counted;
+      would see every sample as a long gap); a time stamp ahead of the next
+      one while its two neighbours are in order (a glitch that would make the
+      rest of the log look backwards) is treated as missing, and counted;
     * angles that look like degrees (alpha, beta or rates far beyond what a
       fixed-wing UAV flies) are an error: the FDI would declare false faults;
     * commands beyond the surfaces' position ``limits`` [rad]: counted (the
@@ -174,7 +174,8 @@ def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: s
         glitch[1:-1] = (tk[1:-1] > tk[2:]) & (tk[:-2] <= tk[2:])
         if glitch.any():
             rows[k[glitch], ROW_T] = np.nan
-            out.warnings.append(f"{int(glitch.sum())} time stamp(s) far ahead of both neighbours treated as missing")
+            out.warnings.append(f"{int(glitch.sum())} time stamp(s) ahead of the next one (neighbours in order) "
+                                f"treated as missing")
     y = rows[:, ROW_Y]
     with np.errstate(invalid="ignore"):
         rates, angles = np.abs(y[:, :3]), np.abs(y[:, 3:])

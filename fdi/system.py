@@ -94,15 +94,15 @@ class FdiBinding(BankViews):
         self._R_view, self._ll_view, self._S_view = self._out["R"], self._out["loglik"], self._out["S"]
 
     def reset(self) -> None:
-        """Back to the state before the first sample (events cleared)."""
+        """Back to the state before the first sample (events cleared, step outputs zeroed)."""
         self._initial_state()
         self.events: list[FdiEvent] = []
-        self._reason_counts = dict.fromkeys(REASONS, 0)
 
     @property
     def sample_counts(self) -> dict:
         """How many samples each case of :data:`emmae.codegen.fdi_logic.REASONS` took, by its text."""
-        return {REASONS[k]: n for k, n in self._reason_counts.items() if n}
+        counts = self._reason_counts()
+        return {REASONS[r]: int(counts[r + 4]) for r in sorted(REASONS) if counts[r + 4]}
 
     # ------------------------------------------------------------------ step
     def step(self, t: float, y, V: float, u_prev) -> bool:
@@ -122,7 +122,7 @@ class FdiBinding(BankViews):
         t_last = self._v_t_last[0]
         self._call(t, y, V, u_prev)
         status = self._status[0]
-        self._reason_counts[int(self._out["reason"][0])] += 1
+        self._count_reason()
         if status > 0:
             if self._n_events[0]:
                 self._collect_events(float(t))
@@ -172,7 +172,7 @@ class FdiBinding(BankViews):
 
     @property
     def last_reason(self) -> int:
-        """What happened to the last sample (a code of :data:`emmae.codegen.fdi_logic.REASONS`)."""
+        """What happened to the last sample (a code of :data:`emmae.codegen.fdi_logic.REASONS`; 0 before any)."""
         return int(self._out["reason"][0])
 
     @property
@@ -275,7 +275,15 @@ class EmmaeFdi(FdiBinding):
     def _initial_state(self) -> None:
         self._init.eval()
         self._state[:] = self._init.res("state")
-        self._out["status"][0] = 0.0
+        for a in self._out.values():  # as the C library's emmae_init leaves them
+            a[:] = 0.0
+        self._counts = np.zeros(9, dtype=np.int64)
+
+    def _count_reason(self) -> None:
+        self._counts[int(self._out["reason"][0]) + 4] += 1
+
+    def _reason_counts(self) -> np.ndarray:
+        return self._counts
 
     def _call(self, t, y, V, u) -> None:
         self._t[0] = t

@@ -66,6 +66,8 @@ class Scenario:
 
 
 def _typed(table: dict, spec: dict, prefix: str, source: str) -> dict:
+    if not isinstance(table, dict):
+        raise ScenarioFileError(prefix.rstrip(".") or "<top>", f"expected a table, got {table!r}", source)
     out = {}
     for k, v in table.items():
         if k not in spec:
@@ -88,6 +90,11 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ScenarioFileError("name", "missing or not a string", source)
+    if not isinstance(data.get("description", ""), str):
+        raise ScenarioFileError("description", "expected a string", source)
+    metrics = _typed(data.get("metrics", {}), _METRIC_KEYS, "metrics.", source)
+    if metrics.get("probabilities", "raw") not in ("raw", "filtered"):
+        raise ScenarioFileError("metrics.probabilities", "expected raw or filtered", source)
     sim = _typed(data.get("simulation", {}), _SIM_KEYS, "simulation.", source)
     fdi = _typed(data.get("fdi", {}), _FDI_KEYS, "fdi.", source)
     cfg = SimConfig()
@@ -181,6 +188,10 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
             wps.append(Waypoint(*(float(x) for x in w)))
         if len(wps) < 2:
             raise ScenarioFileError("guidance.waypoints", "at least two waypoints are needed", source)
+        if g.get("laps", 1) < 1:
+            raise ScenarioFileError("guidance.laps", f"must be >= 1, got {g['laps']}", source)
+        if not g.get("radius", 60.0) > 0:
+            raise ScenarioFileError("guidance.radius", f"must be positive [m], got {g['radius']}", source)
         cfg.guidance = Guidance(wps, laps=g.get("laps", 1), radius=g.get("radius", 60.0))
     return Scenario(name, data.get("description", ""), cfg, sim.get("aircraft"), second_stage, source, data)
 

@@ -83,6 +83,7 @@ def test_the_two_bindings_agree_exactly(compiled, case):
         assert np.array_equal(sa, sb, equal_nan=True), k
         assert np.array_equal(ea, eb), k
     assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events]
+    assert [e.as_dict() for e in c.ring_events()] == [e.as_dict() for e in py.events[-32:]]  # the C ring
     assert len(py.events) >= 6, "the logic was not exercised"
     kinds = {(e.kind, e.role) for e in py.events}
     if kind == "emmae" and st.second_fault:  # second faults declared, first faults removed under them
@@ -110,6 +111,27 @@ def test_batch_replay_keeps_the_last_events_of_the_ring_and_counts_the_rest(comp
     assert np.array_equal(c._state, py._state, equal_nan=True)
 
 
+def test_batch_replay_in_chunks_is_one_replay(compiled):
+    rng = np.random.default_rng(11)
+    st = twitchy_settings(rng, "emmae")
+    table = np.array([[t, *y, V, *u] for t, y, V, u in random_log(rng, 600)])
+    whole, chunked = CompiledFdi(compiled, st), CompiledFdi(compiled, st)
+    whole.run(table)
+    chunked.run(table[:250])
+    chunked.run(table[250:])
+    assert np.array_equal(whole._state, chunked._state, equal_nan=True)
+    assert whole.sample_counts == chunked.sample_counts and sum(whole.sample_counts.values()) == 600
+    assert [e.as_dict() for e in whole.events] == [e.as_dict() for e in chunked.events]
+
+
+def test_reset_leaves_both_bindings_alike(compiled):
+    for fdi in (EmmaeFdi(compiled), CompiledFdi(compiled)):
+        fdi.step(0.0, [0, 0, 0, 0.05, 0], 30.0, [0] * 5)
+        fdi.step(0.01, [0, 0, 0, 0.05, 0], 30.0, [0] * 5)
+        fdi.reset()
+        assert fdi.last_reason == 0 and fdi.sample_counts == {} and fdi.events == [] and fdi.skipped == 0
+
+
 def test_both_bindings_check_their_inputs_the_same_way(compiled):
     for fdi in (EmmaeFdi(compiled), CompiledFdi(compiled)):
         with pytest.raises(MeasurementError, match="y must have 5"):
@@ -122,4 +144,5 @@ def test_both_bindings_check_their_inputs_the_same_way(compiled):
         assert fdi.skipped == 2 and isinstance(fdi.p, np.ndarray) and isinstance(fdi.surface_p, np.ndarray)
         before = fdi.p
         fdi.step(0.01, y, 30.0, np.zeros(5))
-        assert before is not fdi.surface_p and np.shares_memory(before, fdi.p)  # p a view, surface_p a copy
+        assert np.shares_memory(before, fdi.p) and np.shares_memory(fdi.p, fdi._state)  # p a view ...
+        assert not np.shares_memory(fdi.surface_p, fdi._state)  # ... surface_p a copy

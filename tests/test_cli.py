@@ -55,9 +55,13 @@ def work(tmp_path):
     (["replay", "missing.csv"], "no such log file"),
     (["simulate", "no-such-scenario"], "no such scenario"),
     (["codegen", "--aircraft", "short.toml", "--no-compile", "--out", "gen"], "short.toml"),
+    (["simulate", "table.toml", "--no-figures"], "expected a table"),
+    (["campaign", "nofault", "--dry-run", "--show", "-1"], "must be >= 0"),
+    (["table", "--jobs", "0"], "must be >= 1"),
 ])
 def test_expected_failures_are_one_line_and_exit_code_2(work, args, match):
     (work / "huge.toml").write_text('name = "huge"\n[simulation]\nduration = 1e9\n')
+    (work / "table.toml").write_text('name = "t"\nsimulation = 3\n')
     (work / "binary.toml").write_bytes(b"name = \"\xff\xfe\"\n")
     (work / "binary.csv").write_bytes(b"t,p\n\xff\xfe\x00\n")
     before = snapshot(work)
@@ -190,7 +194,7 @@ def test_one_forward_time_glitch_does_not_drop_the_rest_of_the_log(flight_log, t
     rewrite(flight_log, bad, glitch)
     proc = emmae("replay", bad, "--out", tmp_path / "o")
     assert proc.returncode == 0, proc.stderr
-    assert "1 time stamp(s) far ahead" in proc.stderr
+    assert "1 time stamp(s) ahead of the next one" in proc.stderr
     doc = json.loads((tmp_path / "o" / "events.json").read_text())
     assert doc["skipped_samples"] == 1 and doc["samples"]["skipped: a non-finite value"] == 1
     assert any(e["surface"] == "da1" and e["kind"] == "declared" for e in doc["events"])

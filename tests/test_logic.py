@@ -241,6 +241,11 @@ def test_without_second_fault_handling_nothing_is_frozen(registry):
     for _ in range(4):  # a second declaration while another surface is declared: role "second"
         lg.step(p=np.array([0.001, 0.95, 0.95, 0.001, 0.001, 0.001]))
     assert [e[1:4] for e in lg.events] == [("da1", "declared", "first"), ("da2", "declared", "second")]
+    for _ in range(4):  # da2 removed while da1 stays declared: still the second fault
+        lg.step(p=np.array([0.049, 0.95, 0.001, 0.0, 0.0, 0.0]))
+    for _ in range(4):  # then da1, the only one declared: the first
+        lg.step(p=np.array([0.995, 0.001, 0.001, 0.001, 0.001, 0.001]))
+    assert [e[1:4] for e in lg.events[2:]] == [("da2", "removed", "second"), ("da1", "removed", "first")]
 
 
 def test_mmae_surface_probability_is_the_sum_of_its_levels(registry):

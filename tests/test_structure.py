@@ -19,10 +19,16 @@ RANK = {"models": 0, "codegen": 1, "fdi": 2, "allocation": 2, "sim": 3, "cli": 4
 
 
 def imported_packages(path: Path):
+    here = path.relative_to(ROOT).parts[:-1]  # e.g. ("sim", "campaign")
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
             if node.level == 0 and node.module and node.module.startswith("emmae."):
                 yield node.lineno, node.module.split(".")[1]
+            elif node.level > 0:  # relative: resolve against the file's package
+                base = here[:len(here) - (node.level - 1)]
+                parts = list(base) + (node.module.split(".") if node.module else [])
+                if parts:
+                    yield node.lineno, parts[0]
         elif isinstance(node, ast.Import):
             for a in node.names:
                 if a.name.startswith("emmae."):

@@ -64,6 +64,7 @@ int emmae_step(emmae_fdi *f, double t, const double y[5], double V, const double
     res[EMMAE_STEP_OUT_LOGLIK] = f->out_loglik;
     res[EMMAE_STEP_OUT_S] = f->out_S;
     EMMAE_STEP(arg, res, f->iw, f->w, 0);
+    if (f->out_reason >= -4 && f->out_reason <= 4) f->reason_count[(int)f->out_reason + 4]++;
     if (f->out_status > 0) /* the step's contract: commit a processed sample, count a skipped one */
         memcpy(f->state, f->out_state, sizeof f->state);
     else
@@ -99,6 +100,7 @@ const double *emmae_excited_flags(const emmae_fdi *f) { return f->state + EMMAE_
 int emmae_declared(const emmae_fdi *f, int i) { return f->state[EMMAE_STATE_declared + i] != 0; }
 int emmae_first_fault(const emmae_fdi *f) { return (int)f->state[EMMAE_STATE_first]; }
 long emmae_skipped(const emmae_fdi *f) { return (long)f->state[EMMAE_STATE_skipped]; }
+const long *emmae_reason_counts(const emmae_fdi *f) { return f->reason_count; }
 long emmae_event_count(const emmae_fdi *f) { return f->n_events; }
 
 const double *emmae_step_output(const emmae_fdi *f, int k) {
@@ -132,7 +134,7 @@ int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, 
 
 long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const double *V, const double *u,
                double *p_out) {
-    double u_prev[EMMAE_NSURF] = {0};
+    double *u_prev = f->run_u_prev;
     long k, done = 0;
     int i;
     for (k = 0; k < n; ++k) {

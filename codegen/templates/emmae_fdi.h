@@ -38,6 +38,10 @@ typedef struct {
     /* CasADi work arrays */
     long long iw[EMMAE_SZ_IW + 1];
     double w[EMMAE_SZ_W + 1];
+    /* emmae_run: the commands of the last row it read (the next call continues with them) */
+    double run_u_prev[EMMAE_NSURF];
+    /* samples by what happened to them: reason_count[r + 4] for reason r of emmae.codegen.fdi_logic.REASONS */
+    long reason_count[9];
     /* the most recent events (ring buffer) */
     long n_events;
     double event_t[EMMAE_MAX_EVENTS], event_dhat[EMMAE_MAX_EVENTS];
@@ -65,7 +69,8 @@ double emmae_estimate(const emmae_fdi *f, int i);
 unsigned long emmae_size(void);
 
 /* A whole log in one call: row k holds t[k], y[5k..5k+4], V[k] and the commands
- * u[5k..5k+4] issued at t[k]; row k is processed with row k-1's commands.  Writes
+ * u[5k..5k+4] issued at t[k]; row k is processed with row k-1's commands (the first
+ * row of a call with the last finite commands of the previous call, zero at first).  Writes
  * the probabilities after each row to p_out[NFILT k ..] (a skipped row repeats the
  * previous ones) and returns the number of processed rows.  Rows whose time does
  * not increase are skipped and counted, as are rows with a non-finite value. */
@@ -87,6 +92,7 @@ const double *emmae_step_output(const emmae_fdi *f, int k);    /* output k (EMMA
 int emmae_declared(const emmae_fdi *f, int i);
 int emmae_first_fault(const emmae_fdi *f);                     /* -1 if none */
 long emmae_skipped(const emmae_fdi *f);
+const long *emmae_reason_counts(const emmae_fdi *f);           /* 9 counts: reason r at index r + 4 */
 long emmae_event_count(const emmae_fdi *f);
 /* Event k (0 = the first ever; only the last EMMAE_MAX_EVENTS are kept); returns 0 if it is
  * not kept.  kind: 1 declared, 0 removed; role: 1 first fault, 0 second; dhat [rad]. */
