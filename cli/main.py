@@ -27,31 +27,28 @@ def _out_dir(path, inputs=()) -> Path:
     return out
 
 
-def _nonnegative_int(text: str) -> int:
+def _number(text: str, convert, ok, rule: str):
+    """An argparse value: ``convert(text)`` that passes ``ok`` (``rule`` says what it must be)."""
     try:
-        v = int(text)
+        v = convert(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+        raise argparse.ArgumentTypeError(f"expected {'a whole number' if convert is int else 'a number'}, "
+                                          f"got {text!r}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(f"must be {rule}, got {text}")
     return v
+
+
+def _nonnegative_int(text: str) -> int:
+    return _number(text, int, lambda v: v >= 0, ">= 0")
 
 
 def _positive_int(text: str) -> int:
-    v = _nonnegative_int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
+    return _number(text, int, lambda v: v >= 1, ">= 1")
 
 
 def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
-    return v
+    return _number(text, float, lambda v: 0 < v < float("inf"), "positive and finite")
 
 
 def _cmd_codegen(args) -> int:

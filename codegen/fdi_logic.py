@@ -314,13 +314,6 @@ class StepBuilder:
             o += n * n
         return ca.vertcat(*parts)
 
-    def _init_P(self):
-        s, parts = self.S, []
-        for n in self.sizes:
-            d = [s["P0_state"]] * 5 + [s["P0_delta"]] * (n - 5)
-            parts.append(ca.reshape(ca.diag(ca.vertcat(*d)), n * n, 1))
-        return ca.densify(ca.vertcat(*parts))
-
     def _initial_state(self):
         """The state of a new FDI: no sample yet, all probability on no fault (within the floor)."""
         lay, s, N, nf = self.layout, self.S, self.N, len(self.sizes)

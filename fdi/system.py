@@ -61,8 +61,9 @@ class FdiBinding(BankViews):
 
     A subclass sets ``_state`` (the FDI state vector, blocks named by
     ``layout``), ``_out`` (the step's outputs by name) and ``_status`` /
-    ``_n_events`` (one-element arrays), and implements ``_call`` and
-    ``_initial_state``.
+    ``_n_events`` (one-element arrays), and implements ``_call``,
+    ``_initial_state`` and the per-reason sample counts (``_count_reason``,
+    ``_reason_counts``).
     """
 
     def _setup(self, functions: FunctionSet, settings: FdiSettings | None, kind: str) -> None:

@@ -43,6 +43,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from emmae.models import FILTER_STATE
+
 from ..errors import CampaignError, CampaignFileError, ScenarioFileError
 from ..scenario import builtin_scenarios, load_scenario, scenario_from_dict
 
@@ -54,12 +56,12 @@ else:  # pragma: no cover
 _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration": (int, float),
         "grid": dict, "grids": list, "cases": list}
 
-SURFACE_NAMES = ("p", "q", "r", "alpha", "beta")
+STATE_NAMES = FILTER_STATE.names
 FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
                  "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation"]
 RUN_COLUMNS = (["run_id", "campaign", "variant", "case", "seed", "base", "scenario", "second_stage", "error",
                 "wall_time", "sim_time", "duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"]
-               + [f"state_rmse_{n}" for n in SURFACE_NAMES] + [f"measurement_rmse_{n}" for n in SURFACE_NAMES])
+               + [f"state_rmse_{n}" for n in STATE_NAMES] + [f"measurement_rmse_{n}" for n in STATE_NAMES])
 _TYPES = {"run_id": "string", "campaign": "string", "variant": "int64", "case": "int64", "seed": "int64",
           "base": "string", "scenario": "string", "second_stage": "bool", "error": "string", "stopped": "string",
           "declarations": "int64", "skipped_samples": "int64", "fault_index": "int64", "surface": "string",
