@@ -58,15 +58,16 @@ REASONS = {
 
 #: Blocks of the logic state (a part of the FDI state).
 LOGIC_BLOCKS = ("sp", "filtered", "lowpass", "above", "below", "ex_above", "ex_below", "declared", "excited",
-                "first", "frozen")
+                "first", "frozen", "held")
 
 
 def logic_layout(n_surf: int) -> Blocks:
     """Blocks of the logic state: surface probabilities ``sp``, second-stage ``filtered`` and
-    ``lowpass`` (no fault first), dwell accumulators [s], flags, first-fault index and frozen estimate [rad]."""
+    ``lowpass`` (no fault first), dwell accumulators [s], flags, first-fault index and frozen estimate [rad],
+    and the held estimate of each declared surface [rad] (NaN when not declared)."""
     N = n_surf
     sizes = dict(sp=N, filtered=N + 1, lowpass=N + 1, above=N, below=N, ex_above=N, ex_below=N, declared=N,
-                 excited=N, first=1, frozen=1)
+                 excited=N, first=1, frozen=1, held=N)
     return Blocks("logic", tuple((b, sizes[b]) for b in LOGIC_BLOCKS))
 
 
@@ -106,6 +107,16 @@ def _pick_first(cases, default):
     return out
 
 
+def carried(s: dict, first, declared, N: int) -> list:
+    """Which surfaces the no-fault filter flies at their held estimate: with second-fault
+    release on (``second_release`` and ``second_fault``), every declared surface other than
+    the isolated first fault.  The no-fault filter then stands for "the first fault has
+    cleared, the others persist", so that clearing stays detectable (Sec. X has no filter
+    for it)."""
+    on = _all([s["second_release"] != 0, s["second_fault"] != 0, first >= 0])
+    return [_all([on, declared[i] != 0, first != i]) for i in range(N)]
+
+
 def _pick(index, values, default):
     """values[index] for a symbolic integer index (``default`` when it matches none); NaN-safe."""
     out = default
@@ -141,7 +152,11 @@ class LogicExpressions:
         return sp
 
     def __call__(self, L: dict, p, dhat, dt):
-        """One logic update (Secs. VI.A, VII.A, IX, X).  Returns (L_next, event, role, event_dhat)."""
+        """One logic update (Secs. VI.A, VII.A, IX, X).
+
+        Returns (L_next, event, role, event_dhat, p_next): ``p_next`` is ``p`` except at a
+        hand-over with second-fault release (the no-fault filter's and the new first
+        fault's filter's probabilities swap)."""
         s, N = self.s, self.N
         second_fault = s["second_fault"] if self.kind == "emmae" else ca.SX(0)
         thr, rthr = s["declare_threshold"], s["remove_threshold"]
@@ -149,10 +164,13 @@ class LogicExpressions:
         sp = self.surface_probabilities(p)
         first, frozen = L["first"], L["frozen"]
         dh = [dhat[i] for i in range(N)]
+        held = [L["held"][i] for i in range(N)]
         if self.kind == "emmae":
-            # Sec. X: with fault i isolated, every filter but the no-fault one contains i
+            # Sec. X: with fault i isolated, every filter but the no-fault one contains i;
+            # a carried second fault is in the no-fault filter too
             has_first = first >= 0
-            sp = [ca.if_else(first == i, 1.0 - p0, sp[i]) for i in range(N)]
+            carry = carried(s, first, L["declared"], N)
+            sp = [ca.if_else(first == i, 1.0 - p0, ca.if_else(carry[i], sp[i] + p0, sp[i])) for i in range(N)]
             p_first = _pick(first, [p[i + 1] for i in range(N)], ca.SX(0))
             # "i alone" still dominant: keep tracking the estimate that is frozen
             frozen = ca.if_else(ca.logic_and(has_first, p_first > thr), _pick(first, dh, frozen), frozen)
@@ -182,7 +200,12 @@ class LogicExpressions:
             event.append(do_decl - do_rem)
             role.append(ca.logic_or(ca.logic_and(do_decl, role_decl), ca.logic_and(do_rem, role_rem)))
             ev_dhat.append(ca.if_else(do_decl, dh[i], ed_rem))
+            if self.kind == "emmae":
+                # held: the estimate at declaration, tracked while the surface's own filter dominates
+                track = ca.logic_or(do_decl, ca.logic_and(dec[i], p[i + 1] > thr))
+                held[i] = ca.if_else(track, dh[i], held[i])
             dec[i] = ca.logic_or(do_decl, ca.logic_and(dec[i], ca.logic_not(do_rem)))
+            held[i] = ca.if_else(dec[i], held[i], np.nan)
             # a first fault freezes its estimate ...
             take = _all([do_decl, second_fault, none_first])
             repl = ca.logic_and(do_rem, is_first)
@@ -192,12 +215,19 @@ class LogicExpressions:
         # ... and its removal, once this sample's removals are done, hands the role to the
         # lowest-numbered fault still declared (unless a fault declared at this sample took it)
         lo, lo_d = ca.SX(-1), ca.SX(np.nan)
+        release = s["second_release"] != 0
         for j in reversed(range(N)):
             lo = ca.if_else(dec[j], j, lo)
-            lo_d = ca.if_else(dec[j], dh[j], lo_d)
+            lo_d = ca.if_else(dec[j], ca.if_else(release, held[j], dh[j]), lo_d)
         hand = _all([removed_first, first < 0, second_fault, lo >= 0])
         first = ca.if_else(hand, lo, first)
         frozen = ca.if_else(hand, lo_d, frozen)
+        # with release, the no-fault filter meant "the first fault cleared, lo persists": that is
+        # what filter lo means from now on, so the two swap their probabilities
+        swap = ca.logic_and(hand, release) if self.kind == "emmae" else ca.SX(0)
+        p_next = [ca.if_else(swap, _pick(lo, [p[j + 1] for j in range(N)], p0), p0)]
+        p_next += [ca.if_else(ca.logic_and(swap, lo == j), p0, p[j + 1]) for j in range(N)]
+        p_next += [p[k] for k in range(N + 1, p.numel())]
 
         # active supervisor, Sec. VII.A
         # (the dwell accumulators run whether or not it is enabled; only an enabled one excites)
@@ -226,8 +256,8 @@ class LogicExpressions:
         L_next = dict(sp=ca.vertcat(*sp), filtered=ca.vertcat(*fl), lowpass=ca.vertcat(*lp),
                       above=ca.vertcat(*above), below=ca.vertcat(*below), ex_above=ca.vertcat(*ea_n),
                       ex_below=ca.vertcat(*eb_n), declared=ca.vertcat(*dec), excited=ca.vertcat(*ex_n),
-                      first=first, frozen=frozen)
-        return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat)
+                      first=first, frozen=frozen, held=ca.vertcat(*held))
+        return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat), ca.vertcat(*p_next)
 
 
 def excitation_expression(sp, excited, t, s: dict):
@@ -326,18 +356,27 @@ class StepBuilder:
         parts["lowpass"] = ca.vertcat(1.0, ca.SX.zeros(N))
         parts["first"] = ca.SX(-1)
         parts["frozen"] = ca.SX(np.nan)
+        parts["held"] = ca.SX(np.full(N, np.nan))
         return lay.join(parts)
 
-    def _bank_inputs_U(self, u_prev, first, frozen):
+    def _bank_inputs_U(self, u_prev, X):
         """Inputs fed to each filter (column k for filter k): the commands, except that with a
         first fault i isolated every filter but the no-fault one and filter i gets its frozen
-        estimate in place of u_i (Sec. X)."""
-        nf, cols = len(self.sizes), []
-        frozen_in = [ca.if_else(first == i, frozen, u_prev[i]) for i in range(self.N)]
+        estimate in place of u_i (Sec. X), and the no-fault filter gets the held estimate of
+        each :func:`carried` second fault."""
+        nf, cols, first = len(self.sizes), [], X["first"]
+        frozen_in = [ca.if_else(first == i, X["frozen"], u_prev[i]) for i in range(self.N)]
+        carry = carried(self.S, first, X["declared"], self.N) if self.kind == "emmae" else [None] * self.N
+        nf_in = [u_prev[i] if c is None else ca.if_else(c, X["held"][i], u_prev[i]) for i, c in enumerate(carry)]
         for k in range(nf):
             col = []
             for i in range(self.N):
-                col.append(frozen_in[i] if self.kind == "emmae" and k >= 1 and k != i + 1 else u_prev[i])
+                if self.kind != "emmae":
+                    col.append(u_prev[i])
+                elif k == 0:
+                    col.append(nf_in[i])
+                else:
+                    col.append(frozen_in[i] if k != i + 1 else u_prev[i])
             cols.append(ca.vertcat(*col))
         return ca.horzcat(*cols)
 
@@ -346,10 +385,10 @@ class StepBuilder:
         L = ca.SX.sym("L", len(self.logic_layout))
         nf = len(self.sizes)
         p, dhat, dt = ca.SX.sym("p", nf), ca.SX.sym("dhat", self.N), ca.SX.sym("dt")
-        L_next, ev, role, evd = self.logic(self.logic_layout.split(L), p, dhat, dt)
+        L_next, ev, role, evd, p_next = self.logic(self.logic_layout.split(L), p, dhat, dt)
         return ca.Function(name, [L, p, dhat, dt, self.settings],
-                           [ca.densify(o) for o in [self.logic_layout.join(L_next), ev, role, evd]],
-                           ["L", "p", "dhat", "dt", "settings"], ["L_next", "event", "event_role", "event_dhat"])
+                           [ca.densify(o) for o in [self.logic_layout.join(L_next), ev, role, evd, p_next]],
+                           ["L", "p", "dhat", "dt", "settings"], ["L_next", "event", "event_role", "event_dhat", "p_next"])
 
     def init_function(self, name: str) -> ca.Function:
         return ca.Function(name, [self.settings], [ca.densify(self._initial_state())], ["settings"], ["state"])
@@ -389,7 +428,7 @@ class StepBuilder:
         # the first sample set the states from its measurement and the deflection states to 0;
         # the first commands start the deflection states (their covariance is already P0)
         return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
-                "U": self._bank_inputs_U(u, X["first"], X["frozen"]), "V": X["V_last"], "Ts": dt,
+                "U": self._bank_inputs_U(u, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": s["q_delta"] * dt, "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(5)]),
                 "floor": s["floor_value"]}
@@ -425,9 +464,13 @@ class StepBuilder:
         new["started"] = ca.SX(1)
         new["t_last"], new["V_last"] = t, V
         L = {b: X[b] for b in LOGIC_BLOCKS}
-        L_next, ev, role, evd = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
+        L_next, ev, role, evd, p_next = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
+        new["p"] = p_next
         new.update(L_next)
-        new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"], new["dhat"][i]) for i in range(N)])
+        carry = carried(s, new["first"], new["declared"], N) if self.kind == "emmae" else [ca.SX(0)] * N
+        new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"],
+                                                  ca.if_else(carry[i], new["held"][i], new["dhat"][i]))
+                                       for i in range(N)])
         status = ca.if_else(m_proc, STATUS_PROCESSED, ca.if_else(m_time, STATUS_TIME, STATUS_SKIPPED))
         bridged = ca.logic_and(m_step, dt > 1.5 * s["Ts"])
         reason = _pick_first([(m_first, 4), (m_gap, 3), (bridged, 2), (m_step, 1), (ca.logic_not(finite_in), -1),

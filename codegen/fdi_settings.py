@@ -129,6 +129,9 @@ class FdiSettings:
     V_min: float = setting(10.0, "m/s", "-", "samples with a lower measured airspeed are skipped", gt=0)
     max_gap: float = setting(0.1, "s", "-", "longest gap bridged by one prediction; longer ones re-initialize", ge="Ts")
     second_fault: bool = setting(True, "-", "Sec. X", "second-fault handling (frozen estimate of the first fault)")
+    second_release: bool = setting(True, "-", "beyond Sec. X",
+                                   "while a second fault is declared, the no-fault filter flies it at its held "
+                                   "estimate, so the first fault's clearing stays detectable", key="second_fault_release")
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
     second_stage: SecondStageSettings = field(default_factory=SecondStageSettings)
 
@@ -162,9 +165,10 @@ class FdiSettings:
 
     @classmethod
     def paper(cls) -> "FdiSettings":
-        """The paper's configuration (Secs. VI-IX): the defaults with the supervisor on."""
+        """The paper's configuration (Secs. VI-X): the defaults with the supervisor on and no second-fault release."""
         s = cls()
         s.supervisor.enabled = True
+        s.second_release = False
         return s
 
 

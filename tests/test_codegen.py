@@ -71,12 +71,15 @@ def bank_P(registry, kind, rng):
 
 
 def fdi_input(registry, kind, name, rng):
-    """Inputs of the FDI step functions: an FDI state with filters in mid-flight, default settings."""
+    """Inputs of the FDI step functions: an FDI state with filters in mid-flight, default settings
+    with the supervisor on."""
     b = registry.step_builder(kind)
+    st = FdiSettings()
+    st.supervisor.enabled = True
     if name == "settings":
-        return np.array(settings_vector(FdiSettings.paper()))
+        return np.array(settings_vector(st))
     if name == "state":
-        x = np.asarray(registry.function(f"{kind}_init")(settings_vector(FdiSettings.paper()))).ravel()
+        x = np.asarray(registry.function(f"{kind}_init")(settings_vector(st))).ravel()
         lay = b.layout
         x[lay.slice("Z")] = rng.normal(0, 0.05, lay.size("Z"))
         x[lay.slice("P")] = bank_P(registry, kind, rng) * 0.01
@@ -85,11 +88,13 @@ def fdi_input(registry, kind, name, rng):
         x[lay.slice("dhat")] = rng.normal(0, 0.05, lay.size("dhat"))
         x[lay.slice("first")] = rng.integers(-1, 5)
         x[lay.slice("frozen")] = rng.normal(0, 0.05)
-        x[lay.slice("declared")] = rng.integers(0, 2, lay.size("declared"))
+        x[lay.slice("declared")] = dec = rng.integers(0, 2, lay.size("declared"))
+        x[lay.slice("held")] = np.where(dec, rng.normal(0, 0.05, dec.size), np.nan)
         x[lay.slice("started")], x[lay.slice("t_last")], x[lay.slice("V_last")] = 1, 0.0, 30.0
         return x
     if name == "L":
-        return fdi_input(registry, kind, "state", rng)[b.layout.offset("sp"):b.layout.offset("frozen") + 1]
+        o = b.layout.offset("sp")
+        return fdi_input(registry, kind, "state", rng)[o:o + len(b.logic_layout)]
     if name == "p":
         p = rng.uniform(0.01, 1, len(b.sizes))
         return p / p.sum()

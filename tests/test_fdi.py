@@ -134,6 +134,21 @@ def test_two_simultaneous_faults_isolated_in_order(compiled):
     assert abs(r.fdi_dhat[k, SURFACES.index("de1")] - 3 * DEG) < 0.7 * DEG
 
 
+@pytest.mark.parametrize("seed", [1, 2, 5])
+def test_first_fault_clearing_before_the_second_is_removed_at_once(compiled, seed):
+    """da1 locked 10-40 s, de1 20-70 s: da1's removal follows its clearing while de1 persists
+    (second-fault release), and nothing else is declared."""
+    faults = [Fault("da1", "lock", 10.0, 40.0, value=4 * DEG), Fault("de1", "lock", 20.0, 70.0, value=3 * DEG)]
+    r = closed_loop(compiled, faults, 74.0, seed=seed)
+    ev = [(e.surface, e.kind, e.role) for e in r.events]
+    assert ev == [("da1", "declared", "first"), ("de1", "declared", "second"), ("da1", "removed", "first"),
+                  ("de1", "removed", "first")], r.events
+    assert 40.0 < r.events[2].t < 42.0 and 70.0 < r.events[3].t < 72.0
+    # while de1 alone persists its estimate is the held one
+    k = np.searchsorted(r.t, 60.0)
+    assert abs(r.fdi_dhat[k, SURFACES.index("de1")] - 3 * DEG) < 0.7 * DEG
+
+
 def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):
     r = closed_loop(compiled, [Fault("de2", "lock", 5.0, 15.0, value=4 * DEG)], 20.0)
     log = tmp_path / "log.csv"

@@ -49,7 +49,8 @@ class Logic:
         out = self.f(self.L, p, dhat, dt, self.sv)
         self.L = np.asarray(out[0]).ravel()
         self.t += dt
-        ev, role, d = (np.asarray(o).ravel() for o in out[1:])
+        ev, role, d = (np.asarray(o).ravel() for o in out[1:4])
+        self.p_next = np.asarray(out[4]).ravel()
         for i in range(N):
             if ev[i]:
                 self.events.append((self.t, SURFACES.names[i], "declared" if ev[i] > 0 else "removed",
@@ -229,6 +230,79 @@ def test_the_remaining_fault_keeps_the_role_when_it_stays_declared(registry):
     assert lg.block("frozen")[0] == pytest.approx(0.03)
     lg.step(p=np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001]), dhat=[0.5, 0, 0.04, 0, 0])
     assert lg.block("frozen")[0] == pytest.approx(0.04)  # "de1 alone" dominant: tracked again
+
+
+def _da1_then_de1(lg, de1_dhat=0.03):
+    for _ in range(4):
+        lg.step(only(0, 0.95), dhat=[0.05, 0, 0, 0, 0])
+    for _ in range(4):
+        lg.step(p=np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001]), dhat=[0.5, 0, de1_dhat, 0, 0])
+    assert lg.first == 0 and lg.declared[2]
+
+
+def test_second_fault_release_carries_the_second_fault_in_the_no_fault_filter(registry):
+    """With release on, a declared second fault j is in the no-fault filter (at its held
+    estimate): P(j failed) = p_j + p_nf, and the first fault clears alone when p_nf rises."""
+    st = FdiSettings.paper()
+    st.second_release = True
+    lg = Logic(registry, st)
+    _da1_then_de1(lg)
+    assert lg.block("held")[2] == pytest.approx(0.03)
+    assert math.isnan(lg.block("held")[1])  # not declared
+    # "da1 cleared, de1 persists": the no-fault filter dominates, de1's own filter keeps 0.036
+    p = np.array([0.96, 0.001, 0.001, 0.036, 0.001, 0.001])
+    for k in range(4):
+        lg.step(p=p, dhat=[0.5, 0, 0.2, 0, 0])  # de1's own filter no longer dominant: held kept
+        sp = lg.block("sp")
+        assert sp[0] == pytest.approx(1 - 0.96) and sp[2] == pytest.approx(0.036 + 0.96)
+        # at the hand-over, "da1 cleared, de1 persists" moves from the no-fault filter to de1's
+        np.testing.assert_array_equal(lg.p_next, p if k < 3 else p[[3, 1, 2, 0, 4, 5]])
+    assert not lg.declared[0] and lg.declared[2] and lg.first == 2
+    assert lg.events[-1][1:4] == ("da1", "removed", "first")
+    assert lg.block("frozen")[0] == pytest.approx(0.03)  # the held value, not the drifting 0.2
+
+
+def test_without_second_fault_release_the_second_fault_is_not_carried(registry):
+    lg = Logic(registry)  # the paper's configuration
+    _da1_then_de1(lg)
+    p = np.array([0.96, 0.001, 0.001, 0.036, 0.001, 0.001])
+    lg.step(p=p, dhat=[0.5, 0, 0.2, 0, 0])
+    assert lg.block("sp")[2] == pytest.approx(0.036)
+
+
+def test_the_no_fault_filter_flies_a_carried_second_fault_at_its_held_estimate(registry, compiled):
+    """The step feeds the no-fault filter u_j = held_j for a carried second fault j, the other
+    filters as Sec. X says: the nf filter's update equals the bank's with that input column."""
+    from emmae.fdi import EmmaeFdi
+
+    st = FdiSettings()
+    y = np.array([0.01, -0.02, 0.005, 0.08, 0.01])
+    u = np.array([0.01, 0.02, -0.03, 0.04, 0.05])
+    bank = compiled.fast("emmae_bank")
+    for release in (True, False):
+        st.second_release = release
+        fdi = EmmaeFdi(compiled, st)
+        fdi.step(0.0, y, 30.0, np.zeros(5))
+        fdi.step(0.01, y, 30.0, u)
+        lay, x = fdi.layout, fdi._state
+        x[lay.slice("first")] = 0
+        x[lay.slice("frozen")] = -0.06
+        x[lay.slice("declared")] = [1, 0, 1, 0, 0]
+        x[lay.slice("held")] = [np.nan, np.nan, 0.07, np.nan, np.nan]
+        before = x.copy()
+        fdi.step(0.02, y, 30.0, u)
+        U = np.tile(u, (6, 1))  # row k: what filter k is fed
+        U[2:, 0] = -0.06  # da1 frozen in every filter but nf and the da1 filter
+        if release:
+            U[0, 2] = 0.07  # de1 carried in the no-fault filter
+        for name in ("Z", "P", "p"):
+            bank.arg({"Z": "Z_prev", "P": "P_prev", "p": "p_prior"}[name])[:] = before[lay.slice(name)]
+        bank.arg("y")[:], bank.arg("U")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, U.ravel(), 30.0, 0.01
+        bank.arg("Rw")[:], bank.arg("qd")[:] = np.array(st.Rw) * 0.01, st.q_delta * 0.01
+        bank.arg("Rv")[:], bank.arg("floor")[:] = st.Rv, st.floor
+        bank.eval()
+        np.testing.assert_array_equal(fdi._v_Z, bank.res("Z"))
+        np.testing.assert_array_equal(fdi.p, bank.res("p"))
 
 
 def test_without_second_fault_handling_nothing_is_frozen(registry):
