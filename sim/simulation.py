@@ -25,7 +25,8 @@ import numpy as np
 from emmae.allocation import AllocatorSettings, ControlAllocator
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
-from emmae.models import SIXDOF_STATE, SURFACES, Layout, trim_straight_level
+from emmae.fdi.replay import LOG_COLUMNS
+from emmae.models import AIRDATA, MEASUREMENT, SIXDOF_STATE, SURFACES, Layout, trim_straight_level
 
 from .autopilot import Autopilot, AutopilotGains, Guidance
 from .errors import SimulationError
@@ -200,14 +201,25 @@ class SimResult:
 
     def write_log(self, path) -> None:
         """A flight log in the format ``emmae replay`` reads (measurements and commands)."""
-        cols = ["t", "y_p", "y_q", "y_r", "y_alpha", "y_beta", "y_V"] + [f"cmd_{s}" for s in SURFACES]
-        names = ["t", "p", "q", "r", "alpha", "beta", "V"] + list(SURFACES.names)
-        idx = [COLUMN_INDEX[c] for c in cols]
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(names)
-            for row in self.data[:, idx]:
-                w.writerow([repr(float(v)) for v in row])
+        cols = ["t"] + [f"y_{n}" for n in MEASUREMENT.names + AIRDATA.names] + [f"cmd_{s}" for s in SURFACES]
+        write_log_rows(path, self.data[:, [COLUMN_INDEX[c] for c in cols]])
+
+
+def write_log_rows(path, rows) -> None:
+    """A flight log ``emmae replay`` reads: a header of :data:`~emmae.fdi.replay.LOG_COLUMNS`, then ``rows``.
+
+    Parameters
+    ----------
+    path : str or Path
+    rows : array, shape (n, len(LOG_COLUMNS))
+        t [s], the measurement [rad/s, rad], the airspeed [m/s] and the commands issued at t [rad].
+        Values are written with ``repr``, so reading the file back gives the same numbers.
+    """
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(LOG_COLUMNS)
+        for row in rows:
+            w.writerow([repr(float(v)) for v in row])
 
 
 def make_fdi(cfg: SimConfig, functions: FunctionSet):
