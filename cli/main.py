@@ -150,6 +150,41 @@ def _cmd_scenarios(args) -> int:
     return 0
 
 
+def _is_flight_log(args) -> bool:
+    """A PX4 or ArduPilot log (by its suffix, or a map given) rather than a CSV log."""
+    from emmae.fdi.logs import FORMATS
+
+    return args.map is not None or Path(args.log).suffix.lower() in {suffix for _, suffix in FORMATS.values()}
+
+
+def _log_rows(args, Ts: float):
+    """Rows of a PX4 or ArduPilot log through ``--map`` on the time base of ``Ts`` [s], and their time unit."""
+    from emmae.fdi.logs import read_flight_log
+
+    if args.map is None:
+        raise UsageError(f"{args.log}: a PX4 or ArduPilot log needs --map (px4, ardupilot or a map file)")
+    if args.time_unit != "s":
+        raise UsageError(f"--time-unit {args.time_unit}: applies to CSV logs; the map gives the time unit of {args.log}")
+    return read_flight_log(args.log, args.map, Ts), "s"
+
+
+def _cmd_log_convert(args) -> int:
+    from emmae.fdi.logs import read_flight_log
+    from emmae.sim.simulation import write_log_rows
+
+    out, log = Path(args.out), Path(args.log)
+    if out.is_dir():
+        raise UsageError(f"--out {args.out}: is a directory (give the CSV file to write)")
+    if out.exists() and log.exists() and out.resolve() == log.resolve():
+        raise UsageError(f"--out {args.out}: would write over the input {args.log}")
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {args.out}: no directory {out.parent}")
+    rows = read_flight_log(log, args.map, args.Ts)
+    write_log_rows(out, rows)
+    print(f"wrote {out}: {len(rows)} rows at Ts = {args.Ts:g} s from {rows[0, 0]:g} s to {rows[-1, 0]:g} s")
+    return 0
+
+
 def _cmd_replay(args) -> int:
     from emmae.fdi import FdiSettings
     from emmae.fdi.replay import check_log, read_log, replay, write_outputs
@@ -159,7 +194,8 @@ def _cmd_replay(args) -> int:
     st.supervisor.enabled = args.supervisor
     st.validate()
     fs = _functions(args.aircraft)
-    checked = check_log(read_log(args.log), st, (fs.aircraft.surface_min, fs.aircraft.surface_max), args.time_unit)
+    rows, time_unit = _log_rows(args, st.Ts) if _is_flight_log(args) else (read_log(args.log), args.time_unit)
+    checked = check_log(rows, st, (fs.aircraft.surface_min, fs.aircraft.surface_max), time_unit)
     for w in checked.warnings:
         print(f"emmae: warning: {w}", file=sys.stderr)
     fdi, table = replay(checked.rows, fs, st, args.kind)
@@ -301,14 +337,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_scenarios)
 
     s = sub.add_parser("replay", help="run the FDI offline on a recorded flight log")
-    s.add_argument("log", help="CSV with t, p, q, r, alpha, beta, V, da1, da2, de1, de2, dr (SI, rad)")
+    s.add_argument("log", help="CSV with t, p, q, r, alpha, beta, V, da1, da2, de1, de2, dr (SI, rad); "
+                               "or a PX4 .ulg or ArduPilot .bin log with --map")
     s.add_argument("--out", default="emmae_replay", help="output directory (created; never the log's own)")
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
     s.add_argument("--kind", choices=("emmae", "mmae"), default="emmae", help="filter bank")
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="nominal sampling period [s]")
     s.add_argument("--time-unit", choices=("s", "ms", "us"), default="s", help="unit of the log's t column")
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
+    s.add_argument("--map", default=None, metavar="MAP",
+                   help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.set_defaults(func=_cmd_replay)
+
+    s = sub.add_parser("log", help="flight-log tools (emmae log convert FLIGHT --map MAP --out log.csv)")
+    lsub = s.add_subparsers(dest="log_command", required=True)
+    s = lsub.add_parser("convert", formatter_class=fmt, help="a PX4 .ulg or ArduPilot .bin log as the CSV emmae replay reads")
+    s.add_argument("log", help="PX4 ULog (.ulg) or ArduPilot DataFlash (.bin) file")
+    s.add_argument("--map", required=True, metavar="MAP", help="log map: px4, ardupilot or a map file (TOML)")
+    s.add_argument("--out", required=True, metavar="CSV", help="CSV file to write (never the input)")
+    s.add_argument("--Ts", type=_positive_float, default=0.01, help="step of the time base [s] (the FDI's rate)")
+    s.set_defaults(func=_cmd_log_convert)
 
     s = sub.add_parser("table", help="fly the paper scenarios over 20 seeds and print the paper-vs-emmae table")
     s.add_argument("--update-readme", default=None, metavar="README", help="replace the table in this file")

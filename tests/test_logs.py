@@ -5,6 +5,7 @@ import copy
 import json
 import math
 import struct
+import subprocess
 import sys
 from importlib import resources
 from pathlib import Path
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from emmae.cli.main import main
 from emmae.fdi import FdiSettings, LogChannelError, LogFormatError, LogMapError
 from emmae.fdi.logs import load_map, map_from_dict, read_flight_log
 from emmae.fdi.replay import LOG_COLUMNS, check_log, read_log, replay
@@ -402,3 +404,87 @@ def test_a_simulated_flight_replays_through_the_logs_as_through_its_own_csv(flig
     fdi_b, _ = replay(bin_rows, compiled, st)
     assert [e[:2] for e in events(fdi_b)] == [e[:2] for e in events(ref_fdi)]
     assert all(abs(a[2] - b[2]) <= 0.1 for a, b in zip(events(fdi_b), events(ref_fdi)))
+
+
+# --- the command line -------------------------------------------------------------------------------------------
+
+def emmae(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "emmae.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=600)
+
+
+def snapshot(root: Path) -> dict:
+    return {p: p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_replay_and_convert_run_on_the_command_line(flight, tmp_path):
+    """``emmae replay X.ulg --map px4`` and ``emmae log convert`` then ``emmae replay log.csv`` give the same
+    fdi.csv byte for byte; the ArduPilot log replays too; nothing outside the outputs changes."""
+    work = tmp_path / "w"
+    work.mkdir()
+    for name in ("flight.ulg", "flight.bin"):
+        (work / name).write_bytes((flight / name).read_bytes())
+    before = snapshot(work)
+    proc = emmae("replay", "flight.ulg", "--map", "px4", "--out", "direct", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    proc = emmae("log", "convert", "flight.ulg", "--map", "px4", "--out", "converted.csv", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    assert main(["replay", str(work / "converted.csv"), "--out", str(work / "via-csv")]) == 0
+    assert main(["replay", str(work / "flight.bin"), "--map", "ardupilot", "--out", str(work / "bin")]) == 0
+    assert (work / "direct" / "fdi.csv").read_bytes() == (work / "via-csv" / "fdi.csv").read_bytes()
+    ev = [json.loads((work / d / "events.json").read_text()) for d in ("direct", "via-csv", "bin")]
+    assert ev[0]["events"] and ev[0]["events"] == ev[1]["events"]
+    assert [e["surface"] for e in ev[2]["events"]] == [e["surface"] for e in ev[0]["events"]]
+    assert np.array_equal(read_log(work / "converted.csv"), read_flight_log(work / "flight.ulg", "px4"))
+    after = snapshot(work)
+    assert {p: b for p, b in after.items() if p in before} == before
+    new = {p.relative_to(work).parts[0] for p in after if p not in before}
+    assert new == {"direct", "converted.csv", "via-csv", "bin"}
+
+
+@pytest.mark.parametrize("args,match", [
+    (["replay", "flight.ulg", "--out", "o"], "needs --map"),
+    (["replay", "flight.ulg", "--map", "none.toml", "--out", "o"], "no such log map file"),
+    (["replay", "flight.ulg", "--map", "ardupilot", "--out", "o"], "is for dataflash logs"),
+    (["replay", "flight.ulg", "--map", "bad.toml", "--out", "o"], "bad.toml: surfaces.flap: unknown key"),
+    (["replay", "flight.ulg", "--map", "px4", "--time-unit", "ms", "--out", "o"], "--time-unit ms"),
+    (["replay", "noslip.ulg", "--map", "px4", "--out", "o"], "no topic airflow_slip"),
+    (["replay", "text.ulg", "--map", "px4", "--out", "o"], "not a PX4 ULog file"),
+    (["replay", "flight.bin", "--map", "ardupilot", "--out", "o", "--Ts", "0"], "must be positive"),
+    (["log", "convert", "flight.ulg", "--map", "px4", "--out", "flight.ulg"], "would write over the input"),
+    (["log", "convert", "flight.ulg", "--map", "px4", "--out", "sub"], "is a directory"),
+    (["log", "convert", "flight.ulg", "--map", "px4", "--out", "nodir/log.csv"], "no directory"),
+    (["log", "convert", "flight.bin", "--map", "px4", "--out", "log.csv"], "is for ulog logs"),
+    (["log", "convert", "missing.ulg", "--map", "px4", "--out", "log.csv"], "no such log file"),
+    (["log", "convert", "flight.bin", "--map", "ardupilot"], "--out"),
+])
+def test_log_errors_are_one_line_and_exit_code_2(flight, tmp_path, monkeypatch, capsys, args, match):
+    for name in ("flight.ulg", "flight.bin"):
+        (tmp_path / name).write_bytes((flight / name).read_bytes())
+    _full_px4(tmp_path / "noslip.ulg", drop="airflow_slip")
+    (tmp_path / "text.ulg").write_text("t,p,q\n")
+    (tmp_path / "sub").mkdir()
+    d = px4_map_dict()
+    _unknown_surface(d)
+    write_map(tmp_path / "bad.toml", d)
+    before = snapshot(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    usage = False
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors: the usage, then one line
+        code, usage = exc.code, True
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2 and "Traceback" not in err and match in lines[-1], err
+    assert usage == lines[0].startswith("usage:") and (usage or len(lines) == 1), err
+    assert snapshot(tmp_path) == before
+
+
+def test_a_log_error_in_a_subprocess_has_no_traceback(tmp_path):
+    path = _full_ardupilot(tmp_path / "f.bin", drop="ARSP")
+    before = snapshot(tmp_path)
+    proc = emmae("log", "convert", path, "--map", "ardupilot", "--out", tmp_path / "log.csv")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [f"emmae: {path}: no message ARSP in the log"]
+    assert snapshot(tmp_path) == before
