@@ -294,6 +294,7 @@ class ControlAllocator:
         q_pref = -2 * s.eps * self.Wd**2 * self.delta_pref
         self._Mv = (self._D[:, None] * Qv) / self._kappa
         self._q0 = self._D * (q_pref + Hd @ self._c) / self._kappa
+        self._q_pref = self._D * (-2 * s.eps * self.Wd**2) / self._kappa  # per radian of preferred offset
         self._step = None if self.rate is None else self.rate * self.Ts
         self._D_inv = 1.0 / self._D
         self._osqp_solver = None
@@ -305,7 +306,7 @@ class ControlAllocator:
         f = self._prep
         f.arg("Mv")[:], f.arg("q0")[:], f.arg("c")[:], f.arg("D_inv")[:] = self._Mv.ravel(order="F"), self._q0, self._c, self._D_inv
         f.arg("lower")[:], f.arg("upper")[:] = self.lower, self.upper
-        self._prep_in = {n: f.arg(n) for n in ("v", "prev", "fixed", "value", "step")}
+        self._prep_in = {n: f.arg(n) for n in ("v", "prev", "fixed", "value", "step", "q0")}
         self._prep_out = [f.res(n) for n in ("q", "l", "u", "lb", "ub")]
         self._cert_in = {n: self._cert.arg(n) for n in ("x0", "y0", "q", "l", "u", "lb", "ub")}
         self._cert_ok, self._cert_delta = self._cert.res("ok"), self._cert.res("delta")
@@ -325,6 +326,19 @@ class ControlAllocator:
         ac = functions.aircraft
         B = np.asarray(functions["effectiveness"](np.zeros(5), 30.0))
         return cls(B, ac.surface_min, ac.surface_max, ac.surface_rate if rate_limits else None, Ts, settings, solver)
+
+    def null_space(self) -> np.ndarray:
+        """Orthonormal basis of the null space of B, shape (5, 5 - rank B), columns in
+        :data:`SURFACES` order: deflection patterns that produce no control moment.
+
+        Each column's sign makes its largest entry positive (a deterministic basis)."""
+        _, sv, Vt = np.linalg.svd(self.B)
+        rank = int(np.sum(sv > sv[0] * 1e-10)) if sv.size else 0
+        N = Vt[rank:].T.copy()
+        for k in range(N.shape[1]):
+            j = int(np.argmax(np.abs(N[:, k])))
+            N[:, k] *= np.sign(N[j, k])
+        return N
 
     # --------------------------------------------------------------- failures
     def merge_limits(self, surface: str | int, deflection: float) -> None:
@@ -397,7 +411,7 @@ class ControlAllocator:
         solver = getattr(self._osqp, "_solver", None)
         self._osqp_solver = solver if all(hasattr(solver, a) for a in ("update_data_vec", "solve", "info", "solution")) else None
 
-    def allocate(self, v, delta_prev=None, lower=None, upper=None) -> AllocationResult:
+    def allocate(self, v, delta_prev=None, lower=None, upper=None, prefer=None) -> AllocationResult:
         """Allocate virtual control ``v`` (3,) to the surfaces.
 
         Parameters
@@ -408,6 +422,10 @@ class ControlAllocator:
             Previous commands [rad] for the rate limits.
         lower, upper : array (5,), optional
             Override the computed bounds (e.g. for tests).
+        prefer : array (5,), optional
+            Offset [rad] added to ``delta_pref`` for this solve.  An offset in the null
+            space of B (:meth:`null_space`) moves the surfaces by exactly that offset,
+            within the bounds, without changing B delta (null-space injection).
 
         Raises
         ------
@@ -419,6 +437,15 @@ class ControlAllocator:
             raise AllocationError(f"v must have 3 elements, got shape {v.shape}")
         if not math.isfinite(fast_sum(v)):
             raise AllocationError(f"virtual control is not finite: {v}")
+        if prefer is None:
+            pref = self.delta_pref
+            self._prep_in["q0"][:] = self._q0
+        else:
+            off = _vec(prefer, self.n, "prefer")
+            if not math.isfinite(fast_sum(off)):
+                raise AllocationError(f"preferred offset is not finite: {off}")
+            pref = self.delta_pref + off
+            self._prep_in["q0"][:] = self._q0 + self._q_pref * off
         qx, lx, ux, lb, ub = self._prepare(v, delta_prev)
         if lower is not None or upper is not None:
             lb = lb.copy() if lower is None else _vec(lower, self.n, "lower")
@@ -435,7 +462,7 @@ class ControlAllocator:
         if self.solver == "osqp":
             delta, ok, iters = self._solve_osqp(qx, lx, ux, lb, ub)
             if not ok:
-                delta, name = np.minimum(np.maximum(self._solve_exact(v, lb, ub), lb), ub), "bvls-fallback"
+                delta, name = np.minimum(np.maximum(self._solve_exact(v, lb, ub, pref), lb), ub), "bvls-fallback"
         else:
             delta = np.minimum(np.maximum(self._solve_qpsolvers(qx, lx, ux), lb), ub)
         return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol)
@@ -489,11 +516,12 @@ class ControlAllocator:
             x[free] = xf
         return c + D * x
 
-    def _solve_exact(self, v, lb, ub):
+    def _solve_exact(self, v, lb, ub, pref=None):
         """Exact solution as a bounded least-squares problem (BVLS) on the free surfaces."""
         s = self.settings
+        pref = self.delta_pref if pref is None else pref
         A = np.vstack([self._WB, np.sqrt(s.eps) * np.diag(self.Wd)])
-        b = np.concatenate([self.Wv * v, np.sqrt(s.eps) * self.Wd * self.delta_pref])
+        b = np.concatenate([self.Wv * v, np.sqrt(s.eps) * self.Wd * pref])
         fixed = lb >= ub
         delta = np.where(fixed, lb, 0.0)
         free = ~fixed

@@ -154,9 +154,11 @@ class LogicExpressions:
     def __call__(self, L: dict, p, dhat, dt):
         """One logic update (Secs. VI.A, VII.A, IX, X).
 
-        Returns (L_next, event, role, event_dhat, p_next): ``p_next`` is ``p`` except at a
-        hand-over with second-fault release (the no-fault filter's and the new first
-        fault's filter's probabilities swap)."""
+        Returns (L_next, event, role, event_dhat, p_next, moved): ``p_next`` is ``p``
+        except at a hand-over with second-fault release, where the no-fault filter's
+        hypothesis ("the first fault cleared, lo persists") becomes filter lo's: their
+        probabilities swap and ``moved`` is lo (else -1), for the step to move the
+        no-fault filter's estimates into filter lo."""
         s, N = self.s, self.N
         second_fault = s["second_fault"] if self.kind == "emmae" else ca.SX(0)
         thr, rthr = s["declare_threshold"], s["remove_threshold"]
@@ -228,6 +230,7 @@ class LogicExpressions:
         p_next = [ca.if_else(swap, _pick(lo, [p[j + 1] for j in range(N)], p0), p0)]
         p_next += [ca.if_else(ca.logic_and(swap, lo == j), p0, p[j + 1]) for j in range(N)]
         p_next += [p[k] for k in range(N + 1, p.numel())]
+        moved = ca.if_else(swap, lo, -1)
 
         # active supervisor, Sec. VII.A
         # (the dwell accumulators run whether or not it is enabled; only an enabled one excites)
@@ -257,7 +260,7 @@ class LogicExpressions:
                       above=ca.vertcat(*above), below=ca.vertcat(*below), ex_above=ca.vertcat(*ea_n),
                       ex_below=ca.vertcat(*eb_n), declared=ca.vertcat(*dec), excited=ca.vertcat(*ex_n),
                       first=first, frozen=frozen, held=ca.vertcat(*held))
-        return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat), ca.vertcat(*p_next)
+        return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat), ca.vertcat(*p_next), moved
 
 
 def excitation_expression(sp, excited, t, s: dict):
@@ -344,6 +347,30 @@ class StepBuilder:
             o += n * n
         return ca.vertcat(*parts)
 
+    def _moved(self, Z, Pv, moved, value):
+        """Z and the stacked covariances with the no-fault filter's state and covariance copied
+        into the filter of surface ``moved`` (its deflection state set to ``value`` [rad],
+        its variance kept, the cross terms zero); unchanged when ``moved`` is -1."""
+        nz, pz = self.sizes[0], self.sizes[0] ** 2
+        zs, ps, oz, op = [Z[:nz]], [Pv[:pz]], nz, pz
+        for k, n in enumerate(self.sizes[1:], start=1):
+            cond = moved == self.surface_of[k]
+            zs += [ca.if_else(cond, Z[j], Z[oz + j]) for j in range(nz)]
+            zs += [ca.if_else(cond, value, Z[oz + j]) if j == nz else Z[oz + j] for j in range(nz, n)]
+            M = [[None] * n for _ in range(n)]
+            for j in range(n):
+                for i in range(j, n):
+                    v = Pv[op + j * n + i]
+                    if i < nz:
+                        M[i][j] = M[j][i] = ca.if_else(cond, Pv[j * nz + i], v)
+                    elif j < nz:
+                        M[i][j] = M[j][i] = ca.if_else(cond, 0, v)
+                    else:
+                        M[i][j] = M[j][i] = v
+            ps += [M[i][j] for j in range(n) for i in range(n)]
+            oz, op = oz + n, op + n * n
+        return ca.vertcat(*zs), ca.vertcat(*ps)
+
     def _initial_state(self):
         """The state of a new FDI: no sample yet, all probability on no fault (within the floor)."""
         lay, s, N, nf = self.layout, self.S, self.N, len(self.sizes)
@@ -385,10 +412,11 @@ class StepBuilder:
         L = ca.SX.sym("L", len(self.logic_layout))
         nf = len(self.sizes)
         p, dhat, dt = ca.SX.sym("p", nf), ca.SX.sym("dhat", self.N), ca.SX.sym("dt")
-        L_next, ev, role, evd, p_next = self.logic(self.logic_layout.split(L), p, dhat, dt)
+        L_next, ev, role, evd, p_next, moved = self.logic(self.logic_layout.split(L), p, dhat, dt)
         return ca.Function(name, [L, p, dhat, dt, self.settings],
-                           [ca.densify(o) for o in [self.logic_layout.join(L_next), ev, role, evd, p_next]],
-                           ["L", "p", "dhat", "dt", "settings"], ["L_next", "event", "event_role", "event_dhat", "p_next"])
+                           [ca.densify(o) for o in [self.logic_layout.join(L_next), ev, role, evd, p_next, moved]],
+                           ["L", "p", "dhat", "dt", "settings"],
+                           ["L_next", "event", "event_role", "event_dhat", "p_next", "moved"])
 
     def init_function(self, name: str) -> ca.Function:
         return ca.Function(name, [self.settings], [ca.densify(self._initial_state())], ["settings"], ["state"])
@@ -464,8 +492,10 @@ class StepBuilder:
         new["started"] = ca.SX(1)
         new["t_last"], new["V_last"] = t, V
         L = {b: X[b] for b in LOGIC_BLOCKS}
-        L_next, ev, role, evd, p_next = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
+        L_next, ev, role, evd, p_next, moved = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
         new["p"] = p_next
+        if self.kind == "emmae":
+            new["Z"], new["P"] = self._moved(new["Z"], new["P"], moved, L_next["frozen"])
         new.update(L_next)
         carry = carried(s, new["first"], new["declared"], N) if self.kind == "emmae" else [ca.SX(0)] * N
         new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"],

@@ -26,6 +26,12 @@ from emmae.models.errors import ConfigurationError
 from emmae.models.units import DEG
 
 
+#: The paper's measurement noise variances, Sec. VI.A: diag(0.1 I3, 0.02 I2) [rad^2/s^2, rad^2].
+PAPER_RV = (0.1, 0.1, 0.1, 0.02, 0.02)
+#: Variances of the default simulated sensors (``emmae.sim.SensorSettings``): 5 deg/s, 2 deg.
+SENSOR_RV = ((5 * DEG) ** 2,) * 3 + ((2 * DEG) ** 2,) * 2
+
+
 class FdiSettingsError(ConfigurationError):
     """An FDI setting is out of range; the message names it."""
 
@@ -108,6 +114,12 @@ class FdiSettings:
       gaps up to ``max_gap`` are bridged by one prediction, longer ones
       re-initialize the filter states from the next valid measurement
       (probabilities are kept).
+    * ``Rv`` defaults to the variances of the sensors the filters read (the
+      simulated ones: 5 deg/s, 2 deg), not the paper's 13 to 16 times larger
+      values: the likelihoods of Eq. (24) then separate the hypotheses that
+      many times faster.  :meth:`paper` restores the paper's.
+    * ``second_release`` goes beyond Sec. X (see
+      :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
     """
 
     Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period (a scenario sets it once, for the loop and the FDI)",
@@ -115,8 +127,9 @@ class FdiSettings:
     Rw: tuple = setting((0.002,) * 5, "rad^2/s^3, rad^2/s", "Sec. VI.A (0.002 I5, read as an intensity)",
                         "process noise intensity of p q r and alpha beta; Q = Rw Ts per step", gt=0, size=5)
     q_delta: float = setting(1e-4, "rad^2/s", "not given", "process noise intensity of each estimated deflection", gt=0)
-    Rv: tuple = setting((0.1, 0.1, 0.1, 0.02, 0.02), "rad^2/s^2, rad^2", "Sec. VI.A (diag(0.1 I3, 0.02 I2))",
-                        "measurement noise variance of p q r and alpha beta", gt=0, size=5)
+    Rv: tuple = setting(SENSOR_RV, "rad^2/s^2, rad^2", "Sec. VI.A gives diag(0.1 I3, 0.02 I2) (FdiSettings.paper())",
+                        "measurement noise variance of p q r and alpha beta: set it to your sensors' (default: "
+                        "5 deg/s and 2 deg standard deviations, the simulated sensors')", gt=0, size=5)
     floor: float = setting(0.001, "-", "Sec. VI.A", "probability floor (floor x filters < 1)", gt=0, lt=1,
                            c_name="floor_value")
     P0_state: float = setting(0.01, "rad^2/s^2, rad^2", "not given", "initial covariance of the states", gt=0)
@@ -165,10 +178,12 @@ class FdiSettings:
 
     @classmethod
     def paper(cls) -> "FdiSettings":
-        """The paper's configuration (Secs. VI-X): the defaults with the supervisor on and no second-fault release."""
+        """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
+        paper's measurement noise and no second-fault release."""
         s = cls()
         s.supervisor.enabled = True
         s.second_release = False
+        s.Rv = PAPER_RV
         return s
 
 

@@ -16,7 +16,9 @@ Run-wide: ``false_alarm_time`` [s], the total time a fault was declared on a
 surface whose declaration did not start during one of its own faults;
 ``state_rmse`` of the probability-weighted estimate and ``measurement_rmse``
 of the raw sensors against the noiseless truth (deg/s for p q r, deg for
-alpha beta), as in Fig. 9.
+alpha beta), as in Fig. 9; ``disturbance``, the RMS roll, pitch [deg] and
+altitude [m] deviations of the fault-free flight (what the excitation costs,
+:func:`disturbance`).
 """
 from __future__ import annotations
 
@@ -99,6 +101,27 @@ def estimate_rmse(r: SimResult) -> tuple[dict, dict]:
     return est, raw
 
 
+#: Names of :func:`disturbance`'s entries.
+DISTURBANCE = ("phi_deg", "theta_deg", "altitude_m")
+
+
+def disturbance(r: SimResult, settle: float = 5.0) -> dict:
+    """What the excitation costs the flight while nothing has failed: RMS deviations from
+    their mean of the roll and pitch angles [deg] and of the altitude [m] over the
+    fault-free part of the run after ``settle`` [s] (up to the first fault's start; the
+    whole run when it has none).  None when that window is empty."""
+    t = r.t
+    t1 = min([f.start for f in r.config.faults] + [t[-1] + r.config.Ts])
+    win = (t >= settle) & (t < t1)
+    if not win.any():
+        return {n: None for n in DISTURBANCE}
+    out = {}
+    for name, x in (("phi_deg", np.degrees(r["phi"])), ("theta_deg", np.degrees(r["theta"])), ("altitude_m", -r["pd"])):
+        w = x[win]
+        out[name] = round(float(np.sqrt(np.mean((w - w.mean()) ** 2))), 4)
+    return out
+
+
 def metrics(r: SimResult, scenario_name: str = "") -> dict:
     """All metrics of a run with an FDI (see the module docstring)."""
     if r.fdi_p is None:
@@ -115,5 +138,7 @@ def metrics(r: SimResult, scenario_name: str = "") -> dict:
         "skipped_samples": r.skipped,
         "state_rmse": est,
         "measurement_rmse": raw,
-        "units": {"times": "s", "dhat_error_deg": "deg", "state_rmse": "deg/s (p q r), deg (alpha beta)"},
+        "disturbance": disturbance(r),
+        "units": {"times": "s", "dhat_error_deg": "deg", "state_rmse": "deg/s (p q r), deg (alpha beta)",
+                  "disturbance": "deg (phi theta), m (altitude)"},
     }

@@ -92,7 +92,25 @@ def comparison_table(jobs: int = 2, out=None, progress: bool | None = None) -> s
         df = read_results(out)
     if done.interrupted:
         raise KeyboardInterrupt
-    return table_from_results(df, camp.seeds)
+    return tables_by_preset(df, camp.seeds)
+
+
+#: The FDI configurations of the ``paper-seeds`` campaign (its ``fdi.preset`` axis), with their titles.
+PRESET_TITLES = (("paper", "The paper's FDI configuration (`FdiSettings.paper()`, `[fdi] preset = \"paper\"`)"),
+                 ("default", "emmae's default FDI (sensor-matched Rv, second-fault release) on the same runs"))
+
+
+def tables_by_preset(df, seeds: tuple[int, int]) -> str:
+    """One :func:`table_from_results` table per FDI preset of the results, titled."""
+    col = "fdi.preset"
+    if col not in df.columns:
+        return table_from_results(df, seeds)
+    parts = []
+    for preset, title in PRESET_TITLES:
+        d = df[df[col] == preset]
+        if len(d):
+            parts.append(f"{title}:\n\n{table_from_results(d, seeds)}")
+    return "\n\n".join(parts)
 
 
 def update_block(path, name: str, text: str) -> None:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from emmae.allocation import InjectionSettings
 from emmae.codegen import DEFAULT_MMAE_LEVELS
 from emmae.codegen.fdi_settings import schema, set_path
 from emmae.fdi import FdiSettings
@@ -38,7 +39,9 @@ _SIM_KEYS = {
 }
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
-_FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool}
+_FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool, "preset": str}
+#: Settings a scenario's [fdi] table starts from (its other keys override them).
+FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper}
 _FDI_SETTING_FIELDS = {f.key: f for f in schema() if "." not in f.key}
 _FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
                                  for k, f in _FDI_SETTING_FIELDS.items()}}
@@ -48,7 +51,8 @@ _FAULT_KEYS = {
     "direction": int, "factor": float,
 }
 _GUIDANCE_KEYS = {"laps": int, "radius": float, "waypoints": list}
-_TOP = {"name", "description", "simulation", "fdi", "faults", "guidance", "metrics"}
+_INJECTION_KEYS = {"amplitude_deg": float, "frequencies_hz": list, "start": float}
+_TOP = {"name", "description", "simulation", "fdi", "faults", "guidance", "metrics", "injection"}
 _METRIC_KEYS = {"probabilities": str}
 
 
@@ -127,7 +131,11 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
                                 f"{cfg.log_bytes() / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:.0f} GiB)", source)
     second_stage = False
     if fdi.get("enabled", True):
-        st = FdiSettings(Ts=cfg.Ts)
+        preset = fdi.get("preset", "default")
+        if preset not in FDI_PRESETS:
+            raise ScenarioFileError("fdi.preset", f"expected one of {', '.join(FDI_PRESETS)}, got {preset!r}", source)
+        st = FDI_PRESETS[preset]()
+        st.Ts = cfg.Ts
         for k, v in fdi.items():
             if k in _FDI_RUN_KEYS:
                 continue
@@ -151,6 +159,13 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         second_stage = fdi.get("second_stage", False)
     else:
         cfg.fdi = None
+    if "injection" in data:
+        inj = _typed(data["injection"], _INJECTION_KEYS, "injection.", source)
+        cfg.injection = InjectionSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in inj.items()})
+        try:
+            cfg.injection.validate()
+        except ValueError as exc:
+            raise ScenarioFileError("injection", str(exc), source) from None
     faults = []
     raw_faults = data.get("faults", [])
     if not isinstance(raw_faults, list):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emmae.allocation import AllocatorSettings, ControlAllocator
+from emmae.allocation import AllocatorSettings, ControlAllocator, InjectionSettings, NullSpaceInjection
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.fdi.replay import LOG_COLUMNS
@@ -50,7 +50,9 @@ class SimConfig:
     :class:`EmmaeFdi`; "c": :class:`CompiledFdi` on the C library; both give
     the same numbers); reconfigure (merge limits of declared faults);
     control_source ("estimate": the FDI's weighted estimate, or "measurement");
-    guidance (Guidance or None); allocator settings; solver; sensors; gains.
+    guidance (Guidance or None); allocator settings; solver; injection
+    (InjectionSettings: null-space excitation through the allocator, None for
+    none); sensors; gains.
     """
 
     duration: float = 60.0
@@ -72,6 +74,7 @@ class SimConfig:
     guidance: Guidance | None = None
     allocator: AllocatorSettings | None = None
     solver: str = "osqp"
+    injection: InjectionSettings | None = None
     sensors: SensorSettings = field(default_factory=SensorSettings)
     gains: AutopilotGains = field(default_factory=AutopilotGains)
     progress: bool = False
@@ -89,6 +92,8 @@ class SimConfig:
             raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise SimulationError(f"seed must be a whole number >= 0, got {self.seed!r}")
+        if self.injection is not None:
+            self.injection.validate()
         need = self.log_bytes()
         if need > MAX_LOG_BYTES:
             raise SimulationError(f"a {self.duration:g} s run at Ts = {self.Ts:g} s would log {need / 2**30:.1f} GiB "
@@ -262,6 +267,7 @@ class Simulation:
         autopilot = Autopilot(fs, trim, cfg.V0, cfg.altitude, psi0, guidance, cfg.gains, cfg.Ts)
         allocator = ControlAllocator.from_functions(fs, cfg.Ts, cfg.allocator, cfg.solver)
         fdi = make_fdi(cfg, fs) if cfg.fdi is not None else None
+        inject = NullSpaceInjection(allocator.null_space(), cfg.injection) if cfg.injection is not None else None
 
         n = int(round(cfg.duration / cfg.Ts)) + 1
         data = np.full((n, len(COLUMNS)), np.nan)
@@ -299,7 +305,7 @@ class Simulation:
                 v, thr = autopilot.step(x_ctrl, V_meas, nav)
                 if fdi is not None and cfg.reconfigure:
                     fdi.apply_to(allocator)
-                res = allocator.allocate(v, alloc_prev)
+                res = allocator.allocate(v, alloc_prev, prefer=None if inject is None else inject.offset(t))
                 alloc_prev = res.delta
                 exc = fdi.excitation(t) if fdi is not None else np.zeros(N)
                 u = res.delta + exc

@@ -213,3 +213,75 @@ def test_bounds_and_scaled_problem_match_numpy(compiled, aircraft):
         np.testing.assert_allclose(c + D * x, al.allocate(v, prev).delta, atol=1e-6)
     with pytest.raises(AllocationError, match="v must have 3 elements"):
         al.scaled_problem(np.zeros(2))
+
+
+# ------------------------------------------------------------------ null-space injection
+def test_null_space_produces_no_moment_and_misses_the_rudder(compiled, B):
+    al = make(compiled)
+    N = al.null_space()
+    assert N.shape == (5, 2)  # 5 surfaces, 3 independent moments
+    np.testing.assert_allclose(B @ N, 0, atol=1e-15)
+    np.testing.assert_allclose(N.T @ N, np.eye(2), atol=1e-14)
+    assert np.all(N[SURFACES.index("dr")] == 0)  # alone in yaw: no redundancy to hide it in
+    # a hand-built null vector (symmetric ailerons, elevators compensating the pitch) lies in the span
+    n = np.array([1.0, 1.0, -B[1, 0] / B[1, 2], -B[1, 0] / B[1, 2], 0.0])
+    np.testing.assert_allclose(N @ (N.T @ n), n, atol=1e-14)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_a_preferred_null_space_offset_moves_the_surfaces_by_exactly_that(compiled, solver):
+    """Away from the bounds the QP's answer with a null-space preference is the plain answer
+    plus the offset (B delta unchanged); within them, the bounds still hold."""
+    al = make(compiled, solver)
+    tol = 1e-9 if solver == "osqp" else 1e-6  # OSQP's answer is made exact; the others stop at their tolerance
+    off = al.null_space() @ np.array([1.5, -1.0]) * DEG
+    for v in ([0.0, 0.0, 0.0], [0.002, -0.004, 0.001], [-0.003, 0.01, -0.002]):
+        r0, r1 = al.allocate(v), al.allocate(v, prefer=off)
+        np.testing.assert_allclose(r1.delta, r0.delta + off, rtol=0, atol=tol)
+        np.testing.assert_allclose(r1.residual, r0.residual, rtol=0, atol=tol * 1e-3)  # B offset = 0
+    if solver != "osqp":
+        return  # along the null space the curvature is only eps: interior-point answers stop ~1e-6 rad off the bound
+    lb = al.lower.copy()
+    lb[0] = -0.2 * DEG  # da1 may not go below -0.2 deg: its share of the offset is cut there
+    r = al.allocate([0.0, 0.0, 0.0], lower=lb, prefer=-off if off[0] > 0 else off)
+    assert r.delta[0] == pytest.approx(-0.2 * DEG, abs=1e-12) and np.all(r.delta >= lb - 1e-12)
+    ref = bvls_reference_pref(al, np.zeros(3), lb, al.upper, al.delta_pref + (-off if off[0] > 0 else off))
+    np.testing.assert_allclose(r.delta, ref, rtol=0, atol=max(tol, 1e-8))
+
+
+def bvls_reference_pref(al, v, lb, ub, pref):
+    eps = al.settings.eps
+    A = np.vstack([al.Wv[:, None] * al.B, math.sqrt(eps) * np.diag(al.Wd)])
+    b = np.concatenate([al.Wv * v, math.sqrt(eps) * al.Wd * pref])
+    return lsq_linear(A, b, bounds=(lb, ub), method="bvls", tol=1e-15).x
+
+
+def test_a_bad_preferred_offset_is_a_typed_error(compiled):
+    al = make(compiled)
+    with pytest.raises(AllocationError, match="prefer must have 5"):
+        al.allocate([0.0, 0.0, 0.0], prefer=np.zeros(4))
+    with pytest.raises(AllocationError, match="preferred offset is not finite"):
+        al.allocate([0.0, 0.0, 0.0], prefer=[0.0, math.nan, 0.0, 0.0, 0.0])
+
+
+def test_injection_signal_is_one_sine_per_direction():
+    from emmae.allocation import InjectionSettings, NullSpaceInjection
+
+    N = np.array([[0.5, 0.0], [0.5, 0.2], [-1.0, 1.0], [0.0, -0.4], [0.0, 0.0]])
+    inj = NullSpaceInjection(N, InjectionSettings(amplitude_deg=2.0, frequencies_hz=(1.0, 0.25), start=1.0))
+    assert np.all(inj.offset(0.5) == 0)
+    t = 1.0 + 0.25  # a quarter period of 1 Hz: first direction at its peak, second at sin(pi / 8)
+    want = 2 * DEG * (N[:, 0] / 1.0 * 1.0 + N[:, 1] / 1.0 * math.sin(2 * math.pi * 0.25 * 0.25))
+    np.testing.assert_allclose(inj.offset(t), want, atol=1e-15)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(amplitude_deg=-1.0), "amplitude_deg"), (dict(amplitude_deg=math.nan), "amplitude_deg"),
+    (dict(frequencies_hz=()), "frequencies_hz"), (dict(frequencies_hz=(1.0, 1.0)), "differ"),
+    (dict(frequencies_hz=(0.0,)), "frequencies_hz"), (dict(start=-1.0), "start"),
+])
+def test_bad_injection_settings_are_typed_errors(kw, match):
+    from emmae.allocation import InjectionError, InjectionSettings
+
+    with pytest.raises(InjectionError, match=match):
+        InjectionSettings(**kw).validate()

@@ -149,6 +149,32 @@ def test_first_fault_clearing_before_the_second_is_removed_at_once(compiled, see
     assert abs(r.fdi_dhat[k, SURFACES.index("de1")] - 3 * DEG) < 0.7 * DEG
 
 
+def test_null_space_injection_isolates_a_near_trim_lock_sooner_at_no_flight_cost(compiled):
+    """de1 locked at -1 deg (near its trim) in light turbulence, seeds 1-3: with 1 deg of
+    null-space injection every seed declares it within 1.5 s and sooner than without; before
+    the fault the injection moves roll, pitch and altitude by less than 0.1 deg / 0.1 m RMS."""
+    from emmae.allocation import InjectionSettings
+    from emmae.sim.metrics import disturbance
+
+    times, cost = {False: [], True: []}, {False: [], True: []}
+    for inj in (False, True):
+        for seed in (1, 2, 3):
+            st = FdiSettings()
+            st.supervisor.enabled = True
+            cfg = SimConfig(duration=25.0, faults=FaultSchedule([Fault("de1", "lock", 10.0, 25.0, value=-1 * DEG)]),
+                            fdi=st, seed=seed, reconfigure=False, turbulence="light",
+                            injection=InjectionSettings() if inj else None)
+            r = Simulation(cfg, compiled).run()
+            dec = [e for e in r.events if e.kind == "declared"]
+            assert [e.surface for e in dec][:1] == ["de1"], r.events
+            times[inj].append(dec[0].t - 10.0)
+            cost[inj].append(disturbance(r))
+    assert max(times[True]) <= 1.5 and np.median(times[True]) < np.median(times[False]), times
+    for a, b in zip(cost[True], cost[False]):
+        assert abs(a["phi_deg"] - b["phi_deg"]) < 0.1 and abs(a["theta_deg"] - b["theta_deg"]) < 0.1
+        assert abs(a["altitude_m"] - b["altitude_m"]) < 0.1
+
+
 def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):
     r = closed_loop(compiled, [Fault("de2", "lock", 5.0, 15.0, value=4 * DEG)], 20.0)
     log = tmp_path / "log.csv"

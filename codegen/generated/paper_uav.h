@@ -3335,7 +3335,7 @@ const casadi_int* paper_uav_emmae_logic_sparsity_out(casadi_int i);
 int paper_uav_emmae_logic_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_emmae_logic_SZ_ARG 5
-#define paper_uav_emmae_logic_SZ_RES 5
+#define paper_uav_emmae_logic_SZ_RES 6
 #define paper_uav_emmae_logic_SZ_IW 0
 #define paper_uav_emmae_logic_SZ_W 0
 int paper_uav_emmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
@@ -3425,7 +3425,7 @@ const casadi_int* paper_uav_mmae_logic_sparsity_out(casadi_int i);
 int paper_uav_mmae_logic_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define paper_uav_mmae_logic_SZ_ARG 5
-#define paper_uav_mmae_logic_SZ_RES 5
+#define paper_uav_mmae_logic_SZ_RES 6
 #define paper_uav_mmae_logic_SZ_IW 0
 #define paper_uav_mmae_logic_SZ_W 0
 int paper_uav_mmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);

@@ -46,6 +46,7 @@ from pathlib import Path
 from emmae.models import FILTER_STATE
 
 from ..errors import CampaignError, CampaignFileError, ScenarioFileError
+from ..metrics import DISTURBANCE
 from ..scenario import builtin_scenarios, load_scenario, scenario_from_dict
 
 if sys.version_info >= (3, 11):
@@ -61,7 +62,8 @@ FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", 
                  "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation"]
 RUN_COLUMNS = (["run_id", "campaign", "variant", "case", "seed", "base", "scenario", "second_stage", "error",
                 "wall_time", "sim_time", "duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"]
-               + [f"state_rmse_{n}" for n in STATE_NAMES] + [f"measurement_rmse_{n}" for n in STATE_NAMES])
+               + [f"state_rmse_{n}" for n in STATE_NAMES] + [f"measurement_rmse_{n}" for n in STATE_NAMES]
+               + [f"disturbance_{n}" for n in DISTURBANCE])
 _TYPES = {"run_id": "string", "campaign": "string", "variant": "int64", "case": "int64", "seed": "int64",
           "base": "string", "scenario": "string", "second_stage": "bool", "error": "string", "stopped": "string",
           "declarations": "int64", "skipped_samples": "int64", "fault_index": "int64", "surface": "string",
@@ -369,7 +371,7 @@ def result_rows(run: Run, campaign: str, column_types: dict, metrics: dict | Non
     if metrics is not None:
         for k in ("duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"):
             base[k] = metrics.get(k)
-        for group in ("state_rmse", "measurement_rmse"):
+        for group in ("state_rmse", "measurement_rmse", "disturbance"):
             for n, v in (metrics.get(group) or {}).items():
                 base[f"{group}_{n}"] = v
     # a fault scheduled after the run's end was never injected
