@@ -265,10 +265,11 @@ class LogicExpressions:
 
 def excitation_expression(sp, excited, t, s: dict):
     """Supervisor's excitation [rad] on each surface at time ``t``, Sec. VII.A:
-    {base + gain (1 - p_i)} deg x cos(2 pi f t) on every excited surface."""
-    c = ca.cos((2 * np.pi) * s["frequency"] * t)
+    {base + gain (1 - p_i)} deg x cos(2 pi f_i t) on every excited surface, with
+    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all)."""
     out = []
     for i in range(sp.numel()):
+        c = ca.cos((2 * np.pi) * (s["frequency"] * (1 + s["spread"] * i)) * t)
         amp = (s["base_deg"] + s["gain_deg"] * (1.0 - sp[i])) * DEG * c
         out.append(ca.if_else(ca.logic_and(s["supervisor"], excited[i]), amp, 0))
     return ca.vertcat(*out)

@@ -85,7 +85,10 @@ class SupervisorSettings:
     release_dwell: float = setting(1.0, "s", "not given", "excitation stops after p_i stays at or below the trigger this long", ge=0)
     base_deg: float = setting(1.0, "deg", "Sec. VII.A", "amplitude {base + gain (1 - p_i)}: base", ge=0)
     gain_deg: float = setting(3.0, "deg", "Sec. VII.A", "amplitude {base + gain (1 - p_i)}: gain", ge=0)
-    frequency: float = setting(1.0, "Hz", "Sec. VII.A", "excitation frequency (the same signal on every surface)", gt=0)
+    frequency: float = setting(1.0, "Hz", "Sec. VII.A", "excitation frequency (of the first surface)", gt=0)
+    spread: float = setting(0.0, "-", "Sec. VII.A (suggested, not done)",
+                            "decorrelated excitation: surface i is excited at frequency x (1 + spread i); "
+                            "0, the paper's, excites every surface with the same signal", ge=0, le=1)
 
 
 @dataclass

@@ -61,8 +61,9 @@ def _write(tmp_path, text):
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["diagnosis", "nofault", "paper-seeds", "robustness"]
     diag = load_campaign("diagnosis")
-    # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x 2 presets x 2 injections
-    assert len(diag.variants) == (80 + 10 + 10) * 4 and diag.n_runs == 2 * len(diag.variants)
+    # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
+    # injections + the decorrelated supervisor)
+    assert len(diag.variants) == (80 + 10 + 10) * 5 and diag.n_runs == 2 * len(diag.variants)
     assert load_campaign("paper-seeds").n_runs == 7 * 2 * 20
     nofault = load_campaign("nofault")
     assert nofault.n_runs == 2 * 20 and nofault.duration == 300.0

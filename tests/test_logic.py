@@ -144,6 +144,22 @@ def test_excitation_amplitude_is_one_plus_three_times_one_minus_p_deg_at_one_her
     assert not np.asarray(exc(x, 0.0, np.array(settings_vector(off)))).any()  # supervisor disabled
 
 
+def test_decorrelated_excitation_gives_surface_i_the_frequency_f_times_one_plus_spread_i(registry):
+    b = registry.step_builder("emmae")
+    st = FdiSettings.paper()
+    st.supervisor.spread = 0.25
+    sv = np.array(settings_vector(st))
+    x = np.asarray(registry.function("emmae_init")(sv)).ravel()
+    x[b.layout.slice("sp")] = [0.5, 0.0, 0.2, 0.0, 0.9]
+    x[b.layout.slice("excited")] = [1, 0, 1, 0, 1]
+    exc = registry.function("emmae_excitation")
+    for t in (0.1, 0.37, 1.0, 2.2):
+        e = np.asarray(exc(x, t, sv)).ravel()
+        want = [(1 + 3 * (1 - p)) * DEG * math.cos(2 * math.pi * (1 + 0.25 * i) * t) if on else 0.0
+                for i, (p, on) in enumerate(zip([0.5, 0.0, 0.2, 0.0, 0.9], [1, 0, 1, 0, 1]))]
+        np.testing.assert_allclose(e, want, rtol=1e-13, atol=1e-17)
+
+
 def test_second_stage_low_pass_step_response_and_hysteresis(registry):
     """Pf follows a first-order low-pass of cutoff 0.2 Hz, then the 0.6 / 0.4 hysteresis (Sec. IX)."""
     st = FdiSettings.paper()
