@@ -63,10 +63,10 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor)
-    assert len(diag.variants) == (80 + 10 + 10) * 5 and diag.n_runs == 2 * len(diag.variants)
+    assert len(diag.variants) == (80 + 10 + 10) * 5 and diag.n_runs == len(diag.variants)
     assert load_campaign("paper-seeds").n_runs == 7 * 2 * 20
     nofault = load_campaign("nofault")
-    assert nofault.n_runs == 2 * 20 and nofault.duration == 300.0
+    assert nofault.n_runs == 2 * 2 * 20 and nofault.duration == 300.0
     rob = load_campaign("robustness")
     # locks: 5 surfaces x 8 values x (4 speeds straight + circuit) x 3 turbulences; sine and square floats
     # 5 x 4 periods x 3 amplitudes, hardovers 5 x 2, losses 5 x 3, each on both paths x 3 turbulences

@@ -55,7 +55,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration": (int, float),
-        "grid": dict, "grids": list, "cases": list}
+        "grid": dict, "grids": list, "cases": list, "summary_by": list}
 
 STATE_NAMES = FILTER_STATE.names
 FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
@@ -96,7 +96,8 @@ class Campaign:
 
     ``variants`` holds, per variant, the base and the overrides applied;
     ``axes`` the grid keys in file order (``base`` included when it varies);
-    ``column_types`` the results-table type of each axis column.
+    ``column_types`` the results-table type of each axis column; ``summary_by``
+    the columns the summary groups the faults by (None: its default).
     """
 
     name: str
@@ -107,6 +108,7 @@ class Campaign:
     axes: list[str]
     variants: list[dict] = field(default_factory=list)
     column_types: dict = field(default_factory=dict)
+    summary_by: list | None = None
     _bases: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -279,6 +281,13 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", here: Path | None
     clash = [k for k in camp.column_types if k in RUN_COLUMNS or k in FAULT_COLUMNS]
     if clash:
         raise CampaignFileError(clash[0], "not a dotted scenario key", source)
+    if "summary_by" in data:
+        known = set(camp.axes) | {"base", "surface", "kind"}
+        bad = [c for c in data["summary_by"] if not isinstance(c, str) or c not in known]
+        if bad or not data["summary_by"]:
+            raise CampaignFileError("summary_by", f"expected a list of grid keys, base, surface or kind; "
+                                    f"got {bad[0] if bad else '[]'!r}", source)
+        camp.summary_by = list(data["summary_by"])
 
     seen = {}
     for index, (origin, ov) in enumerate(specs):
@@ -589,7 +598,8 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
         raise CampaignError(f"--out {out}: already holds results; continue them with --resume or choose another directory")
     meta.write_text(json.dumps(
         {"name": camp.name, "description": camp.description, "source": camp.source, "seeds": list(camp.seeds),
-         "duration": camp.duration, "axes": camp.axes, "runs": camp.n_runs}, indent=2) + "\n")
+         "duration": camp.duration, "axes": camp.axes, "runs": camp.n_runs, "summary_by": camp.summary_by},
+        indent=2) + "\n")
     done = store.load() if resume else (store.start() or set())
     todo = [r for r in camp.runs() if r.run_id not in done]
     skipped = camp.n_runs - len(todo)

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..metrics import DISTURBANCE
+
 WITHIN = (1.0, 2.0, 3.0)
 
 
@@ -50,6 +52,16 @@ def _false_alarms(runs) -> dict:
             "false_alarm_time_worst": float(runs["false_alarm_time"].max()) if len(runs) else math.nan}
 
 
+def _disturbance(runs) -> dict:
+    """Median over runs of the fault-free flight's RMS roll, pitch [deg] and altitude [m] deviations."""
+    out = {}
+    for n in DISTURBANCE:
+        c = f"disturbance_{n}"
+        v = runs[c].dropna().to_numpy(dtype=float) if c in runs else np.zeros(0)
+        out[c] = float(np.median(v)) if v.size else math.nan
+    return out
+
+
 def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
     """Per group of injected faults (default: per surface and fault kind), and for the runs without faults.
 
@@ -75,7 +87,8 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         surface's p_j passed 0.9), ``removal_n``, ``removal_median``,
         ``removal_p90`` [s], ``runs``, ``flight_hours`` [h],
         ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``,
-        ``false_alarm_time_worst`` [s].  Fault-free runs form groups (by the
+        ``false_alarm_time_worst`` [s], ``disturbance_<name>`` (median over
+        the runs of :func:`emmae.sim.metrics.disturbance`'s entries).  Fault-free runs form groups (by the
         ``by`` columns other than surface and kind) with ``surface`` and
         ``kind`` "none" and N = 0.
     """
@@ -97,6 +110,7 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         row.update({"never_isolated": iso["never"], "wrong_isolations": int(g["wrong_isolation"].fillna(False).sum()),
                     "removal_n": rem["n"], "removal_median": rem["median"], "removal_p90": rem["p90"]})
         row.update(_false_alarms(g.drop_duplicates("run_id")))
+        row.update(_disturbance(g.drop_duplicates("run_id")))
         out.append(row)
     clean = ok[ok["fault_index"].isna()]
     extra = list(clean_by) if clean_by is not None else [b for b in by if b not in ("surface", "kind")]
@@ -134,6 +148,11 @@ def _json(v):
     return v
 
 
+def _key(v) -> str:
+    """A group key for a table: ``-`` where the axis was not set (a grid without it)."""
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else str(v)
+
+
 def fmt(v, digits: int = 2) -> str:
     """A time [s] for a table: ``never`` for +inf, ``-`` for none."""
     if v is None or (isinstance(v, float) and math.isnan(v)):
@@ -159,16 +178,19 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
     clean = [s for s in stats if s["N"] == 0]
     if faulty:
         head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never",
-                           "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm"]
+                           "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm",
+                           "roll / pitch RMS [deg]", "altitude RMS [m]"]
         lines += ["Injected faults (a row per surface and fault kind):", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for s in faulty:
-            cells = [str(s[b]) for b in by] + [str(s["N"]), fmt(s["isolation_median"]), fmt(s["isolation_p90"]),
+            cells = [_key(s[b]) for b in by] + [str(s["N"]), fmt(s["isolation_median"]), fmt(s["isolation_p90"]),
                                                fmt(s["isolation_max"])]
             cells += [f"{100 * s[f'isolated_within_{t:g}s']:.0f} %" for t in WITHIN]
             cells += [str(s["never_isolated"]), str(s["wrong_isolations"]), fmt(s["removal_median"]),
                       fmt(s["removal_p90"]), fmt(s["false_alarm_s_per_hour"], 1),
-                      f"{s['runs_with_false_alarm']}/{s['runs']}"]
+                      f"{s['runs_with_false_alarm']}/{s['runs']}",
+                      f"{fmt(s['disturbance_phi_deg'])} / {fmt(s['disturbance_theta_deg'])}",
+                      fmt(s["disturbance_altitude_m"])]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     if clean:
@@ -270,7 +292,7 @@ def write_summary(out, with_figures: bool = True) -> dict:
     df = read_results(out)
     meta_path = out / "campaign.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-    by = _group_by(df) if len(df) else ("surface", "kind")
+    by = tuple(meta["summary_by"]) if meta.get("summary_by") else (_group_by(df) if len(df) else ("surface", "kind"))
     clean = df[df["fault_index"].isna() & df["error"].isna()] if len(df) else df
     clean_by = [a for a in ["base"] + meta.get("axes", []) if a in clean and clean[a].nunique() > 1]
     stats = statistics(df, by, clean_by) if len(df) else []
