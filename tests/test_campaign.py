@@ -107,6 +107,8 @@ def test_dry_run_prints_the_count(spec, capsys):
     ('name = "x"\nbase = "nowhere.toml"\nseeds = [1, 2]\n', "base"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nduration = -3.0\n', "duration"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[[cases]]\n"fdi.supervisr" = true\n', "cases[0].fdi.supervisr"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nsummary_by = ["simulation.speed"]\n', "summary_by"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nsummary_by = []\n', "summary_by"),
 ])
 def test_bad_campaign_files_are_one_line_typed_errors_and_exit_2(tmp_path, capsys, text, key):
     path = _write(tmp_path, text)
@@ -281,3 +283,24 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_completes(tmp_path):
     final = pd.read_parquet(out / "results.parquet")
     assert final["run_id"].nunique() == 60 and len(final) == 60
     assert set(kept["run_id"]) <= set(final["run_id"])
+
+
+def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(tmp_path):
+    from emmae.sim.campaign.summary import write_summary
+
+    df = _table()
+    df["cfg"] = ["p", "p", "d", "d", "p", "d", None, None]
+    df["stopped"] = None
+    df["disturbance_phi_deg"] = [0.1, 0.3, 0.5, 0.7, 0.2, 0.4, 0.9, None]
+    df["disturbance_theta_deg"] = df["disturbance_phi_deg"] / 10
+    df["disturbance_altitude_m"] = df["disturbance_phi_deg"] * 2
+    df.to_parquet(tmp_path / "results.parquet")
+    (tmp_path / "campaign.json").write_text(json.dumps({"name": "t", "axes": ["cfg"], "summary_by": ["cfg", "kind"]}))
+    summary = write_summary(tmp_path, with_figures=False)
+    assert summary["group_by"] == ["cfg", "kind"]
+    groups = {(g["cfg"], g["kind"]): g for g in summary["groups"] if g["N"]}
+    assert {k: g["N"] for k, g in groups.items()} == {("d", "hardover"): 1, ("d", "lock"): 2, ("p", "hardover"): 1,
+                                                       ("p", "lock"): 2}
+    assert groups["p", "lock"]["disturbance_phi_deg"] == pytest.approx(0.2)  # median of 0.1 and 0.3
+    assert groups["d", "lock"]["disturbance_altitude_m"] == pytest.approx(1.2)
+    assert "| p | lock | 2 |" in (tmp_path / "summary.md").read_text()
