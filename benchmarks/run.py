@@ -21,6 +21,12 @@ Rows (each says what it measures):
 * closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
   FDI, supervisor, allocator), with :class:`EmmaeFdi` (the default) and with
   the FDI on the C library;
+* ``emmae replay`` of a 10^6-row log (the paper-vii flight, 30,001 rows,
+  tiled 34 times with increasing time: 2.8 h at 100 Hz), wall time and peak
+  RSS of the command in a subprocess (the libraries compiled and cached by a
+  short replay first; ``--replay-before`` also times the whole-log path it
+  replaced, ``read_log``, ``check_log``, ``replay``, ``write_outputs``, and
+  checks that both write the same bytes);
 * campaigns (``--no-campaign`` skips them): the same 20 runs (70 s of
   paper-vii, seeds 1-20) on a 2-worker and a 1-worker ``LocalCluster``
   (clusters started and warmed before the clock starts), beside the same 20
@@ -144,6 +150,70 @@ def c_loop(lib, logf, arch, p_py):
     return ns, float(np.max(np.abs(printed[:, 1:7] - p_py[ok])))
 
 
+MEASURE = """import resource, subprocess, sys, time
+t0 = time.perf_counter()
+code = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode
+print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, code)
+"""
+
+WHOLE_LOG = """import sys
+from emmae.codegen import FunctionSet
+from emmae.fdi import FdiSettings
+from emmae.fdi.replay import check_log, read_log, replay, write_outputs
+fs, st = FunctionSet(), FdiSettings()
+checked = check_log(read_log(sys.argv[1]), st, (fs.aircraft.surface_min, fs.aircraft.surface_max))
+fdi, table = replay(checked.rows, fs, st)
+write_outputs(sys.argv[2], fdi.names, table, fdi.events, fdi.skipped, fdi.kind,
+              extra={"samples": fdi.sample_counts, "log_warnings": checked.warnings})
+"""
+
+
+def measured(cmd):
+    """Wall time [s] and peak RSS [MB] of ``cmd`` run alone under a fresh Python parent."""
+    out = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True, check=True).stdout
+    wall, rss, code = out.split()
+    if int(code) != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed")
+    return float(wall), int(rss) / 1024
+
+
+def tiled_log(result, path, n=1_000_000):
+    """``result``'s flight log repeated with increasing time until it has ``n`` rows."""
+    from emmae.fdi.replay import LOG_COLUMNS, read_log
+
+    one = Path(path).with_name("one.csv")
+    result.write_log(one)
+    rows = read_log(one)
+    span = rows[-1, ROW_T] - rows[0, ROW_T] + result.config.fdi.Ts
+    with open(path, "w") as fh:
+        fh.write(",".join(LOG_COLUMNS) + "\n")
+        for k in range(0, -(-n // len(rows))):
+            block = rows[: n - k * len(rows)].copy()
+            block[:, ROW_T] += k * span
+            fh.write("".join(",".join(map(repr, r)) + "\n" for r in block.tolist()))
+
+
+def replay_rows(result, before: bool):
+    """``emmae replay`` of a 10^6-row log: wall time and peak RSS (module docstring)."""
+    import filecmp
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        log = tmp / "million.csv"
+        tiled_log(result, log)
+        result.write_log(tmp / "short.csv")
+        cli = [sys.executable, "-m", "emmae.cli", "replay"]
+        measured([*cli, str(tmp / "short.csv"), "--out", str(tmp / "warm")])
+        wall, rss = measured([*cli, str(log), "--out", str(tmp / "new")])
+        note = "1,000,000 rows, streamed in blocks of 16,384 through the C library"
+        if before:
+            w0, r0 = measured([sys.executable, "-c", WHOLE_LOG, str(log), str(tmp / "old")])
+            same = all(filecmp.cmp(tmp / "old" / f, tmp / "new" / f, shallow=False) for f in ("fdi.csv", "events.json"))
+            note += f"; the whole-log path {w0:.1f} s, {r0:.0f} MB; same bytes: {same}"
+        row("emmae replay, 10^6-row log", f"{wall:.2f}", "s wall", note, target=(15, "<= 15 s"))
+        print(f"{'':44s} {rss:>10.0f} {'MB peak':10s} {'<= 300 MB: ' + ('met' if rss <= 300 else 'NOT met'):22s}")
+
+
 def row(name, value, unit, note="", target=None):
     """One table row; ``target`` = (limit, text): the issue's speed target for it, met or not."""
     check = ""
@@ -249,6 +319,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--no-campaign", action="store_true", help="skip the campaign rows")
     ap.add_argument("--campaign-only", action="store_true", help="only the campaign rows")
+    ap.add_argument("--replay-only", action="store_true", help="only the 10^6-row replay row")
+    ap.add_argument("--replay-before", action="store_true",
+                    help="also time the whole-log replay path (about 90 s and 1.6 GB)")
     args = ap.parse_args(argv)
     if args.campaign_only:
         print(f"{'what':44s} {'value':>10s} {'unit':10s} {'target':22s} note")
@@ -256,6 +329,10 @@ def main(argv=None):
         return
     n = args.steps
     fs = FunctionSet()
+    if args.replay_only:
+        print(f"{'what':44s} {'value':>10s} {'unit':10s} {'target':22s} note")
+        replay_rows(Simulation(load_scenario("paper-vii").config, fs).run(), args.replay_before)
+        return
     st = FdiSettings()
     log = synthetic_log(fs, n + 1)
     y_all = np.column_stack([log[f"y_{m}"] for m in MEASUREMENT])
@@ -349,6 +426,9 @@ def main(argv=None):
         same = "" if engine == "auto" else f"; same events: {events['c'] == events['auto']}"
         row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}",
             target=(2, "<= 2") if engine == "auto" else None)
+        if engine == "auto":
+            flight = r
+    replay_rows(flight, args.replay_before)
 
     if not args.no_campaign:
         campaign_rows(fs)

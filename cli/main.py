@@ -152,20 +152,21 @@ def _cmd_scenarios(args) -> int:
 
 def _cmd_replay(args) -> int:
     from emmae.fdi import FdiSettings
-    from emmae.fdi.replay import check_log, read_log, replay, write_outputs
+    from emmae.fdi.replay import read_log_blocks, replay_log
 
     _out_dir(args.out, inputs=[args.log])
     st = FdiSettings(Ts=args.Ts)
     st.supervisor.enabled = args.supervisor
     st.validate()
     fs = _functions(args.aircraft)
-    checked = check_log(read_log(args.log), st, (fs.aircraft.surface_min, fs.aircraft.surface_max), args.time_unit)
-    for w in checked.warnings:
+    # the log in blocks of LOG_COLUMNS rows; a reader returning a whole rows array feeds blocks_of(rows)
+    blocks = read_log_blocks(args.log, args.block_rows)
+    r = replay_log(blocks, args.out, fs, st, args.kind, limits=(fs.aircraft.surface_min, fs.aircraft.surface_max),
+                   time_unit=args.time_unit)
+    fdi = r.fdi
+    for w in r.warnings:
         print(f"emmae: warning: {w}", file=sys.stderr)
-    fdi, table = replay(checked.rows, fs, st, args.kind)
-    write_outputs(args.out, fdi.names, table, fdi.events, fdi.skipped, fdi.kind,
-                  extra={"samples": fdi.sample_counts, "log_warnings": checked.warnings})
-    print(f"replayed {len(checked.rows)} rows: {len(table)} processed, {fdi.skipped} skipped; {len(fdi.events)} events")
+    print(f"replayed {r.rows} rows: {r.processed} processed, {fdi.skipped} skipped; {len(fdi.events)} events")
     for text, n in fdi.sample_counts.items():
         print(f"  {n:8d}  {text}")
     print(f"wrote {args.out}/fdi.csv, events.json")
@@ -308,6 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="nominal sampling period [s]")
     s.add_argument("--time-unit", choices=("s", "ms", "us"), default="s", help="unit of the log's t column")
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
+    s.add_argument("--block-rows", type=_positive_int, default=16384,
+                   help="rows read, checked, replayed and written at a time (the memory a replay needs)")
     s.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("table", help="fly the paper scenarios over 20 seeds and print the paper-vs-emmae table")

@@ -26,7 +26,7 @@ from .generate import _PRAGMA, STRICT_CFLAGS, banner, compile_shared, library_su
 from .registry import Registry
 
 MAX_EVENTS = 32
-SOURCES = ("emmae_fdi.c", "emmae_fdi.h", "replay_example.c")
+SOURCES = ("emmae_fdi.c", "emmae_fdi.h", "emmae_fdi_csv.c", "replay_example.c")
 KINDS = ("emmae", "mmae")
 
 
@@ -59,6 +59,7 @@ def config_header(registry: Registry, kind: str) -> str:
     for blk, n in b.layout.blocks:
         cfg.append(f"#define EMMAE_STATE_{blk} {b.layout.offset(blk)}")
         cfg.append(f"#define EMMAE_STATE_{blk}_LEN {n}")
+    cfg += table_macros(registry.filter_names(kind))
     for q, f in fns.items():
         cfg.append(f"/* arguments and outputs of {f.name()} */")
         for i in range(f.n_in()):
@@ -68,6 +69,35 @@ def config_header(registry: Registry, kind: str) -> str:
             cfg.append(f"#define EMMAE_{_ident(q)}_OUT_{_ident(f.name_out(i))}_LEN {f.nnz_out(i)}")
     cfg += ["#endif", ""]
     return "\n".join(cfg)
+
+
+def _c_names(names) -> str:
+    return "{" + ", ".join(f'"{n}"' for n in names) + "}"
+
+
+def table_macros(filter_names) -> list[str]:
+    """The log rows ``emmae_run_table`` reads and the ``fdi.csv`` rows it writes, as macros.
+
+    Both layouts are :mod:`emmae.fdi.replay`'s (``LOG_COLUMNS``, ``fdi_columns``).
+    """
+    from emmae.fdi.replay import LOG_COLUMNS, LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y, STATE_NAMES, fdi_columns
+
+    cols = fdi_columns(filter_names)
+    return [
+        "/* a log row (emmae_run_table's input): its columns and where t, y, V and the commands are */",
+        f"#define EMMAE_LOG_NCOL {len(LOG_ROW)}",
+        f"#define EMMAE_LOG_COLUMN_NAMES {_c_names(LOG_COLUMNS)}",
+        f"#define EMMAE_LOG_T {ROW_T}", f"#define EMMAE_LOG_Y {ROW_Y.start}", f"#define EMMAE_LOG_V {ROW_V}",
+        f"#define EMMAE_LOG_U {ROW_U.start}",
+        "/* a row of emmae replay's fdi.csv (emmae_table_row): its columns and where each group starts */",
+        f"#define EMMAE_TABLE_NCOL {len(cols)}",
+        f"#define EMMAE_TABLE_COLUMN_NAMES {_c_names(cols)}",
+        f"#define EMMAE_TABLE_P {cols.index(f'P_{filter_names[0]}')}",
+        f"#define EMMAE_TABLE_PF {cols.index('Pf_nf')}",
+        f"#define EMMAE_TABLE_FAULT {cols.index(f'fault_{SURFACES.names[0]}')}",
+        f"#define EMMAE_TABLE_DHAT {cols.index(f'dhat_{SURFACES.names[0]}')}",
+        f"#define EMMAE_TABLE_XHAT {cols.index(f'xhat_{STATE_NAMES[0]}')}",
+    ]
 
 
 def generate_library(registry: Registry, out_dir, settings: FdiSettings | None = None, kind: str = "emmae") -> list[Path]:
@@ -118,7 +148,7 @@ def generate_library(registry: Registry, out_dir, settings: FdiSettings | None =
         "CC ?= cc\n"
         f"CFLAGS ?= {' '.join(STRICT_CFLAGS)} -O2\n"
         "ARCH ?=\n"
-        f"OBJS = emmae_fdi.o {name}_fdi.o\n\n"
+        f"OBJS = emmae_fdi.o emmae_fdi_csv.o {name}_fdi.o\n\n"
         "all: libemmae_fdi.a replay_example\n\n"
         "libemmae_fdi.a: $(OBJS)\n\tar rcs $@ $(OBJS)\n\n"
         "replay_example: replay_example.c libemmae_fdi.a\n\t$(CC) $(CFLAGS) $(ARCH) -o $@ replay_example.c libemmae_fdi.a -lm\n\n"

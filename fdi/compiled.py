@@ -18,7 +18,7 @@ from emmae.codegen.library import compiled_fdi_library
 from emmae.models import SURFACES
 
 from .errors import FdiSettingsError, MeasurementError
-from .replay import LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y
+from .replay import LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y, fdi_columns
 from .settings import FdiSettings
 from .system import FdiBinding, FdiEvent
 
@@ -56,6 +56,8 @@ def _bind(lib) -> None:
         "emmae_event_count": (ctypes.c_long, [vp]),
         "emmae_event": (ctypes.c_int, [vp, ctypes.c_long, _DP, _IP, _IP, _IP, _DP]),
         "emmae_run": (ctypes.c_long, [vp, ctypes.c_long, _DP, _DP, _DP, _DP, _DP]),
+        "emmae_run_table": (ctypes.c_long, [vp, ctypes.c_long, _DP, _DP, ctypes.POINTER(ctypes.c_long)]),
+        "emmae_format_rows": (ctypes.c_long, [_DP, ctypes.c_long, ctypes.c_int, ctypes.c_char_p, ctypes.c_long]),
         "emmae_state": (_DP, [vp]),
         "emmae_step_output": (_DP, [vp, ctypes.c_int]),
         "emmae_reason_counts": (ctypes.POINTER(ctypes.c_long), [vp]),
@@ -110,6 +112,7 @@ class CompiledFdi(FdiBinding):
         self._status, self._n_events = self._out["status"], self._out["n_events"]
         self._counts = np.ctypeslib.as_array(lib.emmae_reason_counts(buf), (9,))
         self._step = lib.emmae_step
+        self._text = None
         self._bind_views()
         self.reset()
 
@@ -157,6 +160,41 @@ class CompiledFdi(FdiBinding):
         self.events_lost += self._lib.emmae_event_count(self._buf) - n0 - len(kept)
         self.events += kept
         return out
+
+    def run_table(self, rows) -> np.ndarray:
+        """Replay log rows like :meth:`run`, returning the ``fdi.csv`` rows of the processed samples.
+
+        Columns of :func:`emmae.fdi.replay.fdi_columns`, one row per processed
+        sample; the C library writes them (``emmae_run_table``).  Every event
+        is collected: each C call stops before its events could overflow the
+        ring of 32, and the next continues from there.
+        """
+        rows = np.ascontiguousarray(rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != len(LOG_ROW):
+            raise MeasurementError(f"log rows must have {len(LOG_ROW)} columns, got shape {rows.shape}")
+        n = rows.shape[0]
+        table = np.empty((n, len(fdi_columns(self.names))))
+        read, start, done = ctypes.c_long(), 0, 0
+        while start < n:
+            n0 = self._lib.emmae_event_count(self._buf)
+            done += self._lib.emmae_run_table(self._buf, n - start, rows[start:].ctypes.data_as(_DP),
+                                              table[done:].ctypes.data_as(_DP), ctypes.byref(read))
+            self.events += self.ring_events(n0)
+            start += read.value
+        return table[:done]
+
+    def format_rows(self, table) -> memoryview:
+        """``table``'s rows as ``fdi.csv`` lines (``%.12g``, NaN as nan, CR LF), formatted by the C library.
+
+        A view of ASCII text, valid until the next call.
+        """
+        table = np.ascontiguousarray(table, dtype=float)
+        n, ncol = table.shape
+        size = n * (20 * ncol + 2) + 1  # EMMAE_CSV_CHARS(ncol) per row and the NUL
+        if self._text is None or len(self._text) < size:
+            self._text = ctypes.create_string_buffer(size)
+        length = self._lib.emmae_format_rows(table.ctypes.data_as(_DP), n, ncol, self._text, size)
+        return memoryview(self._text)[:length]
 
     def ring_events(self, start: int = 0) -> list:
         """The events the C library's ring still holds (its last 32), from event number ``start`` on."""

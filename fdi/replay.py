@@ -13,12 +13,22 @@ deflection produces the moment of the sign of its effectiveness coefficient
 commands, exactly as online.  Rows with a missing or non-finite value, an
 airspeed below the FDI's ``V_min`` or a time stamp that does not increase are
 skipped and counted.
+
+:func:`replay_log` streams: it reads, checks, replays and writes a log in
+blocks of :data:`BLOCK_ROWS` rows (:func:`read_log_blocks`, :class:`LogChecker`,
+``CompiledFdi.run_table``), so a long log needs the memory of one block; its
+outputs are byte for byte those of :func:`read_log`, :func:`check_log`,
+:func:`replay` and :func:`write_outputs` run on the whole log.
 """
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
+import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,6 +48,9 @@ ROW_T, ROW_V = LOG_ROW.index("t"), LOG_ROW.index("V")
 ROW_Y = LOG_ROW.range(MEASUREMENT.names[0], MEASUREMENT.names[-1])
 ROW_U = LOG_ROW.range(SURFACES.names[0], SURFACES.names[-1])
 STATE_NAMES = FILTER_STATE.names
+#: Rows read, checked, replayed and written at a time by :func:`replay_log`.
+BLOCK_ROWS = 16384
+_FORMAT_ROWS = 8192  # rows formatted at a time (the text buffer's size)
 
 
 def read_log(path) -> np.ndarray:
@@ -76,6 +89,112 @@ def _read_rows(path: Path) -> np.ndarray:
     if not rows:
         raise LogFormatError(f"{path}: no data rows")
     return np.array(rows)
+
+
+def _header(path: Path) -> list[str]:
+    if not path.is_file():
+        raise LogFormatError(f"{path}: no such log file")
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            header = [h.strip() for h in next(csv.reader(fh))]
+    except UnicodeDecodeError:
+        raise LogFormatError(f"{path}: not a UTF-8 text (CSV) file") from None
+    except StopIteration:
+        raise LogFormatError(f"{path}: empty log") from None
+    missing = [c for c in LOG_COLUMNS if c not in header]
+    if missing:
+        raise LogFormatError(f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(header)})")
+    return header
+
+
+def _cell(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _column(values) -> np.ndarray:
+    """A parsed column as floats: numbers as parsed, any other cell through ``float`` (NaN if it fails)."""
+    if values.dtype.kind in "fiu":
+        return values.to_numpy(dtype=float, na_value=math.nan)
+    return np.array([_cell(v) for v in values.to_numpy(dtype=object)], dtype=float)
+
+
+class _AfterFirstLine(io.RawIOBase):
+    """A binary file with ``line`` put after its first line (the tokenizer takes its width from it)."""
+
+    def __init__(self, fh, line: bytes):
+        self._fh, self._head = fh, fh.readline() + line
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        if self._head:
+            n = min(len(b), len(self._head))
+            b[:n], self._head = self._head[:n], self._head[n:]
+            return n
+        return self._fh.readinto(b)
+
+
+def read_log_blocks(path, block_rows: int = BLOCK_ROWS):
+    """The rows of :func:`read_log` in blocks of up to ``block_rows`` rows (an iterator of arrays).
+
+    The header is checked at once (:class:`LogFormatError` as in :func:`read_log`);
+    the data are parsed by pandas' C parser one block at a time, a column
+    with a cell that is not a number falling back to ``float`` cell by cell,
+    so the values are those of :func:`read_log` (short rows end in NaN, cells
+    beyond the header are ignored).  A log with no data row raises
+    :class:`LogFormatError` once iterated.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    header = _header(path)
+    idx = [header.index(c) for c in LOG_COLUMNS]
+    use = sorted(set(idx) | {0})
+
+    def chunks():
+        with open(path, "rb") as raw:
+            fh = io.BufferedReader(_AfterFirstLine(raw, b"," * (len(header) - 1) + b"\n"), 1 << 20)
+            reader = pd.read_csv(fh, header=None, skiprows=1, names=range(len(header)), usecols=use,
+                                 index_col=False, chunksize=block_rows, encoding="utf-8", engine="c")
+            while True:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", pd.errors.ParserWarning)  # rows longer than the header
+                    chunk = next(reader, None)
+                if chunk is None:
+                    return
+                yield chunk
+
+    def blocks():
+        first, n = True, 0
+        try:
+            for chunk in chunks():
+                if first:
+                    chunk, first = chunk.iloc[1:], False  # the line of empty cells put after the header
+                c0 = chunk[0]
+                if c0.dtype.kind not in "fiu":  # the units row, or any row whose first cell is "[...]"
+                    chunk = chunk[~c0.astype(str).str.strip().str.startswith("[").to_numpy(dtype=bool)]
+                if len(chunk):
+                    n += len(chunk)
+                    yield np.column_stack([_column(chunk[i]) for i in idx])
+        except UnicodeDecodeError:
+            raise LogFormatError(f"{path}: not a UTF-8 text (CSV) file") from None
+        except (pd.errors.ParserError, ValueError) as exc:
+            raise LogFormatError(f"{path}: malformed CSV ({str(exc).splitlines()[0]})") from None
+        if not n:
+            raise LogFormatError(f"{path}: no data rows")
+
+    return blocks()
+
+
+def blocks_of(rows: np.ndarray, block_rows: int = BLOCK_ROWS):
+    """A whole rows array (:data:`LOG_COLUMNS` order) as the blocks :func:`replay_log` takes."""
+    rows = np.asarray(rows, dtype=float)
+    for k in range(0, len(rows), block_rows):
+        yield rows[k:k + block_rows]
 
 
 def fdi_columns(filter_names) -> list[str]:
@@ -132,6 +251,110 @@ def _p99(a) -> float:
     return float(np.percentile(a, 99)) if a.size else 0.0
 
 
+class LogChecker:
+    """The checks of :func:`check_log`, block by block (see there for what they are).
+
+    :meth:`feed` takes the next block of rows and returns the rows ready to
+    replay (time in seconds, glitches set to NaN); a block's last row with a
+    finite time waits for the next block, which decides whether it is a
+    glitch, and :meth:`finish` returns what is left.  The time unit, the
+    median time step and the degree checks are judged on the first block;
+    the counts of the warnings are over all blocks.
+
+    Raises
+    ------
+    LogFormatError
+        As :func:`check_log`, from the first block.
+    """
+
+    def __init__(self, settings: FdiSettings, limits=None, time_unit: str = "s"):
+        if time_unit not in TIME_UNITS:
+            raise LogFormatError(f"time unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+        self.settings, self.limits, self.scale = settings, limits, TIME_UNITS[time_unit]
+        self.rows_in = 0
+        self._median_warning = None
+        self._counts = {"glitch": 0, "beyond": 0, "odd": 0}
+        self._pending = np.zeros((0, len(LOG_ROW)))
+        self._t_before = None  # the time of the last finite-time row handed out, as logged
+
+    def feed(self, rows) -> np.ndarray:
+        rows = np.array(rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != len(LOG_ROW):
+            raise LogFormatError(f"log rows must have {len(LOG_ROW)} columns, got shape {rows.shape}")
+        rows[:, ROW_T] *= self.scale
+        if self.rows_in == 0 and len(rows):
+            self._first_block(rows)
+        self.rows_in += len(rows)
+        self._count(rows)
+        rows = np.concatenate([self._pending, rows])
+        k = np.flatnonzero(np.isfinite(rows[:, ROW_T]))
+        if not k.size:
+            self._pending = rows[:0]
+            return rows
+        tk = rows[k, ROW_T]
+        before = np.r_[self._t_before if self._t_before is not None else np.nan, tk[:-1]]
+        glitch = (tk[:-1] > tk[1:]) & (before[:-1] <= tk[1:])
+        self._counts["glitch"] += int(glitch.sum())
+        self._t_before = tk[-2] if k.size >= 2 else self._t_before
+        out, self._pending = rows[:k[-1]], rows[k[-1]:]
+        out[k[:-1][glitch], ROW_T] = np.nan
+        return out
+
+    def finish(self) -> np.ndarray:
+        """The rows still held back (the last row with a finite time is never a glitch)."""
+        out, self._pending = self._pending, self._pending[:0]
+        return out
+
+    @property
+    def warnings(self) -> list:
+        """One line per finding that does not stop the replay, with its count so far."""
+        out = [self._median_warning] if self._median_warning else []
+        c = self._counts
+        if c["glitch"]:
+            out.append(f"{c['glitch']} time stamp(s) ahead of the next one (neighbours in order) treated as missing")
+        if c["beyond"]:
+            out.append(f"{c['beyond']} row(s) command a surface beyond its position limits (clipped by the FDI)")
+        if c["odd"]:
+            out.append(f"{c['odd']} row(s) with an airspeed outside 0-150 m/s")
+        return out
+
+    def _first_block(self, rows: np.ndarray) -> None:
+        st = self.settings
+        t = rows[:, ROW_T]
+        steps = np.diff(t[np.isfinite(t)])
+        steps = steps[steps > 0]
+        if steps.size:
+            med = float(np.median(steps))
+            for unit, scale in (("ms", 1e3), ("us", 1e6)):
+                if 0.5 * scale * st.Ts < med < 2 * scale * st.Ts:
+                    raise LogFormatError(f"column t: the median time step is {med:g} against Ts = {st.Ts:g} s; "
+                                         f"the time looks like {unit}: replay with --time-unit {unit}")
+            if not 0.2 * st.Ts <= med <= 5 * st.Ts:
+                self._median_warning = f"the log's median time step {med:g} s differs from the FDI's Ts = {st.Ts:g} s"
+        y = rows[:, ROW_Y]
+        with np.errstate(invalid="ignore"):
+            if _p99(np.abs(y[:, 3:])) > 1.2:
+                raise LogFormatError("columns alpha, beta: values beyond 1.2 rad (69 deg) in more than 1 % of the "
+                                     "rows: the angles look like degrees; the log must be in radians")
+            if _p99(np.abs(y[:, :3])) > 15:
+                raise LogFormatError("columns p, q, r: rates beyond 15 rad/s in more than 1 % of the rows: "
+                                     "they look like deg/s; the log must be in rad/s")
+            if self.limits is not None:
+                lo, hi = np.asarray(self.limits[0]), np.asarray(self.limits[1])
+                if _p99(np.abs(rows[:, ROW_U])) > 3 * max(np.max(np.abs(lo)), np.max(hi)):
+                    raise LogFormatError("surface columns: commands far beyond the position limits: they look like "
+                                         "degrees; the log must be in radians")
+
+    def _count(self, rows: np.ndarray) -> None:
+        with np.errstate(invalid="ignore"):
+            if self.limits is not None:
+                u = rows[:, ROW_U]
+                lo, hi = np.asarray(self.limits[0]), np.asarray(self.limits[1])
+                self._counts["beyond"] += int(((u < lo - 1e-6) | (u > hi + 1e-6)).any(axis=1).sum())
+            V = rows[:, ROW_V]
+            self._counts["odd"] += int(((V < 0) | (V > 150)).sum())
+
+
 def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: str = "s") -> LogCheck:
     """Sanity checks of a log before it is replayed.
 
@@ -146,60 +369,29 @@ def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: s
       FDI clips them); far beyond, as if in degrees, an error;
     * airspeed outside 0-150 m/s: counted.
 
+    The whole log is one block of :class:`LogChecker`.
+
     Raises
     ------
     LogFormatError
         Where the replay would be meaningless, naming the column and the fix.
     """
-    if time_unit not in TIME_UNITS:
-        raise LogFormatError(f"time unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
-    rows = np.array(rows, dtype=float)
-    out = LogCheck(rows)
-    t = rows[:, ROW_T] = rows[:, ROW_T] * TIME_UNITS[time_unit]
-    ok = np.isfinite(t)
-    steps = np.diff(t[ok])
-    steps = steps[steps > 0]
-    if steps.size:
-        med = float(np.median(steps))
-        for unit, scale in (("ms", 1e3), ("us", 1e6)):
-            if 0.5 * scale * settings.Ts < med < 2 * scale * settings.Ts:
-                raise LogFormatError(f"column t: the median time step is {med:g} against Ts = {settings.Ts:g} s; "
-                                     f"the time looks like {unit}: replay with --time-unit {unit}")
-        if not 0.2 * settings.Ts <= med <= 5 * settings.Ts:
-            out.warnings.append(f"the log's median time step {med:g} s differs from the FDI's Ts = {settings.Ts:g} s")
-    k = np.flatnonzero(ok)
-    if k.size >= 3:
-        tk = t[k]
-        glitch = np.zeros(k.size, bool)
-        glitch[1:-1] = (tk[1:-1] > tk[2:]) & (tk[:-2] <= tk[2:])
-        if glitch.any():
-            rows[k[glitch], ROW_T] = np.nan
-            out.warnings.append(f"{int(glitch.sum())} time stamp(s) ahead of the next one (neighbours in order) "
-                                f"treated as missing")
-    y = rows[:, ROW_Y]
-    with np.errstate(invalid="ignore"):
-        rates, angles = np.abs(y[:, :3]), np.abs(y[:, 3:])
-        if _p99(angles) > 1.2:
-            raise LogFormatError("columns alpha, beta: values beyond 1.2 rad (69 deg) in more than 1 % of the rows: "
-                                 "the angles look like degrees; the log must be in radians")
-        if _p99(rates) > 15:
-            raise LogFormatError("columns p, q, r: rates beyond 15 rad/s in more than 1 % of the rows: "
-                                 "they look like deg/s; the log must be in rad/s")
-        if limits is not None:
-            u = rows[:, ROW_U]
-            lo, hi = np.asarray(limits[0]), np.asarray(limits[1])
-            beyond = (u < lo - 1e-6) | (u > hi + 1e-6)
-            if _p99(np.abs(u)) > 3 * max(np.max(np.abs(lo)), np.max(hi)):
-                raise LogFormatError("surface columns: commands far beyond the position limits: they look like degrees; "
-                                     "the log must be in radians")
-            if beyond.any():
-                out.warnings.append(f"{int(beyond.any(axis=1).sum())} row(s) command a surface beyond its position "
-                                    f"limits (clipped by the FDI)")
-        V = rows[:, ROW_V]
-        odd = (V < 0) | (V > 150)
-        if odd.any():
-            out.warnings.append(f"{int(odd.sum())} row(s) with an airspeed outside 0-150 m/s")
-    return out
+    checker = LogChecker(settings, limits, time_unit)
+    out = np.concatenate([checker.feed(rows), checker.finish()])
+    return LogCheck(out, checker.warnings)
+
+
+def format_rows(table) -> str:
+    """Rows as ``fdi.csv`` lines: each value ``%.12g``, comma separated, CR LF (as :mod:`csv` writes them)."""
+    return "".join(",".join(f"{v:.12g}" for v in row) + "\r\n" for row in np.asarray(table).tolist())
+
+
+def _events_doc(filter_names, events, skipped: int, kind: str, extra: dict | None) -> str:
+    doc = {"events": [e.as_dict() for e in events], "skipped_samples": skipped, "filters": list(filter_names),
+           "kind": kind}
+    if extra:
+        doc.update(extra)
+    return json.dumps(doc, indent=2) + "\n"
 
 
 def write_outputs(out_dir, filter_names, table: np.ndarray, events, skipped: int, kind: str,
@@ -212,8 +404,136 @@ def write_outputs(out_dir, filter_names, table: np.ndarray, events, skipped: int
         w.writerow(fdi_columns(filter_names))
         for row in table:
             w.writerow([f"{v:.12g}" for v in row])
-    doc = {"events": [e.as_dict() for e in events], "skipped_samples": skipped, "filters": list(filter_names),
-           "kind": kind}
-    if extra:
-        doc.update(extra)
-    (out / "events.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out / "events.json").write_text(_events_doc(filter_names, events, skipped, kind, extra))
+
+
+@dataclass
+class ReplaySummary:
+    """What :func:`replay_log` did: the FDI after the last row, rows read and processed, log warnings."""
+
+    fdi: object
+    rows: int
+    processed: int
+    warnings: list
+    engine: str
+
+
+def streaming_fdi(functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae",
+                  engine: str = "auto"):
+    """The FDI binding :func:`replay_log` runs: the C library (``"c"``) or :class:`EmmaeFdi` (``"python"``).
+
+    ``"auto"`` takes the C library when ``functions`` are compiled and the
+    library builds, else :class:`EmmaeFdi` (same numbers; on CasADi's virtual
+    machine when there is no C compiler).
+    """
+    from emmae.codegen.generate import CodegenError
+
+    if engine not in ("auto", "c", "python"):
+        raise LogFormatError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
+    if engine == "c" or (engine == "auto" and functions.backend == "compiled"):
+        from .compiled import CompiledFdi
+
+        try:
+            return CompiledFdi(functions, settings, kind)
+        except CodegenError as exc:
+            if engine == "c":
+                raise
+            warnings.warn(f"the C FDI library did not build ({str(exc).splitlines()[0]}): replaying with EmmaeFdi",
+                           RuntimeWarning)
+    return EmmaeFdi(functions, settings, kind)
+
+
+def _python_table(fdi: EmmaeFdi, rows: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+    """:func:`replay`'s loop over one block, continuing with the commands ``u_prev`` (updated in place)."""
+    table = []
+    for row in rows:
+        t = row[ROW_T]
+        try:
+            if fdi.step(t, row[ROW_Y], row[ROW_V], u_prev):
+                table.append(fdi_row(t, fdi))
+        except TimeOrderError:
+            pass
+        u = row[ROW_U]
+        if np.isfinite(u).all():
+            u_prev[:] = u
+    return np.array(table, dtype=float).reshape(len(table), len(fdi_columns(fdi.names)))
+
+
+def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae",
+               limits=None, time_unit: str = "s", engine: str = "auto", extra: dict | None = None) -> ReplaySummary:
+    """Check, replay and write a log block by block: ``fdi.csv`` and ``events.json`` in ``out_dir``.
+
+    Parameters
+    ----------
+    blocks : iterable of ndarray
+        Rows of :data:`LOG_COLUMNS`, block after block (:func:`read_log_blocks`
+        for a CSV file, :func:`blocks_of` for a rows array any reader returns).
+    out_dir : path
+    functions, settings, kind
+        As :class:`EmmaeFdi`.
+    limits, time_unit
+        As :func:`check_log` (:class:`LogChecker` runs over the blocks).
+    engine : {"auto", "c", "python"}
+        :func:`streaming_fdi`.  With the C library one call replays a block and
+        writes its ``fdi.csv`` rows, which it also formats.
+    extra : dict, optional
+        More entries of ``events.json``.
+
+    The outputs are those of :func:`write_outputs` after :func:`check_log` and
+    :func:`replay` on the whole log, byte for byte (``events.json`` adds the
+    sample counts and the log warnings, as ``emmae replay`` always did).
+    ``fdi.csv`` is written under a temporary name and renamed when the replay
+    is complete: a failed replay leaves no output.
+
+    Raises
+    ------
+    LogFormatError
+        From the checks, the reader, or when no sample of the log is valid.
+    """
+    settings = settings or FdiSettings()
+    checker = LogChecker(settings, limits, time_unit)
+    fdi = streaming_fdi(functions, settings, kind, engine)
+    compiled = hasattr(fdi, "run_table")
+    u_prev = np.zeros(len(SURFACES))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f".fdi.csv.{os.getpid()}.tmp"
+    processed = 0
+    try:
+        with open(tmp, "wb") as fh, ThreadPoolExecutor(1) as writer:
+            fh.write((",".join(fdi_columns(fdi.names)) + "\r\n").encode())
+            pending = None
+
+            def write(table):
+                for k in range(0, len(table), _FORMAT_ROWS):
+                    fh.write(fdi.format_rows(table[k:k + _FORMAT_ROWS]))
+
+            def run(rows):
+                nonlocal processed, pending
+                if not len(rows):
+                    return
+                if compiled:  # the C calls release the GIL: a block is formatted while the next one is replayed
+                    table = fdi.run_table(rows)
+                    if pending is not None:
+                        pending.result()
+                    pending = writer.submit(write, table)
+                else:
+                    table = _python_table(fdi, rows, u_prev)
+                    fh.write(format_rows(table).encode())
+                processed += len(table)
+
+            for block in blocks:
+                run(checker.feed(block))
+            run(checker.finish())
+            if pending is not None:
+                pending.result()
+        if checker.rows_in == 0:
+            raise LogFormatError("no data rows in the log")
+        if processed == 0:
+            raise LogFormatError("no valid sample in the log")
+        doc = dict(samples=fdi.sample_counts, log_warnings=checker.warnings, **(extra or {}))
+        (out / "events.json").write_text(_events_doc(fdi.names, fdi.events, fdi.skipped, fdi.kind, doc))
+        os.replace(tmp, out / "fdi.csv")
+    finally:
+        tmp.unlink(missing_ok=True)
+    return ReplaySummary(fdi, checker.rows_in, processed, checker.warnings, "c" if compiled else "python")

@@ -132,17 +132,42 @@ int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, 
     return 1;
 }
 
+static void keep_commands(emmae_fdi *f, const double *u) {
+    int i;
+    for (i = 0; i < EMMAE_NSURF && isfinite(u[i]); ++i) {}
+    if (i == EMMAE_NSURF) memcpy(f->run_u_prev, u, sizeof f->run_u_prev);
+}
+
 long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const double *V, const double *u,
                double *p_out) {
-    double *u_prev = f->run_u_prev;
     long k, done = 0;
     int i;
     for (k = 0; k < n; ++k) {
-        done += emmae_step(f, t[k], y + 5 * k, V[k], u_prev) == 1;
+        done += emmae_step(f, t[k], y + 5 * k, V[k], f->run_u_prev) == 1;
         for (i = 0; i < EMMAE_NFILT; ++i) p_out[EMMAE_NFILT * k + i] = f->state[EMMAE_STATE_p + i];
-        for (i = 0; i < EMMAE_NSURF && isfinite(u[EMMAE_NSURF * k + i]); ++i) {}
-        if (i == EMMAE_NSURF)
-            for (i = 0; i < EMMAE_NSURF; ++i) u_prev[i] = u[EMMAE_NSURF * k + i];
+        keep_commands(f, u + EMMAE_NSURF * k);
     }
+    return done;
+}
+
+void emmae_table_row(const emmae_fdi *f, double t, double row[EMMAE_TABLE_NCOL]) {
+    row[0] = t;
+    memcpy(row + EMMAE_TABLE_P, f->state + EMMAE_STATE_p, EMMAE_NFILT * sizeof *row);
+    memcpy(row + EMMAE_TABLE_PF, f->state + EMMAE_STATE_filtered, (EMMAE_NSURF + 1) * sizeof *row);
+    memcpy(row + EMMAE_TABLE_FAULT, f->state + EMMAE_STATE_declared, EMMAE_NSURF * sizeof *row);
+    memcpy(row + EMMAE_TABLE_DHAT, f->state + EMMAE_STATE_estimate, EMMAE_NSURF * sizeof *row);
+    memcpy(row + EMMAE_TABLE_XHAT, f->state + EMMAE_STATE_xhat, EMMAE_STATE_xhat_LEN * sizeof *row);
+}
+
+long emmae_run_table(emmae_fdi *f, long n, const double *rows, double *table, long *n_read) {
+    long k = 0, done = 0, n0 = f->n_events;
+    while (k < n) {
+        const double *r = rows + (long)EMMAE_LOG_NCOL * k++;
+        if (emmae_step(f, r[EMMAE_LOG_T], r + EMMAE_LOG_Y, r[EMMAE_LOG_V], f->run_u_prev) == 1)
+            emmae_table_row(f, r[EMMAE_LOG_T], table + (long)EMMAE_TABLE_NCOL * done++);
+        keep_commands(f, r + EMMAE_LOG_U);
+        if (f->n_events - n0 > EMMAE_MAX_EVENTS - EMMAE_NSURF) break;
+    }
+    if (n_read) *n_read = k;
     return done;
 }

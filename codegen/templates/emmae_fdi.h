@@ -38,7 +38,7 @@ typedef struct {
     /* CasADi work arrays */
     long long iw[EMMAE_SZ_IW + 1];
     double w[EMMAE_SZ_W + 1];
-    /* emmae_run: the commands of the last row it read (the next call continues with them) */
+    /* emmae_run, emmae_run_table: the last finite commands they read (the next call continues with them) */
     double run_u_prev[EMMAE_NSURF];
     /* samples by what happened to them: reason_count[r + 4] for reason r of emmae.codegen.fdi_logic.REASONS */
     long reason_count[9];
@@ -76,6 +76,29 @@ unsigned long emmae_size(void);
  * not increase are skipped and counted, as are rows with a non-finite value. */
 long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const double *V, const double *u,
                double *p_out);
+
+/* The row of emmae replay's fdi.csv for the current state, as if a sample at t was just processed:
+ * EMMAE_TABLE_NCOL values in the order of EMMAE_TABLE_COLUMN_NAMES (t, the probabilities, the second
+ * stage, the declaration flags, the best deflection estimates [rad], the state estimate). */
+void emmae_table_row(const emmae_fdi *f, double t, double row[EMMAE_TABLE_NCOL]);
+
+/* A block of log rows in one call, writing the fdi.csv row of each processed sample.  rows holds
+ * n rows of EMMAE_LOG_NCOL values in the order of EMMAE_LOG_COLUMN_NAMES (t, y, V, the commands issued
+ * at t); row k is processed with the last finite commands before it, as in emmae_run (whose state it
+ * shares: the two continue each other).  table receives EMMAE_TABLE_NCOL values per processed row
+ * (room for n rows suffices).  The call stops early, after the row whose events bring the events of
+ * this call above EMMAE_MAX_EVENTS - EMMAE_NSURF, so that the caller can read every one of them from
+ * the ring before the next call; *n_read (if not null) receives the number of rows read, and the
+ * caller continues from there.  Returns the number of table rows written. */
+long emmae_run_table(emmae_fdi *f, long n, const double *rows, double *table, long *n_read);
+
+/* CSV text of table rows (emmae_fdi_csv.c; a board build may leave that file out): each value as
+ * printf's "%.12g" (NaN as nan, infinities as inf and -inf), comma separated, each row ending in CR LF
+ * as in fdi.csv.  emmae_format_rows writes n rows of ncol values and a terminating NUL into buf
+ * (size chars; EMMAE_CSV_CHARS(ncol) per row plus one suffice) and returns the number of chars
+ * written, NUL excluded, or -1 if they do not fit. */
+#define EMMAE_CSV_CHARS(ncol) (20 * (ncol) + 2)
+long emmae_format_rows(const double *values, long n, int ncol, char *buf, long size);
 
 /* Accessors (pointers into f, valid until the next emmae_step). */
 const double *emmae_state(const emmae_fdi *f);                 /* EMMAE_NSTATE: the whole state */
