@@ -142,7 +142,7 @@ def c_loop(lib, logf, arch, p_py):
     exe = str(lib / "replay_example")
     ns = min(float(subprocess.run([exe, str(logf), "--bench", "20"], capture_output=True, text=True,
                                   check=True).stdout.split()[0]) for _ in range(3))
-    printed = np.loadtxt(subprocess.run([exe, str(logf)], capture_output=True, text=True, check=True).stdout.splitlines(),
+    printed = np.loadtxt(subprocess.run([exe, str(logf)], capture_output=True, text=True, check=True).stdout.splitlines()[1:],
                          delimiter=",", ndmin=2)
     ok = ~np.isnan(p_py[:, 0])
     if ok.sum() != len(printed):

@@ -133,9 +133,17 @@ def generate_library(registry: Registry, out_dir, settings: FdiSettings | None =
             defaults.append(f"    s->{f.c_name} = {int(v) if typ == 'int' else repr(float(v))};")
             pack.append(f"    f->settings[{k}] = {'(double)' if typ == 'int' else ''}s->{f.c_name};")
         k += f.size
+    options = []
+    for f in schema():
+        if f.kind == "bool":
+            options.append(f'    {{"{f.c_name}", &settings.{f.c_name}, 0, 0}},')
+        else:
+            ref = f"settings.{f.c_name}" if f.size > 1 else f"&settings.{f.c_name}"
+            options.append(f'    {{"{f.c_name}", 0, {ref}, {f.size}}},')
     checks = " &&\n          ".join(c_checks("s"))
     reps = {"@SETTINGS_FIELDS@": "\n".join(fields), "@SETTINGS_DEFAULTS@": "\n".join(defaults),
-            "@SETTINGS_PACK@": "\n".join(pack), "@SETTINGS_CHECKS@": checks}
+            "@SETTINGS_PACK@": "\n".join(pack), "@SETTINGS_CHECKS@": checks,
+            "@SETTINGS_OPTIONS@": "\n".join(options)}
     for fname in SOURCES:
         text = tpl.joinpath(fname).read_text()
         for a, b in reps.items():

@@ -12,7 +12,7 @@ from emmae.codegen import find_compiler
 from emmae.codegen.fdi_settings import schema
 from emmae.codegen.library import compile_library, compiled_fdi_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
-from emmae.fdi.replay import read_log
+from emmae.fdi.replay import read_log, read_log_blocks, replay_log
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from pathlib import Path
 
@@ -71,17 +71,58 @@ def test_library_reproduces_the_python_fdi(library, compiled, tmp_path):
     np.testing.assert_allclose([e.dhat for e in c.events], [e.dhat for e in py.events], rtol=0, atol=1e-9)
 
 
-def test_replay_example_runs(library, compiled, tmp_path):
-    if not (library / "replay_example").exists():
-        pytest.skip("needs the Makefile build")
-    r = Simulation(SimConfig(duration=5.0, fdi=FdiSettings(), seed=1), compiled).run()
-    r.write_log(tmp_path / "log.csv")
-    proc = subprocess.run([str(library / "replay_example"), str(tmp_path / "log.csv")], capture_output=True, text=True)
-    assert proc.returncode == 0
-    lines = proc.stdout.strip().splitlines()
-    assert len(lines) == 501
-    p = np.array([float(v) for v in lines[-1].split(",")[1:7]])
-    np.testing.assert_allclose(p, r.fdi_p[-1], atol=1e-9)
+@pytest.fixture(scope="module")
+def example_log(compiled, tmp_path_factory):
+    """A 20 s simulated flight with a da1 lock, then a de1 lock under it (declarations and removals)."""
+    st = FdiSettings()
+    st.supervisor.enabled = True
+    faults = FaultSchedule([Fault("da1", "lock", 3.0, 17.0, value=4 * DEG), Fault("de1", "lock", 8.0, 14.0, value=3 * DEG)])
+    r = Simulation(SimConfig(duration=20.0, faults=faults, fdi=st, seed=6, reconfigure=False), compiled).run()
+    log = tmp_path_factory.mktemp("example") / "log.csv"
+    r.write_log(log)
+    return log
+
+
+@pytest.fixture(scope="module")
+def example(library):
+    """``replay_example`` built by the library's Makefile (strict flags)."""
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    proc = subprocess.run(["make", "-C", str(library), "replay_example"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return library / "replay_example"
+
+
+def replay_example(exe, log, *options):
+    proc = subprocess.run([str(exe), str(log), *options], capture_output=True)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.parametrize("options", [(), ("--supervisor",), ("--no-second-fault", "--cutoff", "0.5", "--high", "0.7")])
+def test_replay_example_writes_the_fdi_csv_of_emmae_replay(example, compiled, example_log, tmp_path, options):
+    st = FdiSettings()
+    st.supervisor.enabled = "--supervisor" in options
+    if "--no-second-fault" in options:
+        st.second_fault, st.second_stage.cutoff, st.second_stage.high = False, 0.5, 0.7
+    r = replay_log(read_log_blocks(example_log), tmp_path / "py", compiled, st,
+                   limits=(compiled.aircraft.surface_min, compiled.aircraft.surface_max))
+    assert any(e.kind == "declared" for e in r.fdi.events) and any(e.kind == "removed" for e in r.fdi.events)
+    text = replay_example(example, example_log, *options)
+    expected = (tmp_path / "py" / "fdi.csv").read_bytes()
+    assert text.splitlines()[0] == expected.splitlines()[0]  # the same header
+    assert text == expected  # the same formatter and the same numbers: the same bytes
+
+
+def test_replay_example_checks_its_options(example, example_log):
+    for bad, match in ((["--bogus"], b"unknown option"), (["--Ts", "-1"], b"rejected the settings"),
+                       (["--Rv", "0.1,0.2"], b"bad value"), ([], b"usage")):
+        args = [str(example), *([str(example_log)] if bad else []), *bad]
+        proc = subprocess.run(args, capture_output=True)
+        assert proc.returncode == 2 and match in proc.stderr, (bad, proc.stderr)
+    vec = replay_example(example, example_log, "--Rv", "0.1,0.1,0.1,0.02,0.02")
+    assert vec == replay_example(example, example_log)  # the defaults, spelled out
+    assert replay_example(example, example_log, "--no-second-fault") != vec  # the option reached the FDI
 
 
 def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path):
