@@ -19,6 +19,8 @@ from pathlib import Path
 DEG = math.pi / 180
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 FUZZ = Path(__file__).parent / "c" / "fuzz_fdi.c"
+#: The single-precision build (the Makefile's REAL='...'): every constant a float, no promotion to double.
+FLOAT_FLAGS = ["-DEMMAE_FLOAT", "-fsingle-precision-constant", "-Wdouble-promotion"]
 
 
 @pytest.fixture(scope="module")
@@ -125,15 +127,89 @@ def test_replay_example_checks_its_options(example, example_log):
     assert replay_example(example, example_log, "--no-second-fault") != vec  # the option reached the FDI
 
 
-def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path):
+@pytest.fixture(scope="module")
+def float_example(library, tmp_path_factory):
+    """``replay_example`` built by the Makefile in single precision (REAL=FLOAT_FLAGS)."""
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    d = tmp_path_factory.mktemp("float")
+    for f in library.iterdir():
+        if f.suffix in (".c", ".h") or f.name == "Makefile":
+            shutil.copy(f, d)
+    proc = subprocess.run(["make", "-C", str(d), f"REAL={' '.join(FLOAT_FLAGS)}"], capture_output=True, text=True)
+    if proc.returncode != 0 and "single-precision-constant" in proc.stderr:
+        pytest.skip("the compiler has no -fsingle-precision-constant")
+    assert proc.returncode == 0, proc.stderr
+    return d / "replay_example"
+
+
+def fdi_table(text: bytes):
+    lines = text.decode().splitlines()
+    return lines[0].split(","), np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+
+
+def declarations(header, table):
+    """(surface, declared or removed, time) of each change of a fault_ column."""
+    out = []
+    for j, name in enumerate(header):
+        if name.startswith("fault_"):
+            for k in np.flatnonzero(np.diff(table[:, j]) != 0) + 1:
+                out.append((name[6:], int(table[k, j]), table[k, 0]))
+    return sorted(out, key=lambda e: e[2])
+
+
+@pytest.mark.parametrize("options", [("--supervisor",), ("--no-second-fault",)])
+def test_the_single_precision_build_agrees_with_the_double_one(example, float_example, example_log, options):
+    """Measured on this 20 s log (da1, then de1 under it): the same declarations and removals, one
+    of them a sample earlier in float; |dp| <= 7.5e-4, |dhat| <= 8.5e-4 rad, |xhat| <= 2e-4.
+    The tolerances are those with a margin of about 5x."""
+    header, d = fdi_table(replay_example(example, example_log, *options))
+    header_f, f = fdi_table(replay_example(float_example, example_log, *options))
+    assert header_f == header and f.shape == d.shape  # the same samples processed
+    np.testing.assert_allclose(f[:, 0], d[:, 0], rtol=1e-6, atol=0)  # time stamps as floats
+    ev_d, ev_f = declarations(header, d), declarations(header, f)
+    assert len(ev_d) >= 2 and [e[:2] for e in ev_f] == [e[:2] for e in ev_d]
+    assert max(abs(a[2] - b[2]) for a, b in zip(ev_d, ev_f)) <= 0.02 + 1e-5  # within two samples
+    col = {c: j for j, c in enumerate(header)}
+    groups = {g: [j for c, j in col.items() if c.startswith(g)] for g in ("P_", "dhat_", "xhat_")}
+    assert np.max(np.abs(f[:, groups["P_"]] - d[:, groups["P_"]])) <= 4e-3
+    dh_d, dh_f = d[:, groups["dhat_"]], f[:, groups["dhat_"]]
+    assert np.array_equal(np.isnan(dh_d), np.isnan(dh_f))
+    assert np.nanmax(np.abs(dh_f - dh_d)) <= 5e-3
+    assert np.max(np.abs(f[:, groups["xhat_"]] - d[:, groups["xhat_"]])) <= 1e-3
+
+
+def test_the_single_precision_build_skips_infinities(example, float_example, example_log, tmp_path):
+    """In float the step's finiteness bound is FLT_MAX, not DBL_MAX (which a float holds as +Inf)."""
+    lines = example_log.read_text().splitlines()
+    head = lines[0].split(",")
+    for k, (col, v) in zip((100, 200, 300, 400), (("p", "inf"), ("V", "-inf"), ("da1", "inf"), ("q", "nan"))):
+        cells = lines[k].split(",")
+        cells[head.index(col)] = v
+        lines[k] = ",".join(cells)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    _, d = fdi_table(replay_example(example, bad))
+    _, f = fdi_table(replay_example(float_example, bad))
+    assert len(d) == len(f) == len(lines) - 1 - 3  # each bad measurement skipped; a bad command not used
+    np.testing.assert_allclose(f[:, 0], d[:, 0], rtol=1e-6, atol=0)
+    assert np.all(np.isfinite(f[:, 1:7])) and np.all(np.isfinite(f[:, -5:]))
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path, precision):
     cc = find_compiler()
     exe = tmp_path / "fuzz"
     srcs = [str(FUZZ), str(library / "emmae_fdi.c"), str(library / "paper_uav_fdi.c")]
+    real = FLOAT_FLAGS if precision == "float" else []
     cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-g", "-fno-omit-frame-pointer",
-           "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", f"-I{library}", *srcs, "-o", str(exe), "-lm"]
+           "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", *real, f"-I{library}", *srcs,
+           "-o", str(exe), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 and "sanitize" in proc.stderr:
         pytest.skip(f"sanitizers unavailable: {proc.stderr[-300:]}")
+    if proc.returncode != 0 and "single-precision-constant" in proc.stderr:
+        pytest.skip(f"{cc} has no -fsingle-precision-constant")
     assert proc.returncode == 0, proc.stderr
     run = subprocess.run([str(exe), "1000000"], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr

@@ -17,8 +17,8 @@ static int settings_ok(const emmae_settings *s) {
 }
 
 int emmae_init(emmae_fdi *f, const emmae_settings *s) {
-    const double *arg[EMMAE_SZ_ARG];
-    double *res[EMMAE_SZ_RES];
+    const emmae_real *arg[EMMAE_SZ_ARG];
+    emmae_real *res[EMMAE_SZ_RES];
     if (!settings_ok(s)) return EMMAE_ERR_SETTINGS;
     memset(f, 0, sizeof *f);
     f->s = *s;
@@ -29,7 +29,7 @@ int emmae_init(emmae_fdi *f, const emmae_settings *s) {
     return EMMAE_OK;
 }
 
-static void log_event(emmae_fdi *f, double t, int i, int kind, int role, double d) {
+static void log_event(emmae_fdi *f, emmae_real t, int i, int kind, int role, emmae_real d) {
     int k = (int)(f->n_events % EMMAE_MAX_EVENTS);
     f->event_t[k] = t;
     f->event_surface[k] = i;
@@ -39,9 +39,9 @@ static void log_event(emmae_fdi *f, double t, int i, int kind, int role, double 
     f->n_events++;
 }
 
-int emmae_step(emmae_fdi *f, double t, const double y[5], double V, const double u_prev[EMMAE_NSURF]) {
-    const double *arg[EMMAE_SZ_ARG];
-    double *res[EMMAE_SZ_RES];
+int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[5], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]) {
+    const emmae_real *arg[EMMAE_SZ_ARG];
+    emmae_real *res[EMMAE_SZ_RES];
     int i;
     f->in_t = t;
     memcpy(f->in_y, y, sizeof f->in_y);
@@ -77,9 +77,9 @@ int emmae_step(emmae_fdi *f, double t, const double y[5], double V, const double
     return f->out_status < 0 ? EMMAE_ERR_TIME : 0;
 }
 
-void emmae_excitation(emmae_fdi *f, double t, double out[EMMAE_NSURF]) {
-    const double *arg[EMMAE_SZ_ARG];
-    double *res[EMMAE_SZ_RES];
+void emmae_excitation(emmae_fdi *f, emmae_real t, emmae_real out[EMMAE_NSURF]) {
+    const emmae_real *arg[EMMAE_SZ_ARG];
+    emmae_real *res[EMMAE_SZ_RES];
     f->in_t = t;
     arg[EMMAE_EXCITATION_IN_STATE] = f->state;
     arg[EMMAE_EXCITATION_IN_T] = &f->in_t;
@@ -88,22 +88,22 @@ void emmae_excitation(emmae_fdi *f, double t, double out[EMMAE_NSURF]) {
     EMMAE_EXCITATION(arg, res, f->iw, f->w, 0);
 }
 
-double emmae_estimate(const emmae_fdi *f, int i) { return f->state[EMMAE_STATE_estimate + i]; }
-const double *emmae_state(const emmae_fdi *f) { return f->state; }
-const double *emmae_probabilities(const emmae_fdi *f) { return f->state + EMMAE_STATE_p; }
-const double *emmae_surface_probabilities(const emmae_fdi *f) { return f->state + EMMAE_STATE_sp; }
-const double *emmae_filtered(const emmae_fdi *f) { return f->state + EMMAE_STATE_filtered; }
-const double *emmae_state_estimate(const emmae_fdi *f) { return f->state + EMMAE_STATE_xhat; }
-const double *emmae_deflections(const emmae_fdi *f) { return f->state + EMMAE_STATE_dhat; }
-const double *emmae_declared_flags(const emmae_fdi *f) { return f->state + EMMAE_STATE_declared; }
-const double *emmae_excited_flags(const emmae_fdi *f) { return f->state + EMMAE_STATE_excited; }
+emmae_real emmae_estimate(const emmae_fdi *f, int i) { return f->state[EMMAE_STATE_estimate + i]; }
+const emmae_real *emmae_state(const emmae_fdi *f) { return f->state; }
+const emmae_real *emmae_probabilities(const emmae_fdi *f) { return f->state + EMMAE_STATE_p; }
+const emmae_real *emmae_surface_probabilities(const emmae_fdi *f) { return f->state + EMMAE_STATE_sp; }
+const emmae_real *emmae_filtered(const emmae_fdi *f) { return f->state + EMMAE_STATE_filtered; }
+const emmae_real *emmae_state_estimate(const emmae_fdi *f) { return f->state + EMMAE_STATE_xhat; }
+const emmae_real *emmae_deflections(const emmae_fdi *f) { return f->state + EMMAE_STATE_dhat; }
+const emmae_real *emmae_declared_flags(const emmae_fdi *f) { return f->state + EMMAE_STATE_declared; }
+const emmae_real *emmae_excited_flags(const emmae_fdi *f) { return f->state + EMMAE_STATE_excited; }
 int emmae_declared(const emmae_fdi *f, int i) { return f->state[EMMAE_STATE_declared + i] != 0; }
 int emmae_first_fault(const emmae_fdi *f) { return (int)f->state[EMMAE_STATE_first]; }
 long emmae_skipped(const emmae_fdi *f) { return (long)f->state[EMMAE_STATE_skipped]; }
 const long *emmae_reason_counts(const emmae_fdi *f) { return f->reason_count; }
 long emmae_event_count(const emmae_fdi *f) { return f->n_events; }
 
-const double *emmae_step_output(const emmae_fdi *f, int k) {
+const emmae_real *emmae_step_output(const emmae_fdi *f, int k) {
     switch (k) {
     case EMMAE_STEP_OUT_STATE_NEXT: return f->out_state;
     case EMMAE_STEP_OUT_STATUS: return &f->out_status;
@@ -119,7 +119,7 @@ const double *emmae_step_output(const emmae_fdi *f, int k) {
     }
 }
 
-int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, int *role, double *dhat) {
+int emmae_event(const emmae_fdi *f, long k, emmae_real *t, int *surface, int *kind, int *role, emmae_real *dhat) {
     long oldest = f->n_events > EMMAE_MAX_EVENTS ? f->n_events - EMMAE_MAX_EVENTS : 0;
     int j;
     if (k < oldest || k >= f->n_events) return 0;
@@ -132,14 +132,14 @@ int emmae_event(const emmae_fdi *f, long k, double *t, int *surface, int *kind, 
     return 1;
 }
 
-static void keep_commands(emmae_fdi *f, const double *u) {
+static void keep_commands(emmae_fdi *f, const emmae_real *u) {
     int i;
     for (i = 0; i < EMMAE_NSURF && isfinite(u[i]); ++i) {}
     if (i == EMMAE_NSURF) memcpy(f->run_u_prev, u, sizeof f->run_u_prev);
 }
 
-long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const double *V, const double *u,
-               double *p_out) {
+long emmae_run(emmae_fdi *f, long n, const emmae_real *t, const emmae_real *y, const emmae_real *V, const emmae_real *u,
+               emmae_real *p_out) {
     long k, done = 0;
     int i;
     for (k = 0; k < n; ++k) {
@@ -150,7 +150,7 @@ long emmae_run(emmae_fdi *f, long n, const double *t, const double *y, const dou
     return done;
 }
 
-void emmae_table_row(const emmae_fdi *f, double t, double row[EMMAE_TABLE_NCOL]) {
+void emmae_table_row(const emmae_fdi *f, emmae_real t, emmae_real row[EMMAE_TABLE_NCOL]) {
     row[0] = t;
     memcpy(row + EMMAE_TABLE_P, f->state + EMMAE_STATE_p, EMMAE_NFILT * sizeof *row);
     memcpy(row + EMMAE_TABLE_PF, f->state + EMMAE_STATE_filtered, (EMMAE_NSURF + 1) * sizeof *row);
@@ -159,10 +159,10 @@ void emmae_table_row(const emmae_fdi *f, double t, double row[EMMAE_TABLE_NCOL])
     memcpy(row + EMMAE_TABLE_XHAT, f->state + EMMAE_STATE_xhat, EMMAE_STATE_xhat_LEN * sizeof *row);
 }
 
-long emmae_run_table(emmae_fdi *f, long n, const double *rows, double *table, long *n_read) {
+long emmae_run_table(emmae_fdi *f, long n, const emmae_real *rows, emmae_real *table, long *n_read) {
     long k = 0, done = 0, n0 = f->n_events;
     while (k < n) {
-        const double *r = rows + (long)EMMAE_LOG_NCOL * k++;
+        const emmae_real *r = rows + (long)EMMAE_LOG_NCOL * k++;
         if (emmae_step(f, r[EMMAE_LOG_T], r + EMMAE_LOG_Y, r[EMMAE_LOG_V], f->run_u_prev) == 1)
             emmae_table_row(f, r[EMMAE_LOG_T], table + (long)EMMAE_TABLE_NCOL * done++);
         keep_commands(f, r + EMMAE_LOG_U);

@@ -6,9 +6,9 @@
 
 #include "emmae_fdi.h"
 
-/* One value as "%.12g" prints it, but NaN always as nan (printf may print -nan); 0 and 1, most of
+/* One value as "%.12g" prints it (a float as the double it converts to), but NaN always as nan (printf may print -nan); 0 and 1, most of
  * the flags and the second stage, without a call of snprintf. */
-static int format_value(double v, char *out) {
+static int format_value(emmae_real v, char *out) {
     const char *text = 0;
     if (isnan(v)) text = "nan";
     else if (isinf(v)) text = v > 0 ? "inf" : "-inf";
@@ -19,10 +19,10 @@ static int format_value(double v, char *out) {
         memcpy(out, text, m);
         return (int)m;
     }
-    return snprintf(out, 32, "%.12g", v);
+    return snprintf(out, 32, "%.12g", (double)v);
 }
 
-long emmae_format_rows(const double *values, long n, int ncol, char *buf, long size) {
+long emmae_format_rows(const emmae_real *values, long n, int ncol, char *buf, long size) {
     char cell[32];
     long k, len = 0;
     int j, m;

@@ -38,7 +38,7 @@ static emmae_fdi fdi;
 typedef struct {
     const char *name;
     int *flag;     /* a bool setting, or */
-    double *value; /* a number or vector of size entries */
+    emmae_real *value; /* a number or vector of size entries */
     int size;
 } option;
 
@@ -68,7 +68,7 @@ static int parse_option(int argc, char **argv) {
             if (argc < 2) return 0;
             s = argv[1];
             for (j = 0; j < o->size; ++j) {
-                o->value[j] = strtod(s, &end);
+                o->value[j] = (emmae_real)strtod(s, &end);
                 if (end == s || (j + 1 < o->size ? *end != ',' : *end != 0)) return 0;
                 s = end + 1;
             }
@@ -79,15 +79,15 @@ static int parse_option(int argc, char **argv) {
 }
 
 /* A cell as a number: the whole cell (spaces around it allowed), else NaN. */
-static double cell_value(const char *s, const char *stop) {
+static emmae_real cell_value(const char *s, const char *stop) {
     char *end;
     double v;
     while (s < stop && (*s == ' ' || *s == '\t')) ++s;
-    if (s == stop) return NAN;
+    if (s == stop) return (emmae_real)NAN;
     v = strtod(s, &end);
-    if (end == s || end > stop) return NAN;
+    if (end == s || end > stop) return (emmae_real)NAN;
     while (end < stop && (*end == ' ' || *end == '\t' || *end == '\r' || *end == '\n')) ++end;
-    return end == stop ? v : NAN;
+    return end == stop ? (emmae_real)v : (emmae_real)NAN;
 }
 
 /* Splits line at commas into cells; returns their number. */
@@ -134,7 +134,7 @@ static int open_log(log_file *lf, const char *path) {
 }
 
 /* The next data row; returns 1, 0 at the end of the log, -1 for a line too long. */
-static int next_row(log_file *lf, double row[EMMAE_LOG_NCOL]) {
+static int next_row(log_file *lf, emmae_real row[EMMAE_LOG_NCOL]) {
     char *start[MAX_COLS], *stop[MAX_COLS];
     int n, c;
     while (fgets(lf->line, MAX_LINE, lf->fh)) {
@@ -145,14 +145,14 @@ static int next_row(log_file *lf, double row[EMMAE_LOG_NCOL]) {
         if (*s == 0 || *s == '[') continue;
         n = split(lf->line, start, stop);
         for (c = 0; c < EMMAE_LOG_NCOL; ++c)
-            row[c] = lf->idx[c] < n ? cell_value(start[lf->idx[c]], stop[lf->idx[c]]) : NAN;
+            row[c] = lf->idx[c] < n ? cell_value(start[lf->idx[c]], stop[lf->idx[c]]) : (emmae_real)NAN;
         return 1;
     }
     return 0;
 }
 
 static int replay(log_file *lf) {
-    double row[EMMAE_LOG_NCOL], table[EMMAE_TABLE_NCOL];
+    emmae_real row[EMMAE_LOG_NCOL], table[EMMAE_TABLE_NCOL];
     char text[EMMAE_CSV_CHARS(EMMAE_TABLE_NCOL) + 1];
     int c, r;
     for (c = 0; c < EMMAE_TABLE_NCOL; ++c) printf("%s%s", table_names[c], c + 1 < EMMAE_TABLE_NCOL ? "," : "\r\n");
@@ -165,13 +165,13 @@ static int replay(log_file *lf) {
 }
 
 static int bench(log_file *lf, int passes) {
-    double *rows = 0, *table = malloc(sizeof(double) * EMMAE_TABLE_NCOL * BENCH_ROWS);
+    emmae_real *rows = 0, *table = malloc(sizeof(emmae_real) * EMMAE_TABLE_NCOL * BENCH_ROWS);
     long n = 0, cap = 0, k, read;
     int j, r;
     clock_t c0;
     for (;;) {
         if (n == cap) {
-            double *more = realloc(rows, sizeof(double) * EMMAE_LOG_NCOL * (size_t)(cap = 2 * cap + 1024));
+            emmae_real *more = realloc(rows, sizeof(emmae_real) * EMMAE_LOG_NCOL * (size_t)(cap = 2 * cap + 1024));
             if (!more) { free(rows); free(table); return -1; }
             rows = more;
         }
@@ -188,7 +188,7 @@ static int bench(log_file *lf, int passes) {
         }
     }
     printf("%.1f ns per step over %ld steps x %d passes\n",
-           1e9 * (double)(clock() - c0) / CLOCKS_PER_SEC / ((double)n * passes), n, passes);
+           (double)(clock() - c0) / CLOCKS_PER_SEC / ((double)n * passes) / (double)1e-9, n, passes);
     free(rows);
     free(table);
     return 0;
