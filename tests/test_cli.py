@@ -198,3 +198,29 @@ def test_one_forward_time_glitch_does_not_drop_the_rest_of_the_log(flight_log, t
     doc = json.loads((tmp_path / "o" / "events.json").read_text())
     assert doc["skipped_samples"] == 1 and doc["samples"]["skipped: a non-finite value"] == 1
     assert any(e["surface"] == "da1" and e["kind"] == "declared" for e in doc["events"])
+
+
+def test_replay_in_small_blocks_and_without_a_compiler_writes_the_same_files(flight_log, tmp_path):
+    """The streamed replay's output does not depend on the block size nor on the binding (the C
+    library, or EmmaeFdi on CasADi's virtual machine when the compiler fails)."""
+    runs = {"default": [], "blocks": ["--block-rows", "333"]}
+    out = {}
+    for name, extra in runs.items():
+        proc = emmae("replay", flight_log, "--out", tmp_path / name, *extra)
+        assert proc.returncode == 0, proc.stderr
+        out[name] = proc.stdout.replace(str(tmp_path / name), "OUT")
+    env = {"CC": "/bin/false", "EMMAE_CACHE_DIR": str(tmp_path / "fresh-cache")}
+    proc = emmae("replay", flight_log, "--out", tmp_path / "vm", env=env)
+    assert proc.returncode == 0 and "virtual machine" in proc.stderr, proc.stderr
+    assert out["blocks"] == out["default"] == proc.stdout.replace(str(tmp_path / "vm"), "OUT")
+    for name in ("blocks", "vm"):
+        for f in ("fdi.csv", "events.json"):
+            assert (tmp_path / name / f).read_bytes() == (tmp_path / "default" / f).read_bytes(), (name, f)
+
+
+def test_replay_of_a_log_with_no_valid_sample_fails_cleanly_and_writes_nothing(tmp_path):
+    log = tmp_path / "slow.csv"
+    log.write_text("t,p,q,r,alpha,beta,V,da1,da2,de1,de2,dr\n"
+                   + "".join(f"{k * 0.01},0,0,0,0.05,0,3.0,0,0,0,0,0\n" for k in range(100)))
+    assert_clean_failure(emmae("replay", log, "--out", tmp_path / "o"), "no valid sample")
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
