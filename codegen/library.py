@@ -24,6 +24,7 @@ from emmae.models import SURFACES
 from .fdi_settings import FdiSettings, c_checks, get_path, schema
 from .generate import _PRAGMA, STRICT_CFLAGS, CodegenError, banner, compile_shared, library_suffix
 from .registry import Registry
+from .tables import LOG_COLUMNS, LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y, STATE_NAMES, fdi_columns
 
 MAX_EVENTS = 32
 DBL_MAX_TEXT = "1.7976931348623157e+308"  #: DBL_MAX as CasADi prints it
@@ -104,10 +105,8 @@ def _c_names(names) -> str:
 def table_macros(filter_names) -> list[str]:
     """The log rows ``emmae_run_table`` reads and the ``fdi.csv`` rows it writes, as macros.
 
-    Both layouts are :mod:`emmae.fdi.replay`'s (``LOG_COLUMNS``, ``fdi_columns``).
+    Both layouts are :mod:`emmae.codegen.tables`' (``LOG_COLUMNS``, ``fdi_columns``).
     """
-    from emmae.fdi.replay import LOG_COLUMNS, LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y, STATE_NAMES, fdi_columns
-
     cols = fdi_columns(filter_names)
     return [
         "/* a log row (emmae_run_table's input): its columns and where t, y, V and the commands are */",

@@ -35,19 +35,14 @@ from pathlib import Path
 import numpy as np
 
 from emmae.codegen import FunctionSet
-from emmae.models import AIRDATA, FILTER_STATE, MEASUREMENT, SURFACES, Layout
+from emmae.codegen.tables import (LOG_COLUMNS, LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y,  # noqa: F401 (the replay's layouts)
+                                  STATE_NAMES, fdi_columns)
+from emmae.models import SURFACES
 
 from .errors import LogFormatError, TimeOrderError
 from .settings import FdiSettings
 from .system import EmmaeFdi
 
-LOG_COLUMNS = ("t",) + MEASUREMENT.names + AIRDATA.names + SURFACES.names
-#: A log row as a layout: time, measurement, airspeed, the commands issued at t.
-LOG_ROW = Layout("row", LOG_COLUMNS, ("s",) + MEASUREMENT.units + AIRDATA.units + SURFACES.units)
-ROW_T, ROW_V = LOG_ROW.index("t"), LOG_ROW.index("V")
-ROW_Y = LOG_ROW.range(MEASUREMENT.names[0], MEASUREMENT.names[-1])
-ROW_U = LOG_ROW.range(SURFACES.names[0], SURFACES.names[-1])
-STATE_NAMES = FILTER_STATE.names
 #: Rows read, checked, replayed and written at a time by :func:`replay_log`.
 BLOCK_ROWS = 16384
 _FORMAT_ROWS = 8192  # rows formatted at a time (the text buffer's size)
@@ -195,15 +190,6 @@ def blocks_of(rows: np.ndarray, block_rows: int = BLOCK_ROWS):
     rows = np.asarray(rows, dtype=float)
     for k in range(0, len(rows), block_rows):
         yield rows[k:k + block_rows]
-
-
-def fdi_columns(filter_names) -> list[str]:
-    """Columns of ``fdi.csv``: t, P_<filter>, Pf_nf, Pf_<surface>, fault_<surface>, dhat_<surface>, xhat_<state>."""
-    names = ["t"] + [f"P_{n}" for n in filter_names]
-    names += ["Pf_nf"] + [f"Pf_{s}" for s in SURFACES]
-    names += [f"fault_{s}" for s in SURFACES] + [f"dhat_{s}" for s in SURFACES]
-    names += [f"xhat_{s}" for s in STATE_NAMES]
-    return names
 
 
 def fdi_row(t: float, fdi: EmmaeFdi) -> list[float]:
