@@ -212,9 +212,13 @@ def test_the_c_formatter_prints_what_python_prints(compiled):
 
     rng = np.random.default_rng(5)
     special = [0.0, -0.0, 1.0, -1.0, math.nan, -math.nan, math.inf, -math.inf, 5e-324, 1.7976931348623157e308,
-               1e-5, 9.99999999999e-5, 0.0001, 123456789012.0, 1234567890123.0, 0.1, 1 / 3, 2.5e-13, 1e22]
-    values = np.r_[special, rng.normal(size=2000) * 10.0 ** rng.integers(-12, 13, 2000),
-                   rng.uniform(0, 1, 1000), np.round(rng.uniform(-1e6, 1e6, 500), 3)]
+               1e-5, 9.99999999999e-5, 0.0001, 123456789012.0, 1234567890123.0, 0.1, 1 / 3, 2.5e-13, 1e22,
+               2.0 ** -18, 3 * 2.0 ** -20, 999999999999.5, 999999999999.4, 9.999999999995e-5, 1e-11, 9.99999999999e-12,
+               0.00999999999999, 0.009999999999995]  # exact ties at 12 digits, exponent and range boundaries
+    values = np.r_[special, rng.normal(size=2000) * 10.0 ** rng.integers(-14, 15, 2000),
+                   rng.uniform(0, 1, 1000), np.round(rng.uniform(-1e6, 1e6, 500), 3),
+                   rng.integers(1, 10 ** 6, 500) * 2.0 ** -rng.integers(0, 60, 500),
+                   rng.integers(0, 2 ** 63, 1000, dtype=np.uint64).view(float)]
     values = np.r_[values, np.zeros((-len(values)) % 28)].reshape(-1, 28)
     text = bytes(CompiledFdi(compiled).format_rows(values)).decode()
     assert text == format_rows(values)
