@@ -12,7 +12,9 @@ Rows (each says what it measures):
   stage and second-fault logic (``EmmaeFdi.step``);
 * classical MMAE bank (16 filters) from Python, for the cost claim of Sec. IV.G;
 * batch replay, C library: a whole log in one C call (``CompiledFdi.run``);
-* C library in a C loop: ``replay_example --bench`` (needs make), built
+* C library in a C loop: ``replay_example --bench`` (needs make; the log in
+  memory through ``emmae_run_table``, which also copies out each ``fdi.csv``
+  row), built
   portable (``-O2``, the Makefile's default) and for this machine
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
   are compared with the Python FDI's;
