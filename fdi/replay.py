@@ -39,7 +39,7 @@ from emmae.codegen.tables import (LOG_COLUMNS, LOG_ROW, ROW_T, ROW_U, ROW_V, ROW
                                   STATE_NAMES, fdi_columns)
 from emmae.models import SURFACES
 
-from .errors import LogFormatError, TimeOrderError
+from .errors import FdiError, LogFormatError, TimeOrderError
 from .settings import FdiSettings
 from .system import EmmaeFdi
 
@@ -415,7 +415,7 @@ def streaming_fdi(functions: FunctionSet, settings: FdiSettings | None = None, k
     from emmae.codegen.generate import CodegenError
 
     if engine not in ("auto", "c", "python"):
-        raise LogFormatError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
+        raise FdiError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
     if engine == "c" or (engine == "auto" and functions.backend == "compiled"):
         from .compiled import CompiledFdi
 

@@ -229,3 +229,10 @@ def test_the_cli_default_block_is_the_librarys():
     from emmae.cli.main import build_parser
 
     assert build_parser().parse_args(["replay", "log.csv"]).block_rows == BLOCK_ROWS
+
+
+def test_an_unknown_engine_is_a_typed_error(compiled, tmp_path):
+    from emmae.fdi import FdiError
+
+    with pytest.raises(FdiError, match="engine must be"):
+        replay_log(iter([]), tmp_path / "o", compiled, engine="gpu")
