@@ -17,7 +17,7 @@ from emmae.codegen.fdi_settings import get_path, schema
 from emmae.codegen.library import compiled_fdi_library
 from emmae.models import SURFACES
 
-from .errors import FdiSettingsError, MeasurementError
+from .errors import FdiError, FdiSettingsError, MeasurementError
 from .replay import LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y, fdi_columns
 from .settings import FdiSettings
 from .system import FdiBinding, FdiEvent
@@ -194,6 +194,8 @@ class CompiledFdi(FdiBinding):
         if self._text is None or len(self._text) < size:
             self._text = ctypes.create_string_buffer(size)
         length = self._lib.emmae_format_rows(table.ctypes.data_as(_DP), n, ncol, self._text, size)
+        if length < 0:
+            raise FdiError(f"emmae_format_rows: {n} rows of {ncol} values do not fit {size} chars")
         return memoryview(self._text)[:length]
 
     def ring_events(self, start: int = 0) -> list:

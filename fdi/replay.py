@@ -395,7 +395,13 @@ def write_outputs(out_dir, filter_names, table: np.ndarray, events, skipped: int
 
 @dataclass
 class ReplaySummary:
-    """What :func:`replay_log` did: the FDI after the last row, rows read and processed, log warnings."""
+    """What :func:`replay_log` did.
+
+    fdi : the binding after the last row (events, sample counts, skipped);
+    rows : log rows read; processed : rows of ``fdi.csv``;
+    warnings : the log checks' warnings (:attr:`LogChecker.warnings`);
+    engine : "c" (the C library) or "python" (:class:`EmmaeFdi`).
+    """
 
     fdi: object
     rows: int
@@ -425,7 +431,7 @@ def streaming_fdi(functions: FunctionSet, settings: FdiSettings | None = None, k
             if engine == "c":
                 raise
             warnings.warn(f"the C FDI library did not build ({str(exc).splitlines()[0]}): replaying with EmmaeFdi",
-                           RuntimeWarning)
+                          RuntimeWarning)
     return EmmaeFdi(functions, settings, kind)
 
 
