@@ -4,10 +4,13 @@ Writes one self-contained C99 module for the whole FDI step: the generated
 functions ``<model>_<kind>_step``, ``_init`` and ``_excitation`` (the input
 checks, all EKFs, the Bayes test and the logic; ``<model>_fdi.c``), the API
 (``emmae_fdi.c``/``emmae_fdi.h``: settings, input copies, the event ring and
-accessors; no FDI rule is written there), the sizes, state offsets and
-argument indices of this aircraft (``emmae_fdi_config.h``), a Makefile and
-``replay_example.c``, a program that replays a CSV log.  The settings struct,
-its defaults and its range checks are generated from the settings schema
+accessors; no FDI rule is written there), the CSV text of ``fdi.csv`` rows
+(``emmae_fdi_csv.c``), the sizes, state offsets, argument indices and row
+layouts of this aircraft and its real type (``emmae_fdi_config.h``: double,
+or float with ``-DEMMAE_FLOAT``), a Makefile and ``replay_example.c``, a
+program that replays a CSV log into ``emmae replay``'s ``fdi.csv``.  The
+settings struct, its defaults, its range checks and ``replay_example``'s
+options are generated from the settings schema
 (:mod:`emmae.codegen.fdi_settings`).
 """
 from __future__ import annotations
