@@ -122,8 +122,9 @@ def test_replay_example_checks_its_options(example, example_log):
         args = [str(example), *([str(example_log)] if bad else []), *bad]
         proc = subprocess.run(args, capture_output=True)
         assert proc.returncode == 2 and match in proc.stderr, (bad, proc.stderr)
-    vec = replay_example(example, example_log, "--Rv", "0.1,0.1,0.1,0.02,0.02")
+    vec = replay_example(example, example_log, "--Rv", ",".join(repr(v) for v in FdiSettings().Rv))
     assert vec == replay_example(example, example_log)  # the defaults, spelled out
+    assert replay_example(example, example_log, "--Rv", "0.1,0.1,0.1,0.02,0.02") != vec
     assert replay_example(example, example_log, "--no-second-fault") != vec  # the option reached the FDI
 
 
