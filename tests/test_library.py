@@ -161,23 +161,24 @@ def declarations(header, table):
 
 @pytest.mark.parametrize("options", [("--supervisor",), ("--no-second-fault",)])
 def test_the_single_precision_build_agrees_with_the_double_one(example, float_example, example_log, options):
-    """Measured on this 20 s log (da1, then de1 under it): the same declarations and removals, one
-    of them a sample earlier in float; |dp| <= 7.5e-4, |dhat| <= 8.5e-4 rad, |xhat| <= 2e-4.
-    The tolerances are those with a margin of about 5x."""
+    """Measured on this 20 s log (da1, then de1 under it): the same declarations and removals at
+    the same samples; |dp| <= 2.1e-5, |dhat| <= 1.8e-7 rad, |xhat| <= 7.1e-6 (with and without the
+    second-fault handling).  The tolerances give about 5x that, and one sample for the events (the
+    dwell timers run on float time stamps; an earlier version of the logic had one a sample early)."""
     header, d = fdi_table(replay_example(example, example_log, *options))
     header_f, f = fdi_table(replay_example(float_example, example_log, *options))
     assert header_f == header and f.shape == d.shape  # the same samples processed
     np.testing.assert_allclose(f[:, 0], d[:, 0], rtol=1e-6, atol=0)  # time stamps as floats
     ev_d, ev_f = declarations(header, d), declarations(header, f)
     assert len(ev_d) >= 2 and [e[:2] for e in ev_f] == [e[:2] for e in ev_d]
-    assert max(abs(a[2] - b[2]) for a, b in zip(ev_d, ev_f)) <= 0.02 + 1e-5  # within two samples
+    assert max(abs(a[2] - b[2]) for a, b in zip(ev_d, ev_f)) <= 0.01 + 1e-5  # within one sample
     col = {c: j for j, c in enumerate(header)}
     groups = {g: [j for c, j in col.items() if c.startswith(g)] for g in ("P_", "dhat_", "xhat_")}
-    assert np.max(np.abs(f[:, groups["P_"]] - d[:, groups["P_"]])) <= 4e-3
+    assert np.max(np.abs(f[:, groups["P_"]] - d[:, groups["P_"]])) <= 1e-4
     dh_d, dh_f = d[:, groups["dhat_"]], f[:, groups["dhat_"]]
     assert np.array_equal(np.isnan(dh_d), np.isnan(dh_f))
-    assert np.nanmax(np.abs(dh_f - dh_d)) <= 5e-3
-    assert np.max(np.abs(f[:, groups["xhat_"]] - d[:, groups["xhat_"]])) <= 1e-3
+    assert np.nanmax(np.abs(dh_f - dh_d)) <= 1e-6
+    assert np.max(np.abs(f[:, groups["xhat_"]] - d[:, groups["xhat_"]])) <= 4e-5
 
 
 def test_the_single_precision_build_skips_infinities(example, float_example, example_log, tmp_path):
