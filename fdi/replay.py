@@ -72,8 +72,8 @@ def _read_rows(path: Path) -> np.ndarray:
         idx = [header.index(c) for c in LOG_COLUMNS]
         rows = []
         for line in reader:
-            if not line or (line[0].strip().startswith("[")):
-                continue
+            if not line or (len(line) == 1 and not line[0].strip()) or line[0].strip().startswith("["):
+                continue  # a blank line (spaces only too), or units
             vals = []
             for i in idx:
                 try:

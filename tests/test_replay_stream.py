@@ -129,7 +129,8 @@ def test_every_event_of_a_block_is_kept(compiled, tmp_path):
 
 
 def test_the_block_reader_reads_what_read_log_reads(tmp_path):
-    """Units rows, empty, non-numeric and quoted cells, short and long rows, blank lines, columns in any order."""
+    """Units rows, empty, non-numeric and quoted cells, short and long rows, blank lines (spaces only too),
+    columns in any order."""
     header = ["V", "t", "extra", "p", "q", "r", "alpha", "beta", "da1", "da2", "de1", "de2", "dr"]
     lines = [" V ,t,extra,p,q,r,alpha,beta,da1,da2,de1,de2,dr", "[m/s],[s],[-],[rad/s]"]
     rng = np.random.default_rng(3)
@@ -149,7 +150,7 @@ def test_the_block_reader_reads_what_read_log_reads(tmp_path):
         if k % 41 == 13:
             vals = vals + ["1", "2"]  # a long row
         if k % 43 == 15:
-            lines.append("")
+            lines.append("" if k % 2 else "   ")
         if k == 150:
             lines.append("[again],[units]")
         lines.append(",".join(vals))
