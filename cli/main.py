@@ -187,21 +187,24 @@ def _cmd_log_convert(args) -> int:
 
 def _cmd_replay(args) -> int:
     from emmae.fdi import FdiSettings
-    from emmae.fdi.replay import check_log, read_log, replay, write_outputs
+    from emmae.fdi.replay import blocks_of, read_log_blocks, replay_log
 
     _out_dir(args.out, inputs=[args.log])
     st = FdiSettings(Ts=args.Ts)
     st.supervisor.enabled = args.supervisor
     st.validate()
     fs = _functions(args.aircraft)
-    rows, time_unit = _log_rows(args, st.Ts) if _is_flight_log(args) else (read_log(args.log), args.time_unit)
-    checked = check_log(rows, st, (fs.aircraft.surface_min, fs.aircraft.surface_max), time_unit)
-    for w in checked.warnings:
+    if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
+        rows, time_unit = _log_rows(args, st.Ts)
+        blocks = blocks_of(rows, args.block_rows)
+    else:
+        blocks, time_unit = read_log_blocks(args.log, args.block_rows), args.time_unit
+    r = replay_log(blocks, args.out, fs, st, args.kind, limits=(fs.aircraft.surface_min, fs.aircraft.surface_max),
+                   time_unit=time_unit)
+    fdi = r.fdi
+    for w in r.warnings:
         print(f"emmae: warning: {w}", file=sys.stderr)
-    fdi, table = replay(checked.rows, fs, st, args.kind)
-    write_outputs(args.out, fdi.names, table, fdi.events, fdi.skipped, fdi.kind,
-                  extra={"samples": fdi.sample_counts, "log_warnings": checked.warnings})
-    print(f"replayed {len(checked.rows)} rows: {len(table)} processed, {fdi.skipped} skipped; {len(fdi.events)} events")
+    print(f"replayed {r.rows} rows: {r.processed} processed, {fdi.skipped} skipped; {len(fdi.events)} events")
     for text, n in fdi.sample_counts.items():
         print(f"  {n:8d}  {text}")
     print(f"wrote {args.out}/fdi.csv, events.json")
@@ -347,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
+    s.add_argument("--block-rows", type=_positive_int, default=16384,
+                   help="rows read, checked, replayed and written at a time (the memory a replay needs)")
     s.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("log", help="flight-log tools (emmae log convert FLIGHT --map MAP --out log.csv)")

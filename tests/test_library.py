@@ -12,13 +12,15 @@ from emmae.codegen import find_compiler
 from emmae.codegen.fdi_settings import schema
 from emmae.codegen.library import compile_library, compiled_fdi_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
-from emmae.fdi.replay import read_log
+from emmae.fdi.replay import read_log, read_log_blocks, replay_log
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from pathlib import Path
 
 DEG = math.pi / 180
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 FUZZ = Path(__file__).parent / "c" / "fuzz_fdi.c"
+#: The single-precision build (the Makefile's REAL='...'): every constant a float, no promotion to double.
+FLOAT_FLAGS = ["-DEMMAE_FLOAT", "-fsingle-precision-constant", "-Wdouble-promotion"]
 
 
 @pytest.fixture(scope="module")
@@ -71,28 +73,145 @@ def test_library_reproduces_the_python_fdi(library, compiled, tmp_path):
     np.testing.assert_allclose([e.dhat for e in c.events], [e.dhat for e in py.events], rtol=0, atol=1e-9)
 
 
-def test_replay_example_runs(library, compiled, tmp_path):
-    if not (library / "replay_example").exists():
-        pytest.skip("needs the Makefile build")
-    r = Simulation(SimConfig(duration=5.0, fdi=FdiSettings(), seed=1), compiled).run()
-    r.write_log(tmp_path / "log.csv")
-    proc = subprocess.run([str(library / "replay_example"), str(tmp_path / "log.csv")], capture_output=True, text=True)
-    assert proc.returncode == 0
-    lines = proc.stdout.strip().splitlines()
-    assert len(lines) == 501
-    p = np.array([float(v) for v in lines[-1].split(",")[1:7]])
-    np.testing.assert_allclose(p, r.fdi_p[-1], atol=1e-9)
+@pytest.fixture(scope="module")
+def example_log(compiled, tmp_path_factory):
+    """A 20 s simulated flight with a da1 lock, then a de1 lock under it (declarations and removals)."""
+    st = FdiSettings()
+    st.supervisor.enabled = True
+    faults = FaultSchedule([Fault("da1", "lock", 3.0, 17.0, value=4 * DEG), Fault("de1", "lock", 8.0, 14.0, value=3 * DEG)])
+    r = Simulation(SimConfig(duration=20.0, faults=faults, fdi=st, seed=6, reconfigure=False), compiled).run()
+    log = tmp_path_factory.mktemp("example") / "log.csv"
+    r.write_log(log)
+    return log
 
 
-def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path):
+@pytest.fixture(scope="module")
+def example(library):
+    """``replay_example`` built by the library's Makefile (strict flags)."""
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    proc = subprocess.run(["make", "-C", str(library), "replay_example"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return library / "replay_example"
+
+
+def replay_example(exe, log, *options):
+    proc = subprocess.run([str(exe), str(log), *options], capture_output=True)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.parametrize("options", [(), ("--supervisor",), ("--no-second-fault", "--cutoff", "0.5", "--high", "0.7")])
+def test_replay_example_writes_the_fdi_csv_of_emmae_replay(example, compiled, example_log, tmp_path, options):
+    st = FdiSettings()
+    st.supervisor.enabled = "--supervisor" in options
+    if "--no-second-fault" in options:
+        st.second_fault, st.second_stage.cutoff, st.second_stage.high = False, 0.5, 0.7
+    r = replay_log(read_log_blocks(example_log), tmp_path / "py", compiled, st,
+                   limits=(compiled.aircraft.surface_min, compiled.aircraft.surface_max))
+    assert any(e.kind == "declared" for e in r.fdi.events) and any(e.kind == "removed" for e in r.fdi.events)
+    text = replay_example(example, example_log, *options)
+    expected = (tmp_path / "py" / "fdi.csv").read_bytes()
+    assert text.splitlines()[0] == expected.splitlines()[0]  # the same header
+    assert text == expected  # the same formatter and the same numbers: the same bytes
+
+
+def test_replay_example_checks_its_options(example, example_log):
+    for bad, match in ((["--bogus"], b"unknown option"), (["--Ts", "-1"], b"rejected the settings"),
+                       (["--Rv", "0.1,0.2"], b"bad value"), ([], b"usage")):
+        args = [str(example), *([str(example_log)] if bad else []), *bad]
+        proc = subprocess.run(args, capture_output=True)
+        assert proc.returncode == 2 and match in proc.stderr, (bad, proc.stderr)
+    vec = replay_example(example, example_log, "--Rv", ",".join(repr(v) for v in FdiSettings().Rv))
+    assert vec == replay_example(example, example_log)  # the defaults, spelled out
+    assert replay_example(example, example_log, "--Rv", "0.1,0.1,0.1,0.02,0.02") != vec
+    assert replay_example(example, example_log, "--no-second-fault") != vec  # the option reached the FDI
+
+
+@pytest.fixture(scope="module")
+def float_example(library, tmp_path_factory):
+    """``replay_example`` built by the Makefile in single precision (REAL=FLOAT_FLAGS)."""
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    d = tmp_path_factory.mktemp("float")
+    for f in library.iterdir():
+        if f.suffix in (".c", ".h") or f.name == "Makefile":
+            shutil.copy(f, d)
+    proc = subprocess.run(["make", "-C", str(d), f"REAL={' '.join(FLOAT_FLAGS)}"], capture_output=True, text=True)
+    if proc.returncode != 0 and "single-precision-constant" in proc.stderr:
+        pytest.skip("the compiler has no -fsingle-precision-constant")
+    assert proc.returncode == 0, proc.stderr
+    return d / "replay_example"
+
+
+def fdi_table(text: bytes):
+    lines = text.decode().splitlines()
+    return lines[0].split(","), np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+
+
+def declarations(header, table):
+    """(surface, declared or removed, time) of each change of a fault_ column."""
+    out = []
+    for j, name in enumerate(header):
+        if name.startswith("fault_"):
+            for k in np.flatnonzero(np.diff(table[:, j]) != 0) + 1:
+                out.append((name[6:], int(table[k, j]), table[k, 0]))
+    return sorted(out, key=lambda e: e[2])
+
+
+@pytest.mark.parametrize("options", [("--supervisor",), ("--no-second-fault",)])
+def test_the_single_precision_build_agrees_with_the_double_one(example, float_example, example_log, options):
+    """Measured on this 20 s log (da1, then de1 under it): the same declarations and removals at
+    the same samples; |dp| <= 2.1e-5, |dhat| <= 1.8e-7 rad, |xhat| <= 7.1e-6 (with and without the
+    second-fault handling).  The tolerances give about 5x that, and one sample for the events (the
+    dwell timers run on float time stamps; an earlier version of the logic had one a sample early)."""
+    header, d = fdi_table(replay_example(example, example_log, *options))
+    header_f, f = fdi_table(replay_example(float_example, example_log, *options))
+    assert header_f == header and f.shape == d.shape  # the same samples processed
+    np.testing.assert_allclose(f[:, 0], d[:, 0], rtol=1e-6, atol=0)  # time stamps as floats
+    ev_d, ev_f = declarations(header, d), declarations(header, f)
+    assert len(ev_d) >= 2 and [e[:2] for e in ev_f] == [e[:2] for e in ev_d]
+    assert max(abs(a[2] - b[2]) for a, b in zip(ev_d, ev_f)) <= 0.01 + 1e-5  # within one sample
+    col = {c: j for j, c in enumerate(header)}
+    groups = {g: [j for c, j in col.items() if c.startswith(g)] for g in ("P_", "dhat_", "xhat_")}
+    assert np.max(np.abs(f[:, groups["P_"]] - d[:, groups["P_"]])) <= 1e-4
+    dh_d, dh_f = d[:, groups["dhat_"]], f[:, groups["dhat_"]]
+    assert np.array_equal(np.isnan(dh_d), np.isnan(dh_f))
+    assert np.nanmax(np.abs(dh_f - dh_d)) <= 1e-6
+    assert np.max(np.abs(f[:, groups["xhat_"]] - d[:, groups["xhat_"]])) <= 4e-5
+
+
+def test_the_single_precision_build_skips_infinities(example, float_example, example_log, tmp_path):
+    """In float the step's finiteness bound is FLT_MAX, not DBL_MAX (which a float holds as +Inf)."""
+    lines = example_log.read_text().splitlines()
+    head = lines[0].split(",")
+    for k, (col, v) in zip((100, 200, 300, 400), (("p", "inf"), ("V", "-inf"), ("da1", "inf"), ("q", "nan"))):
+        cells = lines[k].split(",")
+        cells[head.index(col)] = v
+        lines[k] = ",".join(cells)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    _, d = fdi_table(replay_example(example, bad))
+    _, f = fdi_table(replay_example(float_example, bad))
+    assert len(d) == len(f) == len(lines) - 1 - 3  # each bad measurement skipped; a bad command not used
+    np.testing.assert_allclose(f[:, 0], d[:, 0], rtol=1e-6, atol=0)
+    assert np.all(np.isfinite(f[:, 1:7])) and np.all(np.isfinite(f[:, -5:]))
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_library_survives_a_million_random_inputs_under_sanitizers(library, tmp_path, precision):
     cc = find_compiler()
     exe = tmp_path / "fuzz"
     srcs = [str(FUZZ), str(library / "emmae_fdi.c"), str(library / "paper_uav_fdi.c")]
+    real = FLOAT_FLAGS if precision == "float" else []
     cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", "-g", "-fno-omit-frame-pointer",
-           "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", f"-I{library}", *srcs, "-o", str(exe), "-lm"]
+           "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", *real, f"-I{library}", *srcs,
+           "-o", str(exe), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 and "sanitize" in proc.stderr:
         pytest.skip(f"sanitizers unavailable: {proc.stderr[-300:]}")
+    if proc.returncode != 0 and "single-precision-constant" in proc.stderr:
+        pytest.skip(f"{cc} has no -fsingle-precision-constant")
     assert proc.returncode == 0, proc.stderr
     run = subprocess.run([str(exe), "1000000"], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
