@@ -158,7 +158,7 @@ class LogicExpressions:
         except at a hand-over with second-fault release, where the no-fault filter's
         hypothesis ("the first fault cleared, lo persists") becomes filter lo's: their
         probabilities swap and ``moved`` is lo (else -1), for the step to move the
-        no-fault filter's estimates into filter lo."""
+        no-fault filter's state estimate into filter lo."""
         s, N = self.s, self.N
         second_fault = s["second_fault"] if self.kind == "emmae" else ca.SX(0)
         thr, rthr = s["declare_threshold"], s["remove_threshold"]
@@ -348,29 +348,20 @@ class StepBuilder:
             o += n * n
         return ca.vertcat(*parts)
 
-    def _moved(self, Z, Pv, moved, value):
-        """Z and the stacked covariances with the no-fault filter's state and covariance copied
-        into the filter of surface ``moved`` (its deflection state set to ``value`` [rad],
-        its variance kept, the cross terms zero); unchanged when ``moved`` is -1."""
-        nz, pz = self.sizes[0], self.sizes[0] ** 2
-        zs, ps, oz, op = [Z[:nz]], [Pv[:pz]], nz, pz
+    def _moved(self, Z, moved, value):
+        """Z with the no-fault filter's state copied into the filter of surface ``moved`` and
+        that filter's deflection state set to ``value`` [rad]; unchanged when ``moved`` is -1.
+        The filter keeps its covariance: what its old hypothesis got wrong is the estimate
+        (tried: copying the no-fault covariance too, 350 operations a step more, made no
+        difference to the events)."""
+        nz = self.sizes[0]
+        zs, oz = [Z[:nz]], nz
         for k, n in enumerate(self.sizes[1:], start=1):
             cond = moved == self.surface_of[k]
             zs += [ca.if_else(cond, Z[j], Z[oz + j]) for j in range(nz)]
             zs += [ca.if_else(cond, value, Z[oz + j]) if j == nz else Z[oz + j] for j in range(nz, n)]
-            M = [[None] * n for _ in range(n)]
-            for j in range(n):
-                for i in range(j, n):
-                    v = Pv[op + j * n + i]
-                    if i < nz:
-                        M[i][j] = M[j][i] = ca.if_else(cond, Pv[j * nz + i], v)
-                    elif j < nz:
-                        M[i][j] = M[j][i] = ca.if_else(cond, 0, v)
-                    else:
-                        M[i][j] = M[j][i] = v
-            ps += [M[i][j] for j in range(n) for i in range(n)]
-            oz, op = oz + n, op + n * n
-        return ca.vertcat(*zs), ca.vertcat(*ps)
+            oz += n
+        return ca.vertcat(*zs)
 
     def _initial_state(self):
         """The state of a new FDI: no sample yet, all probability on no fault (within the floor)."""
@@ -496,7 +487,7 @@ class StepBuilder:
         L_next, ev, role, evd, p_next, moved = self.logic(L, new["p"], new["dhat"], ca.if_else(m_first, 0, dt))
         new["p"] = p_next
         if self.kind == "emmae":
-            new["Z"], new["P"] = self._moved(new["Z"], new["P"], moved, L_next["frozen"])
+            new["Z"] = self._moved(new["Z"], moved, L_next["frozen"])
         new.update(L_next)
         carry = carried(s, new["first"], new["declared"], N) if self.kind == "emmae" else [ca.SX(0)] * N
         new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"],

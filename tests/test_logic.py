@@ -281,34 +281,21 @@ def test_second_fault_release_carries_the_second_fault_in_the_no_fault_filter(re
 
 
 def test_at_the_hand_over_the_no_fault_filter_moves_into_the_new_first_faults_filter(registry, rng):
-    """The step's move: filter lo takes the no-fault filter's state and covariance, its deflection
-    state the frozen value, its deflection variance kept and the cross terms zeroed."""
+    """The step's move: filter lo takes the no-fault filter's state and, as its deflection
+    state, the frozen value; every other entry stays."""
     import casadi as ca
 
     b = registry.step_builder("emmae")
-    nz, np_ = sum(b.sizes), sum(n * n for n in b.sizes)
-    Z, P, mv, val = ca.SX.sym("Z", nz), ca.SX.sym("P", np_), ca.SX.sym("m"), ca.SX.sym("v")
-    f = ca.Function("moved", [Z, P, mv, val], list(b._moved(Z, P, mv, val)))
-    z, p = rng.normal(size=nz), rng.normal(size=np_)
-    for k in range(1, len(b.sizes)):  # symmetric covariances, as the step keeps them
-        o = 25 + 36 * (k - 1)
-        M = p[o:o + 36].reshape(6, 6)
-        p[o:o + 36] = (M + M.T).ravel()
-    M = p[:25].reshape(5, 5)
-    p[:25] = (M + M.T).ravel()
-    z1, p1 = (np.asarray(a).ravel() for a in f(z, p, 2, 0.123))
-    z0, p0 = (np.asarray(a).ravel() for a in f(z, p, -1, 0.123))
-    np.testing.assert_array_equal(z0, z)
-    np.testing.assert_array_equal(p0, p)
-    oz, op = 5 + 6 * 2, 25 + 36 * 2  # de1's filter
-    want_z = z.copy()
-    want_z[oz:oz + 5], want_z[oz + 5] = z[:5], 0.123
-    np.testing.assert_array_equal(z1, want_z)
-    Pk = p[op:op + 36].reshape(6, 6).copy()
-    Pk[:5, :5], Pk[5, :5], Pk[:5, 5] = p[:25].reshape(5, 5), 0, 0
-    want_p = p.copy()
-    want_p[op:op + 36] = Pk.ravel()
-    np.testing.assert_array_equal(p1, want_p)
+    nz = sum(b.sizes)
+    Z, mv, val = ca.SX.sym("Z", nz), ca.SX.sym("m"), ca.SX.sym("v")
+    f = ca.Function("moved", [Z, mv, val], [b._moved(Z, mv, val)])
+    z = rng.normal(size=nz)
+    np.testing.assert_array_equal(np.asarray(f(z, -1, 0.123)).ravel(), z)
+    z1 = np.asarray(f(z, 2, 0.123)).ravel()
+    oz = 5 + 6 * 2  # de1's filter
+    want = z.copy()
+    want[oz:oz + 5], want[oz + 5] = z[:5], 0.123
+    np.testing.assert_array_equal(z1, want)
 
 
 def test_without_second_fault_release_the_second_fault_is_not_carried(registry):
