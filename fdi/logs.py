@@ -18,24 +18,18 @@ file says which outputs and channels it assumes.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
 from emmae.models import AIRDATA, MEASUREMENT, SURFACES
+from emmae.models.tomlfiles import read_toml
 from emmae.models.units import DEG
 
 from .errors import LogChannelError, LogFormatError, LogMapError
 from .replay import LOG_COLUMNS, TIME_UNITS
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
 
 BUILTIN_MAPS = ("px4", "ardupilot")
 #: Log formats: the key naming a channel's source and the file suffix.
@@ -243,20 +237,7 @@ def load_map(spec) -> LogMap:
     LogMapError
         The file is missing, is not valid TOML, or fails validation.
     """
-    spec_str = str(spec)
-    if spec_str in BUILTIN_MAPS:
-        data_bytes = resources.files("emmae.fdi").joinpath("maps", f"{spec_str}.toml").read_bytes()
-        source = f"{spec_str}.toml"
-    else:
-        path = Path(spec_str)
-        if not path.is_file():
-            raise LogMapError("<file>", f"no such log map file or built-in (built-ins: {', '.join(BUILTIN_MAPS)})",
-                              spec_str)
-        data_bytes, source = path.read_bytes(), path.name
-    try:
-        data = tomllib.loads(data_bytes.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise LogMapError("<toml>", f"not valid TOML: {exc}", source) from None
+    data, source, _ = read_toml(spec, "emmae.fdi", "maps", BUILTIN_MAPS, LogMapError, "log map")
     return map_from_dict(data, source)
 
 

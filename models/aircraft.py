@@ -11,9 +11,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import sys
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
@@ -21,11 +19,7 @@ import numpy as np
 
 from .errors import ConfigurationError
 from .layout import SURFACES
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
+from .tomlfiles import read_toml
 
 BUILTIN_AIRCRAFT = ("paper_uav", "paper_uav_as_extracted")
 
@@ -291,23 +285,7 @@ def load_aircraft(spec: str | Path | None = None) -> Aircraft:
     AircraftFileError
         The file is missing, is not valid TOML, or fails validation.
     """
-    if spec is None:
-        spec = "paper_uav"
-    spec_str = str(spec)
-    if spec_str in BUILTIN_AIRCRAFT:
-        data_bytes = resources.files("emmae.models").joinpath("data", f"{spec_str}.toml").read_bytes()
-        source = f"{spec_str}.toml"
-    else:
-        path = Path(spec_str)
-        if not path.is_file():
-            raise AircraftFileError(
-                "<file>", f"no such aircraft file or built-in (built-ins: {', '.join(BUILTIN_AIRCRAFT)})", spec_str
-            )
-        data_bytes = path.read_bytes()
-        source = path.name
-    try:
-        data = tomllib.loads(data_bytes.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise AircraftFileError("<toml>", f"not valid TOML: {exc}", source) from None
+    data, source, data_bytes = read_toml("paper_uav" if spec is None else spec, "emmae.models", "data",
+                                         BUILTIN_AIRCRAFT, AircraftFileError, "aircraft")
     digest = hashlib.sha256(data_bytes).hexdigest()[:16]
     return aircraft_from_dict(data, source=source, digest=digest)
