@@ -190,8 +190,11 @@ def _cmd_replay(args) -> int:
     from emmae.fdi.replay import blocks_of, read_log_blocks, replay_log
 
     _out_dir(args.out, inputs=[args.log])
-    st = FdiSettings(Ts=args.Ts)
+    st = FdiSettings.paper() if args.preset == "paper" else FdiSettings()
+    st.Ts = args.Ts
     st.supervisor.enabled = args.supervisor
+    if args.Rv is not None:
+        st.Rv = tuple(args.Rv)
     st.validate()
     fs = _functions(args.aircraft)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
@@ -348,6 +351,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="nominal sampling period [s]")
     s.add_argument("--time-unit", choices=("s", "ms", "us"), default="s", help="unit of the log's t column")
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
+    s.add_argument("--preset", choices=("default", "paper"), default="default",
+                   help="FDI settings to start from: emmae's defaults or the paper's configuration")
+    s.add_argument("--Rv", type=_positive_float, nargs=5, default=None, metavar=("P", "Q", "R", "ALPHA", "BETA"),
+                   help="measurement noise variances of your sensors [rad^2/s^2 x 3, rad^2 x 2] (None: the preset's)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

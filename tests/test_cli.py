@@ -218,6 +218,20 @@ def test_replay_in_small_blocks_and_without_a_compiler_writes_the_same_files(fli
             assert (tmp_path / name / f).read_bytes() == (tmp_path / "default" / f).read_bytes(), (name, f)
 
 
+def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
+    """--preset paper is the paper's configuration: on a single fault (no second-fault release at
+    work) it is the defaults with the paper's Rv; a bad variance is a one-line error."""
+    paper = emmae("replay", flight_log, "--out", tmp_path / "paper", "--preset", "paper", "--supervisor")
+    rv = emmae("replay", flight_log, "--out", tmp_path / "rv", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02")
+    default = emmae("replay", flight_log, "--out", tmp_path / "default", "--supervisor")
+    assert paper.returncode == rv.returncode == default.returncode == 0, (paper.stderr, rv.stderr)
+    assert (tmp_path / "paper" / "fdi.csv").read_bytes() == (tmp_path / "rv" / "fdi.csv").read_bytes()
+    assert (tmp_path / "paper" / "fdi.csv").read_bytes() != (tmp_path / "default" / "fdi.csv").read_bytes()
+    bad = emmae("replay", flight_log, "--out", tmp_path / "bad", "--Rv", "0.1", "0.1", "0", "0.02", "0.02")
+    assert bad.returncode == 2 and "Rv" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "bad").exists()
+
+
 def test_replay_of_a_log_with_no_valid_sample_fails_cleanly_and_writes_nothing(tmp_path):
     log = tmp_path / "slow.csv"
     log.write_text("t,p,q,r,alpha,beta,V,da1,da2,de1,de2,dr\n"
