@@ -535,11 +535,13 @@ def connect(workers: int | None = None, scheduler: str | None = None, timeout: f
         except (OSError, TimeoutError, ValueError) as exc:
             raise CampaignError(f"scheduler {scheduler}: not reachable within {timeout:g} s ({type(exc).__name__})") from None
     n = workers or os.cpu_count() or 1
-    # the worker processes inherit an ignored SIGINT: a Ctrl-C reaches the driver only, which stops them cleanly
+    # the worker processes inherit an ignored SIGINT: a Ctrl-C reaches the driver only, which stops them cleanly;
+    # their logs are kept to CRITICAL: a worker's heartbeat racing the shutdown logs a traceback at ERROR, and a
+    # run's own failure reaches the results table, not the log
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
     try:
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.CRITICAL)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
