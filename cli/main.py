@@ -186,11 +186,11 @@ def _cmd_log_convert(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from emmae.fdi import FdiSettings
+    from emmae.codegen.fdi_settings import FDI_PRESETS
     from emmae.fdi.replay import blocks_of, read_log_blocks, replay_log
 
     _out_dir(args.out, inputs=[args.log])
-    st = FdiSettings.paper() if args.preset == "paper" else FdiSettings()
+    st = FDI_PRESETS[args.preset]()
     st.Ts = args.Ts
     st.supervisor.enabled = args.supervisor
     if args.Rv is not None:
@@ -265,6 +265,11 @@ def _cmd_campaign(args) -> int:
     if args.dir is not None:
         raise CampaignError(f"campaign {args.spec}: unexpected argument {args.dir!r} (the output goes to --out DIR)")
     camp = load_campaign(args.spec)
+    if args.seeds is not None:
+        first, last = args.seeds
+        if first > last:
+            raise CampaignError(f"--seeds {first} {last}: out of order (first > last)")
+        camp.seeds = (first, last)
     if args.dry_run:
         print(f"campaign {camp.name}: {camp.n_runs} runs ({len(camp.variants)} variants x "
               f"{camp.seeds[1] - camp.seeds[0] + 1} seeds {camp.seeds[0]}-{camp.seeds[1]})")
@@ -393,6 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = s.add_mutually_exclusive_group()
     g.add_argument("--workers", type=_positive_int, default=None, help="local worker processes (None: the machine's cores)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a running dask scheduler, tcp://HOST:PORT")
+    s.add_argument("--seeds", type=_nonnegative_int, nargs=2, default=None, metavar=("FIRST", "LAST"),
+                   help="fly these seeds instead of the campaign file's (the same run ids: a later --resume "
+                        "with other seeds adds to them)")
     s.add_argument("--resume", action="store_true", help="keep DIR's results and fly only the missing runs")
     s.add_argument("--keep-logs", action="store_true", help="write each run's time series, FDI outputs and events to DIR/runs/")
     s.add_argument("--dry-run", action="store_true", help="print the number of runs and the first variants")

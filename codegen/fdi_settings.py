@@ -190,6 +190,11 @@ class FdiSettings:
         return s
 
 
+#: The settings an FDI configuration starts from, by name (a scenario's ``[fdi] preset``,
+#: ``emmae replay --preset``): emmae's defaults or the paper's configuration.
+FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper}
+
+
 def get_path(obj, path: str):
     for part in path.split("."):
         obj = getattr(obj, part)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from emmae.allocation import InjectionSettings
 from emmae.codegen import DEFAULT_MMAE_LEVELS
-from emmae.codegen.fdi_settings import schema, set_path
+from emmae.codegen.fdi_settings import FDI_PRESETS, schema, set_path
 from emmae.fdi import FdiSettings
 from emmae.models import BUILTIN_AIRCRAFT, SURFACES
 from emmae.models.units import DEG
@@ -40,8 +40,6 @@ _SIM_KEYS = {
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
 _FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool, "preset": str}
-#: Settings a scenario's [fdi] table starts from (its other keys override them).
-FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper}
 _FDI_SETTING_FIELDS = {f.key: f for f in schema() if "." not in f.key}
 _FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
                                  for k, f in _FDI_SETTING_FIELDS.items()}}

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from emmae.cli.main import main
 from emmae.codegen import find_compiler
 
 SHORT = """
@@ -230,6 +231,29 @@ def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     bad = emmae("replay", flight_log, "--out", tmp_path / "bad", "--Rv", "0.1", "0.1", "0", "0.02", "0.02")
     assert bad.returncode == 2 and "Rv" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_replay_presets_are_the_fdi_presets():
+    from emmae.cli.main import build_parser
+    from emmae.codegen.fdi_settings import FDI_PRESETS
+
+    replay = build_parser()._subparsers._group_actions[0].choices["replay"]
+    preset = next(a for a in replay._actions if a.dest == "preset")
+    assert tuple(preset.choices) == tuple(FDI_PRESETS)
+
+
+def test_campaign_seeds_option_flies_a_subset_with_the_same_run_ids(capsys):
+    from emmae.sim.campaign import load_campaign
+
+    assert main(["campaign", "robustness", "--seeds", "1", "1", "--dry-run", "--show", "1"]) == 0
+    out = capsys.readouterr().out
+    camp = load_campaign("robustness")
+    assert out.startswith(f"campaign robustness: {len(camp.variants)} runs (") and "seeds 1-1" in out
+    first = next(camp.runs())
+    assert first.seed == 1 and first.run_id in out
+    assert main(["campaign", "robustness", "--seeds", "3", "1", "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "--seeds 3 1: out of order" in err and "Traceback" not in err
 
 
 def test_replay_of_a_log_with_no_valid_sample_fails_cleanly_and_writes_nothing(tmp_path):
