@@ -335,19 +335,20 @@ class Registry:
         B = ca.jacobian(red.coefficients, red.u)
         out.append(Entry(n, _dense_function(n, [red.x, red.V], [ca.substitute(B, red.u, ca.SX.zeros(5))], ["x", "V"], ["B"]),
                          "control effectiveness dC/du (3 x 5), the allocator's B (Sec. XI)", "model"))
-        ins = [six.s, six.u, six.thrust, six.wind]
-        names = ["s", "u", "thrust", "wind"]
+        ins = [six.s, six.u, six.thrust, six.wind, six.gust]
+        names = ["s", "u", "thrust", "wind", "gust"]
         n = self.name("sixdof", "f")
         f6 = _dense_function(n, ins, [six.f], names, ["sdot"])
-        out.append(Entry(n, f6, "6-DOF state derivative", "sixdof"))
+        out.append(Entry(n, f6, "6-DOF state derivative (wind and gust angular velocity in NED)", "sixdof"))
         n = self.name("sixdof", "airdata")
         out.append(Entry(n, _dense_function(n, [six.s, six.wind], [six.airdata, six.v_ned], ["s", "wind"], ["air", "v_ned"]),
                          "[V alpha beta] of a 6-DOF state in a wind, and its NED velocity", "sixdof"))
         dt = ca.SX.sym("dt")
-        k1 = f6(six.s, six.u, six.thrust, six.wind)
-        k2 = f6(six.s + dt / 2 * k1, six.u, six.thrust, six.wind)
-        k3 = f6(six.s + dt / 2 * k2, six.u, six.thrust, six.wind)
-        k4 = f6(six.s + dt * k3, six.u, six.thrust, six.wind)
+        held = [six.u, six.thrust, six.wind, six.gust]
+        k1 = f6(six.s, *held)
+        k2 = f6(six.s + dt / 2 * k1, *held)
+        k3 = f6(six.s + dt / 2 * k2, *held)
+        k4 = f6(six.s + dt * k3, *held)
         n = self.name("sixdof", "rk4")
         out.append(Entry(n, _dense_function(n, ins + [dt], [six.s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], names + ["dt"], ["s_next"]),
                          "one RK4 step of the 6-DOF model (inputs held)", "sixdof"))

@@ -6,7 +6,7 @@ from .hypotheses import (
     loss_of_effectiveness, mmae_hypotheses, second_fault, second_fault_hypotheses, single_fault,
 )
 from .layout import (
-    AIRDATA, FILTER_STATE, MEASUREMENT, SIXDOF_STATE, SURFACES, THRUST, VIRTUAL_CONTROL, WIND, Layout, LayoutError,
+    AIRDATA, FILTER_STATE, GUST_RATES, MEASUREMENT, SIXDOF_STATE, SURFACES, THRUST, VIRTUAL_CONTROL, WIND, Layout, LayoutError,
 )
 from .reduced import ReducedModel, reduced_dynamics
 from .sixdof import SixDofModel, air_data, ned_velocity, sixdof_dynamics

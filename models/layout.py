@@ -172,6 +172,13 @@ THRUST = Layout("T", ("thrust",), ("N",), ("thrust force along body x",))
 #: Wind velocity in the NED frame (steady wind plus turbulence).
 WIND = Layout("w", ("wn", "we", "wd"), ("m/s",) * 3, ("wind north", "wind east", "wind down"))
 
+#: Angular velocity of the air (rotational gusts p_g, q_g, r_g) in the NED frame: the
+#: aerodynamic rate damping sees the body rates minus it (see emmae.sim.wind).
+GUST_RATES = Layout(
+    "wr", ("wrn", "wre", "wrd"), ("rad/s",) * 3,
+    ("gust angular velocity about north", "gust angular velocity about east", "gust angular velocity about down"),
+)
+
 #: Virtual control of the allocator, Sec. XI: v = [C_L C_M C_N]_u.
 VIRTUAL_CONTROL = Layout(
     "v",

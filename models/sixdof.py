@@ -1,10 +1,14 @@
 """The nonlinear 6-DOF rigid-body model: the truth plant of the simulation.
 
 State :data:`SIXDOF_STATE` (NED position, body-axis inertial velocity, 3-2-1
-Euler angles, body rates); inputs: surfaces [rad], thrust [N] along body x, and
-the wind velocity in NED [m/s].  Forces are the wind-frame forces of Appendix A
-rotated to body axes, plus thrust and gravity; moments and rotational dynamics
-are the shared code of :mod:`emmae.models.aero` (Eqs. 4-7).  Euler angles are
+Euler angles, body rates); inputs: surfaces [rad], thrust [N] along body x, the
+wind velocity in NED [m/s] (:data:`WIND`) and the angular velocity of the air
+in NED [rad/s] (:data:`GUST_RATES`, the rotational gusts).  Forces are the
+wind-frame forces of Appendix A at the air-relative velocity, rotated to body
+axes, plus thrust and gravity; moments and rotational dynamics are the shared
+code of :mod:`emmae.models.aero` (Eqs. 4-7), the rate damping of the moments
+at the air-relative rates omega - C_bn omega_g, the rigid-body rotation, the
+Euler kinematics and the gyros at the inertial rates.  Euler angles are
 singular at theta = +-90 deg; the simulation stops before that.
 """
 from __future__ import annotations
@@ -13,7 +17,7 @@ import casadi as ca
 
 from .aero import moment_coefficients, moments, rotational_dynamics, wind_force_coefficients
 from .aircraft import Aircraft
-from .layout import SIXDOF_STATE, SURFACES, THRUST, WIND
+from .layout import GUST_RATES, SIXDOF_STATE, SURFACES, THRUST, WIND
 
 
 def body_from_ned(phi, theta, psi):
@@ -61,12 +65,21 @@ def ned_velocity(s):
     return body_from_ned(*_euler(s)).T @ s[_VELOCITY]
 
 
-def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned):
-    """Right-hand side sdot of the 6-DOF model."""
+def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned, gust_rates_ned=None):
+    """Right-hand side sdot of the 6-DOF model.
+
+    Parameters
+    ----------
+    ac : Aircraft
+    s : 6-DOF state (:data:`SIXDOF_STATE`)
+    u : surface deflections [rad]
+    thrust : [N]
+    wind_ned : wind velocity in NED [m/s]
+    gust_rates_ned : angular velocity of the air in NED [rad/s], optional (zero)
+    """
     phi, theta, psi = _euler(s)
     vb = s[_VELOCITY]
     omega = s[_RATES]
-    p, q, r = omega[0], omega[1], omega[2]
     V, alpha, beta = air_data(s, wind_ned)
     qbar = 0.5 * ac.rho * V**2
     CX, CY, CZ = wind_force_coefficients(ac, alpha, beta)
@@ -75,12 +88,13 @@ def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned):
     F_grav = C_bn @ ca.vertcat(0, 0, ac.m * ac.g)
     F = F_aero + F_grav + ca.vertcat(thrust, 0, 0)
     vb_dot = F / ac.m - ca.cross(omega, vb)
-    coeffs = moment_coefficients(ac, p, q, r, alpha, beta, V, u)
+    omega_air = omega if gust_rates_ned is None else omega - C_bn @ gust_rates_ned
+    coeffs = moment_coefficients(ac, omega_air[0], omega_air[1], omega_air[2], alpha, beta, V, u)
     omega_dot = rotational_dynamics(ac, omega, moments(ac, V, coeffs))
     euler_dot = ca.vertcat(
-        p + (q * ca.sin(phi) + r * ca.cos(phi)) * ca.tan(theta),
-        q * ca.cos(phi) - r * ca.sin(phi),
-        (q * ca.sin(phi) + r * ca.cos(phi)) / ca.cos(theta),
+        omega[0] + (omega[1] * ca.sin(phi) + omega[2] * ca.cos(phi)) * ca.tan(theta),
+        omega[1] * ca.cos(phi) - omega[2] * ca.sin(phi),
+        (omega[1] * ca.sin(phi) + omega[2] * ca.cos(phi)) / ca.cos(theta),
     )
     return ca.vertcat(ned_velocity(s), vb_dot, euler_dot, omega_dot)
 
@@ -90,10 +104,11 @@ class SixDofModel:
 
     Attributes
     ----------
-    s, u, thrust, wind : casadi.SX
-        Symbols of the state, surfaces [rad], thrust [N] and NED wind [m/s].
+    s, u, thrust, wind, gust : casadi.SX
+        Symbols of the state, surfaces [rad], thrust [N], NED wind [m/s] and
+        NED angular velocity of the air [rad/s].
     f : casadi.SX
-        sdot = f(s, u, thrust, wind).
+        sdot = f(s, u, thrust, wind, gust).
     airdata : casadi.SX
         [V, alpha, beta] of the state in the wind.
     v_ned : casadi.SX
@@ -108,6 +123,7 @@ class SixDofModel:
         self.u = SURFACES.sym()
         self.thrust = THRUST.sym()
         self.wind = WIND.sym()
-        self.f = sixdof_dynamics(ac, self.s, self.u, self.thrust, self.wind)
+        self.gust = GUST_RATES.sym()
+        self.f = sixdof_dynamics(ac, self.s, self.u, self.thrust, self.wind, self.gust)
         self.airdata = ca.vertcat(*air_data(self.s, self.wind))
         self.v_ned = ned_velocity(self.s)

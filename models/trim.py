@@ -47,7 +47,7 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
     if not np.isfinite(V) or V <= 0:
         raise TrimError(f"airspeed must be positive and finite, got {V!r}")
     model = SixDofModel(ac)
-    f = ca.Function("f", [model.s, model.u, model.thrust, model.wind], [model.f])
+    f = ca.Function("f", [model.s, model.u, model.thrust, model.wind, model.gust], [model.f])
     ide, iu, iw, iq = SURFACES.index("de1"), SIXDOF_STATE.index("u"), SIXDOF_STATE.index("w"), SIXDOF_STATE.index("q")
 
     def build(v):
@@ -62,7 +62,7 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
 
     def residual(v):
         s, u, thrust = build(v)
-        sd = np.asarray(f(s, u, thrust, np.zeros(3))).ravel()
+        sd = np.asarray(f(s, u, thrust, np.zeros(3), np.zeros(3))).ravel()
         return np.array([sd[iu], sd[iw], sd[iq]])
 
     sol = least_squares(residual, x0=[0.05, 0.0, 0.3 * ac.thrust_max], xtol=1e-14, ftol=1e-14, gtol=1e-14)

@@ -5,6 +5,6 @@ from .faults import KINDS, Fault, FaultSchedule
 from .plant import Actuators, Plant
 from .sensors import Sensors, SensorSettings
 from .simulation import COLUMN_INDEX, COLUMNS, SimConfig, SimResult, Simulation
-from .wind import WindModel, dryden_parameters
+from .wind import WindModel, dryden_parameters, dryden_spectra
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -196,14 +196,19 @@ def deflections(r: SimResult):
 
 
 def wind(r: SimResult):
-    """Fig. 11: the wind, steady plus turbulence, in NED [m/s]."""
+    """Fig. 11: the wind, steady plus turbulence, in NED [m/s], and the rotational gusts in NED [deg/s]."""
     plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(9, 6), sharex=True)
-    for ax, c, label in zip(axes, ("wind_n", "wind_e", "wind_d"), ("north", "east", "down")):
+    fig, axes = plt.subplots(3, 2, figsize=(11, 6), sharex=True)
+    for ax, c, label in zip(axes[:, 0], ("wind_n", "wind_e", "wind_d"), ("north", "east", "down")):
         ax.plot(r.t, r[c], lw=0.6)
         ax.set_ylabel(f"wind {label} [m/s]", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"wind ({r.config.turbulence} turbulence)")
+    for ax, c, label in zip(axes[:, 1], ("gust_rate_n", "gust_rate_e", "gust_rate_d"), ("north", "east", "down")):
+        ax.plot(r.t, np.degrees(r[c]), lw=0.6, color="tab:orange")
+        ax.set_ylabel(f"gust rate about {label} [deg/s]", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    turb = r.config.turbulence
+    fig.suptitle(f"wind ({turb if isinstance(turb, str) else f'W20 = {turb:g} m/s'} turbulence)")
     fig.tight_layout()
     return fig
 

@@ -130,10 +130,13 @@ class Plant:
         """Inertial velocity in NED [m/s] at the last :meth:`airdata` call."""
         return self._air.out[1]
 
-    def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned, alpha: float) -> None:
+    def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned, alpha: float,
+             gust_rates_ned=None) -> None:
         """Advance by ``dt`` with the commands issued at ``t`` (servo and thrust dynamics included).
 
-        ``alpha`` [rad] is the angle of attack at ``t`` (for surfaces floating with the flow).
+        ``wind_ned`` [m/s] and ``gust_rates_ned`` [rad/s] (the angular velocity of the air, zero when
+        None) are held over the step; ``alpha`` [rad] is the angle of attack at ``t`` (for surfaces
+        floating with the flow).
         """
         self.actuators.step(surface_cmd, t, dt, alpha)
         ac = self.aircraft
@@ -144,7 +147,11 @@ class Plant:
         a[1][:] = self.actuators.position
         a[2][0] = self.thrust
         a[3][:] = wind_ned
-        a[4][0] = dt / self.substeps
+        if gust_rates_ned is None:
+            a[4].fill(0.0)
+        else:
+            a[4][:] = gust_rates_ned
+        a[5][0] = dt / self.substeps
         s = self.state
         for _ in range(self.substeps):
             a[0][:] = s

@@ -25,6 +25,7 @@ from .autopilot import Guidance, Waypoint
 from .errors import FaultScheduleError, ScenarioFileError
 from .faults import KINDS, Fault, FaultSchedule
 from .simulation import MAX_LOG_BYTES, SimConfig
+from .wind import W20
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -34,8 +35,8 @@ else:  # pragma: no cover
 
 _SIM_KEYS = {
     "duration": float, "Ts": float, "integrator": str, "substeps": int, "speed": float, "altitude": float,
-    "heading_deg": float, "seed": int, "turbulence": str, "steady_wind": list, "reconfigure": bool,
-    "control_source": str, "aircraft": str,
+    "heading_deg": float, "seed": int, "turbulence": object, "rotational_gusts": bool, "steady_wind": list,
+    "reconfigure": bool, "control_source": str, "aircraft": str,
 }
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
@@ -112,8 +113,13 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
                 raise ScenarioFileError("simulation.steady_wind", "expected three numbers [m/s] (north, east, down)", source)
             v = tuple(float(x) for x in v)
         setattr(cfg, attr, v)
-    if cfg.turbulence not in ("none", "light", "moderate", "severe"):
-        raise ScenarioFileError("simulation.turbulence", f"expected none, light, moderate or severe, got {cfg.turbulence!r}", source)
+    turb = cfg.turbulence
+    if isinstance(turb, int) and not isinstance(turb, bool):
+        turb = cfg.turbulence = float(turb)
+    if not (turb in W20 if isinstance(turb, str) else
+            isinstance(turb, float) and math.isfinite(turb) and turb >= 0):
+        raise ScenarioFileError("simulation.turbulence", "expected none, light, moderate, severe or W20, the wind "
+                                f"speed at 20 ft [m/s] (a number >= 0), got {turb!r}", source)
     if not cfg.duration > 0:
         raise ScenarioFileError("simulation.duration", f"must be positive, got {cfg.duration}", source)
     if not cfg.Ts > 0:

@@ -3,13 +3,15 @@
 Step contract at t_k = k Ts (one time convention: a sample at t holds the state
 at t and the surfaces acting on it at t):
 
-1. wind at t_k; air data and the noiseless filter state x(t_k) of the plant;
+1. wind and rotational gusts at t_k (Dryden filters at the altitude of t_k); air data and
+   the noiseless filter state x(t_k) of the plant;
 2. sensors: y_k, V_k (Sec. VI.A noise) and the navigation solution;
 3. FDI: ``fdi.step(t_k, y_k, V_k, u_{k-1})`` -> estimate, probabilities, declarations;
 4. autopilot on the estimate (or the raw measurement) -> v_k, throttle;
 5. reconfiguration: declared faults merge their limits in the allocator (Sec. XI);
 6. allocator -> surface commands; plus the supervisor's excitation = u_k;
-7. log row k; plant (servos, faults, thrust lag, 6-DOF) advances to t_{k+1} with u_k.
+7. log row k; plant (servos, faults, thrust lag, 6-DOF) advances to t_{k+1} with u_k and the
+   gusts of t_k held; the Dryden filters advance with the airspeed and altitude of t_k.
 """
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ from .errors import SimulationError
 from .faults import FaultSchedule
 from .plant import Plant
 from .sensors import Sensors, SensorSettings
-from .wind import WindModel
+from .wind import WindModel, w20_of
 
 N = len(SURFACES)
 FDI_ENGINES = ("auto", "c", "python")
@@ -45,7 +47,9 @@ class SimConfig:
 
     duration [s]; Ts [s]; integrator "rk4" or "euler"; substeps; V0 [m/s];
     altitude [m]; heading [rad]; seed; turbulence ("none", "light", "moderate",
-    "severe"); steady_wind NED [m/s]; faults; fdi (FdiSettings, None for no FDI);
+    "severe" or W20 [m/s], :mod:`emmae.sim.wind`); rotational_gusts (p_g, q_g,
+    r_g of the turbulence act on the rate damping); steady_wind NED [m/s];
+    faults; fdi (FdiSettings, None for no FDI);
     fdi_kind ("emmae" or "mmae"); fdi_engine ("auto" or "python":
     :class:`EmmaeFdi`; "c": :class:`CompiledFdi` on the C library; both give
     the same numbers); reconfigure (merge limits of declared faults);
@@ -63,7 +67,8 @@ class SimConfig:
     altitude: float = 100.0
     heading: float = 0.0
     seed: int = 0
-    turbulence: str = "none"
+    turbulence: str | float = "none"
+    rotational_gusts: bool = True
     steady_wind: tuple = (0.0, 0.0, 0.0)
     faults: FaultSchedule = field(default_factory=FaultSchedule)
     fdi: FdiSettings | None = None
@@ -92,6 +97,7 @@ class SimConfig:
             raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise SimulationError(f"seed must be a whole number >= 0, got {self.seed!r}")
+        w20_of(self.turbulence)
         if self.injection is not None:
             self.injection.validate()
         need = self.log_bytes()
@@ -121,6 +127,7 @@ COLUMNS = (
     + [(f"exc_{s}", "rad") for s in SURFACES]
     + [("v_CL", "-"), ("v_CM", "-"), ("v_CN", "-"), ("throttle", "-"), ("thrust", "N")]
     + [("wind_n", "m/s"), ("wind_e", "m/s"), ("wind_d", "m/s")]
+    + [("gust_rate_n", "rad/s"), ("gust_rate_e", "rad/s"), ("gust_rate_d", "rad/s")]
 )
 COLUMN_INDEX = {n: i for i, (n, _) in enumerate(COLUMNS)}
 #: The time history's columns as a layout (slices of its groups below).
@@ -131,7 +138,8 @@ _CMD_COLS = LOG_ROW.range(f"cmd_{SURFACES.names[0]}", f"cmd_{SURFACES.names[-1]}
 _TRUE_COLS = LOG_ROW.range(f"true_{SURFACES.names[0]}", f"true_{SURFACES.names[-1]}")
 _EXC_COLS = LOG_ROW.range(f"exc_{SURFACES.names[0]}", f"exc_{SURFACES.names[-1]}")
 _V_COLS, _WIND_COLS = LOG_ROW.range("v_CL", "v_CN"), LOG_ROW.range("wind_n", "wind_d")
-_RATES, _PSI = SIXDOF_STATE.range("p", "r"), SIXDOF_STATE.index("psi")
+_GUST_COLS = LOG_ROW.range("gust_rate_n", "gust_rate_d")
+_RATES, _PSI, _PD = SIXDOF_STATE.range("p", "r"), SIXDOF_STATE.index("psi"), SIXDOF_STATE.index("pd")
 _COL = {n: LOG_ROW.index(n) for n in ("t", "y_V", "throttle", "thrust")}
 
 
@@ -259,7 +267,7 @@ class Simulation:
         s0[SIXDOF_STATE.index("psi")] = psi0
         seeds = np.random.SeedSequence(cfg.seed).spawn(2)
         wind = WindModel(cfg.turbulence, cfg.altitude, cfg.V0, cfg.steady_wind, cfg.Ts,
-                         int(seeds[0].generate_state(1)[0]))
+                         int(seeds[0].generate_state(1)[0]), span=ac.b, rotational=cfg.rotational_gusts)
         sensors = Sensors(cfg.sensors, seeds[1])
         plant = Plant(fs, cfg.faults, cfg.integrator, cfg.substeps)
         plant.reset(s0, trim.surfaces, trim.thrust)
@@ -290,7 +298,9 @@ class Simulation:
             for k in iterator:
                 t = k * cfg.Ts
                 s = plant.state
-                w_ned = wind.ned(s[_PSI])
+                h = -float(s[_PD])
+                w_ned = wind.ned(s[_PSI], h)
+                g_ned = wind.rates_ned(s[_PSI], h)
                 air = plant.airdata(w_ned)  # V, alpha, beta
                 V, alpha = float(air[0]), float(air[1])
                 plant.check_airspeed(V, t)
@@ -321,14 +331,15 @@ class Simulation:
                 row[_V_COLS] = v
                 row[_COL["throttle"]], row[_COL["thrust"]] = thr, plant.thrust
                 row[_WIND_COLS] = w_ned
+                row[_GUST_COLS] = g_ned
                 if fdi is not None:
                     fdi.record_into(log_p[k], log_sp[k], log_f[k], log_dec[k], log_dhat[k], log_xhat[k])
                     log_first[k] = -1 if fdi.first is None else fdi.first
                 k_last = k
                 if k == n - 1:
                     break
-                plant.step(t, cfg.Ts, u, thr, w_ned, alpha)
-                wind.advance()
+                plant.step(t, cfg.Ts, u, thr, w_ned, alpha, g_ned)
+                wind.advance(V, h)
                 u_prev = u
         except SimulationError as exc:
             stopped = str(exc)

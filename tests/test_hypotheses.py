@@ -88,7 +88,7 @@ def test_reduced_rotation_is_the_sixdof_rotation(registry, rng):
         s[9:12] = rng.normal(0, 1, 3)
         u = rng.uniform(-0.3, 0.3, 5)
         V, alpha, beta = np.asarray(air(s, np.zeros(3))[0]).ravel()
-        sd = np.asarray(f6(s, u, 30.0, np.zeros(3))).ravel()
+        sd = np.asarray(f6(s, u, 30.0, np.zeros(3), np.zeros(3))).ravel()
         xd = np.asarray(fr(np.r_[s[9:12], alpha, beta], u, V)).ravel()
         np.testing.assert_allclose(xd[:3], sd[9:12], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(np.asarray(air(s, np.zeros(3))[1]).ravel(), sd[:3], rtol=1e-14)

@@ -1,20 +1,18 @@
-"""Closed-loop simulation: trim hold, locked surfaces, Dryden wind, sensors, integrators, bad input."""
+"""Closed-loop simulation: trim hold, locked surfaces, sensors, integrators, bad input (Dryden wind: test_wind.py)."""
 import math
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from scipy.signal import welch
 
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.models import SURFACES, trim_straight_level
 from emmae.sim import (
-    Fault, FaultSchedule, FaultScheduleError, Sensors, SensorSettings, SimConfig, Simulation, WindModel,
+    Fault, FaultSchedule, FaultScheduleError, Sensors, SensorSettings, SimConfig, Simulation,
 )
 from emmae.sim.errors import SimulationError
 from emmae.sim.simulation import make_fdi
-from emmae.sim.wind import shaping_filters
 
 DEG = math.pi / 180
 
@@ -47,39 +45,6 @@ def test_locked_aileron_is_compensated(compiled, value):
     assert abs(np.mean(r["true_da2"][during])) > 2 * DEG
 
 
-def test_dryden_variance_and_spectrum():
-    V, h, Ts = 40.0, 20.0, 0.01
-    w = WindModel("severe", h, V, Ts=Ts, seed=11)
-    n = 600_000
-    g = np.empty((n, 3))
-    for k in range(n):
-        g[k] = w.gust_body()
-        w.advance()
-    var = g.var(axis=0)
-    np.testing.assert_allclose(var, np.square(w.sigmas), rtol=0.10)  # MIL-F-8785C variances
-    A, B, C = shaping_filters(V, w.sigmas, w.lengths)
-    f, P = welch(g, fs=1 / Ts, axis=0, nperseg=2**12)  # ~290 averaged segments
-    for i, L in enumerate(w.lengths):
-        s = w.sigmas[i]
-        for fk in (0.05, 0.2, 1.0):
-            band = np.abs(f - fk) <= max(0.2 * fk, 0.5 * (f[1] - f[0]))  # a band of bins around fk
-            om = 2 * math.pi * f[band]
-            if i == 0:
-                phi = s**2 * 2 * L / (math.pi * V) / (1 + (L * om / V) ** 2)
-            else:
-                x = (L * om / V) ** 2
-                phi = s**2 * L / (math.pi * V) * (1 + 3 * x) / (1 + x) ** 2
-            # welch's one-sided PSD per Hz equals 2 pi times the one-sided PSD per rad/s
-            assert np.mean(P[band, i]) / (2 * math.pi) == pytest.approx(np.mean(phi), rel=0.2)
-    w2 = WindModel("severe", h, V, Ts=Ts, seed=11)  # identical output for an identical seed
-    again = np.empty((1000, 3))
-    for k in range(1000):
-        again[k] = w2.gust_body()
-        w2.advance()
-    assert np.array_equal(again, g[:1000])
-    assert not np.array_equal(WindModel("severe", h, V, Ts=Ts, seed=12).gust_body(), g[0])
-
-
 def test_sensor_noise_statistics():
     s = Sensors(SensorSettings(), np.random.SeedSequence(5))
     x = np.array([0.1, -0.2, 0.05, 0.08, 0.01])
@@ -100,7 +65,7 @@ def test_integrators_against_solve_ivp(compiled, aircraft):
     u[SURFACES.index("de1")] += 2 * DEG
     u[SURFACES.index("da1")] += 1 * DEG
     f = compiled["sixdof_f"]
-    ref = solve_ivp(lambda t, s: np.asarray(f(s, u, trim.thrust, np.zeros(3))).ravel(), (0, 3.0), trim.state,
+    ref = solve_ivp(lambda t, s: np.asarray(f(s, u, trim.thrust, np.zeros(3), np.zeros(3))).ravel(), (0, 3.0), trim.state,
                     rtol=1e-11, atol=1e-11, method="DOP853")
     end = ref.y[:, -1]
     out = {}
@@ -108,7 +73,7 @@ def test_integrators_against_solve_ivp(compiled, aircraft):
         step = compiled[f"sixdof_{integ}"]
         s = trim.state.copy()
         for _ in range(300):
-            s = np.asarray(step(s, u, trim.thrust, np.zeros(3), 0.01)).ravel()
+            s = np.asarray(step(s, u, trim.thrust, np.zeros(3), np.zeros(3), 0.01)).ravel()
         out[integ] = np.max(np.abs(s - end) / (1 + np.abs(end)))
     assert out["rk4"] < 1e-7      # stated bound: RK4 at 10 ms, 3 s manoeuvre
     assert out["euler"] < 5e-2    # Euler (the paper's choice) is first order

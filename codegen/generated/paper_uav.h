@@ -6,7 +6,7 @@
  * Functions (name: what it returns, source function):
  *   paper_uav_coefficients: [C_L C_M C_N] of Eq. (6)
  *   paper_uav_effectiveness: control effectiveness dC/du (3 x 5), the allocator's B (Sec. XI)
- *   paper_uav_sixdof_f: 6-DOF state derivative
+ *   paper_uav_sixdof_f: 6-DOF state derivative (wind and gust angular velocity in NED)
  *   paper_uav_sixdof_airdata: [V alpha beta] of a 6-DOF state in a wind, and its NED velocity
  *   paper_uav_sixdof_rk4: one RK4 step of the 6-DOF model (inputs held)
  *   paper_uav_sixdof_euler: one explicit Euler step of the 6-DOF model (inputs held)
@@ -256,7 +256,7 @@ const casadi_int* paper_uav_sixdof_f_sparsity_in(casadi_int i);
 const casadi_int* paper_uav_sixdof_f_sparsity_out(casadi_int i);
 int paper_uav_sixdof_f_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_sixdof_f_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define paper_uav_sixdof_f_SZ_ARG 4
+#define paper_uav_sixdof_f_SZ_ARG 5
 #define paper_uav_sixdof_f_SZ_RES 1
 #define paper_uav_sixdof_f_SZ_IW 0
 #define paper_uav_sixdof_f_SZ_W 0
@@ -292,7 +292,7 @@ const casadi_int* paper_uav_sixdof_rk4_sparsity_in(casadi_int i);
 const casadi_int* paper_uav_sixdof_rk4_sparsity_out(casadi_int i);
 int paper_uav_sixdof_rk4_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_sixdof_rk4_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define paper_uav_sixdof_rk4_SZ_ARG 5
+#define paper_uav_sixdof_rk4_SZ_ARG 6
 #define paper_uav_sixdof_rk4_SZ_RES 1
 #define paper_uav_sixdof_rk4_SZ_IW 0
 #define paper_uav_sixdof_rk4_SZ_W 0
@@ -310,7 +310,7 @@ const casadi_int* paper_uav_sixdof_euler_sparsity_in(casadi_int i);
 const casadi_int* paper_uav_sixdof_euler_sparsity_out(casadi_int i);
 int paper_uav_sixdof_euler_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int paper_uav_sixdof_euler_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define paper_uav_sixdof_euler_SZ_ARG 5
+#define paper_uav_sixdof_euler_SZ_ARG 6
 #define paper_uav_sixdof_euler_SZ_RES 1
 #define paper_uav_sixdof_euler_SZ_IW 0
 #define paper_uav_sixdof_euler_SZ_W 0
