@@ -42,6 +42,10 @@ from emmae.models.errors import ConfigurationError
 
 
 
+#: What a failed surface is commanded (:attr:`AllocatorSettings.failed_command`).
+FAILED_COMMANDS = ("healthy", "estimate")
+
+
 class AllocationError(ConfigurationError):
     """Invalid allocation request: non-finite v, inconsistent bounds or dimensions."""
 
@@ -67,6 +71,19 @@ class AllocatorSettings:
     tol : float
         Absolute tolerance [-] on the virtual-control error under which v is
         reported attainable.
+    active_tol : float
+        A surface within this distance [rad] of a bound is reported at it
+        (:attr:`AllocationResult.active_lower` / ``active_upper``): every solver,
+        exact or interior-point, then reports the same active set.
+    failed_command : {"healthy", "estimate"}
+        What a failed (merged) surface is *commanded*: ``"healthy"``, what the
+        allocator would command it were it healthy (a second QP without merged
+        limits, :attr:`AllocationResult.command`), so that a surface that has
+        recovered moves where the flight needs it and its recovery shows in the
+        measurements at once; ``"estimate"``, its merged value (Sec. XI read
+        literally: a recovered surface then stays where it was stuck and only the
+        supervisor's excitation can reveal it).  Either way the other surfaces are
+        allocated with the failed one at its estimate.
     """
 
     eps: float = 1e-6
@@ -74,6 +91,8 @@ class AllocatorSettings:
     Wd: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
     delta_pref: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
     tol: float = 1e-6
+    active_tol: float = 1e-6
+    failed_command: str = "healthy"
     max_swaps: int = 8
     solver_options: dict = field(default_factory=lambda: {
         # interior-point backends stop at ~1e-8 by default; the comparison needs them exact
@@ -106,7 +125,14 @@ class AllocationResult:
     attainable : bool
         ``max |residual| <= tol``.
     active_lower, active_upper : ndarray of bool (5,)
-        Surfaces at their lower / upper bound (merged surfaces are at both).
+        Surfaces within ``active_tol`` of their lower / upper bound (merged surfaces are at both).
+    command : ndarray (5,)
+        The commands to send [rad]: ``delta``, except for failed surfaces with
+        ``failed_command = "healthy"``, which get what the allocator would give
+        them were they healthy.
+    degraded : bool
+        Every surface is failed: nothing is left to allocate, the surfaces are held at
+        their estimates (best effort, the flight goes on).
     """
 
     delta: np.ndarray
@@ -117,6 +143,13 @@ class AllocationResult:
     iterations: int
     B: np.ndarray = field(repr=False)
     tol: float = field(repr=False, default=1e-6)
+    active_tol: float = field(repr=False, default=1e-6)
+    command: np.ndarray | None = None
+    degraded: bool = False
+
+    def __post_init__(self):
+        if self.command is None:
+            self.command = self.delta
 
     @property
     def v_achieved(self) -> np.ndarray:
@@ -132,11 +165,11 @@ class AllocationResult:
 
     @property
     def active_lower(self) -> np.ndarray:
-        return self.delta <= self.lower + 1e-12
+        return self.delta <= self.lower + self.active_tol
 
     @property
     def active_upper(self) -> np.ndarray:
-        return self.delta >= self.upper - 1e-12
+        return self.delta >= self.upper - self.active_tol
 
 
 def _vec(x, n, what) -> np.ndarray:
@@ -257,6 +290,11 @@ class ControlAllocator:
         self.n = B.shape[1]
         self.lower = _vec(lower, self.n, "lower")
         self.upper = _vec(upper, self.n, "upper")
+        for name, lim in (("lower", self.lower), ("upper", self.upper)):
+            if not np.all(np.isfinite(lim)):
+                i = int(np.argmax(~np.isfinite(lim)))
+                raise AllocationError(f"{name} position limit of {SURFACES.names[i]} is not finite ({lim[i]}): "
+                                      "the scaling and the merged limits need finite limits")
         if np.any(self.lower >= self.upper):
             raise AllocationError(f"position limits must satisfy lower < upper, got {self.lower} / {self.upper}")
         self.rate = None if rate is None else _vec(rate, self.n, "rate")
@@ -276,6 +314,11 @@ class ControlAllocator:
         self.delta_pref = _vec(s.delta_pref, self.n, "delta_pref")
         if not s.eps > 0:
             raise AllocationError("eps must be positive (it makes the QP strictly convex)")
+        if s.failed_command not in FAILED_COMMANDS:
+            raise AllocationError(f"failed_command must be one of {', '.join(FAILED_COMMANDS)}, got {s.failed_command!r}")
+        if not (s.active_tol >= 0 and math.isfinite(s.active_tol)):
+            raise AllocationError(f"active_tol must be a finite number >= 0, got {s.active_tol!r}")
+        self._rate_arg, self._twin, self._command_prev = rate, None, None
         self.solver = solver
         self.failed: dict[int, float] = {}
         # scaling: delta = c + D x, x in [-1, 1] for the position limits
@@ -341,19 +384,47 @@ class ControlAllocator:
         return N
 
     # --------------------------------------------------------------- failures
+    def surface_index(self, surface) -> int:
+        """Position of a surface given by name or by index.
+
+        Raises
+        ------
+        AllocationError
+            An unknown name, or an index that is not a whole number in [0, n) (negative,
+            fractional, boolean and out-of-range indices are all refused).
+        """
+        if isinstance(surface, str):
+            if surface not in SURFACES.names:
+                raise AllocationError(f"unknown surface {surface!r}; expected one of {', '.join(SURFACES.names)}")
+            return SURFACES.index(surface)
+        if isinstance(surface, (bool, np.bool_)) or not isinstance(surface, (int, np.integer)):
+            raise AllocationError(f"a surface is a name or a whole-number index, got {surface!r}")
+        if not 0 <= int(surface) < self.n:
+            raise AllocationError(f"surface index {int(surface)} out of range 0..{self.n - 1}")
+        return int(surface)
+
     def merge_limits(self, surface: str | int, deflection: float) -> None:
-        """Merge the limits of a failed surface to its estimated deflection [rad] (Sec. XI)."""
-        i = SURFACES.index(surface) if isinstance(surface, str) else int(surface)
-        if not np.isfinite(deflection):
-            raise AllocationError(f"estimated deflection of {SURFACES.names[i]} is not finite")
-        self.failed[i] = float(np.clip(deflection, self.lower[i], self.upper[i]))
-        if len(self.failed) == self.n:
-            raise AllocationError("all surfaces failed: nothing left to allocate")
+        """Merge the limits of a failed surface to its estimated deflection [rad] (Sec. XI).
+
+        The estimate is clipped to the position limits.  A refused merge (unknown surface,
+        non-finite deflection) raises :class:`AllocationError` and changes nothing.  Every
+        surface failed is the degraded mode: :meth:`allocate` then holds them at their
+        estimates and flags the result ``degraded``.
+        """
+        i = self.surface_index(surface)
+        d = float(deflection) if isinstance(deflection, (int, float, np.floating, np.integer)) else math.nan
+        if not math.isfinite(d):
+            raise AllocationError(f"estimated deflection of {SURFACES.names[i]} is not a finite number: {deflection!r}")
+        self.failed[i] = min(max(d, self.lower[i]), self.upper[i])
 
     def restore(self, surface: str | int) -> None:
-        """Give a surface back its own limits (fault removed)."""
-        i = SURFACES.index(surface) if isinstance(surface, str) else int(surface)
-        self.failed.pop(i, None)
+        """Give a surface back its own limits (fault removed); it is free in the next allocation."""
+        self.failed.pop(self.surface_index(surface), None)
+
+    @property
+    def degraded(self) -> bool:
+        """Every surface failed (see :meth:`merge_limits`)."""
+        return len(self.failed) == self.n
 
     def bounds(self, delta_prev=None) -> tuple[np.ndarray, np.ndarray]:
         """Per-surface bounds [rad]: position and rate limits, merged limits of failed surfaces.
@@ -459,13 +530,37 @@ class ControlAllocator:
         else:
             lb, ub = lb.copy(), ub.copy()
         name, iters = self.solver, 0
+        if self.degraded:
+            delta = lb.copy()  # every bound merged: lb == ub, the estimates
+            return self._result(delta, v, lb, ub, "degraded", 0, delta_prev, prefer)
         if self.solver == "osqp":
             delta, ok, iters = self._solve_osqp(qx, lx, ux, lb, ub)
             if not ok:
                 delta, name = np.minimum(np.maximum(self._solve_exact(v, lb, ub, pref), lb), ub), "bvls-fallback"
         else:
             delta = np.minimum(np.maximum(self._solve_qpsolvers(qx, lx, ux), lb), ub)
-        return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol)
+        return self._result(delta, v, lb, ub, name, iters, delta_prev, prefer)
+
+    def _result(self, delta, v, lb, ub, name, iters, delta_prev, prefer) -> AllocationResult:
+        """The result, with the commands of failed surfaces (``failed_command``)."""
+        command = delta
+        if self.failed and self.settings.failed_command == "healthy":
+            twin = self._healthy_twin()
+            prev = delta_prev if self._command_prev is None or delta_prev is None else self._command_prev
+            free = twin.allocate(v, prev, prefer=prefer)
+            command = delta.copy()
+            for i in self.failed:
+                command[i] = free.delta[i]
+        self._command_prev = command
+        return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol, self.settings.active_tol,
+                                command, self.degraded)
+
+    def _healthy_twin(self) -> "ControlAllocator":
+        """The same allocator without failed surfaces (built when first needed)."""
+        if self._twin is None:
+            self._twin = ControlAllocator(self.B, self.lower, self.upper, self._rate_arg, self.Ts, self.settings,
+                                          self.solver)
+        return self._twin
 
     def _solve_osqp(self, qx, lx, ux, lb, ub):
         """OSQP on the scaled QP, made exact by the KKT certificate; returns (delta, ok, iterations)."""

@@ -17,7 +17,7 @@ import qpsolvers
 import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
-from emmae.allocation import ControlAllocator
+from emmae.allocation import AllocatorSettings, ControlAllocator
 from emmae.codegen import FunctionSet
 from emmae.models.units import DEG
 
@@ -87,12 +87,16 @@ def main(argv=None):
     data = cases(args.cases, args.seed)
     print(f"{args.cases} random allocations (one third saturating, 0-2 merged surfaces, half rate-limited)")
     print(f"{'solver':34s} {'median us':>9s} {'p90 us':>9s} {'max us':>9s} {'max error':>11s} {'>1e-6':>9s} {'fallbacks':>9s}")
-    al = ControlAllocator.from_functions(fs)
-    run("emmae persistent OSQP (default)", al, data)
-    fresh = ControlAllocator.from_functions(fs)
+    # one QP per solve: failed surfaces commanded at their estimates (the default "healthy"
+    # command adds a second QP whenever a surface has failed)
+    one_qp = AllocatorSettings(failed_command="estimate")
+    al = ControlAllocator.from_functions(fs, settings=one_qp)
+    run("emmae persistent OSQP", al, data)
+    run("emmae persistent OSQP, healthy commands", ControlAllocator.from_functions(fs), data)
+    fresh = ControlAllocator.from_functions(fs, settings=one_qp)
     run("qpsolvers OSQP, fresh each solve", fresh, data, fresh_osqp(fresh))
     if "daqp" in qpsolvers.available_solvers:
-        run("qpsolvers DAQP", ControlAllocator.from_functions(fs, solver="daqp"), data)
+        run("qpsolvers DAQP", ControlAllocator.from_functions(fs, solver="daqp", settings=one_qp), data)
     else:
         print("qpsolvers DAQP                     not installed")
 

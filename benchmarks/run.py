@@ -405,17 +405,19 @@ def main(argv=None):
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases
-    from emmae.allocation import ControlAllocator
+    from emmae.allocation import AllocatorSettings, ControlAllocator
 
-    al = ControlAllocator.from_functions(fs)
     data = cases(3000, 1)
-    ts = []
-    for v, failed, prev in data:
-        al.failed = dict(failed)
-        t0 = time.perf_counter()
-        al.allocate(v, prev)
-        ts.append(time.perf_counter() - t0)
-    row("allocator, persistent OSQP (median)", f"{np.median(ts) * 1e6:.1f}", "us/solve", "3000 random cases")
+    for command, label in (("estimate", "one QP"), ("healthy", "the default: a second QP while a surface has failed")):
+        al = ControlAllocator.from_functions(fs, settings=AllocatorSettings(failed_command=command))
+        ts = []
+        for v, failed, prev in data:
+            al.failed = dict(failed)
+            t0 = time.perf_counter()
+            al.allocate(v, prev)
+            ts.append(time.perf_counter() - t0)
+        row(f"allocator, persistent OSQP (median), failed_command = {command!r}", f"{np.median(ts) * 1e6:.1f}",
+            "us/solve", f"3000 random cases (0-2 failed surfaces); {label}")
 
     events = {}
     for engine, label in (("auto", "EmmaeFdi (the default)"), ("c", "C library FDI")):

@@ -215,8 +215,17 @@ def _cmd_replay(args) -> int:
 
 
 def _cmd_table(args) -> int:
-    from emmae.sim.report import comparison_table, update_readme
+    from emmae.sim.report import comparison_table, envelope_table, update_block, update_readme
 
+    if args.envelope is not None:
+        from emmae.sim.campaign.summary import read_results
+
+        text = envelope_table(read_results(args.envelope))
+        print(text)
+        if args.update_readme:
+            update_block(args.update_readme, "envelope", text)
+            print(f"updated {args.update_readme}")
+        return 0
     text = comparison_table(jobs=args.jobs, out=args.campaign_dir)  # campaign errors reach main's handler
     print(text)
     if args.update_readme:
@@ -380,6 +389,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--jobs", type=_positive_int, default=2, help="worker processes of the paper-seeds campaign")
     s.add_argument("--campaign-dir", default=None, metavar="DIR",
                    help="keep the paper-seeds runs in DIR (resumed if it holds some); default: a temporary directory")
+    s.add_argument("--envelope", default=None, metavar="DIR",
+                   help="instead: the control envelope table from the results of `emmae campaign control --out DIR`")
     s.set_defaults(func=_cmd_table)
 
     s = sub.add_parser("settings", help="list every FDI setting: scenario key, default, unit, range, paper reference")

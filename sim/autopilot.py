@@ -1,13 +1,22 @@
 """Cascaded nonlinear autopilot and waypoint guidance.
 
 Inner loop (nonlinear dynamic inversion on the generated reduced model):
-desired body angular accelerations K (omega_ref - omega) are turned into the
-virtual control v = [C_L C_M C_N]_u of Sec. XI,
+desired body angular accelerations, proportional on the rate error
+e = omega_ref - omega plus an integral z,
+
+    omega_dot_d = K e + z,    z' = K_i e + K_aw (omega_dot_achieved - omega_dot_d),
+
+are turned into the virtual control v = [C_L C_M C_N]_u of Sec. XI,
 
     v = (qbar S diag(b, c, b))^-1 I (omega_dot_d - f_omega(x, 0, V)),
 
 where f_omega(x, 0, V) is the rotational part of the generated
-``<model>_nf_f`` with the surfaces at zero (Eqs. 4-7).  The whole control law
+``<model>_nf_f`` with the surfaces at zero (Eqs. 4-7).  The integral z takes
+up a moment the inversion does not know of (a stuck surface that the
+allocator still believes it moves, a trim error); it is protected against
+windup by back-calculation from what the allocator could deliver (the
+previous step's achieved minus requested v, mapped through the same
+inversion) and bounded by ``z_max``.  The whole control law
 is one compiled CasADi function (:func:`control_law`); waypoint selection
 stays in Python.  Middle loop: roll and
 pitch attitude to body rates, with coordinated-turn feed-forward and
@@ -38,6 +47,10 @@ class AutopilotGains:
     """Loop gains (chosen for the default aircraft; rates in 1/s)."""
 
     K_rates: tuple = (8.0, 6.0, 3.0)
+    K_rates_i: tuple = (12.0, 8.0, 0.0)  # [1/s^2] rate-error integrals into omega_dot_d (0: none on that axis;
+                                         # yaw has the sideslip integral of the middle loop)
+    K_aw: float = 5.0                   # [1/s] back-calculation anti-windup of the rate integrals
+    z_max: float = 200.0                # [rad/s^2] bound of each rate integral (a safety net: the back-calculation bounds it first)
     K_phi: float = 2.5
     K_theta: float = 2.0
     K_beta: float = 1.5
@@ -114,27 +127,55 @@ class Autopilot:
         f = self._law = FastFunction(control_law(self.functions, self.gains, self.Ts))
         self._in = {n: f.arg(n) for n in f.name_in}
         self._v, self._thr, self._next = f.res("v"), f.res("throttle"), f.res("state_next")
-        # V_f, thr_int, theta_int, beta_int
-        self._in["state"][:] = [self.trim.V, self.trim.throttle, self.trim.state[SIXDOF_STATE.index("theta")], 0.0]
+        self._in["state"][:] = [self.trim.V, self.trim.throttle, self.trim.state[SIXDOF_STATE.index("theta")],
+                                0.0, 0.0, 0.0, 0.0]
+        self._in["v_shortfall"][:] = 0.0
+        self.last_references = (self.V_ref, self.h_ref, self.psi_ref)
 
     @property
     def state(self) -> np.ndarray:
         """Controller states: filtered airspeed [m/s], throttle integrator, pitch integrator [rad],
-        sideslip integral [rad s]."""
+        sideslip integral [rad s], rate integrals z [rad/s^2] (p, q, r)."""
         return self._in["state"]
 
     def references(self, north, east):
+        """(airspeed [m/s], altitude [m], heading [rad]) to fly at this position; also kept
+        as :attr:`last_references`."""
         if self.guidance is None:
-            return self.V_ref, self.h_ref, self.psi_ref
-        wp = self.guidance.target(north, east)
-        return wp.speed, wp.altitude, math.atan2(wp.east - east, wp.north - north)
+            ref = (self.V_ref, self.h_ref, self.psi_ref)
+        else:
+            wp = self.guidance.target(north, east)
+            ref = (wp.speed, wp.altitude, math.atan2(wp.east - east, wp.north - north))
+        self.last_references = ref
+        return ref
 
-    def step(self, x, V_meas: float, nav) -> tuple[np.ndarray, float]:
-        """One control step.  ``x`` = [p q r alpha beta] (estimate or measurement),
-        ``nav`` = (phi, theta, psi, north, east, altitude, climb rate)."""
+    def step(self, x, V_meas: float, nav, v_shortfall=None) -> tuple[np.ndarray, float]:
+        """One control step.
+
+        Parameters
+        ----------
+        x : array (5,)
+            [p q r alpha beta] [rad/s, rad] (estimate or measurement).
+        V_meas : float
+            Measured airspeed [m/s].
+        nav : tuple
+            (phi, theta, psi, north, east, altitude, climb rate) [rad, m, m/s].
+        v_shortfall : array (3,), optional
+            What the allocator delivered of the previous step's v, minus v (``B delta - v``,
+            :attr:`~emmae.allocation.AllocationResult.residual`) [-]: the anti-windup of the
+            rate integrals.  Default zero (everything asked for was delivered).
+
+        Returns
+        -------
+        (v, throttle) : (ndarray (3,), float)
+        """
         phi, theta, psi, north, east, h, hdot = nav
         V_ref, h_ref, psi_ref = self.references(north, east)
         a = self._in
+        if v_shortfall is None:
+            a["v_shortfall"][:] = 0.0
+        else:
+            a["v_shortfall"][:] = v_shortfall
         a["x"][:] = x
         a["V_meas"][0] = V_meas
         att = a["att"]
@@ -148,8 +189,9 @@ class Autopilot:
 def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.Function:
     """The autopilot of this module as one compiled CasADi function.
 
-    Inputs ``(x, V_meas, attitude, h, hdot, V_ref, h_ref, state)`` with
-    attitude = (phi, theta, heading error); outputs ``(v, throttle, state_next)``.
+    Inputs ``(x, V_meas, attitude, h, hdot, V_ref, h_ref, state, v_shortfall)`` with
+    attitude = (phi, theta, heading error) and v_shortfall the previous allocation's
+    achieved minus requested v; outputs ``(v, throttle, state_next)``.
     The inversion uses the generated reduced model ``<model>_nf_f`` with the
     surfaces at zero.
     """
@@ -157,8 +199,8 @@ def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.
     k, dt = gains, Ts
     x, Vm, att = ca.SX.sym("x", 5), ca.SX.sym("V_meas"), ca.SX.sym("att", 3)
     h, hdot, V_ref, h_ref = (ca.SX.sym(n) for n in ("h", "hdot", "V_ref", "h_ref"))
-    st = ca.SX.sym("state", 4)
-    V_f, thr_int, theta_int, beta_int = st[0], st[1], st[2], st[3]
+    st, short = ca.SX.sym("state", 7), ca.SX.sym("v_shortfall", 3)
+    V_f, thr_int, theta_int, beta_int, z = st[0], st[1], st[2], st[3], st[4:7]
     phi, theta, e_psi = att[0], att[1], att[2]
     V_f = V_f + (Vm - V_f) * dt / (k.V_filter + dt)
     V = ca.fmax(V_f, 10.0)
@@ -182,12 +224,18 @@ def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.
     r_ref = turn * ca.cos(phi) * ca.cos(theta) + k.K_beta * x[4] + k.K_betai * beta_int
     # nonlinear dynamic inversion on the generated model
     free = functions.registry.function("nf_f")(x, ca.SX.zeros(5), V)[:3]
-    wdot = ca.DM(k.K_rates) * (ca.vertcat(p_ref, q_ref, r_ref) - x[:3]) - free
-    M = ca.DM(ac.inertia) @ wdot
-    v = M / (0.5 * ac.rho * ac.S * V * V * ca.DM([ac.b, ac.c, ac.b]))
-    law = ca.Function("autopilot", [x, Vm, att, h, hdot, V_ref, h_ref, st],
-                      [v, thr, ca.vertcat(V_f, thr_int, theta_int, beta_int)],
-                      ["x", "V_meas", "att", "h", "hdot", "V_ref", "h_ref", "state"],
+    e = ca.vertcat(p_ref, q_ref, r_ref) - x[:3]
+    wdot = ca.DM(k.K_rates) * e + z - free
+    gain_i = ca.DM(k.K_rates_i)
+    qSl = 0.5 * ac.rho * ac.S * V * V * ca.DM([ac.b, ac.c, ac.b])
+    v = (ca.DM(ac.inertia) @ wdot) / qSl
+    # back-calculation: the angular acceleration the allocator could not deliver last step
+    lost = ca.solve(ca.DM(ac.inertia), qSl * short)
+    on = ca.DM([float(g != 0) for g in k.K_rates_i])  # no gain, no integral
+    z = ca.fmin(ca.fmax(z + on * (gain_i * e + k.K_aw * lost) * dt, -k.z_max), k.z_max)
+    law = ca.Function("autopilot", [x, Vm, att, h, hdot, V_ref, h_ref, st, short],
+                      [v, thr, ca.vertcat(V_f, thr_int, theta_int, beta_int, z)],
+                      ["x", "V_meas", "att", "h", "hdot", "V_ref", "h_ref", "state", "v_shortfall"],
                       ["v", "throttle", "state_next"])
     name = f"{ac.name}_autopilot"
     return list(compile_functions(name, [law]).values())[0]

@@ -3,15 +3,34 @@ from emmae.models.errors import ConfigurationError, EmmaeError
 
 
 class SimulationError(EmmaeError, RuntimeError):
-    """The simulation cannot go on (documented stop)."""
+    """The simulation cannot go on (documented stop); ``reason`` names the kind of stop
+    (``SimResult.stop_reason``, ``metrics.json``'s ``stop_reason``)."""
+
+    reason = "error"
 
 
 class AirspeedTooLowError(SimulationError):
     """True airspeed fell below the simulation's minimum: the aerodynamic model is meaningless there."""
 
+    reason = "airspeed"
+
 
 class AttitudeLimitError(SimulationError):
     """Pitch angle reached the Euler-angle singularity guard."""
+
+    reason = "attitude"
+
+
+class GroundContactError(SimulationError):
+    """The aircraft reached the ground (altitude 0 m, the scenario's altitudes are above ground)."""
+
+    reason = "ground"
+
+
+class NonFiniteStateError(SimulationError):
+    """The plant's state stopped being finite."""
+
+    reason = "non-finite"
 
 
 class FaultScheduleError(ConfigurationError):

@@ -11,8 +11,16 @@ end for removals; ``null`` when it did not happen in the window):
 ``removal_filtered``     Pf_i back to 0 (only after Pf_i reached 1)
 ``dhat_error_deg``       |deflection estimate - true deflection| 2 s after isolation [deg]
 ``wrong_isolation``      another surface's p_j above 0.9 during the window
+``bank_max_deg``         largest |bank angle| during the fault [deg]
+``altitude_loss_m``      largest altitude below the autopilot's reference from
+                         ``CONTROL_SETTLE`` after the start to the fault's end [m]
+                         (0 when never below it)
+``controlled``           the run flew through the fault's window with the bank
+                         under ``BANK_LIMIT_DEG`` and the loss under ``ALTITUDE_LOSS_LIMIT``
 
-Run-wide: ``false_alarm_time`` [s], the total time a fault was declared on a
+Run-wide: ``stop_reason`` (None, or why the run stopped early: ``"ground"``,
+``"airspeed"``, ``"attitude"``, ``"non-finite"``); ``degraded_time`` [s], how long every
+surface was declared failed (the allocator's degraded mode); ``false_alarm_time`` [s], the total time a fault was declared on a
 surface whose declaration did not start during one of its own faults;
 ``state_rmse`` of the probability-weighted estimate and ``measurement_rmse``
 of the raw sensors against the noiseless truth (deg/s for p q r, deg for
@@ -29,6 +37,25 @@ import numpy as np
 from emmae.models import SURFACES
 
 from .simulation import SimResult
+
+
+#: Control-survival criteria of a fault (issue: bank < 60 deg, altitude loss < 30 m after the transient).
+CONTROL_SETTLE = 5.0        # [s] transient after a fault's start not judged for altitude
+BANK_LIMIT_DEG = 60.0       # [deg]
+ALTITUDE_LOSS_LIMIT = 30.0  # [m]
+
+
+def control_metrics(r: SimResult, start: float, end: float) -> dict:
+    """Whether the aircraft stayed controlled through a fault over [start, end) [s]."""
+    t = r.t
+    win = (t >= start) & (t < end)
+    late = win & (t >= start + CONTROL_SETTLE)
+    bank = float(np.degrees(np.max(np.abs(r["phi"][win])))) if win.any() else 0.0
+    below = r["h_ref"][late] + r["pd"][late]  # reference minus altitude (altitude = -pd)
+    loss = max(0.0, float(np.max(below))) if below.size else 0.0
+    flown = r.stopped is None or t[-1] >= end - 1e-9
+    return {"bank_max_deg": round(bank, 3), "altitude_loss_m": round(loss, 3),
+            "controlled": bool(flown and bank < BANK_LIMIT_DEG and loss < ALTITUDE_LOSS_LIMIT)}
 
 
 def _first(t, mask, t0):
@@ -64,6 +91,7 @@ def fault_metrics(r: SimResult) -> list[dict]:
             k = np.searchsorted(t, f.start + m["isolation"] + 2.0)
             if k < len(t) and t[k] < end:
                 m["dhat_error_deg"] = round(math.degrees(abs(r.fdi_dhat[k, i] - r[f"true_{f.surface}"][k])), 4)
+        m.update(control_metrics(r, f.start, f.end if math.isfinite(f.end) else t[-1] + r.config.Ts))
         out.append(m)
     return out
 
@@ -125,13 +153,15 @@ def disturbance(r: SimResult, settle: float = 5.0) -> dict:
 def metrics(r: SimResult, scenario_name: str = "") -> dict:
     """All metrics of a run with an FDI (see the module docstring)."""
     if r.fdi_p is None:
-        return {"scenario": scenario_name, "fdi": False, "stopped": r.stopped}
+        return {"scenario": scenario_name, "fdi": False, "stopped": r.stopped, "stop_reason": r.stop_reason}
     est, raw = estimate_rmse(r)
     return {
         "scenario": scenario_name,
         "seed": r.config.seed,
         "duration": round(float(r.t[-1]), 4),
         "stopped": r.stopped,
+        "stop_reason": r.stop_reason,
+        "degraded_time": round(r.degraded_time, 4),
         "faults": fault_metrics(r),
         "false_alarm_time": false_alarm_time(r),
         "declarations": len([e for e in r.events if e.kind == "declared"]),

@@ -8,7 +8,7 @@ import numpy as np
 from emmae.codegen import fast_sum, FunctionSet
 from emmae.models import SIXDOF_STATE, SURFACES
 
-from .errors import AirspeedTooLowError, AttitudeLimitError, SimulationError
+from .errors import AirspeedTooLowError, AttitudeLimitError, GroundContactError, NonFiniteStateError, SimulationError
 from .faults import FaultSchedule
 
 
@@ -92,6 +92,12 @@ class Plant:
         Integration steps per control period.
     V_min : float
         Airspeed [m/s] below which the run stops with :class:`AirspeedTooLowError`.
+    theta_max : float
+        Pitch angle [rad] beyond which the run stops with :class:`AttitudeLimitError`.
+
+    The run also stops, with :class:`GroundContactError`, when the altitude reaches 0 m
+    (the ground: scenario altitudes are above ground level), and with
+    :class:`NonFiniteStateError` when the state stops being finite.
     """
 
     def __init__(self, functions: FunctionSet, faults=None, integrator: str = "rk4", substeps: int = 1,
@@ -111,6 +117,7 @@ class Plant:
         self.state = np.zeros(len(SIXDOF_STATE))
         self.thrust = 0.0
         self._theta = SIXDOF_STATE.index("theta")
+        self._down = SIXDOF_STATE.index("pd")
 
     def reset(self, state, surfaces, thrust) -> None:
         self.state = np.array(state, dtype=float)
@@ -151,8 +158,10 @@ class Plant:
             f.eval()
             s = f.out[0].copy()
         if not math.isfinite(fast_sum(s)):
-            raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
+            raise NonFiniteStateError(f"non-finite state at t = {t + dt:.3f} s")
         self.state = s
+        if s[self._down] >= 0.0:
+            raise GroundContactError(f"ground contact at t = {t + dt:.3f} s")
         if abs(s[self._theta]) > self.theta_max:
             raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
 

@@ -113,6 +113,43 @@ def tables_by_preset(df, seeds: tuple[int, int]) -> str:
     return "\n\n".join(parts)
 
 
+def _fault_label(row) -> str:
+    if row["kind"] == "hardover":
+        return f"{row['surface']} hardover {'+' if row.get('faults.0.direction', 1) > 0 else '-'}"
+    return f"{row['surface']} {row.get('faults.0.value_deg', float('nan')):+g} deg"
+
+
+def envelope_table(df) -> str:
+    """Where the aircraft stays controlled through a stuck surface: from the ``control``
+    campaign's results, a table per reconfiguration setting, a row per surface, a column per
+    airspeed; each cell counts the faults (locks and hardovers, calm and turbulent) flown
+    controlled (:func:`emmae.sim.metrics.control_metrics`) and names the worst one that was not."""
+    ok = df[df["error"].isna() & df["fault_index"].notna()]
+    speeds = sorted(ok["simulation.speed"].unique())
+    parts = []
+    for reconf in sorted(ok["simulation.reconfigure"].unique()):
+        d = ok[ok["simulation.reconfigure"] == reconf]
+        head = ["surface"] + [f"{v:g} m/s" for v in speeds]
+        lines = [f"Reconfiguration {'on' if reconf else 'off'}:", "", "| " + " | ".join(head) + " |",
+                 "|" + "---|" * len(head)]
+        for surface in sorted(d["surface"].unique()):
+            cells = [surface]
+            for v in speeds:
+                g = d[(d["surface"] == surface) & (d["simulation.speed"] == v)]
+                good = g["controlled"].fillna(False).astype(bool)
+                cell = f"{int(good.sum())}/{len(g)}"
+                bad = g[~good.to_numpy()]
+                if len(bad):
+                    w = bad.sort_values("bank_max_deg", ascending=False).iloc[0]
+                    why = (f"stopped: {w['stop_reason']}" if isinstance(w["stop_reason"], str) else
+                           f"bank {w['bank_max_deg']:.0f} deg, loss {w['altitude_loss_m']:.0f} m")
+                    cell += f" (worst: {_fault_label(w)}, {w['simulation.turbulence']}, {why})"
+                cells.append(cell)
+            lines.append("| " + " | ".join(cells) + " |")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
+
+
 def update_block(path, name: str, text: str) -> None:
     """Replace the block between ``<!-- emmae NAME: begin -->`` and ``<!-- emmae NAME: end -->``
     in a file (appended when the markers are missing)."""

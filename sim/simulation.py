@@ -8,7 +8,11 @@ at t and the surfaces acting on it at t):
 3. FDI: ``fdi.step(t_k, y_k, V_k, u_{k-1})`` -> estimate, probabilities, declarations;
 4. autopilot on the estimate (or the raw measurement) -> v_k, throttle;
 5. reconfiguration: declared faults merge their limits in the allocator (Sec. XI);
-6. allocator -> surface commands; plus the supervisor's excitation = u_k;
+   a removed fault's surface is free again in the same step;
+6. allocator -> surface commands (a declared surface is commanded what it would get
+   were it healthy, ``AllocatorSettings.failed_command``); plus the supervisor's
+   excitation = u_k; the allocator's shortfall B delta - v feeds the autopilot's
+   anti-windup in the next step;
 7. log row k; plant (servos, faults, thrust lag, 6-DOF) advances to t_{k+1} with u_k.
 """
 from __future__ import annotations
@@ -26,7 +30,7 @@ from emmae.allocation import AllocatorSettings, ControlAllocator, InjectionSetti
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.fdi.replay import LOG_COLUMNS
-from emmae.models import AIRDATA, MEASUREMENT, SIXDOF_STATE, SURFACES, Layout, trim_straight_level
+from emmae.models import AIRDATA, MEASUREMENT, SIXDOF_STATE, SURFACES, VIRTUAL_CONTROL, Layout, trim_straight_level
 
 from .autopilot import Autopilot, AutopilotGains, Guidance
 from .errors import SimulationError
@@ -121,6 +125,7 @@ COLUMNS = (
     + [(f"exc_{s}", "rad") for s in SURFACES]
     + [("v_CL", "-"), ("v_CM", "-"), ("v_CN", "-"), ("throttle", "-"), ("thrust", "N")]
     + [("wind_n", "m/s"), ("wind_e", "m/s"), ("wind_d", "m/s")]
+    + [("V_ref", "m/s"), ("h_ref", "m"), ("psi_ref", "rad")]
 )
 COLUMN_INDEX = {n: i for i, (n, _) in enumerate(COLUMNS)}
 #: The time history's columns as a layout (slices of its groups below).
@@ -132,12 +137,20 @@ _TRUE_COLS = LOG_ROW.range(f"true_{SURFACES.names[0]}", f"true_{SURFACES.names[-
 _EXC_COLS = LOG_ROW.range(f"exc_{SURFACES.names[0]}", f"exc_{SURFACES.names[-1]}")
 _V_COLS, _WIND_COLS = LOG_ROW.range("v_CL", "v_CN"), LOG_ROW.range("wind_n", "wind_d")
 _RATES, _PSI = SIXDOF_STATE.range("p", "r"), SIXDOF_STATE.index("psi")
+_REF_COLS = LOG_ROW.range("V_ref", "psi_ref")
 _COL = {n: LOG_ROW.index(n) for n in ("t", "y_V", "throttle", "thrust")}
 
 
 @dataclass
 class SimResult:
-    """A run's time history (``data[:, COLUMN_INDEX[name]]``) and its FDI outputs."""
+    """A run's time history (``data[:, COLUMN_INDEX[name]]``) and its FDI outputs.
+
+    ``stopped`` is the message of the stop that ended the run early (None when it flew its
+    duration) and ``stop_reason`` its kind: ``"ground"``, ``"airspeed"``, ``"attitude"`` or
+    ``"non-finite"`` (:attr:`emmae.sim.errors.SimulationError.reason`).  ``degraded_time`` [s]:
+    how long every surface was declared failed (the allocator's degraded mode: the surfaces
+    held at their estimates, the flight goes on).
+    """
 
     config: SimConfig
     data: np.ndarray
@@ -152,6 +165,8 @@ class SimResult:
     events: list = field(default_factory=list)
     skipped: int = 0
     stopped: str | None = None
+    stop_reason: str | None = None
+    degraded_time: float = 0.0
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[:, COLUMN_INDEX[name]]
@@ -278,13 +293,15 @@ class Simulation:
             log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
         u_prev = trim.surfaces.copy()
         alloc_prev = trim.surfaces.copy()
+        shortfall = np.zeros(len(VIRTUAL_CONTROL))
+        degraded = 0
         x_true = np.zeros(5)
         iterator = range(n)
         if cfg.progress and n > 500:
             from tqdm import tqdm
 
             iterator = tqdm(iterator, total=n, unit="step", desc="simulating", leave=False)
-        stopped = None
+        stopped = reason = None
         k_last = -1
         try:
             for k in iterator:
@@ -302,13 +319,15 @@ class Simulation:
                 if fdi is not None:
                     fdi.step(t, y, V_meas, u_prev)
                 x_ctrl = fdi.xhat if (fdi is not None and cfg.control_source == "estimate") else y
-                v, thr = autopilot.step(x_ctrl, V_meas, nav)
+                v, thr = autopilot.step(x_ctrl, V_meas, nav, shortfall)
                 if fdi is not None and cfg.reconfigure:
                     fdi.apply_to(allocator)
                 res = allocator.allocate(v, alloc_prev, prefer=None if inject is None else inject.offset(t))
                 alloc_prev = res.delta
+                shortfall = res.residual
                 exc = fdi.excitation(t) if fdi is not None else np.zeros(N)
-                u = res.delta + exc
+                u = res.command + exc
+                degraded += res.degraded
                 row = data[k]
                 row[_COL["t"]] = t
                 row[_STATE_COLS] = s
@@ -321,6 +340,7 @@ class Simulation:
                 row[_V_COLS] = v
                 row[_COL["throttle"]], row[_COL["thrust"]] = thr, plant.thrust
                 row[_WIND_COLS] = w_ned
+                row[_REF_COLS] = autopilot.last_references
                 if fdi is not None:
                     fdi.record_into(log_p[k], log_sp[k], log_f[k], log_dec[k], log_dhat[k], log_xhat[k])
                     log_first[k] = -1 if fdi.first is None else fdi.first
@@ -331,9 +351,10 @@ class Simulation:
                 wind.advance()
                 u_prev = u
         except SimulationError as exc:
-            stopped = str(exc)
+            stopped, reason = str(exc), exc.reason
         m = k_last + 1
-        result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped)
+        result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped, stop_reason=reason,
+                           degraded_time=degraded * cfg.Ts)
         if fdi is not None:
             result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
             result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]

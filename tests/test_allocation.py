@@ -164,7 +164,7 @@ def test_bad_input_raises_typed_errors(compiled, B):
         al.allocate(np.zeros(3), lower=[-0.1, 0.2, -0.1, -0.1, -0.1], upper=[0.1, 0.1, 0.1, 0.1, 0.1])
     with pytest.raises(AllocationError, match="delta_prev has non-finite"):
         al.allocate(np.zeros(3), delta_prev=[0, 0, np.inf, 0, 0])
-    with pytest.raises(AllocationError, match="not finite"):
+    with pytest.raises(AllocationError, match="estimated deflection of de2 is not a finite number"):
         al.merge_limits("de2", np.nan)
     with pytest.raises(AllocationError, match="B must be 3 x 5"):
         ControlAllocator(B[:2], -np.ones(5), np.ones(5))
@@ -172,10 +172,12 @@ def test_bad_input_raises_typed_errors(compiled, B):
         ControlAllocator(B, np.ones(5), -np.ones(5))
     with pytest.raises(AllocationError, match="not installed"):
         ControlAllocator(B, -np.ones(5), np.ones(5), solver="no-such-solver")
-    for s in SURFACES.names[:4]:
-        al.merge_limits(s, 0.0)
-    with pytest.raises(AllocationError, match="all surfaces failed"):
-        al.merge_limits("dr", 0.0)
+    with pytest.raises(AllocationError, match="upper position limit of de1 is not finite"):
+        ControlAllocator(B, -np.ones(5), [1, 1, np.inf, 1, 1])
+    with pytest.raises(AllocationError, match="lower position limit of da1 is not finite"):
+        ControlAllocator(B, [-np.inf, -1, -1, -1, -1], np.ones(5))
+    with pytest.raises(AllocationError, match="failed_command must be one of"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(failed_command="zero"))
 
 
 def test_nonconvergence_falls_back_exactly(compiled):
@@ -285,3 +287,81 @@ def test_bad_injection_settings_are_typed_errors(kw, match):
 
     with pytest.raises(InjectionError, match=match):
         InjectionSettings(**kw).validate()
+
+
+def test_surfaces_are_addressed_by_name_or_valid_index_only(compiled):
+    al = make(compiled)
+    al.merge_limits("da1", 5 * DEG)
+    before = dict(al.failed), al.bounds()
+    bad = [("xx", "unknown surface 'xx'"), (5, "out of range 0..4"), (-1, "out of range 0..4"),
+           (1.5, "whole-number index"), (2.0, "whole-number index"), (True, "whole-number index"),
+           (None, "whole-number index")]
+    for surface, msg in bad:
+        with pytest.raises(AllocationError, match=msg):
+            al.merge_limits(surface, 0.0)
+        with pytest.raises(AllocationError, match=msg):
+            al.restore(surface)
+    for d in (np.nan, np.inf, "1", None):
+        with pytest.raises(AllocationError, match="not a finite number"):
+            al.merge_limits("de1", d)
+    # a refused merge or restore leaves nothing half-done
+    assert al.failed == before[0]
+    np.testing.assert_array_equal(al.bounds()[0], before[1][0])
+    np.testing.assert_array_equal(al.bounds()[1], before[1][1])
+    al.merge_limits(np.int64(3), 1 * DEG)
+    assert set(al.failed) == {0, 3}
+
+
+def test_every_surface_failed_is_a_flagged_degraded_mode(compiled, aircraft):
+    al = make(compiled)
+    est = np.array([5, -3, 2, 40, -1]) * DEG  # de2's estimate beyond its limit: clipped
+    for i, d in enumerate(est):
+        al.merge_limits(i, d)
+    assert al.degraded
+    r = al.allocate([0.01, -0.02, 0.003], np.zeros(5))
+    held = np.clip(est, aircraft.surface_min, aircraft.surface_max)
+    assert r.degraded and r.solver == "degraded"
+    np.testing.assert_array_equal(r.delta, held)
+    assert not r.attainable
+    # a removal gives the surface back at once: the next allocation moves it
+    al.restore("de1")
+    assert not al.degraded
+    r = al.allocate([0.0, 0.03, 0.0], np.zeros(5))
+    assert not r.degraded and r.solver == "osqp"
+    assert r.delta[2] != held[2] and r.lower[2] < r.upper[2]
+    np.testing.assert_array_equal(np.delete(r.delta, 2), np.delete(held, 2))
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_active_bounds_are_the_same_with_every_solver(compiled, solver):
+    """Active sets within ``active_tol``: an interior-point answer a hair inside a bound counts as at it."""
+    rng = np.random.default_rng(31)
+    ref, al = make(compiled), make(compiled, solver=solver)
+    n_active = 0
+    for v, prev in random_cases(rng, ref, 150):
+        al.failed = dict(ref.failed)
+        r, s = ref.allocate(v, prev), al.allocate(v, prev)
+        exact = bvls_reference(ref, v, r.lower, r.upper)
+        tol = ref.settings.active_tol  # 1e-6 rad: the exactness every backend reaches here
+        lo, hi = exact <= r.lower + tol, exact >= r.upper - tol
+        np.testing.assert_array_equal(s.active_lower, lo)
+        np.testing.assert_array_equal(s.active_upper, hi)
+        np.testing.assert_array_equal(r.active_lower, lo)
+        n_active += int(lo.sum() + hi.sum())
+    assert n_active > 100
+
+
+def test_a_failed_surface_is_commanded_as_if_healthy(compiled):
+    """``failed_command``: the others are allocated with the failed surface at its estimate; the
+    failed one gets what a healthy allocation would give it ("healthy") or its estimate."""
+    v, prev = np.array([0.004, -0.03, 0.002]), np.zeros(5)
+    free = make(compiled).allocate(v, prev)
+    for mode in ("healthy", "estimate"):
+        al = make(compiled, settings=AllocatorSettings(failed_command=mode))
+        al.merge_limits("de1", 4 * DEG)
+        r = al.allocate(v, prev)
+        assert r.delta[2] == 4 * DEG
+        expected = free.delta[2] if mode == "healthy" else 4 * DEG
+        assert abs(r.command[2] - expected) <= 1e-12
+        np.testing.assert_array_equal(np.delete(r.command, 2), np.delete(r.delta, 2))
+        assert abs(r.command[2] - r.delta[2]) > 1 * DEG or mode == "estimate"

@@ -59,7 +59,13 @@ def _write(tmp_path, text):
 
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
-    assert builtin_campaigns() == ["diagnosis", "nofault", "paper-seeds", "robustness"]
+    assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "robustness"]
+    ctl = load_campaign("control")
+    # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (6 lock values + 2 hardovers)
+    assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (6 + 2)
+    raws = [ctl.variant_raw(v) for v in ctl.variants]
+    assert {r["simulation"]["reconfigure"] for r in raws} == {False, True}
+    assert {r["faults"][0]["kind"] for r in raws} == {"lock", "hardover"}
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor)
@@ -304,3 +310,23 @@ def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(
     assert groups["p", "lock"]["disturbance_phi_deg"] == pytest.approx(0.2)  # median of 0.1 and 0.3
     assert groups["d", "lock"]["disturbance_altitude_m"] == pytest.approx(1.2)
     assert "| p | lock | 2 |" in (tmp_path / "summary.md").read_text()
+
+
+def test_envelope_table_counts_controlled_faults_and_names_the_worst():
+    import pandas as pd
+
+    from emmae.sim.report import envelope_table
+
+    rows = []
+    for reconf in (False, True):
+        for V in (20.0, 30.0):
+            for val, bank in ((-10.0, 12.0), (10.0, 75.0 if (V == 30.0 and not reconf) else 14.0)):
+                rows.append({"error": None, "fault_index": 0, "simulation.reconfigure": reconf, "simulation.speed": V,
+                             "simulation.turbulence": "none", "surface": "da1", "kind": "lock",
+                             "faults.0.value_deg": val, "faults.0.direction": None, "controlled": bank < 60,
+                             "bank_max_deg": bank, "altitude_loss_m": 3.0, "stop_reason": None})
+    rows.append({**rows[0], "error": "RuntimeError: x"})  # a failed run is not counted
+    text = envelope_table(pd.DataFrame(rows))
+    off, on = text.split("Reconfiguration on:")
+    assert "| da1 | 2/2 | 1/2 (worst: da1 +10 deg, none, bank 75 deg, loss 3 m) |" in off
+    assert "| da1 | 2/2 | 2/2 |" in on

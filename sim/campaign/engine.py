@@ -59,13 +59,15 @@ _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration":
 
 STATE_NAMES = FILTER_STATE.names
 FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
-                 "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation"]
+                 "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation",
+                 "bank_max_deg", "altitude_loss_m", "controlled"]
 RUN_COLUMNS = (["run_id", "campaign", "variant", "case", "seed", "base", "scenario", "second_stage", "error",
-                "wall_time", "sim_time", "duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"]
+                "wall_time", "sim_time", "duration", "stopped", "stop_reason", "false_alarm_time", "declarations", "skipped_samples"]
                + [f"state_rmse_{n}" for n in STATE_NAMES] + [f"measurement_rmse_{n}" for n in STATE_NAMES]
                + [f"disturbance_{n}" for n in DISTURBANCE])
 _TYPES = {"run_id": "string", "campaign": "string", "variant": "int64", "case": "int64", "seed": "int64",
           "base": "string", "scenario": "string", "second_stage": "bool", "error": "string", "stopped": "string",
+          "stop_reason": "string", "controlled": "bool",
           "declarations": "int64", "skipped_samples": "int64", "fault_index": "int64", "surface": "string",
           "kind": "string", "wrong_isolation": "bool"}
 
@@ -378,7 +380,7 @@ def result_rows(run: Run, campaign: str, column_types: dict, metrics: dict | Non
     for k in column_types:
         base[k] = run.values.get(k)
     if metrics is not None:
-        for k in ("duration", "stopped", "false_alarm_time", "declarations", "skipped_samples"):
+        for k in ("duration", "stopped", "stop_reason", "false_alarm_time", "declarations", "skipped_samples"):
             base[k] = metrics.get(k)
         for group in ("state_rmse", "measurement_rmse", "disturbance"):
             for n, v in (metrics.get(group) or {}).items():

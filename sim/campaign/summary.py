@@ -62,6 +62,17 @@ def _disturbance(runs) -> dict:
     return out
 
 
+def _control(g, n: int) -> dict:
+    """Share of the faults through which the aircraft stayed controlled, worst bank [deg] and
+    altitude loss [m] (a run that failed or lacks the columns counts as not controlled)."""
+    if "controlled" not in g or n == 0:
+        return {"controlled": math.nan, "bank_max_worst": math.nan, "altitude_loss_worst": math.nan}
+    ok = g["controlled"].fillna(False).astype(bool)
+    return {"controlled": float(ok.sum() / n),
+            "bank_max_worst": float(g["bank_max_deg"].max()) if g["bank_max_deg"].notna().any() else math.nan,
+            "altitude_loss_worst": float(g["altitude_loss_m"].max()) if g["altitude_loss_m"].notna().any() else math.nan}
+
+
 def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
     """Per group of injected faults (default: per surface and fault kind), and for the runs without faults.
 
@@ -87,7 +98,9 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         surface's p_j passed 0.9), ``removal_n``, ``removal_median``,
         ``removal_p90`` [s], ``runs``, ``flight_hours`` [h],
         ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``,
-        ``false_alarm_time_worst`` [s], ``disturbance_<name>`` (median over
+        ``false_alarm_time_worst`` [s], ``controlled`` (share of N that stayed
+        controlled, :func:`emmae.sim.metrics.control_metrics`), ``bank_max_worst``
+        [deg], ``altitude_loss_worst`` [m], ``disturbance_<name>`` (median over
         the runs of :func:`emmae.sim.metrics.disturbance`'s entries).  Fault-free runs form groups (by the
         ``by`` columns other than surface and kind) with ``surface`` and
         ``kind`` "none" and N = 0.
@@ -109,6 +122,7 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
             row[f"isolated_within_{t:g}s"] = float((isolated <= t).sum() / iso["n"])
         row.update({"never_isolated": iso["never"], "wrong_isolations": int(g["wrong_isolation"].fillna(False).sum()),
                     "removal_n": rem["n"], "removal_median": rem["median"], "removal_p90": rem["p90"]})
+        row.update(_control(g, iso["n"]))
         row.update(_false_alarms(g.drop_duplicates("run_id")))
         row.update(_disturbance(g.drop_duplicates("run_id")))
         out.append(row)
@@ -179,7 +193,8 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
     if faulty:
         head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never",
                            "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm",
-                           "roll / pitch RMS [deg]", "altitude RMS [m]"]
+                           "roll / pitch RMS [deg]", "altitude RMS [m]", "controlled", "worst bank [deg]",
+                           "worst altitude loss [m]"]
         lines += ["Injected faults (a row per surface and fault kind):", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for s in faulty:
@@ -190,7 +205,9 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
                       fmt(s["removal_p90"]), fmt(s["false_alarm_s_per_hour"], 1),
                       f"{s['runs_with_false_alarm']}/{s['runs']}",
                       f"{fmt(s['disturbance_phi_deg'])} / {fmt(s['disturbance_theta_deg'])}",
-                      fmt(s["disturbance_altitude_m"])]
+                      fmt(s["disturbance_altitude_m"]),
+                      "-" if s["controlled"] != s["controlled"] else f"{100 * s['controlled']:.0f} %",
+                      fmt(s["bank_max_worst"], 1), fmt(s["altitude_loss_worst"], 1)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     if clean:
