@@ -343,9 +343,11 @@ class WindModel:
         if not (isinstance(self.span, (int, float)) and self.span > 0 and math.isfinite(self.span)):
             raise SimulationError(f"wing span must be positive [m], got {self.span!r}")
         self.sigmas, self.lengths = dryden_parameters(self.altitude, self.intensity)
-        self.steady = np.asarray(self.steady_ned, dtype=float)
+        self.steady = np.array(self.steady_ned, dtype=float)
+        self.steady.setflags(write=False)  # handed out as it is when there is no turbulence
         self.enabled = self.w20 > 0
         self._zero = np.zeros(3)
+        self._zero.setflags(write=False)
         self._h = float(self.altitude)
         if not self.enabled:
             return
@@ -386,16 +388,16 @@ class WindModel:
 
     def ned(self, psi: float, altitude: float | None = None) -> np.ndarray:
         """Wind (steady plus gusts) in NED [m/s] for the heading ``psi`` [rad] at ``altitude`` [m]
-        (default: the last altitude given)."""
+        (default: the last altitude given); a read-only array without turbulence."""
         if not self.enabled:
-            return self.steady.copy()
+            return self.steady
         return self.steady + self._outputs(psi, altitude)[1]
 
     def rates_ned(self, psi: float, altitude: float | None = None) -> np.ndarray:
-        """Rotational gusts p_g, q_g, r_g rotated by the heading ``psi`` [rad] into NED [rad/s]; zero
-        without turbulence or with ``rotational=False``."""
+        """Rotational gusts p_g, q_g, r_g rotated by the heading ``psi`` [rad] into NED [rad/s]; zero (a
+        read-only array) without turbulence or with ``rotational=False``."""
         if not (self.enabled and self.rotational):
-            return self._zero.copy()
+            return self._zero
         return self._outputs(psi, altitude)[2].copy()
 
     def advance(self, V: float | None = None, altitude: float | None = None) -> None:
