@@ -78,7 +78,7 @@ is good to 1e-10 (asserted 1e-9), the innovation variance of zeta to 1e-4
 of itself, 1e-12 of zeta's variance.  The only approximation is holding
 V and h over a period.  The step is generated code (compiled once and
 cached like the plant's), about 1 us a call; the whole wind update of a
-closed-loop step costs about 4 us in Python.
+closed-loop step costs about 3 us in Python.
 
 Frames
 ------
