@@ -128,7 +128,7 @@ def test_spectra_and_variances_match_the_model(long_sequence):
     assert np.all(np.abs(var[3:] / model_variances(V, h, wrong_b)[3:] - 1) >= 0.08)
 
 
-def test_rotational_gusts_have_the_handbook_sign(long_sequence):
+def test_rotational_gusts_are_the_rotation_of_the_air(long_sequence):
     """Cross spectra: q_g / w_g = -(s / V) / (1 + (4 b / (pi V)) s), r_g / v_g = +(s / V) / (1 + (3 b / (pi V)) s)."""
     V, h, g = long_sequence
     for out, inp, k, sign in ((4, 2, 4, -1), (5, 1, 3, +1)):
