@@ -74,6 +74,21 @@ def _cmd_codegen(args) -> int:
     return 0
 
 
+def _cmd_export_jsbsim(args) -> int:
+    from emmae.models import load_aircraft
+    from emmae.models.jsbsim_export import export_jsbsim
+
+    ac = load_aircraft(args.aircraft)
+    path = export_jsbsim(ac, args.out)
+    print(f"wrote {path}: JSBSim aircraft '{ac.name}' from {ac.source}")
+    if not args.no_check:
+        from emmae.sim.jsbsim_plant import load_fdm
+
+        load_fdm(args.out, ac.name)  # a typed error (exit code 2) when JSBSim is missing or refuses the file
+        print(f"JSBSim loads it: jsbsim.FGFDMExec('{args.out}').load_model('{ac.name}')")
+    return 0
+
+
 def _cmd_trim(args) -> int:
     from emmae.models import load_aircraft, trim_straight_level
 
@@ -215,8 +230,15 @@ def _cmd_replay(args) -> int:
 
 
 def _cmd_table(args) -> int:
-    from emmae.sim.report import comparison_table, update_readme
+    from emmae.sim.report import comparison_table, plants_comparison, update_block, update_readme
 
+    if args.plants:  # the plants campaign: emmae's plant and JSBSim side by side
+        text = plants_comparison(jobs=args.jobs, out=args.campaign_dir)
+        print(text)
+        if args.update_readme:
+            update_block(args.update_readme, "plants", text)
+            print(f"updated {args.update_readme}")
+        return 0
     text = comparison_table(jobs=args.jobs, out=args.campaign_dir)  # campaign errors reach main's handler
     print(text)
     if args.update_readme:
@@ -324,6 +346,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--kind", choices=("emmae", "mmae"), default="emmae", help="bank of the C library (with --library)")
     c.set_defaults(func=_cmd_codegen)
 
+    s = sub.add_parser("export", help="write an aircraft in another tool's format (emmae export jsbsim)")
+    esub = s.add_subparsers(dest="export_format", required=True)
+    s = esub.add_parser("jsbsim", formatter_class=fmt, help="a JSBSim aircraft definition (DIR/aircraft/NAME/NAME.xml)")
+    s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
+    s.add_argument("--out", default="emmae_jsbsim", metavar="DIR", help="JSBSim root directory to write into")
+    s.add_argument("--no-check", action="store_true", help="do not load the file into JSBSim to check it")
+    s.set_defaults(func=_cmd_export_jsbsim)
+
     t = sub.add_parser("trim", help="straight-level trim of an aircraft")
     t.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
     t.add_argument("--speed", type=_positive_float, default=30.0, help="airspeed [m/s]")
@@ -380,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--jobs", type=_positive_int, default=2, help="worker processes of the paper-seeds campaign")
     s.add_argument("--campaign-dir", default=None, metavar="DIR",
                    help="keep the paper-seeds runs in DIR (resumed if it holds some); default: a temporary directory")
+    s.add_argument("--plants", action="store_true",
+                   help="fly the plants campaign instead (the paper scenarios on emmae's plant and on JSBSim) and "
+                        "print their side-by-side table (its README block: plants)")
     s.set_defaults(func=_cmd_table)
 
     s = sub.add_parser("settings", help="list every FDI setting: scenario key, default, unit, range, paper reference")

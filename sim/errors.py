@@ -38,3 +38,11 @@ class CampaignFileError(ConfigurationError):
 
 class CampaignError(EmmaeError, RuntimeError):
     """A campaign cannot start or go on: the output path, the scheduler or earlier results are unusable."""
+
+
+class JsbsimUnavailableError(SimulationError):
+    """The JSBSim plant was asked for but the jsbsim package is not installed (``pip install "emmae[jsbsim]"``)."""
+
+
+class JsbsimModelError(SimulationError):
+    """JSBSim refused the exported aircraft or its initial conditions."""

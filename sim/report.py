@@ -70,6 +70,29 @@ def table_from_results(df, seeds: tuple[int, int]) -> str:
     return "\n".join(lines)
 
 
+def _fly(name: str, jobs: int, out, progress):
+    """Fly a built-in campaign (resumed in ``out`` when given, else in a temporary directory): (campaign, results)."""
+    from .campaign import load_campaign, read_results, run_campaign
+
+    camp = load_campaign(name)
+    if out is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            done = run_campaign(camp, tmp, workers=jobs, progress=progress)
+            df = read_results(tmp)
+    else:
+        done = run_campaign(camp, out, workers=jobs, resume=True, progress=progress)
+        df = read_results(out)
+    if done.interrupted:
+        raise KeyboardInterrupt
+    return camp, df
+
+
+def plants_comparison(jobs: int = 2, out=None, progress: bool | None = None) -> str:
+    """Fly the ``plants`` campaign on ``jobs`` local workers and format :func:`plants_table`."""
+    camp, df = _fly("plants", jobs, out, progress)
+    return plants_table(df, camp.seeds)
+
+
 def comparison_table(jobs: int = 2, out=None, progress: bool | None = None) -> str:
     """Fly the ``paper-seeds`` campaign on ``jobs`` local workers and format the markdown table.
 
@@ -80,18 +103,7 @@ def comparison_table(jobs: int = 2, out=None, progress: bool | None = None) -> s
     out : str or Path, optional
         Campaign directory to keep (and resume) the runs in; a temporary one by default.
     """
-    from .campaign import load_campaign, read_results, run_campaign
-
-    camp = load_campaign("paper-seeds")
-    if out is None:
-        with tempfile.TemporaryDirectory() as tmp:
-            done = run_campaign(camp, tmp, workers=jobs, progress=progress)
-            df = read_results(tmp)
-    else:
-        done = run_campaign(camp, out, workers=jobs, resume=True, progress=progress)
-        df = read_results(out)
-    if done.interrupted:
-        raise KeyboardInterrupt
+    camp, df = _fly("paper-seeds", jobs, out, progress)
     return tables_by_preset(df, camp.seeds)
 
 
@@ -130,3 +142,69 @@ def update_block(path, name: str, text: str) -> None:
 def update_readme(path, table: str) -> None:
     """Replace the paper-vs-emmae table in a README."""
     update_block(path, "table", table)
+
+
+
+#: Truth-plant configurations of the ``plants`` campaign: (label, simulation.plant, simulation.turbulence_model).
+PLANT_RUNS = (("emmae", "emmae", "emmae"), ("JSBSim", "jsbsim", "emmae"), ("JSBSim, its turbulence", "jsbsim", "jsbsim"))
+
+
+def _plant_label(df):
+    """The :data:`PLANT_RUNS` label of each row of a ``plants`` results table."""
+    plant = df["simulation.plant"]
+    model = df["simulation.turbulence_model"] if "simulation.turbulence_model" in df else None
+    model = model.fillna("emmae") if model is not None else plant.map(lambda _: "emmae")
+    labels = {(p, m): label for label, p, m in PLANT_RUNS}
+    return [labels[(p, m)] for p, m in zip(plant, model)]
+
+
+def plants_table(df, seeds: tuple[int, int]) -> str:
+    """The ``plants`` campaign side by side: each paper fault's isolation on both truth plants.
+
+    Per fault and plant configuration (:data:`PLANT_RUNS`): the median and the worst over the
+    seeds (a fault never isolated counts as infinitely late, as in :func:`table_from_results`);
+    and the median over seeds of the paired difference |t_JSBSim - t_emmae| in emmae's wind (a
+    seed gives both plants the same sensor noise and the same gusts; JSBSim's own turbulence is
+    another wind, not paired).  Per scenario: false-alarm time on each.
+    """
+    from .campaign.summary import describe, fmt
+
+    failed = df[df["error"].notna()]
+    if len(failed):
+        raise RuntimeError(f"{len(failed)} runs of the plants table failed; first: {failed['error'].iloc[0]}")
+    df = df.assign(plant_run=_plant_label(df))
+    labels = [label for label, _, _ in PLANT_RUNS]
+    n = seeds[1] - seeds[0] + 1
+    head = " | ".join(f"{label} [s]" for label in labels)
+    lines = [f"| scenario | fault | isolation median: {head} | worst of {n}: {head} "
+             f"| paired difference JSBSim - emmae, median [s] |",
+             "|---|---|" + "---|" * (2 * len(labels) + 1)]
+    lines[0] = lines[0].replace(f"median: {labels[0]} [s] | ", f"median, {labels[0]} [s] | ")
+    for name in TABLE_SCENARIOS:
+        d = df[df["base"] == name]
+        if d.empty:
+            continue
+        filtered = "isolation_filtered" in PAPER_RESULTS[name]
+        iso_col = "isolation_filtered" if filtered else "isolation"
+        faults = d[d["fault_index"].notna()]
+        for idx, g in faults.groupby("fault_index", sort=True):
+            f = g.iloc[0]
+            by = {label: g[g["plant_run"] == label].set_index("seed") for label in labels}
+            iso = {label: describe(by[label][iso_col]) if len(by[label]) else None for label in labels}
+            med = " | ".join(fmt(iso[x]["median"]) if iso[x] else "-" for x in labels)
+            worst = " | ".join(_worst(iso[x]) if iso[x] else "-" for x in labels)
+            a, b = by[labels[0]][iso_col].dropna(), by[labels[1]][iso_col].dropna()
+            both = a.index.intersection(b.index)
+            diff = (b.loc[both] - a.loc[both]).abs()
+            lines.append(f"| {name}{' (second stage)' if filtered else ''} | {f['surface']} {f['kind']} "
+                         f"{f['start']:g}-{f['end']:g} s | {med} | {worst} "
+                         f"| {fmt(float(diff.median())) if len(diff) else '-'} |")
+        runs = d.drop_duplicates("run_id")
+        fa = []
+        for label in labels:
+            r = runs[runs["plant_run"] == label]["false_alarm_time"]
+            if len(r):
+                fa.append(f"{label}: median {r.median():.2f} s, worst {r.max():.2f} s, "
+                          f"in {int((r > 0).sum())}/{len(r)} runs")
+        lines.append(f"| {name} | false-alarm time | {'; '.join(fa)} |" + " |" * (2 * len(labels)))
+    return "\n".join(lines)

@@ -24,7 +24,7 @@ from emmae.models.units import DEG
 from .autopilot import Guidance, Waypoint
 from .errors import FaultScheduleError, ScenarioFileError
 from .faults import KINDS, Fault, FaultSchedule
-from .simulation import MAX_LOG_BYTES, SimConfig
+from .simulation import MAX_LOG_BYTES, PLANTS, TURBULENCE_MODELS, SimConfig
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -35,7 +35,7 @@ else:  # pragma: no cover
 _SIM_KEYS = {
     "duration": float, "Ts": float, "integrator": str, "substeps": int, "speed": float, "altitude": float,
     "heading_deg": float, "seed": int, "turbulence": str, "steady_wind": list, "reconfigure": bool,
-    "control_source": str, "aircraft": str,
+    "control_source": str, "aircraft": str, "plant": str, "jsbsim_frames": int, "turbulence_model": str,
 }
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
@@ -122,6 +122,15 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioFileError("simulation.control_source", "expected estimate or measurement", source)
     if cfg.integrator not in ("rk4", "euler"):
         raise ScenarioFileError("simulation.integrator", "expected rk4 or euler", source)
+    if cfg.plant not in PLANTS:
+        raise ScenarioFileError("simulation.plant", f"expected {' or '.join(PLANTS)}, got {cfg.plant!r}", source)
+    if cfg.turbulence_model not in TURBULENCE_MODELS:
+        raise ScenarioFileError("simulation.turbulence_model",
+                                f"expected {' or '.join(TURBULENCE_MODELS)}, got {cfg.turbulence_model!r}", source)
+    if cfg.turbulence_model == "jsbsim" and cfg.plant != "jsbsim":
+        raise ScenarioFileError("simulation.turbulence_model", 'JSBSim\'s turbulence needs plant = "jsbsim"', source)
+    if cfg.jsbsim_frames < 1:
+        raise ScenarioFileError("simulation.jsbsim_frames", f"must be >= 1, got {cfg.jsbsim_frames}", source)
     if cfg.seed < 0:
         raise ScenarioFileError("simulation.seed", f"must be >= 0, got {cfg.seed}", source)
     if cfg.log_bytes() > MAX_LOG_BYTES:

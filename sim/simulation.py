@@ -37,6 +37,10 @@ from .wind import WindModel
 
 N = len(SURFACES)
 FDI_ENGINES = ("auto", "c", "python")
+#: Truth plants: emmae's own 6-DOF (generated code) and JSBSim (sim/jsbsim_plant.py).
+PLANTS = ("emmae", "jsbsim")
+#: Turbulence models: emmae's Dryden in NED (sim/wind.py, given to either plant) or JSBSim's own.
+TURBULENCE_MODELS = ("emmae", "jsbsim")
 
 
 @dataclass
@@ -52,7 +56,12 @@ class SimConfig:
     control_source ("estimate": the FDI's weighted estimate, or "measurement");
     guidance (Guidance or None); allocator settings; solver; injection
     (InjectionSettings: null-space excitation through the allocator, None for
-    none); sensors; gains.
+    none); sensors; gains; plant ("emmae": the generated 6-DOF of
+    :class:`Plant`; "jsbsim": :class:`~emmae.sim.jsbsim_plant.JsbsimPlant`);
+    jsbsim_frames (JSBSim frames per period Ts: its dt is Ts / jsbsim_frames);
+    turbulence_model ("emmae": the Dryden gusts of :mod:`emmae.sim.wind`, given
+    to either plant as wind; "jsbsim": JSBSim's own MIL-F-8785C turbulence of
+    the same intensity, with rotational gusts, on plant "jsbsim" only).
     """
 
     duration: float = 60.0
@@ -78,6 +87,9 @@ class SimConfig:
     sensors: SensorSettings = field(default_factory=SensorSettings)
     gains: AutopilotGains = field(default_factory=AutopilotGains)
     progress: bool = False
+    plant: str = "emmae"
+    jsbsim_frames: int = 10
+    turbulence_model: str = "emmae"
 
     def validate(self) -> None:
         if not (self.duration > 0 and math.isfinite(self.duration)):
@@ -88,6 +100,15 @@ class SimConfig:
             raise SimulationError(f"control_source must be 'estimate' or 'measurement', got {self.control_source!r}")
         if self.fdi_engine not in FDI_ENGINES:
             raise SimulationError(f"fdi_engine must be one of {FDI_ENGINES}, got {self.fdi_engine!r}")
+        if self.plant not in PLANTS:
+            raise SimulationError(f"plant must be one of {PLANTS}, got {self.plant!r}")
+        if self.turbulence_model not in TURBULENCE_MODELS:
+            raise SimulationError(f"turbulence_model must be one of {TURBULENCE_MODELS}, got {self.turbulence_model!r}")
+        if self.turbulence_model == "jsbsim" and self.plant != "jsbsim":
+            raise SimulationError("turbulence_model 'jsbsim' needs plant 'jsbsim'")
+        if isinstance(self.jsbsim_frames, bool) or not isinstance(self.jsbsim_frames, (int, np.integer)) \
+                or self.jsbsim_frames < 1:
+            raise SimulationError(f"jsbsim_frames must be a whole number >= 1, got {self.jsbsim_frames!r}")
         if self.fdi is not None and abs(self.fdi.Ts - self.Ts) > 1e-12:
             raise SimulationError(f"FDI period {self.fdi.Ts} differs from the simulation period {self.Ts}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -238,6 +259,27 @@ def make_fdi(cfg: SimConfig, functions: FunctionSet):
     return EmmaeFdi(functions, cfg.fdi, cfg.fdi_kind)
 
 
+def make_plant(cfg: SimConfig, functions: FunctionSet, seed: int = 0):
+    """The truth plant of a run: :class:`Plant` (``cfg.plant == "emmae"``) or :class:`JsbsimPlant` ("jsbsim").
+
+    ``seed`` seeds JSBSim's turbulence (``cfg.turbulence_model == "jsbsim"``).
+
+    Raises
+    ------
+    JsbsimUnavailableError
+        "jsbsim" without the jsbsim package installed.
+    JsbsimModelError
+        JSBSim refused the exported aircraft.
+    """
+    if cfg.plant == "jsbsim":
+        from .jsbsim_plant import JsbsimPlant
+
+        turbulence = cfg.turbulence if cfg.turbulence_model == "jsbsim" else "none"
+        return JsbsimPlant(functions.aircraft, cfg.faults, substeps=cfg.jsbsim_frames, turbulence=turbulence,
+                           seed=seed)
+    return Plant(functions, cfg.faults, cfg.integrator, cfg.substeps)
+
+
 class Simulation:
     """Closed loop of plant, sensors, FDI, supervisor, autopilot and allocator."""
 
@@ -258,10 +300,12 @@ class Simulation:
         # heading psi0: rotate the trim state (body velocity unchanged, yaw set)
         s0[SIXDOF_STATE.index("psi")] = psi0
         seeds = np.random.SeedSequence(cfg.seed).spawn(2)
-        wind = WindModel(cfg.turbulence, cfg.altitude, cfg.V0, cfg.steady_wind, cfg.Ts,
-                         int(seeds[0].generate_state(1)[0]))
+        wind_seed = int(seeds[0].generate_state(1)[0])
+        jsbsim_turbulence = cfg.turbulence_model == "jsbsim"
+        wind = WindModel("none" if jsbsim_turbulence else cfg.turbulence, cfg.altitude, cfg.V0, cfg.steady_wind,
+                         cfg.Ts, wind_seed)
         sensors = Sensors(cfg.sensors, seeds[1])
-        plant = Plant(fs, cfg.faults, cfg.integrator, cfg.substeps)
+        plant = make_plant(cfg, fs, wind_seed)
         plant.reset(s0, trim.surfaces, trim.thrust)
         guidance = copy.deepcopy(cfg.guidance)  # guidance keeps its own progress: each run starts afresh
         autopilot = Autopilot(fs, trim, cfg.V0, cfg.altitude, psi0, guidance, cfg.gains, cfg.Ts)

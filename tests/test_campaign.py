@@ -59,7 +59,10 @@ def _write(tmp_path, text):
 
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
-    assert builtin_campaigns() == ["diagnosis", "nofault", "paper-seeds", "robustness"]
+    assert builtin_campaigns() == ["diagnosis", "nofault", "paper-seeds", "plants", "robustness"]
+    plants = load_campaign("plants")
+    assert plants.n_runs == (7 * 2 + 4) * 10
+    assert plants.axes == ["base", "simulation.plant", "simulation.turbulence_model"]
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor)

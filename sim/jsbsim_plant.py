@@ -1,0 +1,306 @@
+"""JSBSim as a second truth plant: the same aircraft, flown by an independent flight-dynamics engine.
+
+:class:`JsbsimPlant` has the interface :class:`~emmae.sim.simulation.Simulation`
+uses of :class:`~emmae.sim.plant.Plant` (``reset``, ``airdata``,
+``ned_velocity``, ``step``, ``check_airspeed``, ``state``, ``actuators``,
+``thrust``).  The aircraft is exported with
+:func:`emmae.models.jsbsim_export.export_jsbsim` into a temporary JSBSim root
+directory and flown by ``jsbsim.FGFDMExec``; JSBSim integrates its own
+equations of motion (its round, here non-rotating, planet; quaternion attitude;
+its integrators) from the exported aerodynamics.  What stays in Python, shared
+with emmae's plant: the servos and their faults (:class:`Actuators`), the thrust
+lag, and emmae's wind (steady wind plus Dryden turbulence in NED, passed to
+JSBSim as ``atmosphere/wind-{north,east,down}-fps`` and held over each step).
+
+With ``turbulence="light"|"moderate"|"severe"`` the plant switches on JSBSim's
+own turbulence instead (``atmosphere/turb-type`` 3, MIL-F-8785C as written in
+MIL-STD-1797A, with its rotational gusts ``velocities/{p,q,r}-aero-rad_sec``);
+the simulation then gives emmae's wind model no turbulence
+(``simulation.turbulence_model = "jsbsim"``).
+
+The state is read back in emmae's :data:`~emmae.models.SIXDOF_STATE` layout:
+north and east from latitude and longitude on the sphere, down = -altitude,
+body velocity relative to the ground (the planet does not rotate: inertial),
+Euler angles (psi unwrapped: continuous, as emmae integrates it) and body rates.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+
+import numpy as np
+
+from emmae.models import SIXDOF_STATE, SURFACES
+from emmae.models.jsbsim_export import (
+    FT, LBF, PLANET_RADIUS, THRUST_PROPERTY, command_property, export_jsbsim,
+)
+
+from .errors import AirspeedTooLowError, AttitudeLimitError, JsbsimModelError, JsbsimUnavailableError, SimulationError
+from .plant import Actuators
+
+#: JSBSim's MIL-F-8785C turbulence: probability-of-exceedance index of each intensity (3: light, 4:
+#: moderate, 6: severe, JSBSim's table) and the wind speed at 20 ft [kn] (15, 30, 45, as sim/wind.py).
+JSBSIM_TURBULENCE = {"light": (3, 15.0), "moderate": (4, 30.0), "severe": (6, 45.0)}
+KNOT = 0.514444  # [m/s]
+#: JSBSim integrator of each state group: 4 = Adams-Bashforth 3 (JSBSim's eIntegrateType).
+INTEGRATOR = 4
+
+_STATE = [("velocities/u-fps", FT), ("velocities/v-fps", FT), ("velocities/w-fps", FT),
+          ("attitude/phi-rad", 1.0), ("attitude/theta-rad", 1.0), ("attitude/psi-rad", 1.0),
+          ("velocities/p-rad_sec", 1.0), ("velocities/q-rad_sec", 1.0), ("velocities/r-rad_sec", 1.0)]
+_U, _PSI = SIXDOF_STATE.index("u"), SIXDOF_STATE.index("psi")
+_EULER, _VELOCITY = SIXDOF_STATE.range("phi", "psi"), SIXDOF_STATE.range("u", "w")
+_WIND = ("atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps")
+_TOTAL_WIND = ("atmosphere/total-wind-north-fps", "atmosphere/total-wind-east-fps", "atmosphere/total-wind-down-fps")
+
+
+def import_jsbsim():
+    """The ``jsbsim`` module, or :class:`JsbsimUnavailableError` naming the extra that installs it."""
+    try:
+        import jsbsim
+    except ImportError:
+        raise JsbsimUnavailableError(
+            'simulation.plant = "jsbsim" needs the jsbsim package: pip install "emmae[jsbsim]"') from None
+    return jsbsim
+
+
+def load_fdm(root_dir, name: str):
+    """A ``jsbsim.FGFDMExec`` on the JSBSim root directory ``root_dir`` with the aircraft ``name`` loaded.
+
+    Raises
+    ------
+    JsbsimUnavailableError
+        The jsbsim package is not installed.
+    JsbsimModelError
+        JSBSim does not load the aircraft (malformed or incomplete definition).
+    """
+    jsbsim = import_jsbsim()
+    jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
+    messages: list[str] = []
+    previous = None
+    if hasattr(jsbsim, "set_logger"):  # JSBSim >= 1.3: collect its messages for the error (none on stdout)
+        previous = jsbsim.get_logger()
+        jsbsim.set_logger(_collector(jsbsim, messages))
+    try:
+        fdm = jsbsim.FGFDMExec(str(root_dir))
+        fdm.set_debug_level(0)
+        try:
+            loaded = fdm.load_model(name)
+        except Exception as exc:  # JSBSim raises its own errors (jsbsim.BaseError) on a malformed file
+            messages.append(str(exc))
+            loaded = False
+    finally:
+        if previous is not None:
+            jsbsim.set_logger(previous)
+    if not loaded:
+        why = "; ".join(dict.fromkeys(" ".join(m.split()) for m in messages if m.strip())) or "no reason given"
+        raise JsbsimModelError(f"JSBSim refused the aircraft {name!r}: {why}")
+    return fdm
+
+
+def _collector(jsbsim, messages: list):
+    """A ``jsbsim.FGLogger`` appending each record's text to ``messages``."""
+
+    class Collector(jsbsim.FGLogger):
+        def __init__(self):
+            super().__init__()
+            self._parts: list[str] = []
+
+        def set_level(self, level) -> None:
+            self._parts = []
+
+        def file_location(self, filename, line) -> None:
+            self._parts.append(f"{filename}:{line}: ")
+
+        def message(self, message) -> None:
+            self._parts.append(message)
+
+        def format(self, format) -> None:
+            pass
+
+        def flush(self) -> None:
+            text = "".join(self._parts).strip()
+            if text:
+                messages.append(text)
+            self._parts = []
+
+    return Collector()
+
+
+def _body_from_ned(phi: float, theta: float, psi: float) -> np.ndarray:
+    """C_bn of :func:`emmae.models.sixdof.body_from_ned`, in numpy."""
+    cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                                    math.cos(psi), math.sin(psi))
+    return np.array([[cth * cps, cth * sps, -sth],
+                     [sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth],
+                     [cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth]])
+
+
+class JsbsimPlant:
+    """The 6-DOF aircraft flown by JSBSim, with emmae's servos, faults and thrust lag.
+
+    Parameters
+    ----------
+    aircraft : Aircraft
+    faults : FaultSchedule, optional
+    substeps : int
+        JSBSim frames per control period (JSBSim's dt = dt / substeps).
+    V_min : float
+        Airspeed [m/s] below which the run stops with :class:`AirspeedTooLowError`.
+    theta_max : float
+        Pitch angle [rad] beyond which the run stops with :class:`AttitudeLimitError`.
+    turbulence : {"none", "light", "moderate", "severe"}
+        JSBSim's own turbulence (on top of the wind given to :meth:`step`).
+    seed : int
+        Seed of JSBSim's random numbers (its turbulence).
+
+    Raises
+    ------
+    JsbsimUnavailableError
+        The jsbsim package is not installed.
+    JsbsimModelError
+        JSBSim does not load the exported aircraft.
+    """
+
+    def __init__(self, aircraft, faults=None, substeps: int = 10, V_min: float = 8.0,
+                 theta_max: float = math.radians(80), turbulence: str = "none", seed: int = 0):
+        if substeps < 1:
+            raise SimulationError("substeps must be >= 1")
+        if turbulence != "none" and turbulence not in JSBSIM_TURBULENCE:
+            raise SimulationError(f"JSBSim turbulence must be none, light, moderate or severe, got {turbulence!r}")
+        self.aircraft = aircraft
+        self.actuators = Actuators(aircraft, faults)
+        self.substeps = substeps
+        self.V_min = V_min
+        self.theta_max = theta_max
+        self.turbulence = turbulence
+        self.state = np.zeros(len(SIXDOF_STATE))
+        self.thrust = 0.0
+        self._ned_velocity = np.zeros(3)
+        self._theta = SIXDOF_STATE.index("theta")
+        root = tempfile.mkdtemp(prefix="emmae-jsbsim-")
+        try:
+            export_jsbsim(aircraft, root)
+            fdm = load_fdm(root, aircraft.name)
+        finally:
+            shutil.rmtree(root, ignore_errors=True)  # JSBSim has read everything it needs
+        self.fdm = fdm
+        fdm["simulation/gravity-model"] = 0  # central gravity of the spherical planet (see the export)
+        for group in ("rate/rotational", "rate/translational", "position/rotational", "position/translational"):
+            fdm[f"simulation/integrator/{group}"] = INTEGRATOR
+        if turbulence != "none":
+            severity, w20_kn = JSBSIM_TURBULENCE[turbulence]
+            fdm["simulation/randomseed"] = int(seed) % 2**31
+            fdm["atmosphere/turb-type"] = 3  # ttMilspec
+            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = w20_kn * KNOT / FT
+            fdm["atmosphere/turbulence/milspec/severity"] = severity
+        self._dt = None
+        self._origin = (0.0, 0.0)
+        self._radius = PLANET_RADIUS
+        self._wind = np.zeros(3)
+
+    # -- state ------------------------------------------------------------------------------------
+    def _read_state(self) -> None:
+        fdm, s = self.fdm, self.state
+        h = fdm["position/h-sl-ft"] * FT
+        lat, lon = fdm["position/lat-gc-rad"], fdm["position/long-gc-rad"]
+        s[0] = self._origin[0] + lat * self._radius                    # north [m]: arc length on the sphere
+        s[1] = self._origin[1] + lon * self._radius * math.cos(lat)    # east [m]
+        s[2] = -h                                                      # down [m]
+        psi_prev = s[_PSI]
+        for i, (prop, scale) in enumerate(_STATE):
+            s[_U + i] = fdm[prop] * scale
+        # JSBSim's psi is in [0, 2 pi): unwrap it next to the previous value, as emmae integrates it
+        s[_PSI] += 2 * math.pi * round((psi_prev - s[_PSI]) / (2 * math.pi))
+
+    def reset(self, state, surfaces, thrust) -> None:
+        """Start at ``state`` (:data:`SIXDOF_STATE`), surfaces [rad] and thrust [N], in still air."""
+        state = np.asarray(state, dtype=float)
+        ix = {n: SIXDOF_STATE.index(n) for n in SIXDOF_STATE.names}
+        self.actuators.reset(surfaces)
+        self.thrust = float(thrust)
+        fdm = self.fdm
+        altitude = -state[ix["pd"]]
+        self._origin = (state[ix["pn"]], state[ix["pe"]])
+        self._radius = PLANET_RADIUS + altitude
+        self._wind[:] = 0.0
+        for prop in _WIND:
+            fdm[prop] = 0.0
+        fdm["ic/lat-gc-rad"] = 0.0
+        fdm["ic/long-gc-rad"] = 0.0
+        fdm["ic/h-sl-ft"] = altitude / FT
+        for name in ("u", "v", "w"):
+            fdm[f"ic/{name}-fps"] = state[ix[name]] / FT  # body velocity over the ground (no wind at reset)
+        fdm["ic/phi-rad"], fdm["ic/theta-rad"] = state[ix["phi"]], state[ix["theta"]]
+        fdm["ic/psi-true-rad"] = state[ix["psi"]]
+        for name in ("p", "q", "r"):
+            fdm[f"ic/{name}-rad_sec"] = state[ix[name]]
+        self._write_inputs()
+        if not fdm.run_ic():
+            raise JsbsimModelError("JSBSim did not accept the initial conditions")
+        self.state[:] = state
+        self._read_state()
+
+    def _write_inputs(self) -> None:
+        fdm = self.fdm
+        for s, d in zip(SURFACES, self.actuators.position):
+            fdm[command_property(s)] = float(d)
+        fdm[THRUST_PROPERTY] = self.thrust / LBF
+
+    # -- the Plant interface ----------------------------------------------------------------------
+    def airdata(self, wind_ned) -> np.ndarray:
+        """[V, alpha, beta] of the current state in ``wind_ned`` (plus JSBSim's turbulence when on);
+        ``ned_velocity`` is updated by the same call."""
+        s = self.state
+        C_bn = _body_from_ned(*s[_EULER])
+        wind = np.asarray(wind_ned, dtype=float)
+        if self.turbulence != "none":
+            wind = wind + self.turbulence_ned()
+        v_air = s[_VELOCITY] - C_bn @ wind
+        V = math.sqrt(float(v_air @ v_air))
+        self._ned_velocity = C_bn.T @ s[_VELOCITY]
+        return np.array([V, math.atan2(v_air[2], v_air[0]), math.asin(v_air[1] / V) if V > 0 else 0.0])
+
+    @property
+    def ned_velocity(self) -> np.ndarray:
+        """Inertial velocity in NED [m/s] at the last :meth:`airdata` call."""
+        return self._ned_velocity
+
+    def turbulence_ned(self) -> np.ndarray:
+        """JSBSim's turbulence velocity in NED [m/s] of its last frame (total wind minus the wind given)."""
+        fdm = self.fdm
+        return np.array([fdm[p] * FT for p in _TOTAL_WIND]) - self._wind
+
+    def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned, alpha: float) -> None:
+        """Advance by ``dt`` with the commands issued at ``t`` (servo and thrust dynamics as :class:`Plant`).
+
+        ``wind_ned`` [m/s] is held over the step; ``alpha`` [rad] is the angle of attack at ``t``
+        (for surfaces floating with the flow).
+        """
+        self.actuators.step(surface_cmd, t, dt, alpha)
+        ac = self.aircraft
+        T_cmd = min(max(throttle, 0.0), 1.0) * ac.thrust_max
+        self.thrust += (T_cmd - self.thrust) * (1.0 - math.exp(-dt / ac.thrust_tau))
+        fdm = self.fdm
+        if dt != self._dt:
+            fdm.set_dt(dt / self.substeps)
+            self._dt = dt
+        self._write_inputs()
+        self._wind[:] = wind_ned
+        for prop, v in zip(_WIND, self._wind):
+            fdm[prop] = v / FT
+        for _ in range(self.substeps):
+            if not fdm.run():
+                raise SimulationError(f"JSBSim stopped at t = {t + dt:.3f} s")
+        self._read_state()
+        s = self.state
+        if not math.isfinite(float(np.sum(s))):
+            raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
+        if abs(s[self._theta]) > self.theta_max:
+            raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
+
+    def check_airspeed(self, V: float, t: float) -> None:
+        """Stop (AirspeedTooLowError) when the airspeed [m/s] at ``t`` is below ``V_min``."""
+        if V < self.V_min:
+            raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {self.V_min} m/s at t = {t:.3f} s")
