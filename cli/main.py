@@ -144,6 +144,9 @@ def _cmd_simulate(args) -> int:
     figs = [] if args.no_figures else write_all(r, out, sc.second_stage, scenario=sc.name, fmt=args.format,
                                                  dpi=args.dpi, nofault_pair=pair)
     print(f"scenario {sc.name}: {sc.description}")
+    if sc.config.plant != "emmae":
+        print(f"  truth plant: {sc.config.plant}"
+              + (" in its own turbulence" if sc.config.turbulence_model == "jsbsim" else ""))
     if r.stopped:
         print(f"  run stopped early: {r.stopped}")
     for f in m.get("faults", []):

@@ -144,7 +144,8 @@ def aircraft_xml(ac: Aircraft) -> str:
     w("    <J2>0</J2>\n  </planet>\n\n")
 
     w("  <!-- Minimal ground contact so that JSBSim has something to stand on; the aircraft is\n"
-      "       flown in the air only (emmae's plant has no ground). -->\n")
+      "       flown in the air only (emmae's plant has no ground).  Locations are in JSBSim's\n"
+      "       structural frame (x aft, y right, z up): a nose point 1 m ahead, two 1 m out, 0.5 m below. -->\n")
     w("  <ground_reactions>\n")
     for name, (x, y) in {"nose": (-1.0, 0.0), "left": (0.5, -1.0), "right": (0.5, 1.0)}.items():
         w(f'    <contact type="STRUCTURE" name="{name}">\n'

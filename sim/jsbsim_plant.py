@@ -49,6 +49,7 @@ INTEGRATOR = 4
 _STATE = [("velocities/u-fps", FT), ("velocities/v-fps", FT), ("velocities/w-fps", FT),
           ("attitude/phi-rad", 1.0), ("attitude/theta-rad", 1.0), ("attitude/psi-rad", 1.0),
           ("velocities/p-rad_sec", 1.0), ("velocities/q-rad_sec", 1.0), ("velocities/r-rad_sec", 1.0)]
+_PN, _PE, _PD = (SIXDOF_STATE.index(n) for n in ("pn", "pe", "pd"))
 _U, _PSI = SIXDOF_STATE.index("u"), SIXDOF_STATE.index("psi")
 _EULER, _VELOCITY = SIXDOF_STATE.range("phi", "psi"), SIXDOF_STATE.range("u", "w")
 _WIND = ("atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps")
@@ -205,12 +206,14 @@ class JsbsimPlant:
         fdm, s = self.fdm, self.state
         h = fdm["position/h-sl-ft"] * FT
         lat, lon = fdm["position/lat-gc-rad"], fdm["position/long-gc-rad"]
-        s[0] = self._origin[0] + lat * self._radius                    # north [m]: arc length on the sphere
-        s[1] = self._origin[1] + lon * self._radius * math.cos(lat)    # east [m]
-        s[2] = -h                                                      # down [m]
+        s[_PN] = self._origin[0] + lat * self._radius                  # north [m]: arc length on the sphere
+        s[_PE] = self._origin[1] + lon * self._radius * math.cos(lat)  # east [m]
+        s[_PD] = -h                                                    # down [m]
         psi_prev = s[_PSI]
         for i, (prop, scale) in enumerate(_STATE):
             s[_U + i] = fdm[prop] * scale
+        if not math.isfinite(float(np.sum(s))):
+            return
         # JSBSim's psi is in [0, 2 pi): unwrap it next to the previous value, as emmae integrates it
         s[_PSI] += 2 * math.pi * round((psi_prev - s[_PSI]) / (2 * math.pi))
 

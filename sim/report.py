@@ -163,7 +163,8 @@ def plants_table(df, seeds: tuple[int, int]) -> str:
 
     Per fault and plant configuration (:data:`PLANT_RUNS`): the median and the worst over the
     seeds (a fault never isolated counts as infinitely late, as in :func:`table_from_results`);
-    and the median over seeds of the paired difference |t_JSBSim - t_emmae| in emmae's wind (a
+    and the median and the largest over seeds of the paired difference |t_JSBSim - t_emmae|
+    [s], over the seeds where both isolated the fault, in emmae's wind (a
     seed gives both plants the same sensor noise and the same gusts; JSBSim's own turbulence is
     another wind, not paired).  Per scenario: false-alarm time on each.
     """
@@ -177,7 +178,7 @@ def plants_table(df, seeds: tuple[int, int]) -> str:
     n = seeds[1] - seeds[0] + 1
     head = " | ".join(f"{label} [s]" for label in labels)
     lines = [f"| scenario | fault | isolation median: {head} | worst of {n}: {head} "
-             f"| paired difference JSBSim - emmae, median [s] |",
+             f"| paired difference JSBSim - emmae, median / worst [s] |",
              "|---|---|" + "---|" * (2 * len(labels) + 1)]
     lines[0] = lines[0].replace(f"median: {labels[0]} [s] | ", f"median, {labels[0]} [s] | ")
     for name in TABLE_SCENARIOS:
@@ -198,7 +199,7 @@ def plants_table(df, seeds: tuple[int, int]) -> str:
             diff = (b.loc[both] - a.loc[both]).abs()
             lines.append(f"| {name}{' (second stage)' if filtered else ''} | {f['surface']} {f['kind']} "
                          f"{f['start']:g}-{f['end']:g} s | {med} | {worst} "
-                         f"| {fmt(float(diff.median())) if len(diff) else '-'} |")
+                         f"| {f'{fmt(float(diff.median()))} / {fmt(float(diff.max()))}' if len(diff) else '-'} |")
         runs = d.drop_duplicates("run_id")
         fa = []
         for label in labels:

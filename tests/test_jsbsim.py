@@ -232,7 +232,30 @@ def test_plants_table_pairs_seeds_and_counts_never():
     text = plants_table(pd.DataFrame(rows), (1, 3))
     row = [line for line in text.splitlines() if "de1 lock" in line][0]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2:] == ["2.00", "2.00", "5.00", "3.00", "never (1/3)", "6.00", "0.25"]
+    assert cells[2:] == ["2.00", "2.00", "5.00", "3.00", "never (1/3)", "6.00", "0.25 / 0.50"]
     fa = [line for line in text.splitlines() if "false-alarm" in line][0]
     assert "emmae: median 0.00 s, worst 0.50 s, in 1/3 runs" in fa
     assert all(line.count("|") == text.splitlines()[0].count("|") for line in text.splitlines())
+
+
+def test_cli_refused_model_and_missing_jsbsim_exit_2_with_the_reason(tmp_path, monkeypatch, capsys):
+    from emmae.cli.main import main
+
+    good = jexport.aircraft_xml
+    monkeypatch.setattr(jexport, "aircraft_xml", lambda ac: good(ac).replace("</metrics>", ""))
+    assert main(["export", "jsbsim", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("emmae: JSBSim refused the aircraft 'paper_uav'") and "Traceback" not in err
+    monkeypatch.setattr(jexport, "aircraft_xml", good)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "s"\n[simulation]\nduration = 1.0\nplant = "jsbsim"\n[fdi]\nenabled = false\n')
+    monkeypatch.setitem(sys.modules, "jsbsim", None)
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "out"), "--no-figures"]) == 2
+    assert 'pip install "emmae[jsbsim]"' in capsys.readouterr().err
+
+
+def test_a_diverging_jsbsim_state_is_a_simulation_error(aircraft, trim):
+    p = JsbsimPlant(aircraft)
+    p.reset(trim.state, trim.surfaces, trim.thrust)
+    with pytest.raises(SimulationError, match="non-finite state at t = 0.010 s"):
+        p.step(0.0, 0.01, trim.surfaces, math.nan, np.zeros(3), trim.alpha)
