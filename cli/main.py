@@ -233,13 +233,24 @@ def _cmd_replay(args) -> int:
 
 
 def _cmd_table(args) -> int:
-    from emmae.sim.report import comparison_table, plants_comparison, update_block, update_readme
+    from emmae.sim.report import comparison_table, envelope_table, plants_comparison, update_block, update_readme
 
+    if args.plants and args.envelope is not None:
+        raise UsageError("--plants and --envelope: give one of them")
     if args.plants:  # the plants campaign: emmae's plant and JSBSim side by side
         text = plants_comparison(jobs=args.jobs, out=args.campaign_dir)
         print(text)
         if args.update_readme:
             update_block(args.update_readme, "plants", text)
+            print(f"updated {args.update_readme}")
+        return 0
+    if args.envelope is not None:
+        from emmae.sim.campaign.summary import read_results
+
+        text = envelope_table(read_results(args.envelope))
+        print(text)
+        if args.update_readme:
+            update_block(args.update_readme, "envelope", text)
             print(f"updated {args.update_readme}")
         return 0
     text = comparison_table(jobs=args.jobs, out=args.campaign_dir)  # campaign errors reach main's handler
@@ -416,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plants", action="store_true",
                    help="fly the plants campaign instead (the paper scenarios on emmae's plant and on JSBSim) and "
                         "print their side-by-side table (its README block: plants)")
+    s.add_argument("--envelope", default=None, metavar="DIR",
+                   help="instead: the control envelope table from the results of `emmae campaign control --out DIR`")
     s.set_defaults(func=_cmd_table)
 
     s = sub.add_parser("settings", help="list every FDI setting: scenario key, default, unit, range, paper reference")

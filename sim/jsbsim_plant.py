@@ -36,7 +36,10 @@ from emmae.models.jsbsim_export import (
     FT, LBF, PLANET_RADIUS, THRUST_PROPERTY, command_property, export_jsbsim,
 )
 
-from .errors import AirspeedTooLowError, AttitudeLimitError, JsbsimModelError, JsbsimUnavailableError, SimulationError
+from .errors import (
+    AirspeedTooLowError, AttitudeLimitError, GroundContactError, JsbsimModelError, JsbsimUnavailableError,
+    NonFiniteStateError, SimulationError,
+)
 from .plant import Actuators
 
 #: JSBSim's MIL-F-8785C turbulence: probability-of-exceedance index of each intensity (3: light, 4:
@@ -151,6 +154,8 @@ class JsbsimPlant:
         Airspeed [m/s] below which the run stops with :class:`AirspeedTooLowError`.
     theta_max : float
         Pitch angle [rad] beyond which the run stops with :class:`AttitudeLimitError`.
+        As :class:`Plant`, the run also stops with :class:`GroundContactError` at 0 m of
+        altitude and with :class:`NonFiniteStateError` when the state stops being finite.
     turbulence : {"none", "light", "moderate", "severe"}
         JSBSim's own turbulence (on top of the wind given to :meth:`step`).
     seed : int
@@ -299,7 +304,9 @@ class JsbsimPlant:
         self._read_state()
         s = self.state
         if not math.isfinite(float(np.sum(s))):
-            raise SimulationError(f"non-finite state at t = {t + dt:.3f} s")
+            raise NonFiniteStateError(f"non-finite state at t = {t + dt:.3f} s")
+        if s[_PD] >= 0.0:
+            raise GroundContactError(f"ground contact at t = {t + dt:.3f} s")
         if abs(s[self._theta]) > self.theta_max:
             raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
 

@@ -15,7 +15,8 @@ from emmae.models import SIXDOF_STATE, SURFACES, trim_straight_level  # noqa: E4
 from emmae.models.jsbsim_export import FT, export_jsbsim  # noqa: E402
 from emmae.sim import SimConfig, Simulation  # noqa: E402
 from emmae.sim.errors import (  # noqa: E402
-    JsbsimModelError, JsbsimUnavailableError, ScenarioFileError, SimulationError,
+    GroundContactError, JsbsimModelError, JsbsimUnavailableError, NonFiniteStateError, ScenarioFileError,
+    SimulationError,
 )
 from emmae.sim.jsbsim_plant import JsbsimPlant, load_fdm  # noqa: E402
 from emmae.sim.metrics import metrics  # noqa: E402
@@ -254,8 +255,15 @@ def test_cli_refused_model_and_missing_jsbsim_exit_2_with_the_reason(tmp_path, m
     assert 'pip install "emmae[jsbsim]"' in capsys.readouterr().err
 
 
-def test_a_diverging_jsbsim_state_is_a_simulation_error(aircraft, trim):
+def test_jsbsim_plant_stops_as_emmae_plant_does(aircraft, trim):
     p = JsbsimPlant(aircraft)
     p.reset(trim.state, trim.surfaces, trim.thrust)
-    with pytest.raises(SimulationError, match="non-finite state at t = 0.010 s"):
+    with pytest.raises(NonFiniteStateError, match="non-finite state at t = 0.010 s") as e:
         p.step(0.0, 0.01, trim.surfaces, math.nan, np.zeros(3), trim.alpha)
+    assert e.value.reason == "non-finite"
+    low = trim.state.copy()
+    low[SIXDOF_STATE.index("pd")] = -0.01  # 1 cm above the ground, pitched 0.1 rad below the flight path
+    low[SIXDOF_STATE.index("theta")] -= 0.1
+    p.reset(low, trim.surfaces, trim.thrust)
+    with pytest.raises(GroundContactError, match="ground contact at t = 0.010 s"):
+        p.step(0.0, 0.01, trim.surfaces, trim.throttle, np.zeros(3), trim.alpha)
