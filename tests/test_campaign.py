@@ -59,20 +59,24 @@ def _write(tmp_path, text):
 
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
-    assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "robustness"]
+    assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness"]
     ctl = load_campaign("control")
     # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (6 lock values + 2 hardovers)
     assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (6 + 2)
     raws = [ctl.variant_raw(v) for v in ctl.variants]
     assert {r["simulation"]["reconfigure"] for r in raws} == {False, True}
     assert {r["faults"][0]["kind"] for r in raws} == {"lock", "hardover"}
+    plants = load_campaign("plants")
+    assert plants.n_runs == (7 * 2 + 4) * 10
+    assert plants.axes == ["base", "simulation.plant", "simulation.turbulence_model"]
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor)
     assert len(diag.variants) == (80 + 10 + 10) * 5 and diag.n_runs == len(diag.variants)
     assert load_campaign("paper-seeds").n_runs == 7 * 2 * 20
     nofault = load_campaign("nofault")
-    assert nofault.n_runs == 2 * 2 * 20 and nofault.duration == 300.0
+    # supervisor x preset in the paper's turbulence, and both presets with rotational gusts
+    assert nofault.n_runs == (2 * 2 + 2) * 20 and nofault.duration == 300.0
     rob = load_campaign("robustness")
     # locks: 5 surfaces x 8 values x (4 speeds straight + circuit) x 3 turbulences; sine and square floats
     # 5 x 4 periods x 3 amplitudes, hardovers 5 x 2, losses 5 x 3, each on both paths x 3 turbulences

@@ -163,6 +163,7 @@ def test_null_space_injection_isolates_a_near_trim_lock_sooner_at_no_flight_cost
             st.supervisor.enabled = True
             cfg = SimConfig(duration=25.0, faults=FaultSchedule([Fault("de1", "lock", 10.0, 25.0, value=-1 * DEG)]),
                             fdi=st, seed=seed, reconfigure=False, turbulence="light",
+                            rotational_gusts=False,  # the paper's turbulence (README: "Rotational gusts and the FDI")
                             injection=InjectionSettings() if inj else None)
             r = Simulation(cfg, compiled).run()
             dec = [e for e in r.events if e.kind == "declared"]
