@@ -316,9 +316,10 @@ class ControlAllocator:
             raise AllocationError("eps must be positive (it makes the QP strictly convex)")
         if s.failed_command not in FAILED_COMMANDS:
             raise AllocationError(f"failed_command must be one of {', '.join(FAILED_COMMANDS)}, got {s.failed_command!r}")
-        if not (s.active_tol >= 0 and math.isfinite(s.active_tol)):
+        if (isinstance(s.active_tol, bool) or not isinstance(s.active_tol, (int, float))
+                or not (s.active_tol >= 0 and math.isfinite(s.active_tol))):
             raise AllocationError(f"active_tol must be a finite number >= 0, got {s.active_tol!r}")
-        self._rate_arg, self._twin, self._command_prev = rate, None, None
+        self._rate_arg, self._twin = rate, None
         self.solver = solver
         self.failed: dict[int, float] = {}
         # scaling: delta = c + D x, x in [-1, 1] for the position limits
@@ -412,7 +413,9 @@ class ControlAllocator:
         estimates and flags the result ``degraded``.
         """
         i = self.surface_index(surface)
-        d = float(deflection) if isinstance(deflection, (int, float, np.floating, np.integer)) else math.nan
+        ok = (not isinstance(deflection, (bool, np.bool_, str, bytes)) and np.ndim(deflection) == 0
+              and np.issubdtype(np.asarray(deflection).dtype, np.number))
+        d = float(deflection) if ok else math.nan
         if not math.isfinite(d):
             raise AllocationError(f"estimated deflection of {SURFACES.names[i]} is not a finite number: {deflection!r}")
         self.failed[i] = min(max(d, self.lower[i]), self.upper[i])
@@ -545,13 +548,10 @@ class ControlAllocator:
         """The result, with the commands of failed surfaces (``failed_command``)."""
         command = delta
         if self.failed and self.settings.failed_command == "healthy":
-            twin = self._healthy_twin()
-            prev = delta_prev if self._command_prev is None or delta_prev is None else self._command_prev
-            free = twin.allocate(v, prev, prefer=prefer)
+            free = self._healthy_twin().allocate(v, delta_prev, prefer=prefer)
             command = delta.copy()
             for i in self.failed:
                 command[i] = free.delta[i]
-        self._command_prev = command
         return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol, self.settings.active_tol,
                                 command, self.degraded)
 

@@ -150,12 +150,13 @@ def aircraft_xml(ac: Aircraft) -> str:
     w("    <J2>0</J2>\n  </planet>\n\n")
 
     w("  <!-- Minimal ground contact so that JSBSim has something to stand on; the aircraft is\n"
-      "       flown in the air only (emmae's plant has no ground).  Locations are in JSBSim's\n"
-      "       structural frame (x aft, y right, z up): a nose point 1 m ahead, two 1 m out, 0.5 m below. -->\n")
+      "       flown in the air only: the run stops, as on emmae's plant, when the CG reaches the\n"
+      "       ground (the contact points are at the CG's height, so they touch then too).  Locations\n"
+      "       are in JSBSim's structural frame (x aft, y right, z up): a nose point 1 m ahead, two 1 m out. -->\n")
     w("  <ground_reactions>\n")
     for name, (x, y) in {"nose": (-1.0, 0.0), "left": (0.5, -1.0), "right": (0.5, 1.0)}.items():
         w(f'    <contact type="STRUCTURE" name="{name}">\n'
-          f'      <location unit="M"><x>{x}</x><y>{y}</y><z>-0.5</z></location>\n'
+          f'      <location unit="M"><x>{x}</x><y>{y}</y><z>0</z></location>\n'
           "      <static_friction>0.8</static_friction>\n      <dynamic_friction>0.5</dynamic_friction>\n"
           f'      <spring_coeff unit="N/M">{_num(20 * ac.m * ac.g)}</spring_coeff>\n'
           f'      <damping_coeff unit="N/M/SEC">{_num(4 * ac.m)}</damping_coeff>\n'

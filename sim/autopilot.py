@@ -46,8 +46,8 @@ def wrap(a: float) -> float:
 class AutopilotGains:
     """Loop gains (chosen for the default aircraft; rates in 1/s)."""
 
-    K_rates: tuple = (8.0, 6.0, 3.0)
-    K_rates_i: tuple = (12.0, 8.0, 0.0)  # [1/s^2] rate-error integrals into omega_dot_d (0: none on that axis;
+    K_rates: tuple = (12.0, 6.0, 3.0)
+    K_rates_i: tuple = (18.0, 8.0, 0.0)  # [1/s^2] rate-error integrals into omega_dot_d (0: none on that axis;
                                          # yaw has the sideslip integral of the middle loop)
     K_aw: float = 5.0                   # [1/s] back-calculation anti-windup of the rate integrals
     z_max: float = 200.0                # [rad/s^2] bound of each rate integral (a safety net: the back-calculation bounds it first)

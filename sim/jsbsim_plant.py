@@ -309,12 +309,12 @@ class JsbsimPlant:
             fdm[gust_rate_property(axis)] = float(g)
         for _ in range(self.substeps):
             if not fdm.run():
-                raise SimulationError(f"JSBSim stopped at t = {t + dt:.3f} s")
+                raise NonFiniteStateError(f"JSBSim stopped at t = {t + dt:.3f} s")
         self._read_state()
         s = self.state
         if not math.isfinite(float(np.sum(s))):
             raise NonFiniteStateError(f"non-finite state at t = {t + dt:.3f} s")
-        if s[_PD] >= 0.0:
+        if s[_PD] >= 0.0 or any(self.fdm[f"contact/unit[{k}]/WOW"] for k in range(3)):
             raise GroundContactError(f"ground contact at t = {t + dt:.3f} s")
         if abs(s[self._theta]) > self.theta_max:
             raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")

@@ -12,9 +12,11 @@ end for removals; ``null`` when it did not happen in the window):
 ``dhat_error_deg``       |deflection estimate - true deflection| 2 s after isolation [deg]
 ``wrong_isolation``      another surface's p_j above 0.9 during the window
 ``bank_max_deg``         largest |bank angle| during the fault [deg]
-``altitude_loss_m``      largest altitude below the autopilot's reference from
+``altitude_loss_m``      largest altitude below the lower of the autopilot's
+                         reference and the altitude at the fault's start, from
                          ``CONTROL_SETTLE`` after the start to the fault's end [m]
-                         (0 when never below it)
+                         (0 when never below it; a climb ordered during the fault
+                         is no loss)
 ``controlled``           the run flew through the fault's window with the bank
                          under ``BANK_LIMIT_DEG`` and the loss under ``ALTITUDE_LOSS_LIMIT``
 
@@ -51,7 +53,9 @@ def control_metrics(r: SimResult, start: float, end: float) -> dict:
     win = (t >= start) & (t < end)
     late = win & (t >= start + CONTROL_SETTLE)
     bank = float(np.degrees(np.max(np.abs(r["phi"][win])))) if win.any() else 0.0
-    below = r["h_ref"][late] + r["pd"][late]  # reference minus altitude (altitude = -pd)
+    k0 = int(np.searchsorted(t, start))
+    h0 = -float(r["pd"][min(k0, len(t) - 1)])
+    below = np.minimum(r["h_ref"][late], h0) + r["pd"][late]  # reference minus altitude (altitude = -pd)
     loss = max(0.0, float(np.max(below))) if below.size else 0.0
     flown = r.stopped is None or t[-1] >= end - 1e-9
     return {"bank_max_deg": round(bank, 3), "altitude_loss_m": round(loss, 3),

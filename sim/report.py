@@ -215,7 +215,7 @@ def plants_table(df, seeds: tuple[int, int]) -> str:
     n = seeds[1] - seeds[0] + 1
     head = " | ".join(f"{label} [s]" for label in labels)
     lines = [f"| scenario | fault | isolation median: {head} | worst of {n}: {head} "
-             f"| paired difference JSBSim - emmae, median / worst [s] |",
+             f"| paired difference, absolute, JSBSim vs emmae, median / worst [s] |",
              "|---|---|" + "---|" * (2 * len(labels) + 1)]
     lines[0] = lines[0].replace(f"median: {labels[0]} [s] | ", f"median, {labels[0]} [s] | ")
     for name in TABLE_SCENARIOS:

@@ -136,6 +136,11 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
                                 f"expected {' or '.join(TURBULENCE_MODELS)}, got {cfg.turbulence_model!r}", source)
     if cfg.turbulence_model == "jsbsim" and cfg.plant != "jsbsim":
         raise ScenarioFileError("simulation.turbulence_model", 'JSBSim\'s turbulence needs plant = "jsbsim"', source)
+    if cfg.turbulence_model == "jsbsim" and not isinstance(cfg.turbulence, str):
+        raise ScenarioFileError("simulation.turbulence", "JSBSim's turbulence takes the intensity by name "
+                                f"({', '.join(W20)}), got {cfg.turbulence!r}", source)
+    if not cfg.altitude > 0:
+        raise ScenarioFileError("simulation.altitude", f"must be above the ground (> 0 m), got {cfg.altitude}", source)
     if cfg.jsbsim_frames < 1:
         raise ScenarioFileError("simulation.jsbsim_frames", f"must be >= 1, got {cfg.jsbsim_frames}", source)
     if cfg.seed < 0:
@@ -214,6 +219,9 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         for n, w in enumerate(g.get("waypoints", [])):
             if not (isinstance(w, list) and len(w) == 4 and all(isinstance(x, (int, float)) for x in w)):
                 raise ScenarioFileError(f"guidance.waypoints[{n}]", "expected [north_m, east_m, altitude_m, speed_m_s]", source)
+            if not w[2] > 0:
+                raise ScenarioFileError(f"guidance.waypoints[{n}]", f"altitude must be above the ground (> 0 m), "
+                                        f"got {w[2]}", source)
             wps.append(Waypoint(*(float(x) for x in w)))
         if len(wps) < 2:
             raise ScenarioFileError("guidance.waypoints", "at least two waypoints are needed", source)

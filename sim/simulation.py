@@ -39,7 +39,7 @@ from .errors import SimulationError
 from .faults import FaultSchedule
 from .plant import Plant
 from .sensors import Sensors, SensorSettings
-from .wind import WindModel, w20_of
+from .wind import W20, WindModel, w20_of
 
 N = len(SURFACES)
 FDI_ENGINES = ("auto", "c", "python")
@@ -115,6 +115,15 @@ class SimConfig:
             raise SimulationError(f"turbulence_model must be one of {TURBULENCE_MODELS}, got {self.turbulence_model!r}")
         if self.turbulence_model == "jsbsim" and self.plant != "jsbsim":
             raise SimulationError("turbulence_model 'jsbsim' needs plant 'jsbsim'")
+        if self.turbulence_model == "jsbsim" and not (isinstance(self.turbulence, str) and self.turbulence in W20):
+            raise SimulationError(f"turbulence_model 'jsbsim' takes the intensity by name ({', '.join(W20)}), "
+                                  f"got {self.turbulence!r}")
+        if not (isinstance(self.altitude, (int, float)) and math.isfinite(self.altitude) and self.altitude > 0):
+            raise SimulationError(f"altitude must be above the ground (> 0 m), got {self.altitude!r}")
+        if self.guidance is not None:
+            low = [wp.altitude for wp in self.guidance.waypoints if not wp.altitude > 0]
+            if low:
+                raise SimulationError(f"waypoint altitude must be above the ground (> 0 m), got {low[0]!r}")
         if isinstance(self.jsbsim_frames, bool) or not isinstance(self.jsbsim_frames, (int, np.integer)) \
                 or self.jsbsim_frames < 1:
             raise SimulationError(f"jsbsim_frames must be a whole number >= 1, got {self.jsbsim_frames!r}")
@@ -377,7 +386,7 @@ class Simulation:
                 if fdi is not None and cfg.reconfigure:
                     fdi.apply_to(allocator)
                 res = allocator.allocate(v, alloc_prev, prefer=None if inject is None else inject.offset(t))
-                alloc_prev = res.delta
+                alloc_prev = res.command  # what the servos were told: the next step's rate windows
                 shortfall = res.residual
                 exc = fdi.excitation(t) if fdi is not None else np.zeros(N)
                 u = res.command + exc

@@ -301,15 +301,15 @@ def test_surfaces_are_addressed_by_name_or_valid_index_only(compiled):
             al.merge_limits(surface, 0.0)
         with pytest.raises(AllocationError, match=msg):
             al.restore(surface)
-    for d in (np.nan, np.inf, "1", None):
+    for d in (np.nan, np.inf, "1", None, True, np.array([0.1, 0.2])):
         with pytest.raises(AllocationError, match="not a finite number"):
             al.merge_limits("de1", d)
     # a refused merge or restore leaves nothing half-done
     assert al.failed == before[0]
     np.testing.assert_array_equal(al.bounds()[0], before[1][0])
     np.testing.assert_array_equal(al.bounds()[1], before[1][1])
-    al.merge_limits(np.int64(3), 1 * DEG)
-    assert set(al.failed) == {0, 3}
+    al.merge_limits(np.int64(3), np.array(1 * DEG))  # a 0-d array is a number
+    assert set(al.failed) == {0, 3} and al.failed[3] == 1 * DEG
 
 
 def test_every_surface_failed_is_a_flagged_degraded_mode(compiled, aircraft):

@@ -61,8 +61,8 @@ def _write(tmp_path, text):
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness"]
     ctl = load_campaign("control")
-    # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (6 lock values + 2 hardovers)
-    assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (6 + 2)
+    # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (8 lock values + 2 hardovers)
+    assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (8 + 2)
     raws = [ctl.variant_raw(v) for v in ctl.variants]
     assert {r["simulation"]["reconfigure"] for r in raws} == {False, True}
     assert {r["faults"][0]["kind"] for r in raws} == {"lock", "hardover"}

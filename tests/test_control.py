@@ -95,6 +95,19 @@ def test_ground_contact_stops_the_run_with_its_reason(compiled):
     assert not control_metrics(r, 5.0, 35.0)["controlled"]
 
 
+def test_altitude_at_or_below_the_ground_is_refused():
+    from emmae.sim.errors import ScenarioFileError, SimulationError
+    from emmae.sim.scenario import scenario_from_dict
+
+    with pytest.raises(SimulationError, match="altitude must be above the ground"):
+        SimConfig(altitude=0.0).validate()
+    for key, table in (("simulation.altitude", {"simulation": {"altitude": -5.0}}),
+                       ("guidance.waypoints[1]", {"guidance": {"waypoints": [[0, 0, 100, 30], [500, 0, 0, 30]]}})):
+        with pytest.raises(ScenarioFileError, match="above the ground") as e:
+            scenario_from_dict({"name": "low", **table})
+        assert e.value.key == key
+
+
 def test_plant_refuses_to_go_below_the_ground(compiled):
     trim = trim_straight_level(compiled.aircraft, 30.0, 100.0)
     plant = Plant(compiled)
@@ -153,8 +166,5 @@ def test_a_removed_surface_is_free_at_once(compiled):
         assert fault["declared"] is not None and fault["controlled"]
         ev = [e.t for e in r.events if e.surface == "de1" and e.kind == "removed"]
         removal[mode] = ev[0] - 15.0 if ev else math.inf
-        declared = r.fdi_declared[:, 2]
-        k = np.flatnonzero(declared)[-1] + 1      # first step after the removal
-        assert r["cmd_de1"][k + 1] != pytest.approx(r.fdi_dhat[k, 2], abs=1e-3 * DEG) or mode == "estimate"
     assert removal["healthy"] <= 1.5
     assert removal["estimate"] > removal["healthy"]

@@ -283,3 +283,22 @@ def test_jsbsim_plant_stops_as_emmae_plant_does(aircraft, trim):
     p.reset(low, trim.surfaces, trim.thrust)
     with pytest.raises(GroundContactError, match="ground contact at t = 0.010 s"):
         p.step(0.0, 0.01, trim.surfaces, trim.throttle, np.zeros(3), trim.alpha)
+
+
+def test_jsbsim_plant_stops_at_the_ground_from_a_gentle_descent(compiled, aircraft, trim):
+    """From 3 m, pitched 0.1 rad below the flight path (sinking about 3 m/s, where springs 0.5 m
+    below the CG used to hold it up): both plants stop at the ground within a few samples of
+    each other (JSBSim's contact points are at the CG's height)."""
+    start = trim.state.copy()
+    start[SIXDOF_STATE.index("pd")] = -3.0
+    start[SIXDOF_STATE.index("theta")] -= 0.1
+    when = {}
+    for name, plant in (("emmae", Plant(compiled)), ("jsbsim", JsbsimPlant(aircraft))):
+        plant.reset(start, trim.surfaces, trim.thrust)
+        with pytest.raises(GroundContactError):
+            for k in range(1000):
+                air = plant.airdata(np.zeros(3))
+                plant.step(k * 0.01, 0.01, trim.surfaces, trim.throttle, np.zeros(3), float(air[1]))
+        when[name] = k * 0.01
+    assert 0.5 < when["emmae"] < 4.0
+    assert abs(when["jsbsim"] - when["emmae"]) <= 0.05

@@ -23,8 +23,7 @@ def test_trim_holds_for_60_s(compiled):
     h, V = -r["pd"], r["V"]
     assert np.max(np.abs(h - 100.0)) < 1.0      # documented bound: altitude +-1 m
     assert np.max(np.abs(V - 30.0)) < 0.5       # airspeed +-0.5 m/s
-    # raw 5 deg/s gyros into the rate integrals of the inner loop: 3.2 deg here (2.97 without them)
-    assert np.max(np.abs(r["phi"])) < 3.5 * DEG
+    assert np.max(np.abs(r["phi"])) < 3 * DEG
     assert np.all(np.isfinite(r.data))
 
 

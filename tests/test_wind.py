@@ -218,7 +218,7 @@ def test_rotational_gusts_enter_only_the_rate_damping(registry, aircraft, rng):
 
 
 def test_rotational_gusts_in_the_closed_loop(compiled):
-    """Same seed with and without rotational gusts: the same linear gusts; p_g, q_g, r_g logged in NED and
+    """Same seed with and without rotational gusts: the same linear gusts at the start; p_g, q_g, r_g logged in NED and
     zero when switched off; the roll rate responds to them."""
     runs = {rot: Simulation(SimConfig(duration=20.0, turbulence="severe", seed=2, rotational_gusts=rot,
                                       control_source="measurement"), compiled).run() for rot in (True, False)}
