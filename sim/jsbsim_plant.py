@@ -36,11 +36,8 @@ from emmae.models.jsbsim_export import (
     FT, LBF, PLANET_RADIUS, THRUST_PROPERTY, command_property, export_jsbsim, gust_rate_property,
 )
 
-from .errors import (
-    AirspeedTooLowError, AttitudeLimitError, GroundContactError, JsbsimModelError, JsbsimUnavailableError,
-    NonFiniteStateError, SimulationError,
-)
-from .plant import Actuators
+from .errors import JsbsimModelError, JsbsimUnavailableError, NonFiniteStateError, SimulationError
+from .plant import Actuators, check_airspeed, check_state
 
 #: JSBSim's MIL-F-8785C turbulence: probability-of-exceedance index of each intensity (3: light, 4:
 #: moderate, 6: severe, JSBSim's table) and the wind speed at 20 ft [kn] (15, 30, 45, as sim/wind.py).
@@ -184,7 +181,6 @@ class JsbsimPlant:
         self.state = np.zeros(len(SIXDOF_STATE))
         self.thrust = 0.0
         self._ned_velocity = np.zeros(3)
-        self._theta = SIXDOF_STATE.index("theta")
         root = tempfile.mkdtemp(prefix="emmae-jsbsim-")
         try:
             export_jsbsim(aircraft, root)
@@ -311,15 +307,9 @@ class JsbsimPlant:
             if not fdm.run():
                 raise NonFiniteStateError(f"JSBSim stopped at t = {t + dt:.3f} s")
         self._read_state()
-        s = self.state
-        if not math.isfinite(float(np.sum(s))):
-            raise NonFiniteStateError(f"non-finite state at t = {t + dt:.3f} s")
-        if s[_PD] >= 0.0 or any(self.fdm[f"contact/unit[{k}]/WOW"] for k in range(3)):
-            raise GroundContactError(f"ground contact at t = {t + dt:.3f} s")
-        if abs(s[self._theta]) > self.theta_max:
-            raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
+        touching = any(self.fdm[f"contact/unit[{k}]/WOW"] for k in range(3))
+        check_state(self.state, t + dt, self.theta_max, on_ground=touching)
 
     def check_airspeed(self, V: float, t: float) -> None:
         """Stop (AirspeedTooLowError) when the airspeed [m/s] at ``t`` is below ``V_min``."""
-        if V < self.V_min:
-            raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {self.V_min} m/s at t = {t:.3f} s")
+        check_airspeed(V, t, self.V_min)

@@ -13,6 +13,26 @@ from .faults import FaultSchedule
 
 
 N = len(SURFACES)
+_DOWN, _THETA = SIXDOF_STATE.index("pd"), SIXDOF_STATE.index("theta")
+
+
+def check_state(state, t: float, theta_max: float, on_ground: bool = False) -> None:
+    """The documented stops after a step to ``t`` [s], for every plant: a non-finite state
+    (:class:`NonFiniteStateError`), the ground (altitude 0 m, or ``on_ground`` when the plant has
+    its own contact model: :class:`GroundContactError`), the pitch guard ``theta_max`` [rad]
+    (:class:`AttitudeLimitError`)."""
+    if not math.isfinite(fast_sum(state)):
+        raise NonFiniteStateError(f"non-finite state at t = {t:.3f} s")
+    if on_ground or state[_DOWN] >= 0.0:
+        raise GroundContactError(f"ground contact at t = {t:.3f} s")
+    if abs(state[_THETA]) > theta_max:
+        raise AttitudeLimitError(f"pitch angle beyond {math.degrees(theta_max):.0f} deg at t = {t:.3f} s")
+
+
+def check_airspeed(V: float, t: float, V_min: float) -> None:
+    """Stop (:class:`AirspeedTooLowError`) when the airspeed ``V`` [m/s] at ``t`` [s] is below ``V_min``."""
+    if V < V_min:
+        raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {V_min} m/s at t = {t:.3f} s")
 
 
 class Actuators:
@@ -116,8 +136,6 @@ class Plant:
         self.theta_max = theta_max
         self.state = np.zeros(len(SIXDOF_STATE))
         self.thrust = 0.0
-        self._theta = SIXDOF_STATE.index("theta")
-        self._down = SIXDOF_STATE.index("pd")
 
     def reset(self, state, surfaces, thrust) -> None:
         self.state = np.array(state, dtype=float)
@@ -164,15 +182,10 @@ class Plant:
             a[0][:] = s
             f.eval()
             s = f.out[0].copy()
-        if not math.isfinite(fast_sum(s)):
-            raise NonFiniteStateError(f"non-finite state at t = {t + dt:.3f} s")
-        self.state = s
-        if s[self._down] >= 0.0:
-            raise GroundContactError(f"ground contact at t = {t + dt:.3f} s")
-        if abs(s[self._theta]) > self.theta_max:
-            raise AttitudeLimitError(f"pitch angle beyond {math.degrees(self.theta_max):.0f} deg at t = {t + dt:.3f} s")
+        if math.isfinite(fast_sum(s)):
+            self.state = s
+        check_state(s, t + dt, self.theta_max)
 
     def check_airspeed(self, V: float, t: float) -> None:
         """Stop (AirspeedTooLowError) when the airspeed [m/s] at ``t`` is below ``V_min``."""
-        if V < self.V_min:
-            raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {self.V_min} m/s at t = {t:.3f} s")
+        check_airspeed(V, t, self.V_min)
