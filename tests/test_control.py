@@ -168,3 +168,26 @@ def test_a_removed_surface_is_free_at_once(compiled):
         removal[mode] = ev[0] - 15.0 if ev else math.inf
     assert removal["healthy"] <= 1.5
     assert removal["estimate"] > removal["healthy"]
+
+
+def test_every_surface_declared_flies_on_flagged(compiled, monkeypatch):
+    """The allocator's degraded mode in the closed loop: with every surface declared from 5 s on
+    (the FDI's reconfiguration hook made to declare all five), the run flies its duration and
+    counts the time in ``degraded_time``."""
+    from emmae.fdi import EmmaeFdi, FdiSettings
+
+    real = EmmaeFdi.apply_to
+
+    def declare_all(self, allocator):
+        real(self, allocator)
+        if self._v_t_last[0] >= 5.0:
+            for i in range(5):
+                allocator.merge_limits(i, 0.0)
+
+    monkeypatch.setattr(EmmaeFdi, "apply_to", declare_all)
+    cfg = SimConfig(duration=10.0, fdi=FdiSettings(), reconfigure=True, seed=1)
+    r = Simulation(cfg, compiled).run()
+    assert r.stopped is None and r.t[-1] == pytest.approx(10.0)
+    assert r.degraded_time == pytest.approx(5.0, abs=0.02)
+    assert metrics(r)["degraded_time"] == pytest.approx(5.0, abs=0.02)
+    assert np.max(np.abs(np.degrees(r["phi"]))) < 30.0
