@@ -51,7 +51,6 @@ _STATE = [("velocities/u-fps", FT), ("velocities/v-fps", FT), ("velocities/w-fps
           ("velocities/p-rad_sec", 1.0), ("velocities/q-rad_sec", 1.0), ("velocities/r-rad_sec", 1.0)]
 _PN, _PE, _PD = (SIXDOF_STATE.index(n) for n in ("pn", "pe", "pd"))
 _U, _PSI = SIXDOF_STATE.index("u"), SIXDOF_STATE.index("psi")
-_EULER, _VELOCITY = SIXDOF_STATE.range("phi", "psi"), SIXDOF_STATE.range("u", "w")
 _WIND = ("atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps")
 _TOTAL_WIND = ("atmosphere/total-wind-north-fps", "atmosphere/total-wind-east-fps", "atmosphere/total-wind-down-fps")
 
@@ -129,13 +128,23 @@ def _collector(jsbsim, messages: list):
     return Collector()
 
 
-def _body_from_ned(phi: float, theta: float, psi: float) -> np.ndarray:
-    """C_bn of :func:`emmae.models.sixdof.body_from_ned`, in numpy."""
-    cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
-                                    math.cos(psi), math.sin(psi))
-    return np.array([[cth * cps, cth * sps, -sth],
-                     [sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth],
-                     [cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth]])
+_AIR = None
+
+
+def _air_function():
+    """[V alpha beta], the NED velocity and C_bn of a 6-DOF state in a NED wind, from the model's
+    own :func:`emmae.models.sixdof.air_data` (built once per process, evaluated by CasADi)."""
+    global _AIR
+    if _AIR is None:
+        import casadi as ca
+
+        from emmae.models.sixdof import air_data, body_from_ned, ned_velocity
+
+        st, w = SIXDOF_STATE.sym(), ca.SX.sym("wind", 3)
+        e = st[SIXDOF_STATE.range("phi", "psi")]
+        _AIR = ca.Function("jsbsim_airdata", [st, w],
+                           [ca.vertcat(*air_data(st, w)), ned_velocity(st), body_from_ned(e[0], e[1], e[2])])
+    return _AIR
 
 
 class JsbsimPlant:
@@ -256,15 +265,12 @@ class JsbsimPlant:
     def airdata(self, wind_ned) -> np.ndarray:
         """[V, alpha, beta] of the current state in ``wind_ned`` (plus JSBSim's turbulence when on);
         ``ned_velocity`` is updated by the same call."""
-        s = self.state
-        C_bn = _body_from_ned(*s[_EULER])
         wind = np.asarray(wind_ned, dtype=float)
         if self.turbulence != "none":
             wind = wind + self.turbulence_ned()
-        v_air = s[_VELOCITY] - C_bn @ wind
-        V = math.sqrt(float(v_air @ v_air))
-        self._ned_velocity = C_bn.T @ s[_VELOCITY]
-        return np.array([V, math.atan2(v_air[2], v_air[0]), math.asin(v_air[1] / V) if V > 0 else 0.0])
+        air, v_ned, _ = _air_function()(self.state, wind)
+        self._ned_velocity = np.asarray(v_ned).ravel()
+        return np.asarray(air).ravel()
 
     @property
     def ned_velocity(self) -> np.ndarray:
@@ -300,7 +306,8 @@ class JsbsimPlant:
         if gust_rates_ned is None:
             gust = (0.0, 0.0, 0.0)
         else:
-            gust = _body_from_ned(*self.state[_EULER]) @ np.asarray(gust_rates_ned, dtype=float)
+            C_bn = np.asarray(_air_function()(self.state, np.zeros(3))[2])
+            gust = C_bn @ np.asarray(gust_rates_ned, dtype=float)
         for axis, g in zip("pqr", gust):
             fdm[gust_rate_property(axis)] = float(g)
         for _ in range(self.substeps):
