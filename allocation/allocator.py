@@ -6,7 +6,7 @@ control-induced part of the moment coefficients).  The allocator solves
     minimize    ||W_v (B delta - v)||^2 + eps ||W_d (delta - delta_pref)||^2
     subject to  lb <= delta <= ub
 
-where B (3 x 5) is the generated control effectiveness and the bounds combine
+where B (3 x N) is the generated control effectiveness and the bounds combine
 the position limits, the rate limits over one step (delta_prev +- rate Ts) and,
 for a failed surface, the limits merged to its estimated deflection
 (delta_min = delta_max = delta_hat_i), so the healthy surfaces compensate the
@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from emmae.codegen import fast_sum, FastFunction, compile_functions
-from emmae.models import SURFACES, VIRTUAL_CONTROL
+from emmae.models import VIRTUAL_CONTROL
 from emmae.models.errors import ConfigurationError
 
 
@@ -64,10 +64,10 @@ class AllocatorSettings:
         Weights of the roll, pitch and yaw errors.  Default: the inverse of
         each row's norm of B (errors measured in fractions of the authority
         per radian; an axis without authority gets weight 1).
-    Wd : array, shape (5,)
-        Weights of the surface deflections in the secondary objective.
-    delta_pref : array, shape (5,)
-        Preferred deflections [rad].
+    Wd : array, shape (N,), optional
+        Weights of the surface deflections in the secondary objective (default 1 each).
+    delta_pref : array, shape (N,), optional
+        Preferred deflections [rad] (default 0 each).
     tol : float
         Absolute tolerance [-] on the virtual-control error under which v is
         reported attainable.
@@ -88,8 +88,8 @@ class AllocatorSettings:
 
     eps: float = 1e-6
     Wv: tuple | None = None
-    Wd: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
-    delta_pref: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
+    Wd: tuple | None = None
+    delta_pref: tuple | None = None
     tol: float = 1e-6
     active_tol: float = 1e-6
     failed_command: str = "healthy"
@@ -110,11 +110,11 @@ class AllocationResult:
 
     Attributes
     ----------
-    delta : ndarray (5,)
-        Surface commands [rad], :data:`SURFACES` order.
+    delta : ndarray (N,)
+        Surface commands [rad], in the allocator's surface order.
     v : ndarray (3,)
         Requested virtual control.
-    lower, upper : ndarray (5,)
+    lower, upper : ndarray (N,)
         Bounds used [rad].
     solver : str
         ``"osqp"``, ``"bvls-fallback"`` or the qpsolvers backend name.
@@ -124,9 +124,9 @@ class AllocationResult:
         B delta and B delta - v.
     attainable : bool
         ``max |residual| <= tol``.
-    active_lower, active_upper : ndarray of bool (5,)
+    active_lower, active_upper : ndarray of bool (N,)
         Surfaces within ``active_tol`` of their lower / upper bound (merged surfaces are at both).
-    command : ndarray (5,)
+    command : ndarray (N,)
         The commands to send [rad]: ``delta``, except for failed surfaces with
         ``failed_command = "healthy"``, which get what the allocator would give
         them were they healthy.
@@ -264,12 +264,12 @@ class ControlAllocator:
 
     Parameters
     ----------
-    B : array (3, 5)
+    B : array (3, N)
         Control effectiveness d[C_L C_M C_N]/d delta [1/rad]; use
         :meth:`from_functions` to take it from the generated model.
-    lower, upper : array (5,)
+    lower, upper : array (N,)
         Position limits [rad].
-    rate : array (5,), optional
+    rate : array (N,), optional
         Rate limits [rad/s]; with ``Ts`` they bound each step's change.
     Ts : float
         Allocation period [s].
@@ -277,13 +277,23 @@ class ControlAllocator:
     solver : str
         ``"osqp"`` (persistent, default) or any qpsolvers backend name
         (``"daqp"``, ``"quadprog"``, ``"clarabel"``, ... fresh call each step).
+    surfaces : sequence of str or Layout, optional
+        The surfaces' names, in column order (errors and :meth:`surface_index`
+        use them); default ``u0``, ``u1``, ...  :meth:`from_functions` passes
+        the aircraft's.
     """
 
     def __init__(self, B, lower, upper, rate=None, Ts: float = 0.01,
-                 settings: AllocatorSettings | None = None, solver: str = "osqp"):
+                 settings: AllocatorSettings | None = None, solver: str = "osqp", surfaces=None):
         B = np.asarray(B, dtype=float)
-        if B.shape != (len(VIRTUAL_CONTROL), len(SURFACES)):
-            raise AllocationError(f"B must be {len(VIRTUAL_CONTROL)} x {len(SURFACES)}, got {B.shape}")
+        names = None if surfaces is None else tuple(surfaces)
+        n_cols = "N" if names is None else str(len(names))
+        if B.ndim != 2 or B.shape[0] != len(VIRTUAL_CONTROL) or B.shape[1] < 1 or (
+                names is not None and B.shape[1] != len(names)):
+            raise AllocationError(f"B must be {len(VIRTUAL_CONTROL)} x {n_cols} (moments x surfaces), got {B.shape}")
+        self.names = names if names is not None else tuple(f"u{i}" for i in range(B.shape[1]))
+        if len(set(self.names)) != len(self.names) or not all(isinstance(n, str) for n in self.names):
+            raise AllocationError(f"surface names must be distinct strings, got {self.names}")
         if not np.all(np.isfinite(B)):
             raise AllocationError("B has non-finite entries")
         self.B = B
@@ -293,7 +303,7 @@ class ControlAllocator:
         for name, lim in (("lower", self.lower), ("upper", self.upper)):
             if not np.all(np.isfinite(lim)):
                 i = int(np.argmax(~np.isfinite(lim)))
-                raise AllocationError(f"{name} position limit of {SURFACES.names[i]} is not finite ({lim[i]}): "
+                raise AllocationError(f"{name} position limit of {self.names[i]} is not finite ({lim[i]}): "
                                       "the scaling and the merged limits need finite limits")
         if np.any(self.lower >= self.upper):
             raise AllocationError(f"position limits must satisfy lower < upper, got {self.lower} / {self.upper}")
@@ -310,8 +320,8 @@ class ControlAllocator:
             self.Wv = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
         else:
             self.Wv = _vec(s.Wv, 3, "Wv")
-        self.Wd = _vec(s.Wd, self.n, "Wd")
-        self.delta_pref = _vec(s.delta_pref, self.n, "delta_pref")
+        self.Wd = np.ones(self.n) if s.Wd is None else _vec(s.Wd, self.n, "Wd")
+        self.delta_pref = np.zeros(self.n) if s.delta_pref is None else _vec(s.delta_pref, self.n, "delta_pref")
         if not s.eps > 0:
             raise AllocationError("eps must be positive (it makes the QP strictly convex)")
         if s.failed_command not in FAILED_COMMANDS:
@@ -369,11 +379,12 @@ class ControlAllocator:
         """Allocator for the aircraft of a :class:`~emmae.codegen.FunctionSet` (B generated)."""
         ac = functions.aircraft
         B = np.asarray(functions["effectiveness"](np.zeros(5), 30.0))
-        return cls(B, ac.surface_min, ac.surface_max, ac.surface_rate if rate_limits else None, Ts, settings, solver)
+        return cls(B, ac.surface_min, ac.surface_max, ac.surface_rate if rate_limits else None, Ts, settings, solver,
+                   surfaces=ac.surface_layout.names)
 
     def null_space(self) -> np.ndarray:
-        """Orthonormal basis of the null space of B, shape (5, 5 - rank B), columns in
-        :data:`SURFACES` order: deflection patterns that produce no control moment.
+        """Orthonormal basis of the null space of B, shape (N, N - rank B), rows in
+        surface order: deflection patterns that produce no control moment.
 
         Each column's sign makes its largest entry positive (a deterministic basis)."""
         _, sv, Vt = np.linalg.svd(self.B)
@@ -395,9 +406,9 @@ class ControlAllocator:
             fractional, boolean and out-of-range indices are all refused).
         """
         if isinstance(surface, str):
-            if surface not in SURFACES.names:
-                raise AllocationError(f"unknown surface {surface!r}; expected one of {', '.join(SURFACES.names)}")
-            return SURFACES.index(surface)
+            if surface not in self.names:
+                raise AllocationError(f"unknown surface {surface!r}; expected one of {', '.join(self.names)}")
+            return self.names.index(surface)
         if isinstance(surface, (bool, np.bool_)) or not isinstance(surface, (int, np.integer)):
             raise AllocationError(f"a surface is a name or a whole-number index, got {surface!r}")
         if not 0 <= int(surface) < self.n:
@@ -417,7 +428,7 @@ class ControlAllocator:
               and np.issubdtype(np.asarray(deflection).dtype, np.number))
         d = float(deflection) if ok else math.nan
         if not math.isfinite(d):
-            raise AllocationError(f"estimated deflection of {SURFACES.names[i]} is not a finite number: {deflection!r}")
+            raise AllocationError(f"estimated deflection of {self.names[i]} is not a finite number: {deflection!r}")
         self.failed[i] = min(max(d, self.lower[i]), self.upper[i])
 
     def restore(self, surface: str | int) -> None:
@@ -492,11 +503,11 @@ class ControlAllocator:
         ----------
         v : array (3,)
             Requested [C_L C_M C_N]_u.
-        delta_prev : array (5,), optional
+        delta_prev : array (N,), optional
             Previous commands [rad] for the rate limits.
-        lower, upper : array (5,), optional
+        lower, upper : array (N,), optional
             Override the computed bounds (e.g. for tests).
-        prefer : array (5,), optional
+        prefer : array (N,), optional
             Offset [rad] added to ``delta_pref`` for this solve.  An offset in the null
             space of B (:meth:`null_space`) moves the surfaces by exactly that offset,
             within the bounds, without changing B delta (null-space injection).
@@ -528,7 +539,7 @@ class ControlAllocator:
                 raise AllocationError("bounds are not finite")
             if (lb > ub).any():  # bounds() itself always returns lb <= ub
                 i = int(np.argmax(lb > ub))
-                raise AllocationError(f"inconsistent bounds for {SURFACES.names[i]}: lower {lb[i]} > upper {ub[i]}")
+                raise AllocationError(f"inconsistent bounds for {self.names[i]}: lower {lb[i]} > upper {ub[i]}")
             lx, ux = (lb - self._c) * self._D_inv, (ub - self._c) * self._D_inv
         else:
             lb, ub = lb.copy(), ub.copy()
@@ -559,7 +570,7 @@ class ControlAllocator:
         """The same allocator without failed surfaces (built when first needed)."""
         if self._twin is None:
             self._twin = ControlAllocator(self.B, self.lower, self.upper, self._rate_arg, self.Ts, self.settings,
-                                          self.solver)
+                                          self.solver, self.names)
         return self._twin
 
     def _solve_osqp(self, qx, lx, ux, lb, ub):

@@ -59,7 +59,7 @@ from emmae.codegen import FunctionSet, Registry
 from emmae.codegen.library import compile_library, generate_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FilterBank
 from emmae.fdi.replay import ROW_T, ROW_U, ROW_V, ROW_Y
-from emmae.models import MEASUREMENT, SURFACES
+from emmae.models import MEASUREMENT
 from emmae.sim import SimConfig, Simulation
 from emmae.sim.scenario import load_scenario
 
@@ -338,7 +338,7 @@ def main(argv=None):
     st = FdiSettings()
     log = synthetic_log(fs, n + 1)
     y_all = np.column_stack([log[f"y_{m}"] for m in MEASUREMENT])
-    u_all = np.column_stack([log[f"cmd_{s}"] for s in SURFACES])
+    u_all = np.column_stack([log[f"cmd_{s}"] for s in log.surfaces])
     y0, Y = y_all[0], y_all[1:]
     U, V = u_all[:-1], log["y_V"][:-1]
     print(f"emmae benchmarks ({n} steps of a closed-loop log, Ts = 0.01 s)")

@@ -134,7 +134,7 @@ def _cmd_simulate(args) -> int:
         r.write_log(out / "log.csv")
     if r.fdi_p is not None:
         write_outputs(out, r.fdi_names, r.fdi_table(), r.events, r.skipped, r.config.fdi_kind,
-                      extra={"scenario": sc.name, "seed": r.config.seed})
+                      extra={"scenario": sc.name, "seed": r.config.seed}, row=r.history.log_row)
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
     pair = None
     if sc.name in NOFAULT_PAIR and not args.no_figures:  # Fig. 13 compares the two
@@ -175,7 +175,7 @@ def _is_flight_log(args) -> bool:
     return args.map is not None or Path(args.log).suffix.lower() in {suffix for _, suffix in FORMATS.values()}
 
 
-def _log_rows(args, Ts: float):
+def _log_rows(args, Ts: float, surfaces):
     """Rows of a PX4 or ArduPilot log through ``--map`` on the time base of ``Ts`` [s], and their time unit."""
     from emmae.fdi.logs import read_flight_log
 
@@ -183,7 +183,7 @@ def _log_rows(args, Ts: float):
         raise UsageError(f"{args.log}: a PX4 or ArduPilot log needs --map (px4, ardupilot or a map file)")
     if args.time_unit != "s":
         raise UsageError(f"--time-unit {args.time_unit}: applies to CSV logs; the map gives the time unit of {args.log}")
-    return read_flight_log(args.log, args.map, Ts), "s"
+    return read_flight_log(args.log, args.map, Ts, surfaces), "s"
 
 
 def _cmd_log_convert(args) -> int:
@@ -197,8 +197,12 @@ def _cmd_log_convert(args) -> int:
         raise UsageError(f"--out {args.out}: would write over the input {args.log}")
     if not out.parent.is_dir():
         raise UsageError(f"--out {args.out}: no directory {out.parent}")
-    rows = read_flight_log(log, args.map, args.Ts)
-    write_log_rows(out, rows)
+    from emmae.codegen.tables import row_layout
+    from emmae.models import load_aircraft
+
+    surfaces = load_aircraft(args.aircraft).surface_layout
+    rows = read_flight_log(log, args.map, args.Ts, surfaces)
+    write_log_rows(out, rows, row_layout(surfaces))
     print(f"wrote {out}: {len(rows)} rows at Ts = {args.Ts:g} s from {rows[0, 0]:g} s to {rows[-1, 0]:g} s")
     return 0
 
@@ -216,10 +220,10 @@ def _cmd_replay(args) -> int:
     st.validate()
     fs = _functions(args.aircraft)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
-        rows, time_unit = _log_rows(args, st.Ts)
+        rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces)
         blocks = blocks_of(rows, args.block_rows)
     else:
-        blocks, time_unit = read_log_blocks(args.log, args.block_rows), args.time_unit
+        blocks, time_unit = read_log_blocks(args.log, args.block_rows, fs.registry.row), args.time_unit
     r = replay_log(blocks, args.out, fs, st, args.kind, limits=(fs.aircraft.surface_min, fs.aircraft.surface_max),
                    time_unit=time_unit)
     fdi = r.fdi
@@ -392,7 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_scenarios)
 
     s = sub.add_parser("replay", help="run the FDI offline on a recorded flight log")
-    s.add_argument("log", help="CSV with t, p, q, r, alpha, beta, V, da1, da2, de1, de2, dr (SI, rad); "
+    s.add_argument("log", help="CSV with t, p, q, r, alpha, beta, V and the aircraft's surfaces "
+                   "(paper_uav: da1, da2, de1, de2, dr; SI, rad); "
                                "or a PX4 .ulg or ArduPilot .bin log with --map")
     s.add_argument("--out", default="emmae_replay", help="output directory (created; never the log's own)")
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav)")
@@ -417,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--map", required=True, metavar="MAP", help="log map: px4, ardupilot or a map file (TOML)")
     s.add_argument("--out", required=True, metavar="CSV", help="CSV file to write (never the input)")
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="step of the time base [s] (the FDI's rate)")
+    s.add_argument("--aircraft", default=None, help="built-in name or TOML file whose surfaces the map names "
+                   "(None: paper_uav)")
     s.set_defaults(func=_cmd_log_convert)
 
     s = sub.add_parser("table", help="fly the paper scenarios over 20 seeds and print the paper-vs-emmae table")

@@ -18,11 +18,12 @@ import casadi as ca
 import numpy as np
 
 from emmae.models import (
-    MEASUREMENT, SURFACES, Aircraft, AugmentedModel, Hypothesis,
+    MEASUREMENT, Aircraft, AugmentedModel, Hypothesis,
     ReducedModel, SixDofModel, augment, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
 )
 
 from .fdi_logic import StepBuilder
+from .tables import RowLayout, row_layout
 
 #: Default fault levels lambda of the classical MMAE bank (k = 3 per surface, Sec. IV.G).
 DEFAULT_MMAE_LEVELS = (0.0, 1.0 / 3.0, 2.0 / 3.0)
@@ -212,13 +213,19 @@ class Registry:
         self.aircraft = aircraft
         self.model_name = aircraft.name
         self.mmae_levels = tuple(float(v) for v in mmae_levels)
+        self.surfaces = aircraft.surface_layout
         self.reduced = ReducedModel(aircraft)
         self.sixdof = SixDofModel(aircraft)
-        self.emmae = emmae_hypotheses()
-        self.second = second_fault_hypotheses()
-        self.mmae = mmae_hypotheses()
+        self.emmae = emmae_hypotheses(self.surfaces)
+        self.second = second_fault_hypotheses(self.surfaces)
+        self.mmae = mmae_hypotheses(self.surfaces)
         self._augmented: dict[str, AugmentedModel] = {}
         self._steps: dict[str, StepBuilder] = {}
+
+    @property
+    def row(self) -> RowLayout:
+        """The log and ``fdi.csv`` rows of this aircraft (:mod:`emmae.codegen.tables`)."""
+        return row_layout(self.surfaces, MEASUREMENT)
 
     # ------------------------------------------------------------------ models
     def augmented(self, hyp: Hypothesis) -> AugmentedModel:
@@ -277,7 +284,7 @@ class Registry:
         states), the measurement noise variances Rv (5), the floor (diagonal
         covariances: the structural zeros are skipped in the generated code).
         """
-        m, nu = len(MEASUREMENT), len(SURFACES)
+        m, nu = len(MEASUREMENT), len(self.surfaces)
         if kind == "emmae":
             filters = [(h, None) for h in self.emmae]
         else:
@@ -333,8 +340,8 @@ class Registry:
                          "[C_L C_M C_N] of Eq. (6)", "model"))
         n = self.name("effectiveness")
         B = ca.jacobian(red.coefficients, red.u)
-        out.append(Entry(n, _dense_function(n, [red.x, red.V], [ca.substitute(B, red.u, ca.SX.zeros(5))], ["x", "V"], ["B"]),
-                         "control effectiveness dC/du (3 x 5), the allocator's B (Sec. XI)", "model"))
+        out.append(Entry(n, _dense_function(n, [red.x, red.V], [ca.substitute(B, red.u, ca.SX.zeros(red.u.numel()))], ["x", "V"], ["B"]),
+                         f"control effectiveness dC/du (3 x {red.u.numel()}), the allocator's B (Sec. XI)", "model"))
         ins = [six.s, six.u, six.thrust, six.wind, six.gust]
         names = ["s", "u", "thrust", "wind", "gust"]
         n = self.name("sixdof", "f")
@@ -376,14 +383,14 @@ class Registry:
     def filter_names(self, kind: str = "emmae") -> list[str]:
         """One label per filter of a bank: ``nf``, the surface names (EMMAE) or ``<surface>@<lambda>`` (MMAE)."""
         if kind == "emmae":
-            return ["nf"] + list(SURFACES.names)
-        return ["nf"] + [f"{s}@{lam:.3g}" for s in SURFACES for lam in self.mmae_levels]
+            return ["nf"] + list(self.surfaces.names)
+        return ["nf"] + [f"{s}@{lam:.3g}" for s in self.surfaces for lam in self.mmae_levels]
 
     def surface_of(self, kind: str = "emmae") -> list:
         """Surface index of each filter of a bank (None for the no-fault filter)."""
         if kind == "emmae":
-            return [None] + list(range(len(SURFACES)))
-        return [None] + [i for i in range(len(SURFACES)) for _ in self.mmae_levels]
+            return [None] + list(range(len(self.surfaces)))
+        return [None] + [i for i in range(len(self.surfaces)) for _ in self.mmae_levels]
 
     def step_builder(self, kind: str = "emmae") -> StepBuilder:
         """The builder of a bank's logic and step functions (its :attr:`StepBuilder.layout` names the state)."""
@@ -391,7 +398,7 @@ class Registry:
         return self._steps[kind]
 
     def _step_entries(self, kind: str, bank: ca.Function) -> list[Entry]:
-        b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(SURFACES),
+        b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(self.surfaces),
                         limits=(self.aircraft.surface_min, self.aircraft.surface_max))
         self._steps[kind] = b
         K = kind.upper()

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from emmae.codegen import fast_sum, FunctionSet
-from emmae.models import FILTER_STATE, SURFACES
+from emmae.models import FILTER_STATE
 
 from .errors import FdiSettingsError, MeasurementError
 from .settings import FdiSettings
@@ -77,7 +77,7 @@ class FilterBank(BankViews):
         Current probabilities, one per filter.
     xhat : ndarray (5,)
         Probability-weighted state estimate [p q r alpha beta].
-    dhat : ndarray (5,)
+    dhat : ndarray (N,)
         Deflection estimates [rad] of the surface filters (EMMAE; NaN for MMAE).
     residuals : ndarray (n_filters, 5)
         Residuals y_k - h(z(k|k-1)).
@@ -92,11 +92,12 @@ class FilterBank(BankViews):
         self.settings.validate()
         self.kind = kind
         reg = functions.registry
+        self.surfaces = reg.surfaces
         self.sizes = reg.bank_sizes(kind)
         self.n_filters = len(self.sizes)
         self.names = reg.filter_names(kind)
-        self.surface_of = [None] + ([s for s in SURFACES] if kind == "emmae"
-                                    else [s for s in SURFACES for _ in reg.mmae_levels])
+        self.surface_of = [None] + ([s for s in self.surfaces] if kind == "emmae"
+                                    else [s for s in self.surfaces for _ in reg.mmae_levels])
         if not self.settings.floor * self.n_filters < 1:
             raise FdiSettingsError(
                 f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
@@ -109,7 +110,7 @@ class FilterBank(BankViews):
         f.arg("Rv")[:] = s.Rv
         f.arg("floor")[:] = s.floor
         self._Z, self._P, self._p = f.arg("Z_prev"), f.arg("P_prev"), f.arg("p_prior")
-        self._y, self._U, self._V = f.arg("y"), f.arg("U").reshape(self.n_filters, len(SURFACES)), f.arg("V")
+        self._y, self._U, self._V = f.arg("y"), f.arg("U").reshape(self.n_filters, len(self.surfaces)), f.arg("V")
         self._out_Z, self._out_P, self._out_p = f.res("Z"), f.res("P"), f.res("p")
         self._out_xhat, self._out_R, self._out_ll = f.res("xhat"), f.res("R"), f.res("loglik")
         self._out_dhat = f.res("dhat") if kind == "emmae" else None
@@ -133,7 +134,7 @@ class FilterBank(BankViews):
         for k, n in enumerate(self.sizes):
             self._Z[oz:oz + 5] = y
             if n > 5:
-                self._Z[oz + 5] = u[SURFACES.index(self.surface_of[k])]
+                self._Z[oz + 5] = u[self.surfaces.index(self.surface_of[k])]
             P = np.diag([s.P0_state] * 5 + [s.P0_delta] * (n - 5))
             self._P[op:op + n * n] = P.ravel(order="F")
             oz, op = oz + n, op + n * n
@@ -154,7 +155,7 @@ class FilterBank(BankViews):
         ----------
         y : array (5,)
             Measurement of step k [rad/s, rad].
-        U : array (5,) or (n_filters, 5)
+        U : array (N,) or (n_filters, N)
             Surface inputs of step k-1 [rad]; a single vector feeds every filter,
             a matrix feeds row i to filter i (second-fault handling, Sec. X).
         V : float
@@ -164,12 +165,10 @@ class FilterBank(BankViews):
         """
         self._y[:] = y
         U = np.asarray(U, dtype=float)
-        if U.shape == (len(SURFACES),):
-            self._U[:] = U
-        elif U.shape == self._U.shape:
+        if U.shape == (len(self.surfaces),) or U.shape == self._U.shape:
             self._U[:] = U
         else:
-            raise MeasurementError(f"inputs must have shape (5,) or {self._U.shape}, got {U.shape}")
+            raise MeasurementError(f"inputs must have shape ({len(self.surfaces)},) or {self._U.shape}, got {U.shape}")
         self._V[0] = V
         self._set_period(self.settings.Ts if Ts is None else Ts)
         self._f.eval()
@@ -199,7 +198,7 @@ class FilterBank(BankViews):
 
     @property
     def dhat(self) -> np.ndarray:
-        return self._out_dhat if self._out_dhat is not None else np.full(len(SURFACES), np.nan)
+        return self._out_dhat if self._out_dhat is not None else np.full(len(self.surfaces), np.nan)
 
     def state(self, k: int) -> np.ndarray:
         """Corrected state of filter ``k`` (:meth:`filter_state`)."""
@@ -207,7 +206,7 @@ class FilterBank(BankViews):
 
     def surface_probabilities(self) -> np.ndarray:
         """Probability that each surface has failed (MMAE: summed over its fault levels)."""
-        out = np.zeros(len(SURFACES))
+        out = np.zeros(len(self.surfaces))
         for k in range(1, self.n_filters):
-            out[SURFACES.index(self.surface_of[k])] += self._p[k]
+            out[self.surfaces.index(self.surface_of[k])] += self._p[k]
         return out

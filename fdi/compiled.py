@@ -15,14 +15,11 @@ import numpy as np
 from emmae.codegen import FunctionSet
 from emmae.codegen.fdi_settings import get_path, schema
 from emmae.codegen.library import compiled_fdi_library
-from emmae.models import SURFACES
 
 from .errors import FdiError, FdiSettingsError, MeasurementError
-from .replay import LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y, fdi_columns
 from .settings import FdiSettings
 from .system import FdiBinding, FdiEvent
 
-N = len(SURFACES)
 _DP = ctypes.POINTER(ctypes.c_double)
 _IP = ctypes.POINTER(ctypes.c_int)
 
@@ -102,7 +99,7 @@ class CompiledFdi(FdiBinding):
         self._buf = ctypes.create_string_buffer(lib.emmae_size())
         self._settings_c = c_settings(self.settings)
         buf = self._buf
-        self._y, self._u, self._exc = np.zeros(5), np.zeros(N), np.zeros(N)
+        self._y, self._u, self._exc = np.zeros(5), np.zeros(len(self.surfaces)), np.zeros(len(self.surfaces))
         self._yp, self._up, self._excp = (a.ctypes.data_as(_DP) for a in (self._y, self._u, self._exc))
         self._state = np.ctypeslib.as_array(lib.emmae_state(buf), (len(self.layout),))
         step = functions[f"{kind}_step"]
@@ -148,11 +145,12 @@ class CompiledFdi(FdiBinding):
         collects every event).
         """
         rows = np.ascontiguousarray(rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != len(LOG_ROW):
-            raise MeasurementError(f"log rows must have {len(LOG_ROW)} columns, got shape {rows.shape}")
+        row = self.row
+        if rows.ndim != 2 or rows.shape[1] != len(row):
+            raise MeasurementError(f"log rows must have {len(row)} columns, got shape {rows.shape}")
         n = rows.shape[0]
-        t, V = np.ascontiguousarray(rows[:, ROW_T]), np.ascontiguousarray(rows[:, ROW_V])
-        y, u = np.ascontiguousarray(rows[:, ROW_Y]), np.ascontiguousarray(rows[:, ROW_U])
+        t, V = np.ascontiguousarray(rows[:, row.t]), np.ascontiguousarray(rows[:, row.V])
+        y, u = np.ascontiguousarray(rows[:, row.y]), np.ascontiguousarray(rows[:, row.u])
         out = np.zeros((n, self.n_filters))
         n0 = self._lib.emmae_event_count(self._buf)
         self._lib.emmae_run(self._buf, n, *(a.ctypes.data_as(_DP) for a in (t, y, V, u, out)))
@@ -170,10 +168,11 @@ class CompiledFdi(FdiBinding):
         ring of 32, and the next continues from there.
         """
         rows = np.ascontiguousarray(rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != len(LOG_ROW):
-            raise MeasurementError(f"log rows must have {len(LOG_ROW)} columns, got shape {rows.shape}")
+        row = self.row
+        if rows.ndim != 2 or rows.shape[1] != len(row):
+            raise MeasurementError(f"log rows must have {len(row)} columns, got shape {rows.shape}")
         n = rows.shape[0]
-        table = np.empty((n, len(fdi_columns(self.names))))
+        table = np.empty((n, len(row.fdi_columns(self.names))))
         read, start, done = ctypes.c_long(), 0, 0
         while start < n:
             n0 = self._lib.emmae_event_count(self._buf)
@@ -206,7 +205,7 @@ class CompiledFdi(FdiBinding):
         out = []
         for k in range(start, self._lib.emmae_event_count(self._buf)):
             if self._lib.emmae_event(self._buf, k, *refs):
-                out.append(FdiEvent(tt.value, SURFACES.names[surface.value], "declared" if kind.value else "removed",
+                out.append(FdiEvent(tt.value, self.surfaces.names[surface.value], "declared" if kind.value else "removed",
                                     "first" if role.value else "second", d.value))
         return out
 

@@ -3,12 +3,12 @@
 A *log map* (TOML) says where every FDI input is in a log and how to bring
 it to emmae's units: for each measurement and airspeed input (``p q r alpha
 beta V``) a topic (ULog) or message (DataFlash), a field and its unit; for
-each surface of :data:`~emmae.models.SURFACES` the servo output's topic or
+each surface of the aircraft (default: the paper aircraft's :data:`~emmae.models.SURFACES`) the servo output's topic or
 message and field and its calibration (trim, the raw span on either side of
 trim that gives the full throw, the throw, the sign); and the time field and
 its unit, shared by every topic.  :func:`read_flight_log` reads the log
 through ``pyulog`` or ``pymavlink`` and resamples every input onto one time
-base at the FDI's rate: rows in :data:`~emmae.fdi.replay.LOG_COLUMNS` order
+base at the FDI's rate: rows in the log-row order of :mod:`emmae.codegen.tables`
 (SI, rad) for :func:`~emmae.fdi.replay.check_log` and
 :func:`~emmae.fdi.replay.replay`.
 
@@ -24,12 +24,13 @@ from typing import Mapping
 
 import numpy as np
 
-from emmae.models import AIRDATA, MEASUREMENT, SURFACES
+from emmae.codegen.tables import row_layout
+from emmae.models import AIRDATA, MEASUREMENT, SURFACES, Layout
 from emmae.models.tomlfiles import read_toml
 from emmae.models.units import DEG
 
 from .errors import LogChannelError, LogFormatError, LogMapError
-from .replay import LOG_COLUMNS, TIME_UNITS
+from .replay import TIME_UNITS
 
 BUILTIN_MAPS = ("px4", "ardupilot")
 #: Log formats: the key naming a channel's source and the file suffix.
@@ -174,14 +175,17 @@ def _channel(table: Mapping, fmt: str, allowed, prefix: str, source: str) -> Cha
                    instance)
 
 
-def map_from_dict(data: Mapping, source: str = "<dict>") -> LogMap:
+def map_from_dict(data: Mapping, source: str = "<dict>", surfaces: Layout = SURFACES) -> LogMap:
     """Validate a parsed log map and build a :class:`LogMap`.
+
+    ``surfaces`` are the aircraft's (``Aircraft.surface_layout``; default the
+    paper aircraft's): the map names each of them, and no other.
 
     Raises
     ------
     LogMapError
         Naming the first missing, unknown or ill-typed key (a surface that is
-        not one of :data:`~emmae.models.SURFACES`, a unit that does not fit).
+        not one of ``surfaces``, a unit that does not fit).
     """
     _no_unknown(data, ("name", "description", "format", "time", "inputs", "surfaces"), "", source)
     name = _string(data, "name", "name", source)
@@ -206,10 +210,10 @@ def map_from_dict(data: Mapping, source: str = "<dict>") -> LogMap:
         inputs[n] = (channel, units[_string(t, "unit", prefix + "unit", source, units)])
 
     table = _table(data, "surfaces", "surfaces", source)
-    _no_unknown(table, SURFACES.names, "surfaces.", source,
-                f": not a surface of the aircraft model (surfaces: {', '.join(SURFACES.names)})")
-    surfaces = {}
-    for s in SURFACES:
+    _no_unknown(table, surfaces.names, "surfaces.", source,
+                f": not a surface of the aircraft model (surfaces: {', '.join(surfaces.names)})")
+    layout, surfaces = surfaces, {}
+    for s in layout:
         prefix = f"surfaces.{s}."
         t = _table(table, s, prefix[:-1], source)
         channel = _channel(t, fmt, _SURFACE_KEYS, prefix, source)
@@ -229,7 +233,7 @@ def map_from_dict(data: Mapping, source: str = "<dict>") -> LogMap:
     return LogMap(name, description, fmt, time_field, time_unit, inputs, surfaces, source)
 
 
-def load_map(spec) -> LogMap:
+def load_map(spec, surfaces: Layout = SURFACES) -> LogMap:
     """A log map by built-in name (:data:`BUILTIN_MAPS`) or from a TOML file.
 
     Raises
@@ -238,7 +242,7 @@ def load_map(spec) -> LogMap:
         The file is missing, is not valid TOML, or fails validation.
     """
     data, source, _ = read_toml(spec, "emmae.fdi", "maps", BUILTIN_MAPS, LogMapError, "log map")
-    return map_from_dict(data, source)
+    return map_from_dict(data, source, surfaces)
 
 
 #: (source, instance) -> (time stamps in the log's unit, {field: values}).
@@ -400,19 +404,20 @@ def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
     step = Ts / scale  # whole for Ts in ms and time stamps in us: the grid lands on the log's own stamps
     n = int(math.floor((t1 - t0) / step + 1e-9)) + 1
     grid = t0 + np.arange(n) * step
-    rows = np.empty((n, len(LOG_COLUMNS)))
-    rows[:, LOG_COLUMNS.index("t")] = grid * scale
+    columns = row_layout(Layout("u", tuple(logmap.surfaces), ("rad",) * len(logmap.surfaces))).columns
+    rows = np.empty((n, len(columns)))
+    rows[:, columns.index("t")] = grid * scale
     for name, (c, factor) in logmap.inputs.items():
         t, fields = sorted_series[(c.source, c.instance)]
-        rows[:, LOG_COLUMNS.index(name)] = np.interp(grid, t, fields[c.field]) * factor
+        rows[:, columns.index(name)] = np.interp(grid, t, fields[c.field]) * factor
     for name, (c, cal) in logmap.surfaces.items():
         t, fields = sorted_series[(c.source, c.instance)]
         k = np.searchsorted(t, grid, side="right") - 1
-        rows[:, LOG_COLUMNS.index(name)] = cal.to_rad(fields[c.field][k])
+        rows[:, columns.index(name)] = cal.to_rad(fields[c.field][k])
     return rows
 
 
-def read_flight_log(path, logmap, Ts: float = 0.01) -> np.ndarray:
+def read_flight_log(path, logmap, Ts: float = 0.01, surfaces: Layout = SURFACES) -> np.ndarray:
     """A PX4 or ArduPilot log as replay rows (:data:`~emmae.fdi.replay.LOG_COLUMNS`, SI, rad, t [s]).
 
     Parameters
@@ -424,13 +429,15 @@ def read_flight_log(path, logmap, Ts: float = 0.01) -> np.ndarray:
         A map, a built-in name (:data:`BUILTIN_MAPS`) or a map file.
     Ts : float
         The FDI's sampling period [s], the step of the time base.
+    surfaces : Layout
+        The aircraft's surfaces, for a map given by name or file.
 
     Raises
     ------
     LogMapError, LogFormatError, LogChannelError
     """
     if not isinstance(logmap, LogMap):
-        logmap = load_map(logmap)
+        logmap = load_map(logmap, surfaces)
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")

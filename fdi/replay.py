@@ -1,8 +1,9 @@
 """Offline replay of a recorded flight through the FDI (``emmae replay LOG.csv --out DIR``).
 
 Log format: CSV with a header row naming at least the columns
-``t, p, q, r, alpha, beta, V, da1, da2, de1, de2, dr`` (any order, extra
-columns ignored; an optional second row of units in brackets is skipped).
+``t, p, q, r, alpha, beta, V`` and the aircraft's surfaces (the paper
+aircraft's ``da1, da2, de1, de2, dr``; any order, extra columns ignored; an
+optional second row of units in brackets is skipped).
 Units: SI and radians -- t [s], p q r [rad/s] body rates, alpha beta [rad],
 V [m/s] true airspeed, and the *commanded* surface deflections [rad] issued
 at time t.  Sign conventions are emmae's (README, "Conventions"): body axes x
@@ -35,9 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from emmae.codegen import FunctionSet
-from emmae.codegen.tables import (LOG_COLUMNS, LOG_ROW, ROW_T, ROW_U, ROW_V, ROW_Y,  # noqa: F401 (the replay's layouts)
-                                  STATE_NAMES, fdi_columns)
-from emmae.models import SURFACES
+from emmae.codegen.tables import (LOG_COLUMNS, LOG_ROW, PAPER_ROW, ROW_T, ROW_U, ROW_V, ROW_Y,  # noqa: F401
+                                  STATE_NAMES, RowLayout, fdi_columns, row_layout)
 
 from .errors import FdiError, LogFormatError, TimeOrderError
 from .settings import FdiSettings
@@ -48,28 +48,32 @@ BLOCK_ROWS = 16384
 _FORMAT_ROWS = 8192  # rows formatted at a time (the text buffer's size)
 
 
-def read_log(path) -> np.ndarray:
-    """Rows of :data:`LOG_COLUMNS` (NaN where a cell is empty or not a number)."""
+def read_log(path, row: RowLayout = PAPER_ROW) -> np.ndarray:
+    """Rows of ``row``'s columns (default :data:`LOG_COLUMNS`; NaN where a cell is empty or not a number)."""
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
     try:
-        return _read_rows(path)
+        return _read_rows(path, row.columns)
     except UnicodeDecodeError:
         raise LogFormatError(f"{path}: not a UTF-8 text (CSV) file") from None
 
 
-def _read_rows(path: Path) -> np.ndarray:
+def _missing(path: Path, header, columns) -> LogFormatError:
+    missing = [c for c in columns if c not in header]
+    return LogFormatError(f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(header)})")
+
+
+def _read_rows(path: Path, columns) -> np.ndarray:
     with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.reader(fh)
         try:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
             raise LogFormatError(f"{path}: empty log") from None
-        missing = [c for c in LOG_COLUMNS if c not in header]
-        if missing:
-            raise LogFormatError(f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(header)})")
-        idx = [header.index(c) for c in LOG_COLUMNS]
+        if any(c not in header for c in columns):
+            raise _missing(path, header, columns)
+        idx = [header.index(c) for c in columns]
         rows = []
         for line in reader:
             if not line or (len(line) == 1 and not line[0].strip()) or line[0].strip().startswith("["):
@@ -86,7 +90,7 @@ def _read_rows(path: Path) -> np.ndarray:
     return np.array(rows)
 
 
-def _header(path: Path) -> list[str]:
+def _header(path: Path, columns) -> list[str]:
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
     try:
@@ -96,9 +100,8 @@ def _header(path: Path) -> list[str]:
         raise LogFormatError(f"{path}: not a UTF-8 text (CSV) file") from None
     except StopIteration:
         raise LogFormatError(f"{path}: empty log") from None
-    missing = [c for c in LOG_COLUMNS if c not in header]
-    if missing:
-        raise LogFormatError(f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(header)})")
+    if any(c not in header for c in columns):
+        raise _missing(path, header, columns)
     return header
 
 
@@ -133,7 +136,7 @@ class _AfterFirstLine(io.RawIOBase):
         return self._fh.readinto(b)
 
 
-def read_log_blocks(path, block_rows: int = BLOCK_ROWS):
+def read_log_blocks(path, block_rows: int = BLOCK_ROWS, row: RowLayout = PAPER_ROW):
     """The rows of :func:`read_log` in blocks of up to ``block_rows`` rows (an iterator of arrays).
 
     The header is checked at once (:class:`LogFormatError` as in :func:`read_log`);
@@ -146,8 +149,8 @@ def read_log_blocks(path, block_rows: int = BLOCK_ROWS):
     import pandas as pd
 
     path = Path(path)
-    header = _header(path)
-    idx = [header.index(c) for c in LOG_COLUMNS]
+    header = _header(path, row.columns)
+    idx = [header.index(c) for c in row.columns]
     use = sorted(set(idx) | {0})
 
     def chunks():
@@ -186,7 +189,7 @@ def read_log_blocks(path, block_rows: int = BLOCK_ROWS):
 
 
 def blocks_of(rows: np.ndarray, block_rows: int = BLOCK_ROWS):
-    """A whole rows array (:data:`LOG_COLUMNS` order) as the blocks :func:`replay_log` takes."""
+    """A whole rows array (log-row order) as the blocks :func:`replay_log` takes."""
     rows = np.asarray(rows, dtype=float)
     for k in range(0, len(rows), block_rows):
         yield rows[k:k + block_rows]
@@ -194,16 +197,17 @@ def blocks_of(rows: np.ndarray, block_rows: int = BLOCK_ROWS):
 
 def fdi_row(t: float, fdi: EmmaeFdi) -> list[float]:
     return ([t] + list(fdi.p) + list(fdi.filtered) + [float(d) for d in fdi.declared]
-            + [fdi.estimate(i) for i in range(len(SURFACES))] + list(fdi.xhat))
+            + [fdi.estimate(i) for i in range(len(fdi.surfaces))] + list(fdi.xhat))
 
 
 def replay(rows: np.ndarray, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae"):
     """Run the FDI over log rows; returns (fdi, table) with one table row per processed sample."""
     fdi = EmmaeFdi(functions, settings, kind)
     table = []
-    u_prev = np.zeros(len(SURFACES))  # unused by the first valid sample
+    lay = fdi.row
+    u_prev = np.zeros(len(fdi.surfaces))  # unused by the first valid sample
     for row in rows:
-        t, y, V, u = row[ROW_T], row[ROW_Y], row[ROW_V], row[ROW_U]
+        t, y, V, u = row[lay.t], row[lay.y], row[lay.V], row[lay.u]
         try:
             if fdi.step(t, y, V, u_prev):
                 table.append(fdi_row(t, fdi))
@@ -253,37 +257,38 @@ class LogChecker:
         As :func:`check_log`, from the first block.
     """
 
-    def __init__(self, settings: FdiSettings, limits=None, time_unit: str = "s"):
+    def __init__(self, settings: FdiSettings, limits=None, time_unit: str = "s", row: RowLayout = PAPER_ROW):
         if time_unit not in TIME_UNITS:
             raise LogFormatError(f"time unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
         self.settings, self.limits, self.scale = settings, limits, TIME_UNITS[time_unit]
+        self.row = row
         self.rows_in = 0
         self._median_warning = None
         self._counts = {"glitch": 0, "beyond": 0, "odd": 0}
-        self._pending = np.zeros((0, len(LOG_ROW)))
+        self._pending = np.zeros((0, len(self.row)))
         self._t_before = None  # the time of the last finite-time row handed out, as logged
 
     def feed(self, rows) -> np.ndarray:
         rows = np.array(rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != len(LOG_ROW):
-            raise LogFormatError(f"log rows must have {len(LOG_ROW)} columns, got shape {rows.shape}")
-        rows[:, ROW_T] *= self.scale
+        if rows.ndim != 2 or rows.shape[1] != len(self.row):
+            raise LogFormatError(f"log rows must have {len(self.row)} columns, got shape {rows.shape}")
+        rows[:, self.row.t] *= self.scale
         if self.rows_in == 0 and len(rows):
             self._first_block(rows)
         self.rows_in += len(rows)
         self._count(rows)
         rows = np.concatenate([self._pending, rows])
-        k = np.flatnonzero(np.isfinite(rows[:, ROW_T]))
+        k = np.flatnonzero(np.isfinite(rows[:, self.row.t]))
         if not k.size:
             self._pending = rows[:0]
             return rows
-        tk = rows[k, ROW_T]
+        tk = rows[k, self.row.t]
         before = np.r_[self._t_before if self._t_before is not None else np.nan, tk[:-1]]
         glitch = (tk[:-1] > tk[1:]) & (before[:-1] <= tk[1:])
         self._counts["glitch"] += int(glitch.sum())
         self._t_before = tk[-2] if k.size >= 2 else self._t_before
         out, self._pending = rows[:k[-1]], rows[k[-1]:]
-        out[k[:-1][glitch], ROW_T] = np.nan
+        out[k[:-1][glitch], self.row.t] = np.nan
         return out
 
     def finish(self) -> np.ndarray:
@@ -306,7 +311,7 @@ class LogChecker:
 
     def _first_block(self, rows: np.ndarray) -> None:
         st = self.settings
-        t = rows[:, ROW_T]
+        t = rows[:, self.row.t]
         steps = np.diff(t[np.isfinite(t)])
         steps = steps[steps > 0]
         if steps.size:
@@ -317,7 +322,7 @@ class LogChecker:
                                          f"the time looks like {unit}: replay with --time-unit {unit}")
             if not 0.2 * st.Ts <= med <= 5 * st.Ts:
                 self._median_warning = f"the log's median time step {med:g} s differs from the FDI's Ts = {st.Ts:g} s"
-        y = rows[:, ROW_Y]
+        y = rows[:, self.row.y]
         with np.errstate(invalid="ignore"):
             if _p99(np.abs(y[:, 3:])) > 1.2:
                 raise LogFormatError("columns alpha, beta: values beyond 1.2 rad (69 deg) in more than 1 % of the "
@@ -327,21 +332,22 @@ class LogChecker:
                                      "they look like deg/s; the log must be in rad/s")
             if self.limits is not None:
                 lo, hi = np.asarray(self.limits[0]), np.asarray(self.limits[1])
-                if _p99(np.abs(rows[:, ROW_U])) > 3 * max(np.max(np.abs(lo)), np.max(hi)):
+                if _p99(np.abs(rows[:, self.row.u])) > 3 * max(np.max(np.abs(lo)), np.max(hi)):
                     raise LogFormatError("surface columns: commands far beyond the position limits: they look like "
                                          "degrees; the log must be in radians")
 
     def _count(self, rows: np.ndarray) -> None:
         with np.errstate(invalid="ignore"):
             if self.limits is not None:
-                u = rows[:, ROW_U]
+                u = rows[:, self.row.u]
                 lo, hi = np.asarray(self.limits[0]), np.asarray(self.limits[1])
                 self._counts["beyond"] += int(((u < lo - 1e-6) | (u > hi + 1e-6)).any(axis=1).sum())
-            V = rows[:, ROW_V]
+            V = rows[:, self.row.V]
             self._counts["odd"] += int(((V < 0) | (V > 150)).sum())
 
 
-def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: str = "s") -> LogCheck:
+def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: str = "s",
+              row: RowLayout = PAPER_ROW) -> LogCheck:
     """Sanity checks of a log before it is replayed.
 
     * time: converted from ``time_unit``; a median step far from the FDI's
@@ -362,7 +368,7 @@ def check_log(rows: np.ndarray, settings: FdiSettings, limits=None, time_unit: s
     LogFormatError
         Where the replay would be meaningless, naming the column and the fix.
     """
-    checker = LogChecker(settings, limits, time_unit)
+    checker = LogChecker(settings, limits, time_unit, row)
     out = np.concatenate([checker.feed(rows), checker.finish()])
     return LogCheck(out, checker.warnings)
 
@@ -381,15 +387,15 @@ def _events_doc(filter_names, events, skipped: int, kind: str, extra: dict | Non
 
 
 def write_outputs(out_dir, filter_names, table: np.ndarray, events, skipped: int, kind: str,
-                  extra: dict | None = None) -> None:
+                  extra: dict | None = None, row: RowLayout = PAPER_ROW) -> None:
     """``fdi.csv`` (columns of :func:`fdi_columns`) and ``events.json`` in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "fdi.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(fdi_columns(filter_names))
-        for row in table:
-            w.writerow([f"{v:.12g}" for v in row])
+        w.writerow(row.fdi_columns(filter_names))
+        for r in table:
+            w.writerow([f"{v:.12g}" for v in r])
     (out / "events.json").write_text(_events_doc(filter_names, events, skipped, kind, extra))
 
 
@@ -438,17 +444,18 @@ def streaming_fdi(functions: FunctionSet, settings: FdiSettings | None = None, k
 def _python_table(fdi: EmmaeFdi, rows: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
     """:func:`replay`'s loop over one block, continuing with the commands ``u_prev`` (updated in place)."""
     table = []
+    lay = fdi.row
     for row in rows:
-        t = row[ROW_T]
+        t = row[lay.t]
         try:
-            if fdi.step(t, row[ROW_Y], row[ROW_V], u_prev):
+            if fdi.step(t, row[lay.y], row[lay.V], u_prev):
                 table.append(fdi_row(t, fdi))
         except TimeOrderError:
             pass
-        u = row[ROW_U]
+        u = row[lay.u]
         if np.isfinite(u).all():
             u_prev[:] = u
-    return np.array(table, dtype=float).reshape(len(table), len(fdi_columns(fdi.names)))
+    return np.array(table, dtype=float).reshape(len(table), len(lay.fdi_columns(fdi.names)))
 
 
 def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae",
@@ -458,7 +465,7 @@ def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | 
     Parameters
     ----------
     blocks : iterable of ndarray
-        Rows of :data:`LOG_COLUMNS`, block after block (:func:`read_log_blocks`
+        Rows of the aircraft's log columns (``fdi.row``), block after block (:func:`read_log_blocks`
         for a CSV file, :func:`blocks_of` for a rows array any reader returns).
     out_dir : path
     functions, settings, kind
@@ -483,17 +490,17 @@ def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | 
         From the checks, the reader, or when no sample of the log is valid.
     """
     settings = settings or FdiSettings()
-    checker = LogChecker(settings, limits, time_unit)
     fdi = streaming_fdi(functions, settings, kind, engine)
+    checker = LogChecker(settings, limits, time_unit, fdi.row)
     compiled = hasattr(fdi, "run_table")
-    u_prev = np.zeros(len(SURFACES))
+    u_prev = np.zeros(len(fdi.surfaces))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / f".fdi.csv.{os.getpid()}.tmp"
     processed = 0
     try:
         with open(tmp, "wb") as fh, ThreadPoolExecutor(1) as writer:
-            fh.write((",".join(fdi_columns(fdi.names)) + "\r\n").encode())
+            fh.write((",".join(fdi.row.fdi_columns(fdi.names)) + "\r\n").encode())
             pending = None
 
             def write(table):

@@ -22,14 +22,12 @@ import numpy as np
 from emmae.codegen import FunctionSet
 from emmae.codegen.fdi_logic import REASONS, STATUS_TIME
 from emmae.codegen.fdi_settings import settings_vector
-from emmae.models import SURFACES
 
 from .bank import BankViews
 from .errors import FdiSettingsError, MeasurementError, TimeOrderError
 from .settings import FdiSettings
 
 
-N = len(SURFACES)
 
 
 @dataclass(frozen=True)
@@ -73,6 +71,8 @@ class FdiBinding(BankViews):
         self.settings.validate()
         self.kind = kind
         reg = functions.registry
+        self.surfaces = reg.surfaces
+        self.row = reg.row
         builder = reg.step_builder(kind)
         self.layout = builder.layout
         self.sizes = list(builder.sizes)
@@ -118,6 +118,7 @@ class FdiBinding(BankViews):
         """
         y = np.asarray(y, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
+        N = len(self.surfaces)
         if y.shape != (5,) or u_prev.shape != (N,):
             raise MeasurementError(f"y must have 5 and u_prev {N} elements, got {y.shape} and {u_prev.shape}")
         t_last = self._v_t_last[0]
@@ -134,9 +135,9 @@ class FdiBinding(BankViews):
 
     def _collect_events(self, t: float) -> None:
         ev, role, d = self._ev, self._role, self._evd
-        for i in range(N):
+        for i in range(len(self.surfaces)):
             if ev[i]:
-                self.events.append(FdiEvent(t, SURFACES.names[i], "declared" if ev[i] > 0 else "removed",
+                self.events.append(FdiEvent(t, self.surfaces.names[i], "declared" if ev[i] > 0 else "removed",
                                             "first" if role[i] else "second", float(d[i])))
 
     # ------------------------------------------------------------- accessors
@@ -196,7 +197,7 @@ class FdiBinding(BankViews):
     def apply_to(self, allocator) -> None:
         """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""
         dec, est = self._v_declared, self._v_estimate
-        for i in range(N):
+        for i in range(len(self.surfaces)):
             e = est[i]
             if dec[i] and not math.isnan(e):
                 allocator.merge_limits(i, e)
@@ -217,7 +218,7 @@ class FdiBinding(BankViews):
         names, first = self.names, self.first
         if first is None:
             return {("none" if n == "nf" else n): float(self.p[k]) for k, n in enumerate(names)}
-        f = SURFACES.names[first]
+        f = self.surfaces.names[first]
         out = {"none": float(self.p[0])}
         for k, n in enumerate(names[1:], start=1):
             out[f if n == f else f"{f}+{n}"] = float(self.p[k])
@@ -240,14 +241,14 @@ class EmmaeFdi(FdiBinding):
     ----------
     p : ndarray (n_filters,)
         Raw bank probabilities (``names`` labels them).
-    surface_p : ndarray (5,)
+    surface_p : ndarray (N,)
         Probability that each surface has failed: p_i (MMAE: summed over its
         levels), or for the isolated first fault i in second-fault mode
         1 - p_nf (every filter but the no-fault one then contains fault i).
     filtered : ndarray (6,)
         Second-stage outputs (0 or 1) of [no fault, da1, ..., dr], Sec. IX.
-    declared, excited : ndarray of bool (5,)
-    dhat : ndarray (5,)
+    declared, excited : ndarray of bool (N,)
+    dhat : ndarray (N,)
         The surface filters' deflection estimates [rad]; :meth:`estimate`
         gives the isolated first fault's frozen value (Sec. X).
     xhat : ndarray (5,)

@@ -1,6 +1,9 @@
 """Symbolic truth: aircraft parameters, the reduced filter model, the 6-DOF model
 and the fault hypotheses, all written once in CasADi."""
-from .aircraft import BUILTIN_AIRCRAFT, Aircraft, AircraftFileError, SurfaceLimits, aircraft_from_dict, load_aircraft
+from .aircraft import (
+    BUILTIN_AIRCRAFT, MAX_SURFACES, MIN_SURFACES, Aircraft, AircraftFileError, Surface, SurfaceLimits, aircraft_from_dict,
+    load_aircraft,
+)
 from .hypotheses import (
     NO_FAULT, AugmentedModel, Hypothesis, HypothesisError, augment, emmae_hypotheses,
     loss_of_effectiveness, mmae_hypotheses, second_fault, second_fault_hypotheses, single_fault,

@@ -12,7 +12,6 @@ import casadi as ca
 import numpy as np
 
 from .aircraft import Aircraft
-from .layout import SURFACES
 
 
 def moment_coefficients(ac: Aircraft, p, q, r, alpha, beta, V, u):
@@ -24,7 +23,7 @@ def moment_coefficients(ac: Aircraft, p, q, r, alpha, beta, V, u):
     p, q, r : body rates [rad/s]
     alpha, beta : angle of attack and sideslip [rad]
     V : true airspeed [m/s]
-    u : surface deflections in :data:`SURFACES` order [rad]
+    u : surface deflections in the aircraft's surface order [rad]
 
     Returns
     -------
@@ -34,15 +33,15 @@ def moment_coefficients(ac: Aircraft, p, q, r, alpha, beta, V, u):
     ph = ac.b * p / (2 * V)  # p~, Eq. (7)
     qh = ac.c * q / (2 * V)  # q~
     rh = ac.b * r / (2 * V)  # r~
-    d = {s: u[i] for i, s in enumerate(SURFACES)}
-    CL = sum(a[f"CL_{s}"] * d[s] for s in SURFACES) + a["CL_p"] * ph + a["CL_r"] * rh + a["CL_beta"] * beta
+    surf = list(ac.surfaces.values())
+    CL = sum(v.CL * u[i] for i, v in enumerate(surf)) + a["CL_p"] * ph + a["CL_r"] * rh + a["CL_beta"] * beta
     CM = (
         a["CM_0"]
-        + sum(a[f"CM_{s}"] * d[s] for s in SURFACES)
+        + sum(v.CM * u[i] for i, v in enumerate(surf))
         + a["CM_q"] * qh
         + a["CM_alpha"] * alpha
     )
-    CN = sum(a[f"CN_{s}"] * d[s] for s in SURFACES) + a["CN_p"] * ph + a["CN_r"] * rh + a["CN_beta"] * beta
+    CN = sum(v.CN * u[i] for i, v in enumerate(surf)) + a["CN_p"] * ph + a["CN_r"] * rh + a["CN_beta"] * beta
     return CL, CM, CN
 
 
@@ -53,8 +52,22 @@ def moments(ac: Aircraft, V, coefficients):
     return ca.vertcat(qbar * ac.S * ac.b * CL, qbar * ac.S * ac.c * CM, qbar * ac.S * ac.b * CN)
 
 
-def wind_force_coefficients(ac: Aircraft, alpha, beta):
-    """Force coefficients in the wind frame, Appendix A.
+def surface_force_coefficients(ac: Aircraft, u):
+    """The surfaces' terms of the wind-frame force coefficients: sum of C*_delta delta [-].
+
+    Zero (as plain floats, adding nothing to an expression) for surfaces whose
+    file gives no force effectiveness, as the paper's aircraft.
+    """
+    out = []
+    for c in ("CX", "CY", "CZ"):
+        terms = [getattr(v, c) * u[i] for i, v in enumerate(ac.surfaces.values()) if getattr(v, c) != 0]
+        out.append(sum(terms[1:], terms[0]) if terms else 0.0)
+    return tuple(out)
+
+
+def wind_force_coefficients(ac: Aircraft, alpha, beta, u=None):
+    """Force coefficients in the wind frame, Appendix A, plus the surfaces' force terms
+    (:func:`surface_force_coefficients`) when ``u`` is given.
 
     Returns
     -------
@@ -65,7 +78,13 @@ def wind_force_coefficients(ac: Aircraft, alpha, beta):
     CX = a["CX1"] + a["CX2"] * alpha + a["CX3"] * alpha**2 + a["CX4"] * beta**2
     CY = a["CY1"] * beta
     CZ = a["CZ1"] + a["CZ2"] * alpha
+    if u is not None:
+        CX, CY, CZ = (c if _is_zero(d) else c + d for c, d in zip((CX, CY, CZ), surface_force_coefficients(ac, u)))
     return CX, CY, CZ
+
+
+def _is_zero(d) -> bool:
+    return isinstance(d, float) and d == 0.0
 
 
 def rotational_dynamics(ac: Aircraft, omega, LMN):

@@ -18,10 +18,20 @@ from typing import Mapping
 import numpy as np
 
 from .errors import ConfigurationError
-from .layout import SURFACES
+from .layout import Layout
 from .tomlfiles import read_toml
 
-BUILTIN_AIRCRAFT = ("paper_uav", "paper_uav_as_extracted")
+BUILTIN_AIRCRAFT = ("paper_uav", "paper_uav_as_extracted", "vtail_uav")
+
+#: Number of control surfaces an aircraft may declare.
+MIN_SURFACES, MAX_SURFACES = 2, 12
+
+#: A surface name: a letter, then letters and digits (it is part of C identifiers
+#: and of second-fault hypothesis names ``<first>_<second>``, hence no underscore).
+SURFACE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*")
+
+#: Names a surface may not take (the no-fault hypothesis).
+RESERVED_SURFACE_NAMES = ("nf",)
 
 
 class AircraftFileError(ConfigurationError):
@@ -56,21 +66,12 @@ _SCHEMA: dict[str, dict[str, tuple[str, str, object]]] = {
         "g": ("m/s^2", "gravity", _positive),
     },
     "aero": {
-        # roll, Eq. (6)
-        "CL_da1": ("1/rad", "", None), "CL_da2": ("1/rad", "", None),
-        "CL_de1": ("1/rad", "", None), "CL_de2": ("1/rad", "", None),
-        "CL_dr": ("1/rad", "", None),
+        # roll, Eq. (6); the surfaces' terms are in their own sections
         "CL_p": ("-", "", None), "CL_r": ("-", "", None), "CL_beta": ("1/rad", "", None),
         # pitch, Eq. (6)
         "CM_0": ("-", "", None),
-        "CM_da1": ("1/rad", "", None), "CM_da2": ("1/rad", "", None),
-        "CM_de1": ("1/rad", "", None), "CM_de2": ("1/rad", "", None),
-        "CM_dr": ("1/rad", "", None),
         "CM_q": ("-", "", None), "CM_alpha": ("1/rad", "", None),
         # yaw, Eq. (6)
-        "CN_da1": ("1/rad", "", None), "CN_da2": ("1/rad", "", None),
-        "CN_de1": ("1/rad", "", None), "CN_de2": ("1/rad", "", None),
-        "CN_dr": ("1/rad", "", None),
         "CN_p": ("-", "", None), "CN_r": ("-", "", None), "CN_beta": ("1/rad", "", None),
         # forces in the wind frame, Appendix A
         "CX1": ("-", "", None), "CX2": ("1/rad", "", None),
@@ -84,22 +85,61 @@ _SCHEMA: dict[str, dict[str, tuple[str, str, object]]] = {
     },
 }
 
-_SURFACE_SCHEMA: dict[str, tuple[str, str, object]] = {
-    "min_deg": ("deg", "lower position limit", None),
-    "max_deg": ("deg", "upper position limit", None),
-    "rate_deg_s": ("deg/s", "rate limit", _positive),
-    "tau": ("s", "first-order servo time constant", _positive),
+# key -> (unit, description, check or None, default or None when required)
+_SURFACE_SCHEMA: dict[str, tuple[str, str, object, object]] = {
+    "min_deg": ("deg", "lower position limit", None, None),
+    "max_deg": ("deg", "upper position limit", None, None),
+    "rate_deg_s": ("deg/s", "rate limit", _positive, None),
+    "tau": ("s", "first-order servo time constant", _positive, None),
+    "CL": ("1/rad", "roll-moment effectiveness dC_L/d delta, Eq. (6)", None, None),
+    "CM": ("1/rad", "pitch-moment effectiveness dC_M/d delta, Eq. (6)", None, None),
+    "CN": ("1/rad", "yaw-moment effectiveness dC_N/d delta, Eq. (6)", None, None),
+    "CX": ("1/rad", "wind-frame X-force effectiveness (added to CX of Appendix A)", None, 0.0),
+    "CY": ("1/rad", "wind-frame Y-force effectiveness (added to CY)", None, 0.0),
+    "CZ": ("1/rad", "wind-frame Z-force effectiveness (added to CZ)", None, 0.0),
 }
+#: Keys of a surface's section that are not numbers.
+_SURFACE_FLAGS = ("description", "trim")
 
 
 @dataclass(frozen=True)
-class SurfaceLimits:
-    """Position [rad], rate [rad/s] and servo lag [s] of one control surface."""
+class Surface:
+    """One control surface: limits, servo and effectiveness.
+
+    Attributes
+    ----------
+    min, max : float
+        Position limits [rad].
+    rate : float
+        Rate limit [rad/s].
+    tau : float
+        First-order servo time constant [s].
+    CL, CM, CN : float
+        Moment effectiveness [1/rad], the surface's column of Eq. (6).
+    CX, CY, CZ : float
+        Wind-frame force effectiveness [1/rad] (0 where the file gives none).
+    trim : bool
+        The surface takes part in the straight-level trim (all trim surfaces
+        share one deflection, e.g. both elevators or both ruddervators).
+    description : str
+    """
 
     min: float
     max: float
     rate: float
     tau: float
+    CL: float = 0.0
+    CM: float = 0.0
+    CN: float = 0.0
+    CX: float = 0.0
+    CY: float = 0.0
+    CZ: float = 0.0
+    trim: bool = False
+    description: str = ""
+
+
+#: Former name of :class:`Surface`.
+SurfaceLimits = Surface
 
 
 @dataclass(frozen=True)
@@ -121,7 +161,8 @@ class Aircraft:
     aero : dict
         Dimensionless aerodynamic coefficients, Eq. (6) and Appendix A.
     surfaces : dict
-        :class:`SurfaceLimits` per surface name of :data:`SURFACES`.
+        :class:`Surface` per surface name, in the file's order (the order of
+        every surface vector: :attr:`surface_layout`).
     thrust_max, thrust_tau : float
         Propulsion: full-throttle thrust [N] and lag [s].
     source : str
@@ -148,30 +189,69 @@ class Aircraft:
     raw: Mapping = field(default_factory=dict, repr=False, compare=False)
 
     @property
+    def surface_layout(self) -> Layout:
+        """The surface vector ``u`` [rad]: names and descriptions in the file's order."""
+        return Layout("u", tuple(self.surfaces), ("rad",) * len(self.surfaces),
+                      tuple(v.description or k for k, v in self.surfaces.items()))
+
+    @property
+    def surface_names(self) -> tuple[str, ...]:
+        return tuple(self.surfaces)
+
+    @property
+    def n_surfaces(self) -> int:
+        return len(self.surfaces)
+
+    @property
     def surface_min(self) -> np.ndarray:
-        """Lower position limits in :data:`SURFACES` order [rad]."""
-        return np.array([self.surfaces[s].min for s in SURFACES])
+        """Lower position limits in surface order [rad]."""
+        return np.array([v.min for v in self.surfaces.values()])
 
     @property
     def surface_max(self) -> np.ndarray:
-        """Upper position limits in :data:`SURFACES` order [rad]."""
-        return np.array([self.surfaces[s].max for s in SURFACES])
+        """Upper position limits in surface order [rad]."""
+        return np.array([v.max for v in self.surfaces.values()])
 
     @property
     def surface_rate(self) -> np.ndarray:
-        """Rate limits in :data:`SURFACES` order [rad/s]."""
-        return np.array([self.surfaces[s].rate for s in SURFACES])
+        """Rate limits in surface order [rad/s]."""
+        return np.array([v.rate for v in self.surfaces.values()])
 
     @property
     def surface_tau(self) -> np.ndarray:
-        """Servo time constants in :data:`SURFACES` order [s]."""
-        return np.array([self.surfaces[s].tau for s in SURFACES])
+        """Servo time constants in surface order [s]."""
+        return np.array([v.tau for v in self.surfaces.values()])
+
+    @property
+    def effectiveness(self) -> np.ndarray:
+        """Moment effectiveness [C_L; C_M; C_N] per surface, 3 x N [1/rad] (Eq. (6))."""
+        return np.array([[v.CL for v in self.surfaces.values()], [v.CM for v in self.surfaces.values()],
+                         [v.CN for v in self.surfaces.values()]])
+
+    @property
+    def trim_surfaces(self) -> tuple[str, ...]:
+        """Surfaces that share the trim deflection (``trim = true`` in the file)."""
+        return tuple(k for k, v in self.surfaces.items() if v.trim)
 
     def with_aero(self, **changes: float) -> "Aircraft":
         """Copy with some aerodynamic coefficients replaced (validated like a file)."""
-        raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.raw.items()}
+        raw = self._raw_copy()
         raw["aero"] = {**raw["aero"], **changes}
         return aircraft_from_dict(raw, source=f"{self.source}+changes")
+
+    def with_surface(self, name: str, **changes) -> "Aircraft":
+        """Copy with keys of surface ``name``'s section replaced (validated like a file)."""
+        if name not in self.surfaces:
+            raise AircraftFileError(f"surfaces.{name}", f"no such surface; the aircraft has {', '.join(self.surfaces)}",
+                                    self.source)
+        raw = self._raw_copy()
+        raw["surfaces"][name] = {**raw["surfaces"][name], **changes}
+        return aircraft_from_dict(raw, source=f"{self.source}+changes")
+
+    def _raw_copy(self) -> dict:
+        raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.raw.items()}
+        raw["surfaces"] = {k: dict(v) for k, v in raw["surfaces"].items()}
+        return raw
 
 
 def _number(data: Mapping, section: str, key: str, spec, source: str) -> float:
@@ -204,6 +284,27 @@ def _no_unknown(table: Mapping, allowed, prefix: str, source: str) -> None:
             raise AircraftFileError(f"{prefix}{k}", "unknown key", source)
 
 
+def _surface(surf_table: Mapping, name: str, source: str) -> Surface:
+    key = f"surfaces.{name}"
+    if not SURFACE_NAME.fullmatch(name) or name in RESERVED_SURFACE_NAMES:
+        raise AircraftFileError(key, "a surface name is a letter followed by letters and digits, and not "
+                                f"{', '.join(RESERVED_SURFACE_NAMES)}", source)
+    t = _table(surf_table, name, source)
+    _no_unknown(t, (*_SURFACE_SCHEMA, *_SURFACE_FLAGS), f"{key}.", source)
+    v = {k: (_number(t, key, k, spec, source) if spec[3] is None or k in t else spec[3])
+         for k, spec in _SURFACE_SCHEMA.items()}
+    if not v["min_deg"] < v["max_deg"]:
+        raise AircraftFileError(f"{key}.min_deg", f"must be below max_deg ({v['min_deg']} >= {v['max_deg']})", source)
+    trim = t.get("trim", False)
+    if not isinstance(trim, bool):
+        raise AircraftFileError(f"{key}.trim", f"expected true or false, got {trim!r}", source)
+    description = t.get("description", "")
+    if not isinstance(description, str):
+        raise AircraftFileError(f"{key}.description", "expected a string", source)
+    return Surface(math.radians(v["min_deg"]), math.radians(v["max_deg"]), math.radians(v["rate_deg_s"]), v["tau"],
+                   v["CL"], v["CM"], v["CN"], v["CX"], v["CY"], v["CZ"], trim, description)
+
+
 def aircraft_from_dict(data: Mapping, source: str = "<dict>", digest: str = "") -> Aircraft:
     """Validate a parsed aircraft file and build an :class:`Aircraft`.
 
@@ -222,25 +323,25 @@ def aircraft_from_dict(data: Mapping, source: str = "<dict>", digest: str = "") 
     values: dict[str, dict[str, float]] = {}
     for section, keys in _SCHEMA.items():
         table = _table(data, section, source)
+        if section == "aero":
+            for k in table:
+                m = re.fullmatch(r"(C[LMN])_([A-Za-z][A-Za-z0-9]*)", k)
+                if k not in keys and m and isinstance(data.get("surfaces"), dict) and m.group(2) in data["surfaces"]:
+                    raise AircraftFileError(f"aero.{k}", f"a surface's effectiveness belongs to its own section: "
+                                            f"write it as surfaces.{m.group(2)}.{m.group(1)}", source)
         _no_unknown(table, keys, f"{section}.", source)
         values[section] = {k: _number(table, section, k, spec, source) for k, spec in keys.items()}
 
     surf_table = _table(data, "surfaces", source)
-    _no_unknown(surf_table, SURFACES.names, "surfaces.", source)
-    surfaces = {}
-    for s in SURFACES:
-        t = _table(surf_table, s, source) if s in surf_table else None
-        if t is None:
-            raise AircraftFileError(f"surfaces.{s}", "missing section", source)
-        _no_unknown(t, _SURFACE_SCHEMA, f"surfaces.{s}.", source)
-        v = {k: _number(t, f"surfaces.{s}", k, spec, source) for k, spec in _SURFACE_SCHEMA.items()}
-        if not v["min_deg"] < v["max_deg"]:
-            raise AircraftFileError(
-                f"surfaces.{s}.min_deg", f"must be below max_deg ({v['min_deg']} >= {v['max_deg']})", source
-            )
-        surfaces[s] = SurfaceLimits(
-            math.radians(v["min_deg"]), math.radians(v["max_deg"]), math.radians(v["rate_deg_s"]), v["tau"]
-        )
+    surfaces = {s_name: _surface(surf_table, s_name, source) for s_name in surf_table}
+    if not MIN_SURFACES <= len(surfaces) <= MAX_SURFACES:
+        raise AircraftFileError("surfaces", f"must declare {MIN_SURFACES} to {MAX_SURFACES} surfaces, got {len(surfaces)}",
+                                source)
+    if not any(v.trim for v in surfaces.values()):
+        raise AircraftFileError("surfaces", "no surface has trim = true (the straight-level trim needs pitch surfaces)",
+                                source)
+    if all(v.CM == 0 for v in surfaces.values() if v.trim):
+        raise AircraftFileError("surfaces", "the trim surfaces have no pitch effectiveness (CM = 0)", source)
 
     mass = values["mass"]
     inertia = np.array(

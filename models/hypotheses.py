@@ -52,11 +52,15 @@ class Hypothesis:
 
     def __post_init__(self) -> None:
         used = list(self.estimated) + list(self.known) + list(self.scaled)
-        for s in used:
-            if s not in SURFACES:
-                raise HypothesisError(f"hypothesis {self.name!r}: unknown surface {s!r}; expected one of {SURFACES.names}")
         if len(set(used)) != len(used):
             raise HypothesisError(f"hypothesis {self.name!r}: a surface appears twice in {used}")
+
+    def check(self, surfaces: Layout) -> None:
+        """:class:`HypothesisError` if the hypothesis names a surface that ``surfaces`` does not have."""
+        for s in list(self.estimated) + list(self.known) + list(self.scaled):
+            if s not in surfaces:
+                raise HypothesisError(f"hypothesis {self.name!r}: unknown surface {s!r}; "
+                                      f"expected one of {', '.join(surfaces.names)}")
 
     def source(self, surface: str) -> str:
         """Where ``surface``'s deflection comes from under this hypothesis."""
@@ -92,19 +96,20 @@ def loss_of_effectiveness(surface: str) -> Hypothesis:
     return Hypothesis(f"mmae_{surface}", scaled=(surface,), description=f"{surface} effectiveness scaled by lambda")
 
 
-def emmae_hypotheses() -> tuple[Hypothesis, ...]:
-    """The N+1 EMMAE hypotheses: no fault, then one per surface in :data:`SURFACES` order."""
-    return (NO_FAULT,) + tuple(single_fault(s) for s in SURFACES)
+def emmae_hypotheses(surfaces: Layout = SURFACES) -> tuple[Hypothesis, ...]:
+    """The N+1 EMMAE hypotheses: no fault, then one per surface in ``surfaces``' order
+    (an aircraft's ``surface_layout``; default the paper aircraft's)."""
+    return (NO_FAULT,) + tuple(single_fault(s) for s in surfaces)
 
 
-def second_fault_hypotheses() -> tuple[Hypothesis, ...]:
+def second_fault_hypotheses(surfaces: Layout = SURFACES) -> tuple[Hypothesis, ...]:
     """All N(N-1) ordered pairs (first isolated, second estimated)."""
-    return tuple(second_fault(a, b) for a in SURFACES for b in SURFACES if a != b)
+    return tuple(second_fault(a, b) for a in surfaces for b in surfaces if a != b)
 
 
-def mmae_hypotheses() -> tuple[Hypothesis, ...]:
+def mmae_hypotheses(surfaces: Layout = SURFACES) -> tuple[Hypothesis, ...]:
     """One loss-of-effectiveness hypothesis per surface (the fault level lambda is an input)."""
-    return tuple(loss_of_effectiveness(s) for s in SURFACES)
+    return tuple(loss_of_effectiveness(s) for s in surfaces)
 
 
 @dataclass
@@ -118,7 +123,7 @@ class AugmentedModel:
     state : Layout
         Layout of z.
     inputs : list of (str, casadi.SX, Layout)
-        Inputs besides z, in call order: ``u`` (commands, always all five,
+        Inputs besides z, in call order: ``u`` (commands of every surface,
         entries of non-commanded surfaces are ignored), ``V``, then ``dhat``
         (known deflections) and/or ``lam`` (effectiveness factors) when used.
     f : casadi.SX
@@ -162,15 +167,17 @@ class AugmentedModel:
 
 def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
     """Substitute hypothesis ``hyp`` into ``model`` (Eqs. 13-15 and Sec. X, Eq. 2)."""
-    est = SURFACES.subset(hyp.estimated, "d") if hyp.estimated else None
+    surfaces = model.inputs
+    hyp.check(surfaces)
+    est = surfaces.subset(hyp.estimated, "d") if hyp.estimated else None
     delta = est.sym("d") if est else ca.SX(0, 1)
-    known = SURFACES.subset(hyp.known, "dhat") if hyp.known else None
+    known = surfaces.subset(hyp.known, "dhat") if hyp.known else None
     dhat = known.sym("dhat") if known else None
-    scaled = SURFACES.subset(hyp.scaled, "lam") if hyp.scaled else None
+    scaled = surfaces.subset(hyp.scaled, "lam") if hyp.scaled else None
     lam = ca.vertcat(*[ca.SX.sym(f"lam_{s}") for s in hyp.scaled]) if scaled else None
 
     u_eff = []
-    for i, s in enumerate(SURFACES):
+    for i, s in enumerate(surfaces):
         src = hyp.source(s)
         if src == "state":
             u_eff.append(delta[hyp.estimated.index(s)])
@@ -188,7 +195,7 @@ def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
     if est:
         state = Layout("z", FILTER_STATE.names + tuple(f"d_{s}" for s in est.names),
                        FILTER_STATE.units + ("rad",) * len(est))
-    inputs = [("u", model.u, SURFACES), ("V", model.V, model.known)]
+    inputs = [("u", model.u, surfaces), ("V", model.V, model.known)]
     if known:
         inputs.append(("dhat", dhat, known))
     if scaled:

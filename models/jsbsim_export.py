@@ -34,7 +34,6 @@ from xml.sax.saxutils import escape
 
 from .aircraft import Aircraft
 from .errors import ConfigurationError
-from .layout import SURFACES
 
 FT = 0.3048                    # [m/ft], exact
 LBF = 4.4482216152605          # [N/lbf], exact
@@ -184,7 +183,7 @@ def aircraft_xml(ac: Aircraft) -> str:
       "         the plant each step; the rate terms below use the rates relative to the air. -->\n")
     for axis in "pqr":
         w(f'    <property value="0">{gust_rate_property(axis)}</property>\n')
-    for s in SURFACES:
+    for s in ac.surfaces:
         w(f'    <channel name="{s}">\n'
           f'      <pure_gain name="{s}-position">\n'
           f"        <input>{command_property(s)}</input>\n"
@@ -224,16 +223,25 @@ def aircraft_xml(ac: Aircraft) -> str:
     w(_function("aero/force/drag_alpha", "-CX2 alpha", _QS + [_num(-a["CX2"]), _ALPHA]))
     w(_function("aero/force/drag_alpha2", "-CX3 alpha^2", _QS + [_num(-a["CX3"]), _ALPHA, _ALPHA]))
     w(_function("aero/force/drag_beta2", "-CX4 beta^2", _QS + [_num(-a["CX4"]), _BETA, _BETA]))
+    for s, v in ac.surfaces.items():
+        if v.CX != 0:
+            w(_function(f"aero/force/drag_{s}", f"-CX {s}", _QS + [_num(-v.CX), surface_property(s)]))
     w("    </axis>\n\n")
     w("    <!-- SIDE = qbar S CY, CY = CY1 beta (along the wind frame's y axis; JSBSim does not change its sign). -->\n")
     w('    <axis name="SIDE">\n')
     w(_function("aero/force/side_beta", "CY1 beta", _QS + [_num(a["CY1"]), _BETA]))
+    for s, v in ac.surfaces.items():
+        if v.CY != 0:
+            w(_function(f"aero/force/side_{s}", f"CY {s}", _QS + [_num(v.CY), surface_property(s)]))
     w("    </axis>\n\n")
     w("    <!-- LIFT = -qbar S CZ, CZ = CZ1 + CZ2 alpha (CZ along the wind frame's z axis, negative is lift;\n"
       "         JSBSim's LIFT is positive up). -->\n")
     w('    <axis name="LIFT">\n')
     w(_function("aero/force/lift_0", "-CZ1", _QS + [_num(-a["CZ1"])]))
     w(_function("aero/force/lift_alpha", "-CZ2 alpha", _QS + [_num(-a["CZ2"]), _ALPHA]))
+    for s, v in ac.surfaces.items():
+        if v.CZ != 0:
+            w(_function(f"aero/force/lift_{s}", f"-CZ {s}", _QS + [_num(-v.CZ), surface_property(s)]))
     w("    </axis>\n\n")
 
     # ---- moments: body axes, Eqs. (5)-(7) ----------------------------------------------------
@@ -247,18 +255,18 @@ def aircraft_xml(ac: Aircraft) -> str:
     w("    <!-- ROLL = L = qbar S b C_l (emmae's CL_*), about body +x (forward): positive rolls right.\n"
       "         C_l = sum CL_s delta_s + CL_p p~ + CL_r r~ + CL_beta beta, p~ = b p / (2V) = aero/bi2vel x p. -->\n")
     moment_axis("ROLL", "CL", "metrics/bw-ft", "b",
-                [(s, a[f"CL_{s}"], [surface_property(s)], f" {s}") for s in SURFACES]
+                [(s, v.CL, [surface_property(s)], f" {s}") for s, v in ac.surfaces.items()]
                 + [("p", a["CL_p"], _PH, " p~"), ("r", a["CL_r"], _RH, " r~"), ("beta", a["CL_beta"], [_BETA], " beta")])
     w("    <!-- PITCH = M = qbar S c C_m (emmae's CM_*), about body +y (right): positive pitches nose up.\n"
       "         C_m = CM_0 + sum CM_s delta_s + CM_q q~ + CM_alpha alpha, q~ = c q / (2V) = aero/ci2vel x q. -->\n")
     moment_axis("PITCH", "CM", "metrics/cbarw-ft", "c",
                 [("0", a["CM_0"], [], "")]
-                + [(s, a[f"CM_{s}"], [surface_property(s)], f" {s}") for s in SURFACES]
+                + [(s, v.CM, [surface_property(s)], f" {s}") for s, v in ac.surfaces.items()]
                 + [("q", a["CM_q"], _QH, " q~"), ("alpha", a["CM_alpha"], [_ALPHA], " alpha")])
     w("    <!-- YAW = N = qbar S b C_n (emmae's CN_*), about body +z (down): positive yaws nose right.\n"
       "         C_n = sum CN_s delta_s + CN_p p~ + CN_r r~ + CN_beta beta. -->\n")
     moment_axis("YAW", "CN", "metrics/bw-ft", "b",
-                [(s, a[f"CN_{s}"], [surface_property(s)], f" {s}") for s in SURFACES]
+                [(s, v.CN, [surface_property(s)], f" {s}") for s, v in ac.surfaces.items()]
                 + [("p", a["CN_p"], _PH, " p~"), ("r", a["CN_r"], _RH, " r~"), ("beta", a["CN_beta"], [_BETA], " beta")])
     w("  </aerodynamics>\n")
     w("</fdm_config>\n")

@@ -134,7 +134,9 @@ FILTER_STATE = Layout(
     ("body roll rate", "body pitch rate", "body yaw rate", "angle of attack", "sideslip angle"),
 )
 
-#: Control surfaces, Sec. IV.A: u = [da1 da2 de1 de2 dr].
+#: The paper aircraft's control surfaces, Sec. IV.A: u = [da1 da2 de1 de2 dr].  Every
+#: other aircraft declares its own in its file (``Aircraft.surface_layout``); library
+#: code takes the layout from the aircraft, never from here.
 SURFACES = Layout(
     "u",
     ("da1", "da2", "de1", "de2", "dr"),

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .aero import moment_coefficients, moments, rotational_dynamics
+from .aero import _is_zero, moment_coefficients, moments, rotational_dynamics, surface_force_coefficients
 from .aircraft import Aircraft
-from .layout import AIRDATA, FILTER_STATE, MEASUREMENT, SURFACES
+from .layout import AIRDATA, FILTER_STATE, MEASUREMENT
 
 
 def reduced_dynamics(ac: Aircraft, x, u, V):
@@ -20,7 +20,7 @@ def reduced_dynamics(ac: Aircraft, x, u, V):
     ----------
     ac : Aircraft
     x : filter state in :data:`FILTER_STATE` order
-    u : surface deflections in :data:`SURFACES` order [rad]
+    u : surface deflections in the aircraft's surface order [rad]
     V : true airspeed [m/s]
     """
     p, q, r, alpha, beta = (x[i] for i in range(5))
@@ -28,8 +28,13 @@ def reduced_dynamics(ac: Aircraft, x, u, V):
     omega_dot = rotational_dynamics(ac, ca.vertcat(p, q, r), moments(ac, V, coeffs))
     a = ac.aero
     qbar = 0.5 * ac.rho * V**2
-    alpha_dot = q + ac.g / V * (1 + qbar * ac.S / (ac.m * ac.g) * ((a["CX1"] + a["CZ2"]) * alpha + a["CZ1"]))
-    beta_dot = -r + qbar * ac.S * a["CY1"] / (ac.m * V) * beta
+    _, dY, dZ = surface_force_coefficients(ac, u)
+    cz = (a["CX1"] + a["CZ2"]) * alpha + a["CZ1"]
+    alpha_dot = q + ac.g / V * (1 + qbar * ac.S / (ac.m * ac.g) * (cz if _is_zero(dZ) else cz + dZ))
+    if _is_zero(dY):
+        beta_dot = -r + qbar * ac.S * a["CY1"] / (ac.m * V) * beta
+    else:
+        beta_dot = -r + qbar * ac.S / (ac.m * V) * (a["CY1"] * beta + dY)
     return ca.vertcat(omega_dot, alpha_dot, beta_dot)
 
 
@@ -47,14 +52,14 @@ class ReducedModel:
     """
 
     state = FILTER_STATE
-    inputs = SURFACES
     known = AIRDATA
     output = MEASUREMENT
 
     def __init__(self, ac: Aircraft):
         self.aircraft = ac
+        self.inputs = ac.surface_layout
         self.x = FILTER_STATE.sym()
-        self.u = SURFACES.sym()
+        self.u = self.inputs.sym()
         self.V = AIRDATA.sym()
         self.f = reduced_dynamics(ac, self.x, self.u, self.V)
         self.h = ca.SX(self.x)

@@ -17,7 +17,7 @@ import casadi as ca
 
 from .aero import moment_coefficients, moments, rotational_dynamics, wind_force_coefficients
 from .aircraft import Aircraft
-from .layout import GUST_RATES, SIXDOF_STATE, SURFACES, THRUST, WIND
+from .layout import GUST_RATES, SIXDOF_STATE, THRUST, WIND
 
 
 def body_from_ned(phi, theta, psi):
@@ -72,7 +72,7 @@ def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned, gust_rates_ned=None):
     ----------
     ac : Aircraft
     s : 6-DOF state (:data:`SIXDOF_STATE`)
-    u : surface deflections [rad]
+    u : surface deflections in the aircraft's surface order [rad]
     thrust : [N]
     wind_ned : wind velocity in NED [m/s]
     gust_rates_ned : angular velocity of the air in NED [rad/s], optional (zero)
@@ -82,7 +82,7 @@ def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned, gust_rates_ned=None):
     omega = s[_RATES]
     V, alpha, beta = air_data(s, wind_ned)
     qbar = 0.5 * ac.rho * V**2
-    CX, CY, CZ = wind_force_coefficients(ac, alpha, beta)
+    CX, CY, CZ = wind_force_coefficients(ac, alpha, beta, u)
     F_aero = body_from_wind(alpha, beta) @ (qbar * ac.S * ca.vertcat(CX, CY, CZ))
     C_bn = body_from_ned(phi, theta, psi)
     F_grav = C_bn @ ca.vertcat(0, 0, ac.m * ac.g)
@@ -120,7 +120,8 @@ class SixDofModel:
     def __init__(self, ac: Aircraft):
         self.aircraft = ac
         self.s = SIXDOF_STATE.sym()
-        self.u = SURFACES.sym()
+        self.inputs = ac.surface_layout
+        self.u = self.inputs.sym()
         self.thrust = THRUST.sym()
         self.wind = WIND.sym()
         self.gust = GUST_RATES.sym()

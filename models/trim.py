@@ -9,7 +9,7 @@ from scipy.optimize import least_squares
 
 from .aircraft import Aircraft
 from .errors import EmmaeError
-from .layout import SIXDOF_STATE, SURFACES
+from .layout import SIXDOF_STATE
 from .sixdof import SixDofModel
 
 
@@ -23,8 +23,9 @@ class Trim:
 
     Attributes
     ----------
-    V : airspeed [m/s];  alpha : angle of attack [rad];  elevator : symmetric
-    elevator deflection de1 = de2 [rad];  thrust [N];  throttle [0-1];
+    V : airspeed [m/s];  alpha : angle of attack [rad];  elevator : the one
+    deflection of the aircraft's trim surfaces (both elevators, both
+    ruddervators) [rad];  thrust [N];  throttle [0-1];
     state : 6-DOF state (theta = alpha, heading north);  surfaces [rad].
     """
 
@@ -42,13 +43,16 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
     """Trim for straight-level flight at airspeed ``V`` [m/s], no wind.
 
     Solves udot = wdot = qdot = 0 for (alpha, elevator, thrust) with the
-    ailerons and the rudder at zero and both elevators equal.
+    aircraft's trim surfaces (``trim = true`` in its file, e.g. both elevators)
+    at one common deflection and the other surfaces at zero.
     """
     if not np.isfinite(V) or V <= 0:
         raise TrimError(f"airspeed must be positive and finite, got {V!r}")
     model = SixDofModel(ac)
     f = ca.Function("f", [model.s, model.u, model.thrust, model.wind, model.gust], [model.f])
-    ide, iu, iw, iq = SURFACES.index("de1"), SIXDOF_STATE.index("u"), SIXDOF_STATE.index("w"), SIXDOF_STATE.index("q")
+    surfaces = ac.surface_layout
+    itrim = [surfaces.index(n) for n in ac.trim_surfaces]
+    iu, iw, iq = SIXDOF_STATE.index("u"), SIXDOF_STATE.index("w"), SIXDOF_STATE.index("q")
 
     def build(v):
         alpha, de, thrust = v
@@ -56,8 +60,8 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
         s[SIXDOF_STATE.index("pd")] = -altitude
         s[iu], s[iw] = V * np.cos(alpha), V * np.sin(alpha)
         s[SIXDOF_STATE.index("theta")] = alpha
-        u = np.zeros(len(SURFACES))
-        u[ide] = u[SURFACES.index("de2")] = de
+        u = np.zeros(len(surfaces))
+        u[itrim] = de
         return s, u, thrust
 
     def residual(v):
@@ -69,9 +73,11 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
     if not sol.success or np.max(np.abs(sol.fun)) > 1e-8:
         raise TrimError(f"no trim at V = {V} m/s: residual {np.max(np.abs(sol.fun)):.3g}")
     s, u, thrust = build(sol.x)
-    lo, hi = ac.surfaces["de1"].min, ac.surfaces["de1"].max
-    if not (lo <= u[ide] <= hi) or not (0 <= thrust <= ac.thrust_max):
+    de = float(u[itrim[0]])
+    inside = all(ac.surfaces[n].min <= de <= ac.surfaces[n].max for n in ac.trim_surfaces)
+    if not inside or not (0 <= thrust <= ac.thrust_max):
         raise TrimError(
-            f"trim at V = {V} m/s needs elevator {np.degrees(u[ide]):.2f} deg and thrust {thrust:.1f} N, outside the limits"
+            f"trim at V = {V} m/s needs {'/'.join(ac.trim_surfaces)} at {np.degrees(de):.2f} deg and thrust "
+            f"{thrust:.1f} N, outside the limits"
         )
-    return Trim(V, altitude, float(sol.x[0]), float(u[ide]), float(thrust), float(thrust / ac.thrust_max), s, u)
+    return Trim(V, altitude, float(sol.x[0]), de, float(thrust), float(thrust / ac.thrust_max), s, u)

@@ -223,7 +223,7 @@ def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.
     beta_int = ca.fmin(ca.fmax(beta_int + x[4] * dt, -0.5), 0.5)
     r_ref = turn * ca.cos(phi) * ca.cos(theta) + k.K_beta * x[4] + k.K_betai * beta_int
     # nonlinear dynamic inversion on the generated model
-    free = functions.registry.function("nf_f")(x, ca.SX.zeros(5), V)[:3]
+    free = functions.registry.function("nf_f")(x, ca.SX.zeros(len(functions.registry.surfaces)), V)[:3]
     e = ca.vertcat(p_ref, q_ref, r_ref) - x[:3]
     wdot = ca.DM(k.K_rates) * e + z - free
     gain_i = ca.DM(k.K_rates_i)

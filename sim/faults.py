@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from emmae.models import SURFACES
+from emmae.models import Layout
 
 from .errors import FaultScheduleError
 
@@ -23,7 +23,11 @@ KINDS = ("lock", "hardover", "float_square", "float_sine", "float_alpha", "loss"
 
 @dataclass(frozen=True)
 class Fault:
-    """One fault of one surface over [start, end) [s]."""
+    """One fault of one surface over [start, end) [s].
+
+    ``surface`` names a surface of the aircraft flown; :meth:`FaultSchedule.check`
+    checks the names against its layout (the simulation does, before it flies).
+    """
 
     surface: str
     kind: str
@@ -40,8 +44,8 @@ class Fault:
     factor: float = 0.0
 
     def __post_init__(self):
-        if self.surface not in SURFACES:
-            raise FaultScheduleError(f"unknown surface {self.surface!r}; expected one of {', '.join(SURFACES.names)}")
+        if not isinstance(self.surface, str) or not self.surface:
+            raise FaultScheduleError(f"a fault's surface is a surface name, got {self.surface!r}")
         if self.kind not in KINDS:
             raise FaultScheduleError(f"unknown fault kind {self.kind!r}; expected one of {', '.join(KINDS)}")
         if not (math.isfinite(self.start) and self.start >= 0):
@@ -55,9 +59,11 @@ class Fault:
         if self.kind == "loss" and not 0 <= self.factor <= 1:
             raise FaultScheduleError(f"{self.surface} fault: loss factor must be within [0, 1]")
 
-    @property
-    def index(self) -> int:
-        return SURFACES.index(self.surface)
+    def index_in(self, surfaces: Layout) -> int:
+        """Position of the fault's surface in ``surfaces`` (:class:`FaultScheduleError` if it has none)."""
+        if self.surface not in surfaces:
+            raise FaultScheduleError(f"unknown surface {self.surface!r}; expected one of {', '.join(surfaces.names)}")
+        return surfaces.index(self.surface)
 
     def active(self, t: float) -> bool:
         return self.start <= t < self.end
@@ -76,6 +82,11 @@ class FaultSchedule:
                         f"contradictory faults on {fa.surface}: {fa.kind} {fa.start}-{fa.end} s overlaps "
                         f"{fb.kind} {fb.start}-{fb.end} s"
                     )
+
+    def check(self, surfaces: Layout) -> None:
+        """:class:`FaultScheduleError` naming the first fault whose surface ``surfaces`` does not have."""
+        for f in self.faults:
+            f.index_in(surfaces)
 
     def __iter__(self):
         return iter(self.faults)

@@ -15,12 +15,19 @@ from pathlib import Path
 
 import numpy as np
 
-from emmae.models import SURFACES
 from emmae.models.units import RAD
 
 from .simulation import SimResult
 
 LABELS = {"nf": "no fault", "da1": "aileron 1", "da2": "aileron 2", "de1": "elevator 1", "de2": "elevator 2", "dr": "rudder"}
+
+
+def label(r: SimResult, name: str) -> str:
+    """A surface's (or ``"nf"``'s) label: the paper's names, else the aircraft file's description."""
+    if name in LABELS:
+        return LABELS[name]
+    d = r.surfaces.descriptions
+    return d[r.surfaces.index(name)] if d else name
 FORMATS = ("png", "pdf", "svg")
 #: Paper figure numbers of each plot, per built-in paper scenario.
 PAPER_FIGURES = {
@@ -76,12 +83,14 @@ def _dedupe_legend(ax, **kw):
 def controls(r: SimResult):
     """Fig. 5: control signals and true deflections."""
     plt = _plt()
-    fig, axes = plt.subplots(5, 1, figsize=(9, 10), sharex=True)
-    for ax, s in zip(axes, SURFACES):
+    n = len(r.surfaces)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2 * n), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for ax, s in zip(axes, r.surfaces):
         _shade(ax, r, s)
         ax.plot(r.t, r[f"cmd_{s}"] * RAD, lw=0.6, label="command")
         ax.plot(r.t, r[f"true_{s}"] * RAD, lw=1.0, label="true")
-        ax.set_ylabel(f"{LABELS[s]} [deg]")
+        ax.set_ylabel(f"{label(r, s)} [deg]")
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
@@ -94,9 +103,9 @@ def pbaf_labels(r: SimResult) -> dict:
     if r.fdi_first is None:
         return out
     for f in np.unique(r.fdi_first[r.fdi_first >= 0]):
-        for j, s in enumerate(SURFACES):
+        for j, s in enumerate(r.surfaces):
             if j != f:
-                out[int(f), j] = f"{SURFACES.names[int(f)]}+{s}"
+                out[int(f), j] = f"{r.surfaces.names[int(f)]}+{s}"
     return out
 
 
@@ -104,8 +113,8 @@ def probabilities(r: SimResult, filtered: bool = False):
     """Figs. 6, 8, 13, 14, 18 (raw surface probabilities) and 16 (second stage), thresholds and
     declarations marked."""
     plt = _plt()
-    names = ["nf"] + list(SURFACES.names)
-    fig, axes = plt.subplots(6, 1, figsize=(9, 10), sharex=True)
+    names = ["nf"] + list(r.surfaces.names)
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 10 * len(names) / 6), sharex=True)
     labels = pbaf_labels(r)
     for k, (ax, n) in enumerate(zip(axes, names)):
         _shade(ax, r, None if n == "nf" else n)
@@ -121,7 +130,7 @@ def probabilities(r: SimResult, filtered: bool = False):
         if n != "nf":
             _events(ax, r, n)
         ax.set_ylim(-0.05, 1.05)
-        ax.set_ylabel(("Pf " if filtered else "P ") + LABELS[n], fontsize=8)
+        ax.set_ylabel(("Pf " if filtered else "P ") + label(r, n), fontsize=8)
         _dedupe_legend(ax, loc="upper right", fontsize=6, ncol=3)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("second-stage fault probabilities" if filtered else "fault probabilities")
@@ -134,8 +143,8 @@ def nofault_comparison(r_without, r_with):
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for ax, r, title in ((axes[0], r_without, "without supervisor"), (axes[1], r_with, "with supervisor")):
-        for k, s in enumerate(SURFACES):
-            ax.plot(r.t, r.fdi_surface_p[:, k], lw=0.7, label=LABELS[s])
+        for k, s in enumerate(r.surfaces):
+            ax.plot(r.t, r.fdi_surface_p[:, k], lw=0.7, label=label(r, s))
         _thresholds(ax, r)
         for e in r.events:
             if e.kind == "declared":
@@ -182,13 +191,15 @@ def deflections(r: SimResult):
     """Figs. 10, 19: true positions, and the deflection estimates where their hypothesis holds."""
     plt = _plt()
     held = held_estimates(r)
-    fig, axes = plt.subplots(5, 1, figsize=(9, 10), sharex=True)
-    for k, (ax, s) in enumerate(zip(axes, SURFACES)):
+    n = len(r.surfaces)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2 * n), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for k, (ax, s) in enumerate(zip(axes, r.surfaces)):
         _shade(ax, r, s)
         ax.plot(r.t, r[f"true_{s}"] * RAD, lw=1.0, color="k", label="true")
         ax.plot(r.t, held[:, k] * RAD, lw=0.9, color="tab:orange", label=f"estimate (P > {HOLDS:g})")
         _events(ax, r, s)
-        ax.set_ylabel(f"{LABELS[s]} [deg]")
+        ax.set_ylabel(f"{label(r, s)} [deg]")
         _dedupe_legend(ax, loc="upper right", fontsize=6, ncol=4)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()

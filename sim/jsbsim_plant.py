@@ -31,7 +31,7 @@ import tempfile
 
 import numpy as np
 
-from emmae.models import SIXDOF_STATE, SURFACES
+from emmae.models import SIXDOF_STATE
 from emmae.models.jsbsim_export import (
     FT, LBF, PLANET_RADIUS, THRUST_PROPERTY, command_property, export_jsbsim, gust_rate_property,
 )
@@ -257,7 +257,7 @@ class JsbsimPlant:
 
     def _write_inputs(self) -> None:
         fdm = self.fdm
-        for s, d in zip(SURFACES, self.actuators.position):
+        for s, d in zip(self.aircraft.surfaces, self.actuators.position):
             fdm[command_property(s)] = float(d)
         fdm[THRUST_PROPERTY] = self.thrust / LBF
 

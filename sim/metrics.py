@@ -36,7 +36,6 @@ import math
 
 import numpy as np
 
-from emmae.models import SURFACES
 
 from .simulation import SimResult
 
@@ -72,7 +71,7 @@ def fault_metrics(r: SimResult) -> list[dict]:
     out = []
     faults = sorted(r.config.faults, key=lambda f: f.start)
     for n, f in enumerate(faults):
-        i = f.index
+        i = f.index_in(r.surfaces)
         end = min(f.end, t[-1])
         nxt = min([g.start for g in faults if g.start >= f.end] + [t[-1] + 1])
         win = (t >= f.start) & (t < end)
@@ -104,7 +103,7 @@ def false_alarm_time(r: SimResult) -> float:
     t, dec = r.t, r.fdi_declared
     dt = r.config.Ts
     total = 0.0
-    for i, s in enumerate(SURFACES):
+    for i, s in enumerate(r.surfaces):
         windows = [(f.start, f.end) for f in r.config.faults if f.surface == s]
         k = 0
         d = dec[:, i]

@@ -6,13 +6,12 @@ import math
 import numpy as np
 
 from emmae.codegen import fast_sum, FunctionSet
-from emmae.models import SIXDOF_STATE, SURFACES
+from emmae.models import SIXDOF_STATE
 
 from .errors import AirspeedTooLowError, AttitudeLimitError, GroundContactError, NonFiniteStateError, SimulationError
 from .faults import FaultSchedule
 
 
-N = len(SURFACES)
 _DOWN, _THETA = SIXDOF_STATE.index("pd"), SIXDOF_STATE.index("theta")
 
 
@@ -36,7 +35,7 @@ def check_airspeed(V: float, t: float, V_min: float) -> None:
 
 
 class Actuators:
-    """Five servos: first-order lag, rate limit, position limit, and their faults.
+    """The aircraft's servos: first-order lag, rate limit, position limit, and their faults.
 
     ``step(cmd, t, dt, alpha)`` moves the servos over [t, t + dt]; ``position``
     is the true deflection acting on the aircraft [rad].
@@ -46,8 +45,11 @@ class Actuators:
         self.lower, self.upper = aircraft.surface_min, aircraft.surface_max
         self.rate, self.tau = aircraft.surface_rate, aircraft.surface_tau
         self.faults = faults or FaultSchedule()
-        self.servo = np.zeros(N)     # healthy servo state
-        self.position = np.zeros(N)  # true surface deflection
+        surfaces = aircraft.surface_layout
+        self.faults.check(surfaces)
+        self._index = {f: f.index_in(surfaces) for f in self.faults}
+        self.servo = np.zeros(len(surfaces))     # healthy servo state
+        self.position = np.zeros(len(surfaces))  # true surface deflection
         self._locked: dict[int, float] = {}
         self._faulty: set[int] = set()
         self._dt = None
@@ -75,7 +77,7 @@ class Actuators:
         t_end = t + dt
         active = set()
         for f in self.faults.active(t_end):
-            i = f.index
+            i = self._index[f]
             active.add(i)
             if f.kind == "lock":
                 if i not in self._locked:

@@ -8,7 +8,7 @@ import math
 from emmae.codegen import FunctionSet
 
 from .metrics import metrics
-from .scenario import Scenario, load_scenario, with_seed
+from .scenario import Scenario, check_aircraft, load_scenario, with_seed
 from .simulation import SimResult, Simulation
 
 
@@ -39,6 +39,7 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     sc.config.progress = progress
     sc.config.fdi_engine = fdi_engine
     fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft)
+    check_aircraft(sc, fs.registry.surfaces)
     result = Simulation(sc.config, fs).run()
     return sc, result, metrics(result, sc.name)
 

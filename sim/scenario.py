@@ -11,6 +11,7 @@ import copy
 import math
 import sys
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from emmae.allocation import InjectionSettings
 from emmae.codegen import DEFAULT_MMAE_LEVELS
 from emmae.codegen.fdi_settings import FDI_PRESETS, schema, set_path
 from emmae.fdi import FdiSettings
-from emmae.models import BUILTIN_AIRCRAFT, SURFACES
+from emmae.models import BUILTIN_AIRCRAFT, Layout, load_aircraft
 from emmae.models.units import DEG
 
 from .autopilot import Guidance, Waypoint
@@ -172,9 +173,6 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         cfg.fdi_kind = fdi.get("kind", "emmae")
         if cfg.fdi_kind not in ("emmae", "mmae"):
             raise ScenarioFileError("fdi.kind", "expected emmae or mmae", source)
-        n_filters = 1 + len(SURFACES) * (1 if cfg.fdi_kind == "emmae" else len(DEFAULT_MMAE_LEVELS))
-        if not st.floor * n_filters < 1:
-            raise ScenarioFileError("fdi.floor", f"{st.floor} x {n_filters} filters must stay below 1", source)
         second_stage = fdi.get("second_stage", False)
     else:
         cfg.fdi = None
@@ -230,7 +228,35 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         if not g.get("radius", 60.0) > 0:
             raise ScenarioFileError("guidance.radius", f"must be positive [m], got {g['radius']}", source)
         cfg.guidance = Guidance(wps, laps=g.get("laps", 1), radius=g.get("radius", 60.0))
-    return Scenario(name, data.get("description", ""), cfg, sim.get("aircraft"), second_stage, source, data)
+    sc = Scenario(name, data.get("description", ""), cfg, sim.get("aircraft"), second_stage, source, data)
+    if sc.aircraft is None or sc.aircraft in BUILTIN_AIRCRAFT:
+        check_aircraft(sc, _builtin_surfaces(sc.aircraft or "paper_uav"))
+    return sc
+
+
+@lru_cache(maxsize=None)
+def _builtin_surfaces(name: str) -> Layout:
+    return load_aircraft(name).surface_layout
+
+
+def check_aircraft(sc: Scenario, surfaces: Layout) -> None:
+    """Check a scenario against the surfaces of the aircraft it flies.
+
+    Raises
+    ------
+    ScenarioFileError
+        ``faults[n].surface`` names a surface the aircraft does not have, or
+        ``fdi.floor`` times the bank's filters reaches 1.
+    """
+    for n, f in enumerate(sc.config.faults):
+        if f.surface not in surfaces:
+            raise ScenarioFileError(f"faults[{n}].surface", f"unknown surface {f.surface!r}; the aircraft has "
+                                    f"{', '.join(surfaces.names)}", sc.source)
+    cfg = sc.config
+    if cfg.fdi is not None:
+        n_filters = 1 + len(surfaces) * (1 if cfg.fdi_kind == "emmae" else len(DEFAULT_MMAE_LEVELS))
+        if not cfg.fdi.floor * n_filters < 1:
+            raise ScenarioFileError("fdi.floor", f"{cfg.fdi.floor} x {n_filters} filters must stay below 1", sc.source)
 
 
 def builtin_scenarios() -> list[str]:
@@ -262,6 +288,8 @@ def load_scenario(spec: str | Path) -> Scenario:
         ac = Path(sc.aircraft)
         if not ac.is_absolute():  # a scenario's aircraft file is relative to the scenario file
             sc.aircraft = str(Path(spec).parent / ac)
+        if Path(sc.aircraft).is_file():  # a missing file is the aircraft loader's error, when the run builds it
+            check_aircraft(sc, load_aircraft(sc.aircraft).surface_layout)
     return sc
 
 

@@ -24,6 +24,7 @@ import csv
 import json
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ import numpy as np
 from emmae.allocation import AllocatorSettings, ControlAllocator, InjectionSettings, NullSpaceInjection
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
-from emmae.fdi.replay import LOG_COLUMNS
+from emmae.codegen.tables import RowLayout, row_layout
 from emmae.models import AIRDATA, MEASUREMENT, SIXDOF_STATE, SURFACES, VIRTUAL_CONTROL, Layout, trim_straight_level
 
 from .autopilot import Autopilot, AutopilotGains, Guidance
@@ -41,7 +42,6 @@ from .plant import Plant
 from .sensors import Sensors, SensorSettings
 from .wind import W20, WindModel, w20_of
 
-N = len(SURFACES)
 FDI_ENGINES = ("auto", "c", "python")
 #: Truth plants: emmae's own 6-DOF (generated code) and JSBSim (sim/jsbsim_plant.py).
 PLANTS = ("emmae", "jsbsim")
@@ -139,49 +139,110 @@ class SimConfig:
             raise SimulationError(f"a {self.duration:g} s run at Ts = {self.Ts:g} s would log {need / 2**30:.1f} GiB "
                                   f"(limit {MAX_LOG_BYTES / 2**30:.0f} GiB): shorten the duration or raise Ts")
 
-    def log_bytes(self) -> int:
-        """Memory the run's time history and FDI logs take [bytes], checked before allocating them."""
+    def log_bytes(self, n_surfaces: int = len(SURFACES)) -> int:
+        """Memory the run's time history and FDI logs take [bytes] with ``n_surfaces`` surfaces,
+        checked before allocating them."""
         steps = int(round(self.duration / self.Ts)) + 1
-        per_step = len(COLUMNS) + (0 if self.fdi is None else 48 + 4 * len(SURFACES))
+        per_step = len(_FIXED_COLUMNS) + 3 * n_surfaces + len(_TAIL_COLUMNS)
+        if self.fdi is not None:  # probabilities (up to 1 + 3 N filters), filtered, surface, declared, dhat, xhat, first
+            per_step += (1 + 3 * n_surfaces) + (n_surfaces + 1) + 3 * n_surfaces + len(MEASUREMENT) + 1
         return steps * per_step * 8
 
 
 #: Largest time history a run may allocate [bytes] (a typo in a duration must not exhaust memory).
 MAX_LOG_BYTES = 4 * 2**30
 
-#: Columns of the time history, with units.
-COLUMNS = (
+_FIXED_COLUMNS = (
     [("t", "s")]
     + [(n, u) for n, u in zip(SIXDOF_STATE.names, SIXDOF_STATE.units)]
     + [("V", "m/s"), ("alpha", "rad"), ("beta", "rad")]
-    + [(f"y_{n}", u) for n, u in zip(("p", "q", "r", "alpha", "beta"), ("rad/s",) * 3 + ("rad",) * 2)]
+    + [(f"y_{n}", u) for n, u in zip(MEASUREMENT.names, MEASUREMENT.units)]
     + [("y_V", "m/s")]
-    + [(f"cmd_{s}", "rad") for s in SURFACES]
-    + [(f"true_{s}", "rad") for s in SURFACES]
-    + [(f"exc_{s}", "rad") for s in SURFACES]
-    + [("v_CL", "-"), ("v_CM", "-"), ("v_CN", "-"), ("throttle", "-"), ("thrust", "N")]
+)
+_TAIL_COLUMNS = (
+    [("v_CL", "-"), ("v_CM", "-"), ("v_CN", "-"), ("throttle", "-"), ("thrust", "N")]
     + [("wind_n", "m/s"), ("wind_e", "m/s"), ("wind_d", "m/s")]
     + [("V_ref", "m/s"), ("h_ref", "m"), ("psi_ref", "rad")]
     + [("gust_rate_n", "rad/s"), ("gust_rate_e", "rad/s"), ("gust_rate_d", "rad/s")]
 )
-COLUMN_INDEX = {n: i for i, (n, _) in enumerate(COLUMNS)}
-#: The time history's columns as a layout (slices of its groups below).
-LOG_ROW = Layout("log", tuple(n for n, _ in COLUMNS), tuple(u for _, u in COLUMNS))
+
+
+@dataclass(frozen=True)
+class TimeHistory:
+    """The columns of a run's time history for one surface set, with units.
+
+    Attributes
+    ----------
+    surfaces : Layout
+    columns : list of (name, unit)
+        t, the 6-DOF state, air data, the measurement ``y_*``, the commands
+        ``cmd_<surface>``, the true deflections ``true_<surface>``, the excitation
+        ``exc_<surface>``, the virtual control, throttle and thrust, the wind, the
+        autopilot's references and the gust rates.
+    index : dict
+        Column name -> position.
+    layout : Layout
+        The row as a layout (slices of its groups: ``state``, ``air``, ``y``,
+        ``cmd``, ``true``, ``exc``, ``v``, ``wind``, ``gust``, ``ref``).
+    """
+
+    surfaces: Layout
+
+    @cached_property
+    def columns(self) -> list:
+        sf = self.surfaces
+        return (_FIXED_COLUMNS + [(f"cmd_{s}", "rad") for s in sf] + [(f"true_{s}", "rad") for s in sf]
+                + [(f"exc_{s}", "rad") for s in sf] + _TAIL_COLUMNS)
+
+    @cached_property
+    def index(self) -> dict:
+        return {n: i for i, (n, _) in enumerate(self.columns)}
+
+    @cached_property
+    def layout(self) -> Layout:
+        return Layout("log", tuple(n for n, _ in self.columns), tuple(u for _, u in self.columns))
+
+    def group(self, prefix: str) -> slice:
+        """The slice of ``cmd_*``, ``true_*`` or ``exc_*``."""
+        names = self.surfaces.names
+        return self.layout.range(f"{prefix}_{names[0]}", f"{prefix}_{names[-1]}")
+
+    @property
+    def log_row(self) -> RowLayout:
+        """The replay log row of these surfaces (:func:`emmae.codegen.tables.row_layout`)."""
+        return row_layout(self.surfaces, MEASUREMENT)
+
+    def replay_columns(self) -> list:
+        """The time-history columns that make a replay log row, in its order."""
+        return ["t"] + [f"y_{n}" for n in MEASUREMENT.names + AIRDATA.names] + [f"cmd_{s}" for s in self.surfaces]
+
+
+_HISTORIES: dict = {}
+
+
+def time_history(surfaces: Layout) -> TimeHistory:
+    """The (cached) :class:`TimeHistory` of a surface set."""
+    if surfaces not in _HISTORIES:
+        _HISTORIES[surfaces] = TimeHistory(surfaces)
+    return _HISTORIES[surfaces]
+
+
+#: Largest time history a run may allocate [bytes] (a typo in a duration must not exhaust memory).
+MAX_LOG_BYTES = 4 * 2**30
+
+#: Columns of the paper aircraft's time history, with units (:class:`TimeHistory` of any other).
+COLUMNS = time_history(SURFACES).columns
+COLUMN_INDEX = time_history(SURFACES).index
+#: The paper aircraft's time-history columns as a layout.
+LOG_ROW = time_history(SURFACES).layout
 _STATE_COLS = LOG_ROW.range(SIXDOF_STATE.names[0], SIXDOF_STATE.names[-1])
 _AIR_COLS, _Y_COLS = LOG_ROW.range("V", "beta"), LOG_ROW.range("y_p", "y_beta")
-_CMD_COLS = LOG_ROW.range(f"cmd_{SURFACES.names[0]}", f"cmd_{SURFACES.names[-1]}")
-_TRUE_COLS = LOG_ROW.range(f"true_{SURFACES.names[0]}", f"true_{SURFACES.names[-1]}")
-_EXC_COLS = LOG_ROW.range(f"exc_{SURFACES.names[0]}", f"exc_{SURFACES.names[-1]}")
-_V_COLS, _WIND_COLS = LOG_ROW.range("v_CL", "v_CN"), LOG_ROW.range("wind_n", "wind_d")
-_GUST_COLS = LOG_ROW.range("gust_rate_n", "gust_rate_d")
 _RATES, _PSI, _PD = SIXDOF_STATE.range("p", "r"), SIXDOF_STATE.index("psi"), SIXDOF_STATE.index("pd")
-_REF_COLS = LOG_ROW.range("V_ref", "psi_ref")
-_COL = {n: LOG_ROW.index(n) for n in ("t", "y_V", "throttle", "thrust")}
 
 
 @dataclass
 class SimResult:
-    """A run's time history (``data[:, COLUMN_INDEX[name]]``) and its FDI outputs.
+    """A run's time history (``result[name]``, columns of :attr:`history`) and its FDI outputs.
 
     ``stopped`` is the message of the stop that ended the run early (None when it flew its
     duration) and ``stop_reason`` its kind: ``"ground"``, ``"airspeed"``, ``"attitude"`` or
@@ -205,9 +266,19 @@ class SimResult:
     stopped: str | None = None
     stop_reason: str | None = None
     degraded_time: float = 0.0
+    surfaces: Layout = SURFACES
+
+    @property
+    def history(self) -> TimeHistory:
+        """The columns of :attr:`data` (:class:`TimeHistory` of the aircraft's surfaces)."""
+        return time_history(self.surfaces)
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.data[:, COLUMN_INDEX[name]]
+        try:
+            return self.data[:, self.history.index[name]]
+        except KeyError:
+            raise SimulationError(f"no column {name!r} in the time history; columns: "
+                                  f"{', '.join(self.history.index)}") from None
 
     @property
     def t(self) -> np.ndarray:
@@ -217,24 +288,24 @@ class SimResult:
         """CSV with one header row of names (``pandas.read_csv`` reads it as it is); the units go to
         a side-car ``<name>.units.json`` ({column: unit})."""
         path = Path(path)
+        columns = self.history.columns
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow([n for n, _ in COLUMNS])
+            w.writerow([n for n, _ in columns])
             for row in self.data:
                 w.writerow([f"{v:.10g}" for v in row])
-        path.with_suffix(".units.json").write_text(json.dumps(dict(COLUMNS), indent=1) + "\n")
+        path.with_suffix(".units.json").write_text(json.dumps(dict(columns), indent=1) + "\n")
 
     def to_dataframe(self):
         """The time history and, with an FDI, its outputs (columns of ``fdi.csv``) as one
         ``pandas.DataFrame``, a row per sample; ``df.attrs["units"]`` gives each column's unit."""
         import pandas as pd
 
-        df = pd.DataFrame(self.data, columns=[n for n, _ in COLUMNS])
-        units = dict(COLUMNS)
+        columns = self.history.columns
+        df = pd.DataFrame(self.data, columns=[n for n, _ in columns])
+        units = dict(columns)
         if self.fdi_p is not None:
-            from emmae.fdi.replay import fdi_columns
-
-            cols = fdi_columns(self.fdi_names)[1:]
+            cols = self.history.log_row.fdi_columns(self.fdi_names)[1:]
             fdi = pd.DataFrame(self.fdi_table()[:, 1:], columns=cols)
             df = pd.concat([df, fdi], axis=1)
             units.update({c: ("rad" if c.startswith("dhat_") else "-") for c in cols})
@@ -253,29 +324,32 @@ class SimResult:
         pq.write_table(table.replace_schema_metadata(meta), path)
 
     def fdi_table(self) -> np.ndarray:
-        """The FDI outputs in the column order of ``emmae.fdi.replay.fdi_columns``."""
+        """The FDI outputs in the column order of ``fdi.csv`` (:meth:`RowLayout.fdi_columns`)."""
         return np.column_stack([self.t, self.fdi_p, self.fdi_filtered, self.fdi_declared.astype(float),
                                 self.fdi_dhat, self.fdi_xhat])
 
     def write_log(self, path) -> None:
         """A flight log in the format ``emmae replay`` reads (measurements and commands)."""
-        cols = ["t"] + [f"y_{n}" for n in MEASUREMENT.names + AIRDATA.names] + [f"cmd_{s}" for s in SURFACES]
-        write_log_rows(path, self.data[:, [COLUMN_INDEX[c] for c in cols]])
+        h = self.history
+        write_log_rows(path, self.data[:, [h.index[c] for c in h.replay_columns()]], h.log_row)
 
 
-def write_log_rows(path, rows) -> None:
-    """A flight log ``emmae replay`` reads: a header of :data:`~emmae.fdi.replay.LOG_COLUMNS`, then ``rows``.
+def write_log_rows(path, rows, row: RowLayout | None = None) -> None:
+    """A flight log ``emmae replay`` reads: a header of ``row``'s columns, then ``rows``.
 
     Parameters
     ----------
     path : str or Path
-    rows : array, shape (n, len(LOG_COLUMNS))
+    rows : array, shape (n, len(row))
         t [s], the measurement [rad/s, rad], the airspeed [m/s] and the commands issued at t [rad].
         Values are written with ``repr``, so reading the file back gives the same numbers.
+    row : RowLayout, optional
+        The log's columns (default: the paper aircraft's, :data:`~emmae.fdi.replay.LOG_COLUMNS`).
     """
+    row = row or row_layout(SURFACES, MEASUREMENT)
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(LOG_COLUMNS)
+        w.writerow(row.columns)
         for row in rows:
             w.writerow([repr(float(v)) for v in row])
 
@@ -345,8 +419,20 @@ class Simulation:
         fdi = make_fdi(cfg, fs) if cfg.fdi is not None else None
         inject = NullSpaceInjection(allocator.null_space(), cfg.injection) if cfg.injection is not None else None
 
+        surfaces = fs.registry.surfaces
+        N = len(surfaces)
+        hist = time_history(surfaces)
+        need = cfg.log_bytes(N)
+        if need > MAX_LOG_BYTES:
+            raise SimulationError(f"a {cfg.duration:g} s run at Ts = {cfg.Ts:g} s would log {need / 2**30:.1f} GiB "
+                                  f"(limit {MAX_LOG_BYTES / 2**30:.0f} GiB): shorten the duration or raise Ts")
+        lay = hist.layout
+        cmd_cols, true_cols, exc_cols = hist.group("cmd"), hist.group("true"), hist.group("exc")
+        v_cols, wind_cols = lay.range("v_CL", "v_CN"), lay.range("wind_n", "wind_d")
+        gust_cols, ref_cols = lay.range("gust_rate_n", "gust_rate_d"), lay.range("V_ref", "psi_ref")
+        col = {c: lay.index(c) for c in ("t", "y_V", "throttle", "thrust")}
         n = int(round(cfg.duration / cfg.Ts)) + 1
-        data = np.full((n, len(COLUMNS)), np.nan)
+        data = np.full((n, len(lay)), np.nan)
         if fdi is not None:
             nfilt = fdi.n_filters
             log_p, log_sp = np.zeros((n, nfilt)), np.zeros((n, N))
@@ -392,19 +478,19 @@ class Simulation:
                 u = res.command + exc
                 degraded += res.degraded
                 row = data[k]
-                row[_COL["t"]] = t
+                row[col["t"]] = t
                 row[_STATE_COLS] = s
                 row[_AIR_COLS] = air
                 row[_Y_COLS] = y
-                row[_COL["y_V"]] = V_meas
-                row[_CMD_COLS] = u
-                row[_TRUE_COLS] = plant.actuators.position
-                row[_EXC_COLS] = exc
-                row[_V_COLS] = v
-                row[_COL["throttle"]], row[_COL["thrust"]] = thr, plant.thrust
-                row[_WIND_COLS] = w_ned
-                row[_GUST_COLS] = g_ned
-                row[_REF_COLS] = autopilot.last_references
+                row[col["y_V"]] = V_meas
+                row[cmd_cols] = u
+                row[true_cols] = plant.actuators.position
+                row[exc_cols] = exc
+                row[v_cols] = v
+                row[col["throttle"]], row[col["thrust"]] = thr, plant.thrust
+                row[wind_cols] = w_ned
+                row[gust_cols] = g_ned
+                row[ref_cols] = autopilot.last_references
                 if fdi is not None:
                     fdi.record_into(log_p[k], log_sp[k], log_f[k], log_dec[k], log_dhat[k], log_xhat[k])
                     log_first[k] = -1 if fdi.first is None else fdi.first
@@ -418,7 +504,7 @@ class Simulation:
             stopped, reason = str(exc), exc.reason
         m = k_last + 1
         result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped, stop_reason=reason,
-                           degraded_time=degraded * cfg.Ts)
+                           degraded_time=degraded * cfg.Ts, surfaces=surfaces)
         if fdi is not None:
             result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
             result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]

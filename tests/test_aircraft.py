@@ -27,14 +27,20 @@ def test_builtins_load_and_match_table_a1():
     assert ac.name == "paper_uav"
     assert ac.m == 28.0 and ac.S == 1.80 and ac.b == 3.1 and ac.c == 0.58
     np.testing.assert_array_equal(ac.inertia, [[2.56, 0, 0.5], [0, 10.9, 0], [0.5, 0, 11.3]])
-    assert ac.aero["CL_da1"] == -ac.aero["CL_da2"] == 3.395e-2
+    sf = ac.surfaces
+    assert sf["da1"].CL == -sf["da2"].CL == 3.395e-2
     # the default reads the pitch rows swapped: elevators dominate pitch
-    assert ac.aero["CM_de1"] == 0.2725 and ac.aero["CM_da1"] == 0.0389
+    assert sf["de1"].CM == 0.2725 and sf["da1"].CM == 0.0389
     extracted = load_aircraft("paper_uav_as_extracted")
-    assert extracted.aero["CM_da1"] == 0.2725 and extracted.aero["CM_de1"] == 0.0389
+    assert extracted.surfaces["da1"].CM == 0.2725 and extracted.surfaces["de1"].CM == 0.0389
     assert extracted.aero["CM_0"] == 0.0
-    assert set(BUILTIN_AIRCRAFT) == {"paper_uav", "paper_uav_as_extracted"}
-    assert math.isclose(ac.surfaces["dr"].max, math.radians(25.0))
+    assert set(BUILTIN_AIRCRAFT) == {"paper_uav", "paper_uav_as_extracted", "vtail_uav"}
+    assert math.isclose(sf["dr"].max, math.radians(25.0))
+    # the surfaces in the file's order are the order of every surface vector
+    assert ac.surface_layout.names == ("da1", "da2", "de1", "de2", "dr")
+    assert ac.surface_layout.descriptions[4] == "rudder" and ac.trim_surfaces == ("de1", "de2")
+    np.testing.assert_array_equal(ac.effectiveness[:, 4], [0.0, 0.0, -8.0e-2])
+    assert all(v.CX == v.CY == v.CZ == 0.0 for v in sf.values())
 
 
 def test_user_file_loads(tmp_path):
@@ -45,8 +51,13 @@ def test_user_file_loads(tmp_path):
 @pytest.mark.parametrize(
     "old,new,key",
     [
-        ("CN_dr = -8.0e-2", "", "aero.CN_dr"),                       # missing key
-        ("CN_dr = -8.0e-2", "CN_dr = -8.0e-2\nCN_xx = 1.0", "aero.CN_xx"),  # unknown key
+        ("CN_beta = 8.67e-2", "", "aero.CN_beta"),                   # missing key
+        ("CN_beta = 8.67e-2", "CN_beta = 8.67e-2\nCN_xx = 1.0", "aero.CN_xx"),  # unknown key
+        ("CN_beta = 8.67e-2", "CN_beta = 8.67e-2\nCN_dr = 1.0", "aero.CN_dr"),  # a surface term in [aero]
+        ("CN = -8.0e-2", "", "surfaces.dr.CN"),                      # a surface's effectiveness missing
+        ("CN = -8.0e-2", 'CN = "big"', "surfaces.dr.CN"),            # not a number
+        ("CN = -8.0e-2", "CN = -8.0e-2\nCQ = 1.0", "surfaces.dr.CQ"),  # unknown surface key
+        ("CN = -8.0e-2", "CN = -8.0e-2\ntrim = 1", "surfaces.dr.trim"),  # trim not a boolean
         ("m = 28.0", 'm = "heavy"', "mass.m"),                         # not a number
         ("m = 28.0", "m = -28.0", "mass.m"),                           # not positive
         ("m = 28.0", "m = nan", "mass.m"),                             # not finite
@@ -65,12 +76,54 @@ def test_malformed_file_names_the_key(tmp_path, old, new, key):
 
 
 def test_surface_limits_validated(tmp_path):
-    text = DEFAULT_TEXT.replace("[surfaces.de2]\nmin_deg = -20.0", "[surfaces.de2]\nmin_deg = 30.0")
+    text = DEFAULT_TEXT.replace("right elevator\"\nmin_deg = -20.0", "right elevator\"\nmin_deg = 30.0")
     with pytest.raises(AircraftFileError, match=r"surfaces\.de2\.min_deg: must be below max_deg"):
         load_aircraft(write(tmp_path, text))
-    text = DEFAULT_TEXT.replace("[surfaces.dr]", "[surfaces.rudder]")
-    with pytest.raises(AircraftFileError, match=r"surfaces\.rudder: unknown key"):
-        load_aircraft(write(tmp_path, text))
+    # surface names: a letter, then letters and digits, not "nf" (they name hypotheses and C functions)
+    for bad in ("d_r", "1dr", "nf", "d-r"):
+        text = DEFAULT_TEXT.replace("[surfaces.dr]", f'[surfaces."{bad}"]')
+        with pytest.raises(AircraftFileError, match="a surface name is a letter followed by letters and digits"):
+            load_aircraft(write(tmp_path, text))
+    text = DEFAULT_TEXT.replace("[surfaces.dr]", "[surfaces.rudder]")  # any valid name is a surface
+    assert load_aircraft(write(tmp_path, text)).surface_layout.names[-1] == "rudder"
+
+
+def test_surface_count_and_trim_surfaces(tmp_path):
+    one = DEFAULT_TEXT.split("[surfaces.da1]")[0] + "[surfaces.de]\n" + _surface_body(CM=0.5, trim=True)
+    with pytest.raises(AircraftFileError, match="must declare 2 to 12 surfaces, got 1"):
+        load_aircraft(write(tmp_path, one))
+    many = DEFAULT_TEXT.split("[surfaces.da1]")[0] + "".join(
+        f"[surfaces.s{i}]\n" + _surface_body(CM=0.1, trim=True) for i in range(13))
+    with pytest.raises(AircraftFileError, match="must declare 2 to 12 surfaces, got 13"):
+        load_aircraft(write(tmp_path, many))
+    untrimmed = DEFAULT_TEXT.replace("trim = true", "trim = false")
+    with pytest.raises(AircraftFileError, match="no surface has trim = true"):
+        load_aircraft(write(tmp_path, untrimmed))
+    no_pitch = DEFAULT_TEXT.replace("CM = 2.725e-1\nCN = 0.0\ntrim = true", "CM = 0.0\nCN = 0.0\ntrim = true")
+    with pytest.raises(AircraftFileError, match="the trim surfaces have no pitch effectiveness"):
+        load_aircraft(write(tmp_path, no_pitch))
+
+
+def _surface_body(CM: float, trim: bool) -> str:
+    return (f"min_deg = -20.0\nmax_deg = 20.0\nrate_deg_s = 300.0\ntau = 0.02\nCL = 0.0\nCM = {CM}\nCN = 0.0\n"
+            f"trim = {'true' if trim else 'false'}\n\n")
+
+
+def test_vtail_derived_from_the_paper_tail():
+    """The V-tail's ruddervators, from paper_uav's tail as its file derives them: together the
+    elevators' pitch, opposite the rudder's yaw, at the dihedral tan G = (|CN_dr|/2) b / (CM_de c)."""
+    paper, vt = load_aircraft(), load_aircraft("vtail_uav")
+    assert vt.surface_layout.names == ("da1", "da2", "rv1", "rv2") and vt.trim_surfaces == ("rv1", "rv2")
+    p, v = paper.surfaces, vt.surfaces
+    G = math.atan(abs(p["dr"].CN) / 2 * paper.b / (p["de1"].CM * paper.c))
+    assert math.isclose(math.degrees(G), 38.1, abs_tol=0.05)
+    assert v["rv1"].CM + v["rv2"].CM == p["de1"].CM + p["de2"].CM
+    assert v["rv1"].CN - v["rv2"].CN == pytest.approx(-p["dr"].CN)
+    assert v["rv1"].CL == pytest.approx(-p["de1"].CL / math.cos(G) ** 2, rel=1e-3)
+    assert v["rv1"].CL == -v["rv2"].CL and v["rv1"].CN > 0 > v["rv1"].CL
+    # everything but the tail is the paper aircraft's
+    assert vt.aero == paper.aero and vt.m == paper.m and np.array_equal(vt.inertia, paper.inertia)
+    assert v["da1"] == p["da1"] and v["da2"] == p["da2"]
 
 
 def test_missing_section_and_bad_toml(tmp_path):

@@ -50,9 +50,9 @@ def random_cases(rng, al, n):
 
 
 def test_effectiveness_is_generated(compiled, B, aircraft):
-    a = aircraft.aero
     for j, s in enumerate(SURFACES):
-        np.testing.assert_array_equal(B[:, j], [a[f"CL_{s}"], a[f"CM_{s}"], a[f"CN_{s}"]])
+        v = aircraft.surfaces[s]
+        np.testing.assert_array_equal(B[:, j], [v.CL, v.CM, v.CN])
 
 
 def test_osqp_is_exact_on_10000_random_cases(compiled):
@@ -166,16 +166,22 @@ def test_bad_input_raises_typed_errors(compiled, B):
         al.allocate(np.zeros(3), delta_prev=[0, 0, np.inf, 0, 0])
     with pytest.raises(AllocationError, match="estimated deflection of de2 is not a finite number"):
         al.merge_limits("de2", np.nan)
-    with pytest.raises(AllocationError, match="B must be 3 x 5"):
+    with pytest.raises(AllocationError, match=r"B must be 3 x N \(moments x surfaces\), got \(2, 5\)"):
         ControlAllocator(B[:2], -np.ones(5), np.ones(5))
+    with pytest.raises(AllocationError, match=r"B must be 3 x 4 \(moments x surfaces\), got \(3, 5\)"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), surfaces=("a", "b", "c", "d"))
+    with pytest.raises(AllocationError, match="surface names must be distinct"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), surfaces=("a", "b", "c", "d", "a"))
+    with pytest.raises(AllocationError, match="position limit of u2 is not finite"):  # names default to u0, u1, ...
+        ControlAllocator(B, -np.ones(5), [1, 1, np.inf, 1, 1])
     with pytest.raises(AllocationError, match="lower < upper"):
         ControlAllocator(B, np.ones(5), -np.ones(5))
     with pytest.raises(AllocationError, match="not installed"):
         ControlAllocator(B, -np.ones(5), np.ones(5), solver="no-such-solver")
     with pytest.raises(AllocationError, match="upper position limit of de1 is not finite"):
-        ControlAllocator(B, -np.ones(5), [1, 1, np.inf, 1, 1])
+        ControlAllocator(B, -np.ones(5), [1, 1, np.inf, 1, 1], surfaces=SURFACES)
     with pytest.raises(AllocationError, match="lower position limit of da1 is not finite"):
-        ControlAllocator(B, [-np.inf, -1, -1, -1, -1], np.ones(5))
+        ControlAllocator(B, [-np.inf, -1, -1, -1, -1], np.ones(5), surfaces=SURFACES)
     with pytest.raises(AllocationError, match="failed_command must be one of"):
         ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(failed_command="zero"))
 

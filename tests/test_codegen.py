@@ -144,7 +144,9 @@ def test_fast_function_matches_call(compiled, rng):
 def test_codegen_command_for_a_user_aircraft(tmp_path):
     src = resources.files("emmae.models").joinpath("data", "paper_uav.toml").read_text()
     user = tmp_path / "my_uav.toml"
-    user.write_text(src.replace('name = "paper_uav"', 'name = "my_uav"').replace("CN_dr = -8.0e-2", "CN_dr = -0.12"))
+    text = src.replace('name = "paper_uav"', 'name = "my_uav"').replace("CN = -8.0e-2", "CN = -0.12")
+    assert text.count("CN = -0.12") == 1
+    user.write_text(text)
     out = tmp_path / "gen"
     assert main(["codegen", "--aircraft", str(user), "--out", str(out), "--opt=-O0"]) == 0
     assert (out / "my_uav.c").exists() and (out / "my_uav.h").exists()
@@ -153,7 +155,10 @@ def test_codegen_command_for_a_user_aircraft(tmp_path):
     reg = Registry(load_aircraft(user))
     G_c = ca.external("my_uav_nf_G", str(lib))
     x, u = np.array([0.1, -0.2, 0.3, 0.05, 0.02]), np.zeros(5)
-    np.testing.assert_allclose(np.asarray(G_c(x, u, 30.0)), np.asarray(reg.function("nf_G")(x, u, 30.0)), rtol=1e-12)
+    G_user = np.asarray(G_c(x, u, 30.0))
+    np.testing.assert_allclose(G_user, np.asarray(reg.function("nf_G")(x, u, 30.0)), rtol=1e-12)
+    G_paper = np.asarray(Registry(load_aircraft()).function("nf_G")(x, u, 30.0))
+    assert G_user[2, 4] == pytest.approx(G_paper[2, 4] * 0.12 / 0.08, rel=0.05)  # the bigger rudder, in the C
     assert "Aircraft file: my_uav.toml" in (out / "my_uav.h").read_text()[:1000]
 
 

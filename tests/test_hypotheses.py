@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from emmae.models import (
-    SURFACES, Hypothesis, HypothesisError, emmae_hypotheses, loss_of_effectiveness, second_fault, single_fault,
+    SURFACES, Hypothesis, HypothesisError, ReducedModel, augment, emmae_hypotheses, load_aircraft,
+    loss_of_effectiveness, second_fault, second_fault_hypotheses, single_fault,
 )
 
 DEG = math.pi / 180
@@ -71,8 +72,13 @@ def test_hypothesis_validation():
     assert single_fault("de1").source("de1") == "state"
     assert second_fault("da1", "de1").source("da1") == "known"
     assert loss_of_effectiveness("dr").source("dr") == "scaled"
-    with pytest.raises(HypothesisError, match="unknown surface 'flap'"):
-        Hypothesis("x", estimated=("flap",))
+    with pytest.raises(HypothesisError, match="unknown surface 'flap'; expected one of da1, da2"):
+        Hypothesis("x", estimated=("flap",)).check(SURFACES)
+    with pytest.raises(HypothesisError, match="unknown surface 'flap'"):  # augment checks against the model's surfaces
+        augment(ReducedModel(load_aircraft()), Hypothesis("x", estimated=("flap",)))
+    vt = load_aircraft("vtail_uav").surface_layout
+    assert [h.name for h in emmae_hypotheses(vt)] == ["nf", "da1", "da2", "rv1", "rv2"]
+    assert len(second_fault_hypotheses(vt)) == 4 * 3
     with pytest.raises(HypothesisError, match="appears twice"):
         Hypothesis("x", estimated=("da1",), known=("da1",))
 

@@ -80,7 +80,8 @@ def test_hand_derived_entries(registry, aircraft, rng):
         # d(betadot)/dbeta = rho V S CY1 / (2 m)
         assert Fa[4, 4] == pytest.approx(ac.rho * V * ac.S * a["CY1"] / (2 * ac.m), rel=1e-12)
         for j, s in enumerate(SURFACES):
-            CL, CM, CN = a[f"CL_{s}"], a[f"CM_{s}"], a[f"CN_{s}"]
+            sv = ac.surfaces[s]
+            CL, CM, CN = sv.CL, sv.CM, sv.CN
             expected = [qbar * ac.S * ac.b * (Izz * CL - Ixz * CN) / D1,
                         qbar * ac.S * ac.c * CM / Iyy,
                         qbar * ac.S * ac.b * (Ixx * CN - Ixz * CL) / D1, 0.0, 0.0]

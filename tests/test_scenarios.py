@@ -68,7 +68,7 @@ def test_every_builtin_scenario_flies(compiled, name):
     ({"simulation": {"duratoin": 3.0}}, "simulation.duratoin"),
     ({"simulation": {"duration": "long"}}, "simulation.duration"),
     ({"simulation": {"turbulence": "hurricane"}}, "simulation.turbulence"),
-    ({"faults": [{"surface": "flap", "kind": "lock", "start": 1.0}]}, "faults[0]"),
+    ({"faults": [{"surface": "flap", "kind": "lock", "start": 1.0}]}, "faults[0].surface"),
     ({"faults": [{"surface": "da1", "kind": "lock"}]}, "faults[0].start"),
     ({"faults": [{"surface": "da1", "kind": "jam", "start": 1.0}]}, "faults[0].kind"),
     ({"faults": [{"surface": "da1", "kind": "lock", "start": 1.0, "end": 5.0},

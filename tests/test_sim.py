@@ -81,8 +81,10 @@ def test_integrators_against_solve_ivp(compiled, aircraft):
 
 
 def test_bad_fault_schedules():
-    with pytest.raises(FaultScheduleError, match="unknown surface 'flap'"):
-        Fault("flap", "lock", 1.0, 2.0)
+    with pytest.raises(FaultScheduleError, match="unknown surface 'flap'; expected one of da1, da2, de1, de2, dr"):
+        FaultSchedule([Fault("flap", "lock", 1.0, 2.0)]).check(SURFACES)
+    with pytest.raises(FaultScheduleError, match="a fault's surface is a surface name"):
+        Fault("", "lock", 1.0, 2.0)
     with pytest.raises(FaultScheduleError, match="negative or zero duration"):
         Fault("da1", "lock", 5.0, 2.0)
     with pytest.raises(FaultScheduleError, match="unknown fault kind"):

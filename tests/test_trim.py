@@ -18,7 +18,7 @@ def independent_trim(ac, V):
         return qS * (a["CZ1"] + a["CZ2"] * alpha) - thrust(alpha) * math.sin(alpha) + ac.m * ac.g
 
     alpha = brentq(normal, 0.0, 0.4, xtol=1e-15)
-    elevator = -(a["CM_0"] + a["CM_alpha"] * alpha) / (a["CM_de1"] + a["CM_de2"])
+    elevator = -(a["CM_0"] + a["CM_alpha"] * alpha) / (ac.surfaces["de1"].CM + ac.surfaces["de2"].CM)
     return alpha, elevator, thrust(alpha)
 
 
