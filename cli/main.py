@@ -101,10 +101,10 @@ def _cmd_trim(args) -> int:
     return 0
 
 
-def _functions(aircraft):
+def _functions(aircraft, measurement: str = "paper"):
     from emmae.codegen import FunctionSet
 
-    return FunctionSet(aircraft)
+    return FunctionSet(aircraft, measurement=measurement)
 
 
 def _fmt(v) -> str:
@@ -218,7 +218,7 @@ def _cmd_replay(args) -> int:
     if args.Rv is not None:
         st.Rv = tuple(args.Rv)
     st.validate()
-    fs = _functions(args.aircraft)
+    fs = _functions(args.aircraft, st.measurement)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
         rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces)
         blocks = blocks_of(rows, args.block_rows)
@@ -405,10 +405,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="nominal sampling period [s]")
     s.add_argument("--time-unit", choices=("s", "ms", "us"), default="s", help="unit of the log's t column")
     s.add_argument("--supervisor", action="store_true", help="run the supervisor logic (excitation cannot be applied offline)")
-    s.add_argument("--preset", choices=("default", "paper"), default="default",
-                   help="FDI settings to start from: emmae's defaults or the paper's configuration")
-    s.add_argument("--Rv", type=_positive_float, nargs=5, default=None, metavar=("P", "Q", "R", "ALPHA", "BETA"),
-                   help="measurement noise variances of your sensors [rad^2/s^2 x 3, rad^2 x 2] (None: the preset's)")
+    s.add_argument("--preset", choices=("default", "paper", "vaneless"), default="default",
+                   help="FDI settings to start from: emmae's defaults, the paper's configuration, or the defaults "
+                        "with the vane-less measurement set (the log's columns p q r ay az instead of p q r alpha beta)")
+    s.add_argument("--Rv", type=_positive_float, nargs=5, default=None, metavar=("P", "Q", "R", "Y4", "Y5"),
+                   help="measurement noise variances of your sensors [rad^2/s^2 x 3, then rad^2 x 2 for alpha beta "
+                        "or m^2/s^4 x 2 for ay az] (None: the preset's)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

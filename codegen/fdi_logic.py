@@ -291,10 +291,17 @@ class StepBuilder:
     limits : (array, array), optional
         Surface position limits [rad]: commands enter the filters clipped to them (a surface
         cannot go further, and one wild command must not look like a fault).
+    n_y : int
+        Size of the measurement.
+    state_from_measurement : callable (y, V) -> x, optional
+        The filter state a measurement starts the filters at (default x = y, the paper's set).
     """
 
-    def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None):
+    def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
+                 state_from_measurement=None):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        self.n_y = n_y
+        self._x0 = state_from_measurement
         self.limits = None if limits is None else (np.asarray(limits[0], float), np.asarray(limits[1], float))
         self.layout = state_layout(self.sizes, n_surf)
         self.logic_layout = logic_layout(n_surf)
@@ -304,11 +311,15 @@ class StepBuilder:
         self.logic = LogicExpressions(kind, self.surface_of, self.S)
 
     # -------------------------------------------------------------- pieces
-    def _init_Z(self, y, u):
-        """Filter states from a measurement; deflection states at the commands [rad]."""
+    def _start(self, y, V):
+        """The filter state a measurement y (at airspeed V) starts the filters at."""
+        return y if self._x0 is None else self._x0(y, V)
+
+    def _init_Z(self, x0, u):
+        """Filter states from a measurement's state ``x0``; deflection states at the commands [rad]."""
         parts = []
         for k, n in enumerate(self.sizes):
-            parts.append(y)
+            parts.append(x0)
             if n > 5:
                 parts.append(u[self.surface_of[k]])
         return ca.vertcat(*parts)
@@ -424,7 +435,7 @@ class StepBuilder:
 
     def _step_symbols(self):
         lay, N = self.layout, self.N
-        return [ca.SX.sym("state", len(lay)), ca.SX.sym("t"), ca.SX.sym("y", 5), ca.SX.sym("V"),
+        return [ca.SX.sym("state", len(lay)), ca.SX.sym("t"), ca.SX.sym("y", self.n_y), ca.SX.sym("V"),
                 ca.SX.sym("u_prev", N), self.settings]
 
     def step_function(self, name: str) -> ca.Function:
@@ -450,14 +461,14 @@ class StepBuilder:
         return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
                 "U": self._bank_inputs_U(u, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
-                "qd": s["q_delta"] * dt, "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(5)]),
+                "qd": s["q_delta"] * dt, "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
                 "floor": s["floor_value"]}
 
     def _step_outputs(self, x, t, y, V, u_in, out):
         """The step's outputs from its inputs and the bank's outputs ``out``."""
         s, N, X = self.S, self.N, self.layout.split(x)
         u = self._clipped(u_in)
-        finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(5)]
+        finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(self.n_y)]
                          + [_finite(u_in[i]) for i in range(N)])
         valid = ca.logic_and(finite_in, V >= s["V_min"])
         started = X["started"] != 0
@@ -474,10 +485,11 @@ class StepBuilder:
         u_init = ca.if_else(m_first, ca.SX.zeros(N), u)
         new = dict(X)
         # the next state of a processed sample (a binding commits it only when status is 1)
-        new["Z"] = ca.if_else(m_reinit, self._init_Z(y, u_init), out["Z"])
+        x0 = self._start(y, V)
+        new["Z"] = ca.if_else(m_reinit, self._init_Z(x0, u_init), out["Z"])
         new["P"] = self._reinit_P(m_reinit, out["P"])
         new["p"] = ca.if_else(m_reinit, X["p"], out["p"])
-        new["xhat"] = ca.if_else(m_reinit, y, out["xhat"])
+        new["xhat"] = ca.if_else(m_reinit, x0, out["xhat"])
         dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
         new["dhat"] = ca.if_else(m_first, X["dhat"], ca.if_else(m_gap, u, dhat_bank))
         new["pending"] = ca.if_else(m_first, 1, 0)

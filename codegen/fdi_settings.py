@@ -30,6 +30,14 @@ from emmae.models.units import DEG
 PAPER_RV = (0.1, 0.1, 0.1, 0.02, 0.02)
 #: Variances of the default simulated sensors (``emmae.sim.SensorSettings``): 5 deg/s, 2 deg.
 SENSOR_RV = ((5 * DEG) ** 2,) * 3 + ((2 * DEG) ** 2,) * 2
+#: Accelerometer noise of the default simulated sensors [m/s^2] (``SensorSettings.sigma_accel``): a
+#: MEMS accelerometer's white noise (100-400 ug/sqrt(Hz), 0.01-0.03 m/s^2 over 50 Hz) is small
+#: beside the airframe's vibration, a few tenths of m/s^2 on a small propeller aircraft.
+SENSOR_SIGMA_ACCEL = 0.3
+#: Variances of the simulated sensors the vane-less set reads: 5 deg/s gyros, 0.3 m/s^2 accelerometers.
+VANELESS_RV = SENSOR_RV[:3] + (SENSOR_SIGMA_ACCEL ** 2,) * 2
+#: The default Rv of each measurement set (:data:`emmae.models.MEASUREMENT_SETS`).
+DEFAULT_RV = {"paper": SENSOR_RV, "vaneless": VANELESS_RV}
 
 
 class FdiSettingsError(ConfigurationError):
@@ -130,9 +138,11 @@ class FdiSettings:
     Rw: tuple = setting((0.002,) * 5, "rad^2/s^3, rad^2/s", "Sec. VI.A (0.002 I5, read as an intensity)",
                         "process noise intensity of p q r and alpha beta; Q = Rw Ts per step", gt=0, size=5)
     q_delta: float = setting(1e-4, "rad^2/s", "not given", "process noise intensity of each estimated deflection", gt=0)
-    Rv: tuple = setting(SENSOR_RV, "rad^2/s^2, rad^2", "Sec. VI.A gives diag(0.1 I3, 0.02 I2) (FdiSettings.paper())",
-                        "measurement noise variance of p q r and alpha beta: set it to your sensors' (default: "
-                        "5 deg/s and 2 deg standard deviations, the simulated sensors')", gt=0, size=5)
+    Rv: tuple = setting(SENSOR_RV, "rad^2/s^2, rad^2 (vane-less: m^2/s^4 for a_y a_z)",
+                        "Sec. VI.A gives diag(0.1 I3, 0.02 I2) (FdiSettings.paper())",
+                        "measurement noise variance of the measurement set's five signals (p q r alpha beta, or "
+                        "p q r a_y a_z): set it to your sensors' (default: 5 deg/s and 2 deg standard deviations, "
+                        "the simulated sensors'; FdiSettings.vaneless(): 0.3 m/s^2 accelerometers)", gt=0, size=5)
     floor: float = setting(0.001, "-", "Sec. VI.A", "probability floor (floor x filters < 1)", gt=0, lt=1,
                            c_name="floor_value")
     P0_state: float = setting(0.01, "rad^2/s^2, rad^2", "not given", "initial covariance of the states", gt=0)
@@ -150,6 +160,10 @@ class FdiSettings:
                                    "estimate, so the first fault's clearing stays detectable", key="second_fault_release")
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
     second_stage: SecondStageSettings = field(default_factory=SecondStageSettings)
+    #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,
+    #: Sec. IV.B) or "vaneless" (rates and accelerometers).  It chooses the generated functions
+    #: (``FunctionSet(..., measurement=...)``), so it is not a number of the C settings.
+    measurement: str = field(default="paper", metadata={"structural": True})
 
     def validate(self) -> None:
         """Check every field against its declared range.
@@ -159,6 +173,14 @@ class FdiSettings:
         FdiSettingsError
             Naming the first setting out of range.
         """
+        from emmae.models import MEASUREMENT_SETS
+
+        if self.measurement not in MEASUREMENT_SETS:
+            raise FdiSettingsError(f"FDI setting measurement must be one of {', '.join(MEASUREMENT_SETS)}, "
+                                   f"got {self.measurement!r}")
+        if self.measurement != "paper" and tuple(self.Rv) == SENSOR_RV:
+            raise FdiSettingsError(f"FDI setting Rv is the vanes' default with the {self.measurement} measurement set: "
+                                   "give your sensors' variances (FdiSettings.vaneless() has the simulated ones)")
         for f in schema():
             v = get_path(self, f.path)
             if f.size > 1 and (not isinstance(v, (tuple, list)) or len(v) != f.size):
@@ -190,9 +212,26 @@ class FdiSettings:
         return s
 
 
+    @classmethod
+    def vaneless(cls) -> "FdiSettings":
+        """The defaults with the vane-less measurement set [p q r a_y a_z] and its sensors' Rv."""
+        s = cls()
+        s.use_measurement("vaneless")
+        return s
+
+    def use_measurement(self, name: str) -> None:
+        """Switch the measurement set; an Rv still at the old set's default becomes the new one's."""
+        if name not in DEFAULT_RV:
+            raise FdiSettingsError(f"FDI setting measurement must be one of {', '.join(DEFAULT_RV)}, got {name!r}")
+        if tuple(self.Rv) == DEFAULT_RV.get(self.measurement):
+            self.Rv = DEFAULT_RV[name]
+        self.measurement = name
+
+
 #: The settings an FDI configuration starts from, by name (a scenario's ``[fdi] preset``,
-#: ``emmae replay --preset``): emmae's defaults or the paper's configuration.
-FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper}
+#: ``emmae replay --preset``): emmae's defaults, the paper's configuration, or the defaults
+#: with the vane-less measurement set.
+FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper, "vaneless": FdiSettings.vaneless}
 
 
 def get_path(obj, path: str):
@@ -210,6 +249,8 @@ def set_path(obj, path: str, value) -> None:
 
 def _walk(cls, prefix: str):
     for f in fields(cls):
+        if f.metadata.get("structural"):
+            continue
         if is_dataclass(f.default_factory):
             yield from _walk(f.default_factory, prefix + f.name + ".")
             continue

@@ -75,6 +75,7 @@ def config_header(registry: Registry, kind: str) -> str:
         "typedef casadi_real emmae_real;", f'#include "{name}_fdi.h"',
         f'#define EMMAE_KIND "{kind}"',
         f"#define EMMAE_NFILT {len(b.sizes)}", f"#define EMMAE_NSURF {nsurf}",
+        f"#define EMMAE_NY {len(registry.output)} /* measurement: {' '.join(registry.output.names)} */",
         f"#define EMMAE_NSTATE {len(b.layout)}", f"#define EMMAE_NSETTINGS {len(b.names)}",
         f"#define EMMAE_MAX_EVENTS {MAX_EVENTS}",
         f"#define EMMAE_STEP {name}_{kind}_step", f"#define EMMAE_INIT {name}_{kind}_init",

@@ -86,14 +86,19 @@ class FunctionSet:
         ``auto`` compiles when a C compiler is present and works, and falls
         back to the CasADi virtual machine (slower, same numbers) with a
         warning otherwise; ``compiled`` raises :class:`CodegenError` instead.
+    registry : Registry, optional
+        The registry to take the functions from (instead of ``aircraft``'s).
+    measurement : {"paper", "vaneless"}
+        The filters' measurement set (:class:`Registry`); ignored with ``registry``.
     """
 
-    def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None):
+    def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None,
+                 measurement: str = "paper"):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if registry is None:
             ac = aircraft if isinstance(aircraft, Aircraft) else load_aircraft(aircraft)
-            registry = Registry(ac)
+            registry = Registry(ac, measurement=measurement)
         self.registry = registry
         self.aircraft = registry.aircraft
         self.library: Path | None = None
@@ -125,6 +130,11 @@ class FunctionSet:
             else:
                 self._cache[full] = self.registry.entries[full].function
         return self._cache[full]
+
+    def __contains__(self, name: str) -> bool:
+        """Whether the registry generates ``name`` (full, or without the model prefix)."""
+        full = name if name.startswith(self.registry.model_name + "_") else self.registry.name(name)
+        return full in self.registry.entries
 
     def fast(self, name: str, bind: dict | None = None) -> "FastFunction":
         """A :class:`FastFunction` around ``self[name]`` (``bind``: arrays for named inputs)."""

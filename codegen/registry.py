@@ -18,8 +18,8 @@ import casadi as ca
 import numpy as np
 
 from emmae.models import (
-    MEASUREMENT, Aircraft, AugmentedModel, Hypothesis,
-    ReducedModel, SixDofModel, augment, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
+    MEASUREMENT_SETS, Aircraft, AugmentedModel, Hypothesis,
+    ReducedModel, SixDofModel, augment, state_from_measurement, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
 )
 
 from .fdi_logic import StepBuilder
@@ -149,8 +149,12 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv, covaria
     Phi = ca.SX.eye(n) + F * Ts
     z_pred = z + Ts * f
     P_pred = _symmetric(Phi @ P @ Phi.T + Q)
-    H = ca.substitute(am.H, am.z, z_pred)  # constant [I 0]; substitution keeps it general
-    r = y - ca.substitute(am.h, am.z, z_pred)
+    if am.h_depends_on_inputs:  # h(z, u, V): the inputs of the step, as f's
+        H, h = ca.substitute([am.H, am.h], subs_from, [z_pred] + list(inputs))
+    else:
+        H = ca.substitute(am.H, am.z, z_pred)  # the paper's constant [I 0]; substitution keeps it general
+        h = ca.substitute(am.h, am.z, z_pred)
+    r = y - h
     HP = H @ P_pred
     S = _symmetric(HP @ H.T + Rv)
     R, inv = cholesky_upper(S)
@@ -205,16 +209,25 @@ class Registry:
         Effectiveness factors lambda of the classical MMAE bank.
     covariance_update : {"standard", "joseph"}
         Form of the EKF covariance update (see :func:`ekf_step_expressions`).
+    measurement : {"paper", "vaneless"}
+        The filters' measurement set (:data:`~emmae.models.layout.MEASUREMENT_SETS`).  Any
+        set but the paper's names the model ``<aircraft>_<set>`` (``paper_uav_vaneless_nf_ekf``):
+        its functions are others under the same quantities.
     """
 
-    def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard"):
+    def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard",
+                 measurement: str = "paper"):
         _check_covariance_update(covariance_update)
+        if measurement not in MEASUREMENT_SETS:
+            raise ValueError(f"measurement must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
         self.covariance_update = covariance_update
         self.aircraft = aircraft
-        self.model_name = aircraft.name
+        self.measurement = measurement
+        self.output = MEASUREMENT_SETS[measurement]
+        self.model_name = aircraft.name if measurement == "paper" else f"{aircraft.name}_{measurement}"
         self.mmae_levels = tuple(float(v) for v in mmae_levels)
         self.surfaces = aircraft.surface_layout
-        self.reduced = ReducedModel(aircraft)
+        self.reduced = ReducedModel(aircraft, measurement)
         self.sixdof = SixDofModel(aircraft)
         self.emmae = emmae_hypotheses(self.surfaces)
         self.second = second_fault_hypotheses(self.surfaces)
@@ -225,7 +238,7 @@ class Registry:
     @property
     def row(self) -> RowLayout:
         """The log and ``fdi.csv`` rows of this aircraft (:mod:`emmae.codegen.tables`)."""
-        return row_layout(self.surfaces, MEASUREMENT)
+        return row_layout(self.surfaces, self.output)
 
     # ------------------------------------------------------------------ models
     def augmented(self, hyp: Hypothesis) -> AugmentedModel:
@@ -242,14 +255,19 @@ class Registry:
         ins = [am.z] + am.input_symbols
         in_names = ["z"] + am.input_names
         out = []
+        h_args = am.h_depends_on_inputs
+
         def add(qty, exprs, out_names, doc):
             fname = self.name(hyp.name, qty)
-            out.append(Entry(fname, _dense_function(fname, ins if qty != "H" else [am.z], exprs,
-                                                in_names if qty != "H" else ["z"], out_names), doc, group))
+            z_only = qty == "H" and not h_args
+            out.append(Entry(fname, _dense_function(fname, [am.z] if z_only else ins, exprs,
+                                                ["z"] if z_only else in_names, out_names), doc, group))
         add("f", [am.f], ["zdot"], f"z' = f_z(z, ...), Eq. (15), hypothesis {hyp.name}")
         add("F", [am.F], ["F"], f"df_z/dz, Eq. (16), hypothesis {hyp.name}")
         add("G", [am.G], ["G"], f"df_z/du, Eq. (17), hypothesis {hyp.name}")
         add("H", [am.H], ["H"], f"dh/dz, Eqs. (18)-(19), hypothesis {hyp.name}")
+        if h_args:
+            add("h", [am.h], ["y"], f"y = h(z, ...), the {self.measurement} measurement set, hypothesis {hyp.name}")
         Ts = ca.SX.sym("Ts")
         fname = self.name(hyp.name, "disc")
         n = am.z.numel()
@@ -263,7 +281,7 @@ class Registry:
 
     def _ekf_entry(self, hyp: Hypothesis, group: str) -> Entry:
         am = self.augmented(hyp)
-        n, m = am.z.numel(), len(MEASUREMENT)
+        n, m = am.z.numel(), len(self.output)
         z, P, y = _sym("z", n), _sym("P", n, n), _sym("y", m)
         inputs = [_sym(nm, sym.numel()) for nm, sym, _ in am.inputs]
         Ts, Q, Rv = _sym("Ts", 1), _sym("Q", n, n), _sym("Rv", m, m)
@@ -284,7 +302,7 @@ class Registry:
         states), the measurement noise variances Rv (5), the floor (diagonal
         covariances: the structural zeros are skipped in the generated code).
         """
-        m, nu = len(MEASUREMENT), len(self.surfaces)
+        m, nu = len(self.output), len(self.surfaces)
         if kind == "emmae":
             filters = [(h, None) for h in self.emmae]
         else:
@@ -350,6 +368,16 @@ class Registry:
         n = self.name("sixdof", "airdata")
         out.append(Entry(n, _dense_function(n, [six.s, six.wind], [six.airdata, six.v_ned], ["s", "wind"], ["air", "v_ned"]),
                          "[V alpha beta] of a 6-DOF state in a wind, and its NED velocity", "sixdof"))
+        if self.measurement != "paper":  # the simulated accelerometers of the vane-less set
+            n = self.name("sixdof", "specific_force")
+            out.append(Entry(n, _dense_function(n, [six.s, six.u, six.thrust, six.wind], [six.specific_force],
+                                                ["s", "u", "thrust", "wind"], ["a"]),
+                             "body specific force [m/s^2] of a 6-DOF state (accelerometers at the CG)", "sixdof"))
+            y, V = _sym("y", len(self.output)), _sym("V", 1)
+            n = self.name("state_from_measurement")
+            out.append(Entry(n, _dense_function(n, [y, V], [state_from_measurement(self.aircraft, y, V, self.measurement)],
+                                                ["y", "V"], ["x"]),
+                             "a filter state whose measurement is y (the filters' start)", "model"))
         dt = ca.SX.sym("dt")
         held = [six.u, six.thrust, six.wind, six.gust]
         k1 = f6(six.s, *held)
@@ -398,8 +426,11 @@ class Registry:
         return self._steps[kind]
 
     def _step_entries(self, kind: str, bank: ca.Function) -> list[Entry]:
+        x0 = None if self.measurement == "paper" else (
+            lambda y, V: state_from_measurement(self.aircraft, y, V, self.measurement))
         b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(self.surfaces),
-                        limits=(self.aircraft.surface_min, self.aircraft.surface_max))
+                        limits=(self.aircraft.surface_min, self.aircraft.surface_max), n_y=len(self.output),
+                        state_from_measurement=x0)
         self._steps[kind] = b
         K = kind.upper()
         return [

@@ -92,7 +92,11 @@ class FilterBank(BankViews):
         self.settings.validate()
         self.kind = kind
         reg = functions.registry
+        if self.settings.measurement != reg.measurement:
+            raise FdiSettingsError(f"the settings' measurement set is {self.settings.measurement!r} but the functions "
+                                   f"are generated for {reg.measurement!r}")
         self.surfaces = reg.surfaces
+        self._x0 = None if reg.measurement == "paper" else functions["state_from_measurement"]
         self.sizes = reg.bank_sizes(kind)
         self.n_filters = len(self.sizes)
         self.names = reg.filter_names(kind)
@@ -127,9 +131,14 @@ class FilterBank(BankViews):
         self._p[:] = fl
         self._p[0] = 1 - (self.n_filters - 1) * fl
 
-    def initialize(self, y, u) -> None:
-        """Filter states from a measurement; deflection states at the commands [rad]."""
+    def initialize(self, y, u, V: float | None = None) -> None:
+        """Filter states from a measurement (at airspeed ``V`` [m/s], which the vane-less set needs);
+        deflection states at the commands [rad]."""
         s = self.settings
+        if self._x0 is not None:
+            if V is None:
+                raise MeasurementError("the vane-less measurement set starts its filters from y and the airspeed V")
+            y = np.asarray(self._x0(y, V)).ravel()
         oz = op = 0
         for k, n in enumerate(self.sizes):
             self._Z[oz:oz + 5] = y

@@ -99,7 +99,7 @@ class CompiledFdi(FdiBinding):
         self._buf = ctypes.create_string_buffer(lib.emmae_size())
         self._settings_c = c_settings(self.settings)
         buf = self._buf
-        self._y, self._u, self._exc = np.zeros(5), np.zeros(len(self.surfaces)), np.zeros(len(self.surfaces))
+        self._y, self._u, self._exc = np.zeros(len(self.measurement)), np.zeros(len(self.surfaces)), np.zeros(len(self.surfaces))
         self._yp, self._up, self._excp = (a.ctypes.data_as(_DP) for a in (self._y, self._u, self._exc))
         self._state = np.ctypeslib.as_array(lib.emmae_state(buf), (len(self.layout),))
         step = functions[f"{kind}_step"]

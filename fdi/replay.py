@@ -323,9 +323,11 @@ class LogChecker:
             if not 0.2 * st.Ts <= med <= 5 * st.Ts:
                 self._median_warning = f"the log's median time step {med:g} s differs from the FDI's Ts = {st.Ts:g} s"
         y = rows[:, self.row.y]
+        angles = [i for i, u in enumerate(self.row.measurement.units) if u == "rad"]
         with np.errstate(invalid="ignore"):
-            if _p99(np.abs(y[:, 3:])) > 1.2:
-                raise LogFormatError("columns alpha, beta: values beyond 1.2 rad (69 deg) in more than 1 % of the "
+            if angles and _p99(np.abs(y[:, angles])) > 1.2:
+                names = ", ".join(self.row.measurement.names[i] for i in angles)
+                raise LogFormatError(f"columns {names}: values beyond 1.2 rad (69 deg) in more than 1 % of the "
                                      "rows: the angles look like degrees; the log must be in radians")
             if _p99(np.abs(y[:, :3])) > 15:
                 raise LogFormatError("columns p, q, r: rates beyond 15 rad/s in more than 1 % of the rows: "

@@ -71,7 +71,12 @@ class FdiBinding(BankViews):
         self.settings.validate()
         self.kind = kind
         reg = functions.registry
+        if self.settings.measurement != reg.measurement:
+            raise FdiSettingsError(f"the settings' measurement set is {self.settings.measurement!r} but the functions "
+                                   f"are generated for {reg.measurement!r}: FunctionSet(..., measurement="
+                                   f"{self.settings.measurement!r})")
         self.surfaces = reg.surfaces
+        self.measurement = reg.output
         self.row = reg.row
         builder = reg.step_builder(kind)
         self.layout = builder.layout
@@ -118,9 +123,9 @@ class FdiBinding(BankViews):
         """
         y = np.asarray(y, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
-        N = len(self.surfaces)
-        if y.shape != (5,) or u_prev.shape != (N,):
-            raise MeasurementError(f"y must have 5 and u_prev {N} elements, got {y.shape} and {u_prev.shape}")
+        N, m = len(self.surfaces), len(self.measurement)
+        if y.shape != (m,) or u_prev.shape != (N,):
+            raise MeasurementError(f"y must have {m} and u_prev {N} elements, got {y.shape} and {u_prev.shape}")
         t_last = self._v_t_last[0]
         self._call(t, y, V, u_prev)
         status = self._status[0]

@@ -87,6 +87,27 @@ def _is_zero(d) -> bool:
     return isinstance(d, float) and d == 0.0
 
 
+def body_from_wind(alpha, beta):
+    """Rotation matrix C_bw taking wind-frame vectors to body axes."""
+    ca_, sa, cb, sb = ca.cos(alpha), ca.sin(alpha), ca.cos(beta), ca.sin(beta)
+    return ca.vertcat(
+        ca.horzcat(ca_ * cb, -ca_ * sb, -sa),
+        ca.horzcat(sb, cb, 0),
+        ca.horzcat(sa * cb, -sa * sb, ca_),
+    )
+
+
+def body_aero_force(ac: Aircraft, alpha, beta, V, u):
+    """Aerodynamic force in body axes [N]: the wind-frame forces of Appendix A rotated by C_bw.
+
+    The 6-DOF plant's force and the vane-less filters' accelerometer model
+    (:mod:`emmae.models.reduced`) are both this expression.
+    """
+    qbar = 0.5 * ac.rho * V**2
+    CX, CY, CZ = wind_force_coefficients(ac, alpha, beta, u)
+    return body_from_wind(alpha, beta) @ (qbar * ac.S * ca.vertcat(CX, CY, CZ))
+
+
 def rotational_dynamics(ac: Aircraft, omega, LMN):
     """Body angular acceleration [rad/s^2], Eq. (4): I^-1 (M - omega x I omega)."""
     inertia = ca.DM(ac.inertia)

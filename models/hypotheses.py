@@ -129,7 +129,8 @@ class AugmentedModel:
     f : casadi.SX
         z' = f_z(z, inputs), Eq. (15).
     h : casadi.SX
-        y = h(z) = x, Eq. (18).
+        y = h(z, ...): x (Eq. 18) for the paper's measurement set, the
+        measurement model of :mod:`emmae.models.reduced` otherwise.
     """
 
     hypothesis: Hypothesis
@@ -155,6 +156,11 @@ class AugmentedModel:
     def H(self) -> ca.SX:
         """Measurement Jacobian dh/dz, Eqs. (18)-(19)."""
         return ca.jacobian(self.h, self.z)
+
+    @property
+    def h_depends_on_inputs(self) -> bool:
+        """Whether h reads the inputs (V, the deflections) besides z (not for the paper's set)."""
+        return any(ca.depends_on(self.h, s) for s in self.input_symbols)
 
     @property
     def input_symbols(self) -> list:
@@ -188,6 +194,7 @@ def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
         else:
             u_eff.append(model.u[i])
     xdot = ca.substitute(model.f, model.u, ca.vertcat(*u_eff))
+    h = ca.SX(model.x) if model.measurement == "paper" else ca.substitute(model.h, model.u, ca.vertcat(*u_eff))
 
     z = ca.vertcat(model.x, delta)
     f_z = ca.vertcat(xdot, ca.SX.zeros(delta.numel()))
@@ -200,4 +207,4 @@ def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
         inputs.append(("dhat", dhat, known))
     if scaled:
         inputs.append(("lam", lam, Layout("lam", scaled.names, ("-",) * len(scaled))))
-    return AugmentedModel(hyp, z, state, inputs, f_z, ca.SX(model.x), model.u, model.V)
+    return AugmentedModel(hyp, z, state, inputs, f_z, h, model.u, model.V)

@@ -152,6 +152,19 @@ MEASUREMENT = Layout(
     tuple(f"measured {d}" for d in FILTER_STATE.descriptions),
 )
 
+#: The vane-less measurement set: body rates and the accelerometers' body specific forces
+#: a_y, a_z (no a_x: thrust acts along body x and the filters do not know it).
+VANELESS_MEASUREMENT = Layout(
+    "y",
+    ("p", "q", "r", "ay", "az"),
+    ("rad/s", "rad/s", "rad/s", "m/s^2", "m/s^2"),
+    ("measured body roll rate", "measured body pitch rate", "measured body yaw rate",
+     "measured body y specific force", "measured body z specific force"),
+)
+
+#: The filters' measurement sets by name (``FdiSettings.measurement``).
+MEASUREMENT_SETS = {"paper": MEASUREMENT, "vaneless": VANELESS_MEASUREMENT}
+
 #: Known, measured signals entering the filters as inputs (not states).
 AIRDATA = Layout("air", ("V",), ("m/s",), ("true airspeed V_T",))
 

@@ -1,16 +1,26 @@
-"""The reduced filter model of Sec. IV.B: x = [p q r alpha beta], y = x.
+"""The reduced filter model of Sec. IV.B: x = [p q r alpha beta], y = h(x).
 
 Airspeed V_T is a measured, known input.  The rotational part is Eq. (4) with
 the moments of :mod:`emmae.models.aero`; alpha and beta follow Eq. (8), the
 paper's small-angle, wings-level approximation of the same wind-frame forces.
+
+Two measurement sets (:data:`~emmae.models.layout.MEASUREMENT_SETS`):
+
+* ``"paper"``: y = x, rates and vanes (Sec. IV.B);
+* ``"vaneless"``: y = [p q r a_y a_z], rates and the accelerometers' body
+  specific forces, a_y = Y_b / m and a_z = Z_b / m from the same aerodynamic
+  force as the 6-DOF plant (:func:`~emmae.models.aero.body_aero_force`).
+  Thrust acts along body x, so a_y and a_z do not depend on it; a_x, which
+  would, is not used.  Gravity is not in a specific force.
 """
 from __future__ import annotations
 
 import casadi as ca
 
-from .aero import _is_zero, moment_coefficients, moments, rotational_dynamics, surface_force_coefficients
+from .aero import _is_zero, body_aero_force, moment_coefficients, moments, rotational_dynamics, surface_force_coefficients
 from .aircraft import Aircraft
-from .layout import AIRDATA, FILTER_STATE, MEASUREMENT
+from .errors import ConfigurationError
+from .layout import AIRDATA, FILTER_STATE, MEASUREMENT_SETS
 
 
 def reduced_dynamics(ac: Aircraft, x, u, V):
@@ -38,8 +48,46 @@ def reduced_dynamics(ac: Aircraft, x, u, V):
     return ca.vertcat(omega_dot, alpha_dot, beta_dot)
 
 
+def measurement_model(ac: Aircraft, x, u, V, measurement: str = "paper"):
+    """y = h(x, u, V) of a measurement set (see the module docstring)."""
+    if measurement not in MEASUREMENT_SETS:
+        raise ConfigurationError(f"measurement set must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
+    if measurement == "paper":
+        return ca.SX(x)
+    F = body_aero_force(ac, x[3], x[4], V, u)
+    return ca.vertcat(x[0], x[1], x[2], F[1] / ac.m, F[2] / ac.m)
+
+
+def state_from_measurement(ac: Aircraft, y, V, measurement: str = "paper", iterations: int = 4):
+    """A filter state x with h(x, 0, V) = y, to start the filters from a measurement.
+
+    ``"paper"``: x = y.  ``"vaneless"``: the rates from y; alpha and beta from
+    a_y and a_z by Newton's method on h itself (from alpha = beta = 0, a fixed
+    number of steps: the specific forces are nearly linear in both angles).
+    """
+    if measurement == "paper":
+        return ca.SX(y) if not isinstance(y, ca.SX) else y
+    a, b = ca.SX.sym("a"), ca.SX.sym("b")
+    zeros = ca.SX.zeros(ac.n_surfaces)
+    hab = measurement_model(ac, ca.vertcat(0, 0, 0, a, b), zeros, V, measurement)[3:]
+    J = ca.jacobian(hab, ca.vertcat(a, b))
+    ab = ca.vertcat(0, 0)
+    for _ in range(iterations):
+        r = ca.substitute(hab, ca.vertcat(a, b), ab) - y[3:]
+        Jk = ca.substitute(J, ca.vertcat(a, b), ab)
+        det = Jk[0, 0] * Jk[1, 1] - Jk[0, 1] * Jk[1, 0]
+        ab = ab - ca.vertcat(Jk[1, 1] * r[0] - Jk[0, 1] * r[1], -Jk[1, 0] * r[0] + Jk[0, 0] * r[1]) / det
+    return ca.vertcat(y[0], y[1], y[2], ab)
+
+
 class ReducedModel:
     """Symbolic reduced model of one aircraft (the single source of the filters).
+
+    Parameters
+    ----------
+    ac : Aircraft
+    measurement : {"paper", "vaneless"}
+        The filters' measurement set (:data:`~emmae.models.layout.MEASUREMENT_SETS`).
 
     Attributes
     ----------
@@ -48,20 +96,23 @@ class ReducedModel:
     f : casadi.SX
         xdot = f(x, u, V).
     h : casadi.SX
-        y = h(x) = x.
+        y = h(x, u, V) (x itself for the paper's set).
+    output : Layout
+        The measurement's layout.
     """
 
     state = FILTER_STATE
     known = AIRDATA
-    output = MEASUREMENT
 
-    def __init__(self, ac: Aircraft):
+    def __init__(self, ac: Aircraft, measurement: str = "paper"):
         self.aircraft = ac
         self.inputs = ac.surface_layout
+        self.measurement = measurement
         self.x = FILTER_STATE.sym()
         self.u = self.inputs.sym()
         self.V = AIRDATA.sym()
         self.f = reduced_dynamics(ac, self.x, self.u, self.V)
-        self.h = ca.SX(self.x)
+        self.h = measurement_model(ac, self.x, self.u, self.V, measurement)
+        self.output = MEASUREMENT_SETS[measurement]
         p, q, r, alpha, beta = (self.x[i] for i in range(5))
         self.coefficients = ca.vertcat(*moment_coefficients(ac, p, q, r, alpha, beta, self.V, self.u))

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .aero import moment_coefficients, moments, rotational_dynamics, wind_force_coefficients
+from .aero import body_aero_force, body_from_wind, moment_coefficients, moments, rotational_dynamics  # noqa: F401
 from .aircraft import Aircraft
 from .layout import GUST_RATES, SIXDOF_STATE, THRUST, WIND
 
@@ -27,16 +27,6 @@ def body_from_ned(phi, theta, psi):
         ca.horzcat(cth * cps, cth * sps, -sth),
         ca.horzcat(sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth),
         ca.horzcat(cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth),
-    )
-
-
-def body_from_wind(alpha, beta):
-    """Rotation matrix C_bw taking wind-frame vectors to body axes."""
-    ca_, sa, cb, sb = ca.cos(alpha), ca.sin(alpha), ca.cos(beta), ca.sin(beta)
-    return ca.vertcat(
-        ca.horzcat(ca_ * cb, -ca_ * sb, -sa),
-        ca.horzcat(sb, cb, 0),
-        ca.horzcat(sa * cb, -sa * sb, ca_),
     )
 
 
@@ -81,9 +71,7 @@ def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned, gust_rates_ned=None):
     vb = s[_VELOCITY]
     omega = s[_RATES]
     V, alpha, beta = air_data(s, wind_ned)
-    qbar = 0.5 * ac.rho * V**2
-    CX, CY, CZ = wind_force_coefficients(ac, alpha, beta, u)
-    F_aero = body_from_wind(alpha, beta) @ (qbar * ac.S * ca.vertcat(CX, CY, CZ))
+    F_aero = body_aero_force(ac, alpha, beta, V, u)
     C_bn = body_from_ned(phi, theta, psi)
     F_grav = C_bn @ ca.vertcat(0, 0, ac.m * ac.g)
     F = F_aero + F_grav + ca.vertcat(thrust, 0, 0)
@@ -99,6 +87,12 @@ def sixdof_dynamics(ac: Aircraft, s, u, thrust, wind_ned, gust_rates_ned=None):
     return ca.vertcat(ned_velocity(s), vb_dot, euler_dot, omega_dot)
 
 
+def specific_force(ac: Aircraft, s, u, thrust, wind_ned):
+    """What body-fixed accelerometers at the CG measure [m/s^2]: (aerodynamic force + thrust) / m."""
+    V, alpha, beta = air_data(s, wind_ned)
+    return (body_aero_force(ac, alpha, beta, V, u) + ca.vertcat(thrust, 0, 0)) / ac.m
+
+
 class SixDofModel:
     """Symbolic 6-DOF model of one aircraft.
 
@@ -111,6 +105,8 @@ class SixDofModel:
         sdot = f(s, u, thrust, wind, gust).
     airdata : casadi.SX
         [V, alpha, beta] of the state in the wind.
+    specific_force : casadi.SX
+        Body specific force [m/s^2] (:func:`specific_force`).
     v_ned : casadi.SX
         Inertial velocity in NED.
     """
@@ -128,3 +124,4 @@ class SixDofModel:
         self.f = sixdof_dynamics(ac, self.s, self.u, self.thrust, self.wind, self.gust)
         self.airdata = ca.vertcat(*air_data(self.s, self.wind))
         self.v_ned = ned_velocity(self.s)
+        self.specific_force = specific_force(ac, self.s, self.u, self.thrust, self.wind)

@@ -277,6 +277,14 @@ class JsbsimPlant:
         """Inertial velocity in NED [m/s] at the last :meth:`airdata` call."""
         return self._ned_velocity
 
+    def specific_force(self, wind_ned) -> np.ndarray:
+        """Body specific force [m/s^2]: JSBSim's own aerodynamic and propulsive forces over the mass
+        (those of its last frame, computed at that frame's start)."""
+        fdm = self.fdm
+        F = np.array([fdm["forces/fbx-aero-lbs"] + fdm["forces/fbx-prop-lbs"], fdm["forces/fby-aero-lbs"],
+                      fdm["forces/fbz-aero-lbs"]]) * LBF
+        return F / self.aircraft.m
+
     def turbulence_ned(self) -> np.ndarray:
         """JSBSim's turbulence velocity in NED [m/s] of its last frame (total wind minus the wind given)."""
         fdm = self.fdm

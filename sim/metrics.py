@@ -122,13 +122,14 @@ def false_alarm_time(r: SimResult) -> float:
 
 
 def estimate_rmse(r: SimResult) -> tuple[dict, dict]:
-    truth = np.column_stack([r["p"], r["q"], r["r"], r["alpha"], r["beta"]])
-    meas = np.column_stack([r["y_p"], r["y_q"], r["y_r"], r["y_alpha"], r["y_beta"]])
+    """RMS errors [deg, deg/s] of the FDI's state estimate and of the measurement itself (None for a state
+    the measurement set does not measure: alpha and beta of the vane-less set)."""
     names = ("p", "q", "r", "alpha", "beta")
+    truth = np.column_stack([r[n] for n in names])
     est = {n: round(math.degrees(float(np.sqrt(np.mean((r.fdi_xhat[:, k] - truth[:, k]) ** 2)))), 4)
            for k, n in enumerate(names)}
-    raw = {n: round(math.degrees(float(np.sqrt(np.mean((meas[:, k] - truth[:, k]) ** 2)))), 4)
-           for k, n in enumerate(names)}
+    raw = {n: (round(math.degrees(float(np.sqrt(np.mean((r[f"y_{n}"] - truth[:, k]) ** 2)))), 4)
+               if n in r.measurement else None) for k, n in enumerate(names)}
     return est, raw
 
 

@@ -133,6 +133,8 @@ class Plant:
         self.actuators = Actuators(ac, faults)
         self._step = functions.fast(f"sixdof_{integrator}")
         self._air = functions.fast("sixdof_airdata")
+        self._functions = functions
+        self._accel = None
         self.substeps = substeps
         self.V_min = V_min
         self.theta_max = theta_max
@@ -156,6 +158,22 @@ class Plant:
     def ned_velocity(self) -> np.ndarray:
         """Inertial velocity in NED [m/s] at the last :meth:`airdata` call."""
         return self._air.out[1]
+
+    def specific_force(self, wind_ned) -> np.ndarray:
+        """Body specific force [m/s^2] of the current state, surfaces and thrust (accelerometers at the CG;
+        the vane-less functions' ``sixdof_specific_force``)."""
+        if self._accel is None:
+            if "sixdof_specific_force" not in self._functions:
+                raise SimulationError("the specific force is generated with the vane-less measurement set: "
+                                      "FunctionSet(..., measurement='vaneless')")
+            self._accel = self._functions.fast("sixdof_specific_force")
+        a = self._accel.args
+        a[0][:] = self.state
+        a[1][:] = self.actuators.position
+        a[2][0] = self.thrust
+        a[3][:] = wind_ned
+        self._accel.eval()
+        return self._accel.out[0]
 
     def step(self, t: float, dt: float, surface_cmd, throttle: float, wind_ned, alpha: float,
              gust_rates_ned=None) -> None:

@@ -8,7 +8,7 @@ import math
 from emmae.codegen import FunctionSet
 
 from .metrics import metrics
-from .scenario import Scenario, check_aircraft, load_scenario, with_seed
+from .scenario import Scenario, check_aircraft, load_scenario, measurement_of, with_seed
 from .simulation import SimResult, Simulation
 
 
@@ -38,7 +38,7 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     sc = with_seed(sc, seed)
     sc.config.progress = progress
     sc.config.fdi_engine = fdi_engine
-    fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft)
+    fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft, measurement=measurement_of(sc))
     check_aircraft(sc, fs.registry.surfaces)
     result = Simulation(sc.config, fs).run()
     return sc, result, metrics(result, sc.name)

@@ -19,7 +19,7 @@ from emmae.allocation import InjectionSettings
 from emmae.codegen import DEFAULT_MMAE_LEVELS
 from emmae.codegen.fdi_settings import FDI_PRESETS, schema, set_path
 from emmae.fdi import FdiSettings
-from emmae.models import BUILTIN_AIRCRAFT, Layout, load_aircraft
+from emmae.models import BUILTIN_AIRCRAFT, MEASUREMENT_SETS, Layout, load_aircraft
 from emmae.models.units import DEG
 
 from .autopilot import Guidance, Waypoint
@@ -42,7 +42,7 @@ _SIM_KEYS = {
 }
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
-_FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool, "preset": str}
+_FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool, "preset": str, "measurement": str}
 _FDI_SETTING_FIELDS = {f.key: f for f in schema() if "." not in f.key}
 _FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
                                  for k, f in _FDI_SETTING_FIELDS.items()}}
@@ -156,6 +156,11 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
             raise ScenarioFileError("fdi.preset", f"expected one of {', '.join(FDI_PRESETS)}, got {preset!r}", source)
         st = FDI_PRESETS[preset]()
         st.Ts = cfg.Ts
+        if "measurement" in fdi:
+            if fdi["measurement"] not in MEASUREMENT_SETS:
+                raise ScenarioFileError("fdi.measurement", f"expected one of {', '.join(MEASUREMENT_SETS)}, got "
+                                        f"{fdi['measurement']!r}", source)
+            st.use_measurement(fdi["measurement"])  # before Rv, which a file may set for its sensors
         for k, v in fdi.items():
             if k in _FDI_RUN_KEYS:
                 continue
@@ -237,6 +242,11 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
 @lru_cache(maxsize=None)
 def _builtin_surfaces(name: str) -> Layout:
     return load_aircraft(name).surface_layout
+
+
+def measurement_of(sc: Scenario) -> str:
+    """The measurement set the scenario's FDI reads (its functions are generated for it)."""
+    return sc.config.fdi.measurement if sc.config.fdi is not None else "paper"
 
 
 def check_aircraft(sc: Scenario, surfaces: Layout) -> None:

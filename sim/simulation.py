@@ -143,7 +143,7 @@ class SimConfig:
         """Memory the run's time history and FDI logs take [bytes] with ``n_surfaces`` surfaces,
         checked before allocating them."""
         steps = int(round(self.duration / self.Ts)) + 1
-        per_step = len(_FIXED_COLUMNS) + 3 * n_surfaces + len(_TAIL_COLUMNS)
+        per_step = len(_HEAD_COLUMNS) + len(MEASUREMENT) + 1 + 3 * n_surfaces + len(_TAIL_COLUMNS)
         if self.fdi is not None:  # probabilities (up to 1 + 3 N filters), filtered, surface, declared, dhat, xhat, first
             per_step += (1 + 3 * n_surfaces) + (n_surfaces + 1) + 3 * n_surfaces + len(MEASUREMENT) + 1
         return steps * per_step * 8
@@ -152,12 +152,10 @@ class SimConfig:
 #: Largest time history a run may allocate [bytes] (a typo in a duration must not exhaust memory).
 MAX_LOG_BYTES = 4 * 2**30
 
-_FIXED_COLUMNS = (
+_HEAD_COLUMNS = (
     [("t", "s")]
     + [(n, u) for n, u in zip(SIXDOF_STATE.names, SIXDOF_STATE.units)]
     + [("V", "m/s"), ("alpha", "rad"), ("beta", "rad")]
-    + [(f"y_{n}", u) for n, u in zip(MEASUREMENT.names, MEASUREMENT.units)]
-    + [("y_V", "m/s")]
 )
 _TAIL_COLUMNS = (
     [("v_CL", "-"), ("v_CM", "-"), ("v_CN", "-"), ("throttle", "-"), ("thrust", "N")]
@@ -169,13 +167,13 @@ _TAIL_COLUMNS = (
 
 @dataclass(frozen=True)
 class TimeHistory:
-    """The columns of a run's time history for one surface set, with units.
+    """The columns of a run's time history for one surface set and measurement set, with units.
 
     Attributes
     ----------
-    surfaces : Layout
+    surfaces, measurement : Layout
     columns : list of (name, unit)
-        t, the 6-DOF state, air data, the measurement ``y_*``, the commands
+        t, the 6-DOF state, air data, the measurement ``y_*`` and ``y_V``, the commands
         ``cmd_<surface>``, the true deflections ``true_<surface>``, the excitation
         ``exc_<surface>``, the virtual control, throttle and thrust, the wind, the
         autopilot's references and the gust rates.
@@ -187,11 +185,13 @@ class TimeHistory:
     """
 
     surfaces: Layout
+    measurement: Layout = MEASUREMENT
 
     @cached_property
     def columns(self) -> list:
         sf = self.surfaces
-        return (_FIXED_COLUMNS + [(f"cmd_{s}", "rad") for s in sf] + [(f"true_{s}", "rad") for s in sf]
+        y = [(f"y_{n}", u) for n, u in zip(self.measurement.names, self.measurement.units)] + [("y_V", "m/s")]
+        return (_HEAD_COLUMNS + y + [(f"cmd_{s}", "rad") for s in sf] + [(f"true_{s}", "rad") for s in sf]
                 + [(f"exc_{s}", "rad") for s in sf] + _TAIL_COLUMNS)
 
     @cached_property
@@ -209,22 +209,30 @@ class TimeHistory:
 
     @property
     def log_row(self) -> RowLayout:
-        """The replay log row of these surfaces (:func:`emmae.codegen.tables.row_layout`)."""
-        return row_layout(self.surfaces, MEASUREMENT)
+        """The replay log row of these sets (:func:`emmae.codegen.tables.row_layout`)."""
+        return row_layout(self.surfaces, self.measurement)
+
+    @property
+    def y(self) -> slice:
+        """The measurement's columns ``y_*`` (not ``y_V``)."""
+        names = self.measurement.names
+        return self.layout.range(f"y_{names[0]}", f"y_{names[-1]}")
 
     def replay_columns(self) -> list:
         """The time-history columns that make a replay log row, in its order."""
-        return ["t"] + [f"y_{n}" for n in MEASUREMENT.names + AIRDATA.names] + [f"cmd_{s}" for s in self.surfaces]
+        return (["t"] + [f"y_{n}" for n in self.measurement.names + AIRDATA.names]
+                + [f"cmd_{s}" for s in self.surfaces])
 
 
 _HISTORIES: dict = {}
 
 
-def time_history(surfaces: Layout) -> TimeHistory:
-    """The (cached) :class:`TimeHistory` of a surface set."""
-    if surfaces not in _HISTORIES:
-        _HISTORIES[surfaces] = TimeHistory(surfaces)
-    return _HISTORIES[surfaces]
+def time_history(surfaces: Layout, measurement: Layout = MEASUREMENT) -> TimeHistory:
+    """The (cached) :class:`TimeHistory` of a surface set and measurement set."""
+    key = (surfaces, measurement)
+    if key not in _HISTORIES:
+        _HISTORIES[key] = TimeHistory(surfaces, measurement)
+    return _HISTORIES[key]
 
 
 #: Largest time history a run may allocate [bytes] (a typo in a duration must not exhaust memory).
@@ -236,7 +244,7 @@ COLUMN_INDEX = time_history(SURFACES).index
 #: The paper aircraft's time-history columns as a layout.
 LOG_ROW = time_history(SURFACES).layout
 _STATE_COLS = LOG_ROW.range(SIXDOF_STATE.names[0], SIXDOF_STATE.names[-1])
-_AIR_COLS, _Y_COLS = LOG_ROW.range("V", "beta"), LOG_ROW.range("y_p", "y_beta")
+_AIR_COLS = LOG_ROW.range("V", "beta")
 _RATES, _PSI, _PD = SIXDOF_STATE.range("p", "r"), SIXDOF_STATE.index("psi"), SIXDOF_STATE.index("pd")
 
 
@@ -267,11 +275,12 @@ class SimResult:
     stop_reason: str | None = None
     degraded_time: float = 0.0
     surfaces: Layout = SURFACES
+    measurement: Layout = MEASUREMENT
 
     @property
     def history(self) -> TimeHistory:
-        """The columns of :attr:`data` (:class:`TimeHistory` of the aircraft's surfaces)."""
-        return time_history(self.surfaces)
+        """The columns of :attr:`data` (:class:`TimeHistory` of the aircraft's surfaces and the measurement set)."""
+        return time_history(self.surfaces, self.measurement)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -410,7 +419,16 @@ class Simulation:
         jsbsim_turbulence = cfg.turbulence_model == "jsbsim"
         wind = WindModel("none" if jsbsim_turbulence else cfg.turbulence, cfg.altitude, cfg.V0, cfg.steady_wind,
                          cfg.Ts, wind_seed, span=ac.b, rotational=cfg.rotational_gusts)
-        sensors = Sensors(cfg.sensors, seeds[1])
+        measurement = fs.registry.output
+        vaneless = fs.registry.measurement != "paper"
+        if cfg.fdi is not None and cfg.fdi.measurement != fs.registry.measurement:
+            raise SimulationError(f"the FDI's measurement set is {cfg.fdi.measurement!r} but the functions are "
+                                  f"generated for {fs.registry.measurement!r}: FunctionSet(..., measurement="
+                                  f"{cfg.fdi.measurement!r})")
+        if vaneless and cfg.control_source == "measurement":
+            raise SimulationError("control_source 'measurement' needs measured alpha and beta: the vane-less set "
+                                  "has none (fly on the FDI's estimate)")
+        sensors = Sensors(cfg.sensors, seeds[1], measurement)
         plant = make_plant(cfg, fs, wind_seed)
         plant.reset(s0, trim.surfaces, trim.thrust)
         guidance = copy.deepcopy(cfg.guidance)  # guidance keeps its own progress: each run starts afresh
@@ -421,7 +439,8 @@ class Simulation:
 
         surfaces = fs.registry.surfaces
         N = len(surfaces)
-        hist = time_history(surfaces)
+        hist = time_history(surfaces, measurement)
+        y_cols = hist.y
         need = cfg.log_bytes(N)
         if need > MAX_LOG_BYTES:
             raise SimulationError(f"a {cfg.duration:g} s run at Ts = {cfg.Ts:g} s would log {need / 2**30:.1f} GiB "
@@ -460,8 +479,8 @@ class Simulation:
                 air = plant.airdata(w_ned)  # V, alpha, beta
                 V, alpha = float(air[0]), float(air[1])
                 plant.check_airspeed(V, t)
-                x_true[:3] = s[_RATES]  # [p q r alpha beta]
-                x_true[3:] = air[1:]
+                x_true[:3] = s[_RATES]  # [p q r alpha beta], or [p q r a_y a_z]
+                x_true[3:] = plant.specific_force(w_ned)[1:] if vaneless else air[1:]
                 y, V_meas = sensors.measure(x_true, V)
                 climb = -float(plant.ned_velocity[2])  # NED: up is minus down
                 nav = sensors.navigate(s, climb)
@@ -481,7 +500,7 @@ class Simulation:
                 row[col["t"]] = t
                 row[_STATE_COLS] = s
                 row[_AIR_COLS] = air
-                row[_Y_COLS] = y
+                row[y_cols] = y
                 row[col["y_V"]] = V_meas
                 row[cmd_cols] = u
                 row[true_cols] = plant.actuators.position
@@ -504,7 +523,7 @@ class Simulation:
             stopped, reason = str(exc), exc.reason
         m = k_last + 1
         result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped, stop_reason=reason,
-                           degraded_time=degraded * cfg.Ts, surfaces=surfaces)
+                           degraded_time=degraded * cfg.Ts, surfaces=surfaces, measurement=measurement)
         if fdi is not None:
             result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
             result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]

@@ -59,7 +59,8 @@ def _write(tmp_path, text):
 
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
-    assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness"]
+    assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness",
+                                   "robustness-vaneless", "robustness-vtail"]
     ctl = load_campaign("control")
     # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (8 lock values + 2 hardovers)
     assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (8 + 2)
@@ -75,8 +76,8 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert len(diag.variants) == (80 + 10 + 10) * 5 and diag.n_runs == len(diag.variants)
     assert load_campaign("paper-seeds").n_runs == 7 * 2 * 20
     nofault = load_campaign("nofault")
-    # supervisor x preset in the paper's turbulence, and both presets with rotational gusts
-    assert nofault.n_runs == (2 * 2 + 2) * 20 and nofault.duration == 300.0
+    # supervisor x preset in the paper's turbulence, both presets with rotational gusts, the vane-less set
+    assert nofault.n_runs == (2 * 2 + 2 + 1) * 20 and nofault.duration == 300.0
     rob = load_campaign("robustness")
     # locks: 5 surfaces x 8 values x (4 speeds straight + circuit) x 3 turbulences; sine and square floats
     # 5 x 4 periods x 3 amplitudes, hardovers 5 x 2, losses 5 x 3, each on both paths x 3 turbulences
@@ -86,6 +87,12 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert all(r["simulation"]["duration"] == 70.0 and r["fdi"]["supervisor"] for r in raws)
     assert {r["faults"][0]["kind"] for r in raws} == {"lock", "float_sine", "float_square", "hardover", "loss"}
     assert all(r["faults"][0]["start"] == 20.0 and r["faults"][0]["end"] == 50.0 for r in raws)
+    # the same grids on the V-tail (its four surfaces) and with the vane-less measurement set
+    vt, vl = load_campaign("robustness-vtail"), load_campaign("robustness-vaneless")
+    assert len(vt.variants) == len(rob.variants) * 4 // 5 and len(vl.variants) == len(rob.variants)
+    assert {vt.variant_raw(v)["simulation"]["aircraft"] for v in vt.variants} == {"vtail_uav"}
+    assert {vt.variant_raw(v)["faults"][0]["surface"] for v in vt.variants} == {"da1", "da2", "rv1", "rv2"}
+    assert {vl.variant_raw(v)["fdi"]["measurement"] for v in vl.variants} == {"vaneless"}
 
 
 def test_variants_apply_dotted_keys_and_run_ids_are_stable(spec):

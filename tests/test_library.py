@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from emmae.cli.main import main
-from emmae.codegen import find_compiler
+from emmae.codegen import FunctionSet, find_compiler
 from emmae.codegen.fdi_settings import schema
 from emmae.codegen.library import compile_library, compiled_fdi_library
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
@@ -261,11 +261,18 @@ def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
 
 
 def test_every_fdi_setting_reaches_the_c_library():
-    """A setting the C struct does not carry would make CompiledFdi silently differ from EmmaeFdi."""
+    """A setting the C struct does not carry would make CompiledFdi silently differ from EmmaeFdi.
+    The one structural field, the measurement set, chooses the generated functions themselves (and the
+    bindings refuse settings of another set than their functions')."""
     st = FdiSettings()
     expected = set()
     for f in dataclasses.fields(st):
         v = getattr(st, f.name)
+        if f.metadata.get("structural"):
+            assert f.name == "measurement"
+            with pytest.raises(FdiSettingsError, match="generated for 'paper'"):
+                EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings.vaneless())
+            continue
         if dataclasses.is_dataclass(v):
             expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
         else:

@@ -39,7 +39,7 @@ static void log_event(emmae_fdi *f, emmae_real t, int i, int kind, int role, emm
     f->n_events++;
 }
 
-int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[5], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]) {
+int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[EMMAE_NY], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]) {
     const emmae_real *arg[EMMAE_SZ_ARG];
     emmae_real *res[EMMAE_SZ_RES];
     int i;
@@ -143,7 +143,7 @@ long emmae_run(emmae_fdi *f, long n, const emmae_real *t, const emmae_real *y, c
     long k, done = 0;
     int i;
     for (k = 0; k < n; ++k) {
-        done += emmae_step(f, t[k], y + 5 * k, V[k], f->run_u_prev) == 1;
+        done += emmae_step(f, t[k], y + EMMAE_NY * k, V[k], f->run_u_prev) == 1;
         for (i = 0; i < EMMAE_NFILT; ++i) p_out[EMMAE_NFILT * k + i] = f->state[EMMAE_STATE_p + i];
         keep_commands(f, u + EMMAE_NSURF * k);
     }

@@ -33,7 +33,7 @@ typedef struct {
     emmae_real settings[EMMAE_NSETTINGS];   /* the settings vector of the generated functions */
     emmae_real state[EMMAE_NSTATE];         /* the FDI state; blocks at EMMAE_STATE_* */
     /* step inputs */
-    emmae_real in_t, in_y[5], in_V, in_u[EMMAE_NSURF];
+    emmae_real in_t, in_y[EMMAE_NY], in_V, in_u[EMMAE_NSURF];
     /* step outputs */
     emmae_real out_state[EMMAE_NSTATE];
     emmae_real out_status, out_reason, out_n_events;
@@ -65,7 +65,7 @@ int emmae_init(emmae_fdi *f, const emmae_settings *s);
  * airspeed below V_min, or a bank update that would not be finite; the state
  * is kept), or EMMAE_ERR_TIME when t does not increase (state kept).  Both
  * are counted in emmae_skipped. */
-int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[5], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]);
+int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[EMMAE_NY], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]);
 /* Supervisor excitation [rad] to add to the commands issued at t. */
 void emmae_excitation(emmae_fdi *f, emmae_real t, emmae_real out[EMMAE_NSURF]);
 /* Best deflection estimate of surface i [rad] (frozen value for the first fault; NaN before the first commands). */

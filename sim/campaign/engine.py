@@ -47,7 +47,7 @@ from emmae.models import FILTER_STATE
 
 from ..errors import CampaignError, CampaignFileError, ScenarioFileError
 from ..metrics import DISTURBANCE
-from ..scenario import builtin_scenarios, load_scenario, scenario_from_dict
+from ..scenario import builtin_scenarios, load_scenario, measurement_of, scenario_from_dict
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -355,18 +355,18 @@ def load_campaign(spec: str | Path) -> Campaign:
 _FUNCTIONS: dict = {}
 
 
-def _functions(aircraft):
-    """The generated functions of an aircraft, built once per worker process."""
-    if aircraft not in _FUNCTIONS:
+def _functions(aircraft, measurement: str = "paper"):
+    """The generated functions of an aircraft and measurement set, built once per worker process."""
+    if (aircraft, measurement) not in _FUNCTIONS:
         from emmae.codegen import FunctionSet
 
-        _FUNCTIONS[aircraft] = FunctionSet(aircraft)
-    return _FUNCTIONS[aircraft]
+        _FUNCTIONS[aircraft, measurement] = FunctionSet(aircraft, measurement=measurement)
+    return _FUNCTIONS[aircraft, measurement]
 
 
-def warm(aircraft=None) -> bool:
+def warm(aircraft=None, measurement: str = "paper") -> bool:
     """Build an aircraft's functions in this process now (``client.run(warm)`` on every worker)."""
-    _functions(aircraft)
+    _functions(aircraft, measurement)
     return True
 
 
@@ -401,7 +401,7 @@ def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str 
         t0 = time.perf_counter()
         try:
             sc = scenario_from_dict(copy.deepcopy(run.raw), run.source)
-            fs = _functions(sc.aircraft)
+            fs = _functions(sc.aircraft, measurement_of(sc))
             t1 = time.perf_counter()
             sc, result, m = run_scenario(sc, run.seed, functions=fs)
             sim = time.perf_counter() - t1
