@@ -58,7 +58,7 @@ def measurement_model(ac: Aircraft, x, u, V, measurement: str = "paper"):
     return ca.vertcat(x[0], x[1], x[2], F[1] / ac.m, F[2] / ac.m)
 
 
-def state_from_measurement(ac: Aircraft, y, V, measurement: str = "paper", iterations: int = 4):
+def state_from_measurement(ac: Aircraft, y, V, measurement: str = "paper", iterations: int = 6):
     """A filter state x with h(x, 0, V) = y, to start the filters from a measurement.
 
     ``"paper"``: x = y.  ``"vaneless"``: the rates from y; alpha and beta from
