@@ -175,7 +175,7 @@ def _is_flight_log(args) -> bool:
     return args.map is not None or Path(args.log).suffix.lower() in {suffix for _, suffix in FORMATS.values()}
 
 
-def _log_rows(args, Ts: float, surfaces):
+def _log_rows(args, Ts: float, surfaces, measurement):
     """Rows of a PX4 or ArduPilot log through ``--map`` on the time base of ``Ts`` [s], and their time unit."""
     from emmae.fdi.logs import read_flight_log
 
@@ -183,7 +183,7 @@ def _log_rows(args, Ts: float, surfaces):
         raise UsageError(f"{args.log}: a PX4 or ArduPilot log needs --map (px4, ardupilot or a map file)")
     if args.time_unit != "s":
         raise UsageError(f"--time-unit {args.time_unit}: applies to CSV logs; the map gives the time unit of {args.log}")
-    return read_flight_log(args.log, args.map, Ts, surfaces), "s"
+    return read_flight_log(args.log, args.map, Ts, surfaces, measurement), "s"
 
 
 def _cmd_log_convert(args) -> int:
@@ -198,11 +198,11 @@ def _cmd_log_convert(args) -> int:
     if not out.parent.is_dir():
         raise UsageError(f"--out {args.out}: no directory {out.parent}")
     from emmae.codegen.tables import row_layout
-    from emmae.models import load_aircraft
+    from emmae.models import MEASUREMENT_SETS, load_aircraft
 
-    surfaces = load_aircraft(args.aircraft).surface_layout
-    rows = read_flight_log(log, args.map, args.Ts, surfaces)
-    write_log_rows(out, rows, row_layout(surfaces))
+    surfaces, measurement = load_aircraft(args.aircraft).surface_layout, MEASUREMENT_SETS[args.measurement]
+    rows = read_flight_log(log, args.map, args.Ts, surfaces, measurement)
+    write_log_rows(out, rows, row_layout(surfaces, measurement))
     print(f"wrote {out}: {len(rows)} rows at Ts = {args.Ts:g} s from {rows[0, 0]:g} s to {rows[-1, 0]:g} s")
     return 0
 
@@ -220,7 +220,7 @@ def _cmd_replay(args) -> int:
     st.validate()
     fs = _functions(args.aircraft, st.measurement)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
-        rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces)
+        rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces, fs.registry.output)
         blocks = blocks_of(rows, args.block_rows)
     else:
         blocks, time_unit = read_log_blocks(args.log, args.block_rows, fs.registry.row), args.time_unit
@@ -426,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--Ts", type=_positive_float, default=0.01, help="step of the time base [s] (the FDI's rate)")
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file whose surfaces the map names "
                    "(None: paper_uav)")
+    s.add_argument("--measurement", choices=("paper", "vaneless"), default="paper",
+                   help="the FDI's measurement set: the log's p q r alpha beta, or p q r ay az (accelerometers)")
     s.set_defaults(func=_cmd_log_convert)
 
     s = sub.add_parser("table", help="fly the paper scenarios over 20 seeds and print the paper-vs-emmae table")

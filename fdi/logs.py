@@ -25,7 +25,7 @@ from typing import Mapping
 import numpy as np
 
 from emmae.codegen.tables import row_layout
-from emmae.models import AIRDATA, MEASUREMENT, SURFACES, Layout
+from emmae.models import AIRDATA, MEASUREMENT, MEASUREMENT_SETS, SURFACES, Layout
 from emmae.models.tomlfiles import read_toml
 from emmae.models.units import DEG
 
@@ -35,13 +35,17 @@ from .replay import TIME_UNITS
 BUILTIN_MAPS = ("px4", "ardupilot")
 #: Log formats: the key naming a channel's source and the file suffix.
 FORMATS = {"ulog": ("topic", ".ulg"), "dataflash": ("message", ".bin")}
-#: The measured inputs a map names (the FDI's measurement and airspeed).
+#: The measured inputs a map names for the paper's measurement set (the measurement and airspeed).
 INPUTS = MEASUREMENT + AIRDATA
+#: Every input a map may name: those of every measurement set (a map may serve several; a
+#: replay reads the ones of its set).
+ALL_INPUTS = tuple(dict.fromkeys(n for m in MEASUREMENT_SETS.values() for n in (m + AIRDATA).names))
 #: Units a map may give, per SI unit of an input: factor to the SI unit.
 INPUT_UNITS = {
     "rad/s": {"rad/s": 1.0, "deg/s": DEG},
     "rad": {"rad": 1.0, "deg": DEG},
     "m/s": {"m/s": 1.0, "km/h": 1 / 3.6, "kn": 1852 / 3600},
+    "m/s^2": {"m/s^2": 1.0, "g": 9.80665},
 }
 _CHANNEL_KEYS = ("field", "instance")
 _INPUT_KEYS = _CHANNEL_KEYS + ("unit",)
@@ -104,11 +108,13 @@ class LogMap:
     time_unit : str
         Its unit, a key of :data:`~emmae.fdi.replay.TIME_UNITS`.
     inputs : dict
-        Input name of :data:`INPUTS` -> (:class:`Channel`, factor to SI).
+        Input name of the measurement set and ``V`` -> (:class:`Channel`, factor to SI).
     surfaces : dict
-        Surface name of :data:`SURFACES` -> (:class:`Channel`, :class:`ServoCalibration`).
+        Surface name of the aircraft -> (:class:`Channel`, :class:`ServoCalibration`).
     source : str
         File name the map came from.
+    measurement : Layout
+        The measurement set the inputs make (:data:`emmae.models.MEASUREMENT_SETS`).
     """
 
     name: str
@@ -119,6 +125,7 @@ class LogMap:
     inputs: Mapping[str, tuple[Channel, float]]
     surfaces: Mapping[str, tuple[Channel, ServoCalibration]]
     source: str = "<dict>"
+    measurement: Layout = MEASUREMENT
 
     @property
     def channels(self) -> list[Channel]:
@@ -175,11 +182,14 @@ def _channel(table: Mapping, fmt: str, allowed, prefix: str, source: str) -> Cha
                    instance)
 
 
-def map_from_dict(data: Mapping, source: str = "<dict>", surfaces: Layout = SURFACES) -> LogMap:
+def map_from_dict(data: Mapping, source: str = "<dict>", surfaces: Layout = SURFACES,
+                  measurement: Layout = MEASUREMENT) -> LogMap:
     """Validate a parsed log map and build a :class:`LogMap`.
 
     ``surfaces`` are the aircraft's (``Aircraft.surface_layout``; default the
-    paper aircraft's): the map names each of them, and no other.
+    paper aircraft's): the map names each of them, and no other.  ``measurement``
+    is the FDI's set: the map names its inputs and the airspeed (it may name
+    those of other sets too, which this one does not read).
 
     Raises
     ------
@@ -200,13 +210,14 @@ def map_from_dict(data: Mapping, source: str = "<dict>", surfaces: Layout = SURF
     time_unit = _string(time, "unit", "time.unit", source, TIME_UNITS)
 
     table = _table(data, "inputs", "inputs", source)
-    _no_unknown(table, INPUTS.names, "inputs.", source, f" (inputs: {', '.join(INPUTS.names)})")
+    _no_unknown(table, ALL_INPUTS, "inputs.", source, f" (inputs: {', '.join(ALL_INPUTS)})")
+    wanted = measurement + AIRDATA
     inputs = {}
-    for n in INPUTS:
+    for n in wanted:
         prefix = f"inputs.{n}."
         t = _table(table, n, prefix[:-1], source)
         channel = _channel(t, fmt, _INPUT_KEYS, prefix, source)
-        units = INPUT_UNITS[INPUTS.unit(n)]
+        units = INPUT_UNITS[wanted.unit(n)]
         inputs[n] = (channel, units[_string(t, "unit", prefix + "unit", source, units)])
 
     table = _table(data, "surfaces", "surfaces", source)
@@ -230,10 +241,10 @@ def map_from_dict(data: Mapping, source: str = "<dict>", surfaces: Layout = SURF
             sign=int(sign),
         )
         surfaces[s] = (channel, cal)
-    return LogMap(name, description, fmt, time_field, time_unit, inputs, surfaces, source)
+    return LogMap(name, description, fmt, time_field, time_unit, inputs, surfaces, source, measurement)
 
 
-def load_map(spec, surfaces: Layout = SURFACES) -> LogMap:
+def load_map(spec, surfaces: Layout = SURFACES, measurement: Layout = MEASUREMENT) -> LogMap:
     """A log map by built-in name (:data:`BUILTIN_MAPS`) or from a TOML file.
 
     Raises
@@ -242,7 +253,7 @@ def load_map(spec, surfaces: Layout = SURFACES) -> LogMap:
         The file is missing, is not valid TOML, or fails validation.
     """
     data, source, _ = read_toml(spec, "emmae.fdi", "maps", BUILTIN_MAPS, LogMapError, "log map")
-    return map_from_dict(data, source, surfaces)
+    return map_from_dict(data, source, surfaces, measurement)
 
 
 #: (source, instance) -> (time stamps in the log's unit, {field: values}).
@@ -404,7 +415,8 @@ def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
     step = Ts / scale  # whole for Ts in ms and time stamps in us: the grid lands on the log's own stamps
     n = int(math.floor((t1 - t0) / step + 1e-9)) + 1
     grid = t0 + np.arange(n) * step
-    columns = row_layout(Layout("u", tuple(logmap.surfaces), ("rad",) * len(logmap.surfaces))).columns
+    columns = row_layout(Layout("u", tuple(logmap.surfaces), ("rad",) * len(logmap.surfaces)),
+                         logmap.measurement).columns
     rows = np.empty((n, len(columns)))
     rows[:, columns.index("t")] = grid * scale
     for name, (c, factor) in logmap.inputs.items():
@@ -417,7 +429,8 @@ def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
     return rows
 
 
-def read_flight_log(path, logmap, Ts: float = 0.01, surfaces: Layout = SURFACES) -> np.ndarray:
+def read_flight_log(path, logmap, Ts: float = 0.01, surfaces: Layout = SURFACES,
+                    measurement: Layout = MEASUREMENT) -> np.ndarray:
     """A PX4 or ArduPilot log as replay rows (:data:`~emmae.fdi.replay.LOG_COLUMNS`, SI, rad, t [s]).
 
     Parameters
@@ -429,15 +442,15 @@ def read_flight_log(path, logmap, Ts: float = 0.01, surfaces: Layout = SURFACES)
         A map, a built-in name (:data:`BUILTIN_MAPS`) or a map file.
     Ts : float
         The FDI's sampling period [s], the step of the time base.
-    surfaces : Layout
-        The aircraft's surfaces, for a map given by name or file.
+    surfaces, measurement : Layout
+        The aircraft's surfaces and the FDI's measurement set, for a map given by name or file.
 
     Raises
     ------
     LogMapError, LogFormatError, LogChannelError
     """
     if not isinstance(logmap, LogMap):
-        logmap = load_map(logmap, surfaces)
+        logmap = load_map(logmap, surfaces, measurement)
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")

@@ -278,11 +278,11 @@ class JsbsimPlant:
         return self._ned_velocity
 
     def specific_force(self, wind_ned) -> np.ndarray:
-        """Body specific force [m/s^2]: JSBSim's own aerodynamic and propulsive forces over the mass
-        (those of its last frame, computed at that frame's start)."""
+        """Body specific force [m/s^2]: JSBSim's own aerodynamic, external (the thrust) and contact
+        forces over the mass (those of its last frame, computed at that frame's start)."""
         fdm = self.fdm
-        F = np.array([fdm["forces/fbx-aero-lbs"] + fdm["forces/fbx-prop-lbs"], fdm["forces/fby-aero-lbs"],
-                      fdm["forces/fbz-aero-lbs"]]) * LBF
+        F = np.array([sum(fdm[f"forces/fb{axis}-{kind}-lbs"] for kind in ("aero", "external", "gear"))
+                      for axis in "xyz"]) * LBF
         return F / self.aircraft.m
 
     def turbulence_ned(self) -> np.ndarray:

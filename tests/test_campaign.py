@@ -60,7 +60,7 @@ def _write(tmp_path, text):
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness",
-                                   "robustness-vaneless", "robustness-vtail"]
+                                   "robustness-vaneless", "robustness-vtail", "vtail-seeds"]
     ctl = load_campaign("control")
     # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (8 lock values + 2 hardovers)
     assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (8 + 2)
@@ -93,6 +93,12 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert {vt.variant_raw(v)["simulation"]["aircraft"] for v in vt.variants} == {"vtail_uav"}
     assert {vt.variant_raw(v)["faults"][0]["surface"] for v in vt.variants} == {"da1", "da2", "rv1", "rv2"}
     assert {vl.variant_raw(v)["fdi"]["measurement"] for v in vl.variants} == {"vaneless"}
+    # the paper scenarios on the V-tail: 7 scenarios x 2 presets x 20 seeds, the rudder's and the
+    # elevators' faults on the ruddervators
+    vs = load_campaign("vtail-seeds")
+    assert vs.n_runs == 7 * 2 * 20
+    surfaces = {s for v in vs.variants for s in (f["surface"] for f in vs.variant_raw(v).get("faults", []))}
+    assert surfaces == {"da1", "da2", "rv1", "rv2"}
 
 
 def test_variants_apply_dotted_keys_and_run_ids_are_stable(spec):

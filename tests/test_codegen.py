@@ -13,15 +13,18 @@ from emmae.models import load_aircraft
 
 COMMITTED = Path(str(resources.files("emmae.codegen").joinpath("generated")))
 UPDATE = "emmae codegen --out codegen/generated --no-compile"
+#: The built-in aircraft whose generated C is committed (and its update command).
+COMMITTED_AIRCRAFT = {"paper_uav": UPDATE, "vtail_uav": "emmae codegen --aircraft vtail_uav --out codegen/generated --no-compile"}
 
 
-def test_committed_c_has_not_drifted(registry, tmp_path):
-    generate_c(registry, tmp_path)
-    for name in ("paper_uav.c", "paper_uav.h"):
+@pytest.mark.parametrize("aircraft", list(COMMITTED_AIRCRAFT))
+def test_committed_c_has_not_drifted(aircraft, tmp_path):
+    generate_c(Registry(load_aircraft(aircraft)), tmp_path)
+    for name in (f"{aircraft}.c", f"{aircraft}.h"):
         new, old = (tmp_path / name).read_bytes(), (COMMITTED / name).read_bytes()
         assert new == old, (
             f"{name} differs from the committed file (CasADi {ca.__version__}); if the change is "
-            f"deliberate, update with: {UPDATE}"
+            f"deliberate, update with: {COMMITTED_AIRCRAFT[aircraft]}"
         )
 
 
@@ -86,7 +89,7 @@ def fdi_input(registry, kind, name, rng):
         p = rng.uniform(0.05, 1, lay.size("p"))
         x[lay.slice("p")] = p / p.sum()
         x[lay.slice("dhat")] = rng.normal(0, 0.05, lay.size("dhat"))
-        x[lay.slice("first")] = rng.integers(-1, 5)
+        x[lay.slice("first")] = rng.integers(-1, b.N)
         x[lay.slice("frozen")] = rng.normal(0, 0.05)
         x[lay.slice("declared")] = dec = rng.integers(0, 2, lay.size("declared"))
         x[lay.slice("held")] = np.where(dec, rng.normal(0, 0.05, dec.size), np.nan)
@@ -109,6 +112,20 @@ def fdi_input(registry, kind, name, rng):
 
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 def test_compiled_equals_casadi(registry, compiled):
+    check_compiled_equals_casadi(registry, compiled)
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_vtail_compiled_equals_casadi():
+    """The second built-in aircraft's C (its own surface set) under the strict flags, every function."""
+    from emmae.codegen import FunctionSet
+
+    compiled = FunctionSet("vtail_uav", backend="compiled")
+    assert compiled.registry.surfaces.names == ("da1", "da2", "rv1", "rv2")
+    check_compiled_equals_casadi(compiled.registry, compiled)
+
+
+def check_compiled_equals_casadi(registry, compiled):
     rng = np.random.default_rng(3)
     for name, entry in registry.entries.items():
         f_sx, f_c = entry.function, compiled[name]

@@ -302,3 +302,20 @@ def test_jsbsim_plant_stops_at_the_ground_from_a_gentle_descent(compiled, aircra
         when[name] = k * 0.01
     assert 0.5 < when["emmae"] < 4.0
     assert abs(when["jsbsim"] - when["emmae"]) <= 0.05
+
+
+def test_jsbsim_accelerometers_are_its_own_forces_and_agree_with_emmae():
+    """The vane-less set's a_y, a_z on JSBSim come from JSBSim's forces (aerodynamic, thrust, contact)
+    over the mass; noiseless, flying the same loop, they follow emmae's to the one-frame lag."""
+    from emmae.codegen import FunctionSet
+    from emmae.fdi import FdiSettings
+    from emmae.sim.sensors import SensorSettings
+
+    fs = FunctionSet(measurement="vaneless")
+    quiet = SensorSettings(sigma_rates=0.0, sigma_angles=0.0, sigma_V=0.0, sigma_accel=0.0)
+    runs = {p: Simulation(SimConfig(duration=5.0, plant=p, fdi=FdiSettings.vaneless(), sensors=quiet, seed=1), fs).run()
+            for p in ("emmae", "jsbsim")}
+    a, b = runs["emmae"], runs["jsbsim"]
+    assert a.stopped is None and b.stopped is None
+    assert np.mean(b["y_az"]) == pytest.approx(-9.8, abs=0.2)
+    assert np.max(np.abs(a["y_az"] - b["y_az"])) < 0.01 and np.max(np.abs(a["y_ay"] - b["y_ay"])) < 0.01

@@ -488,3 +488,51 @@ def test_a_log_error_in_a_subprocess_has_no_traceback(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [f"emmae: {path}: no message ARSP in the log"]
     assert snapshot(tmp_path) == before
+
+
+# --- the vane-less measurement set through the logs -------------------------------------------------------------
+
+def test_a_vaneless_flight_replays_through_the_px4_and_ardupilot_maps(tmp_path):
+    """The built-in maps name the accelerometers too: a simulated vane-less flight written as a PX4 ULog
+    (sensor_combined.accelerometer_m_s2, no airflow topics at all) and as an ArduPilot log (IMU AccY, AccZ)
+    replays to the events of its own CSV; the paper set still needs the vanes."""
+    from emmae.codegen import FunctionSet
+    from emmae.models import VANELESS_MEASUREMENT
+    from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
+
+    fs = FunctionSet(measurement="vaneless")
+    st = FdiSettings.vaneless()
+    st.supervisor.enabled = True
+    faults = FaultSchedule([Fault("de1", "lock", 4.0, 15.0, value=-4 * math.pi / 180)])
+    r = Simulation(SimConfig(duration=12.0, faults=faults, fdi=st, seed=3), fs).run()
+    r.write_log(tmp_path / "log.csv")
+    row = fs.registry.row
+    rows = read_log(tmp_path / "log.csv", row)
+    col = {c: i for i, c in enumerate(row.columns)}
+    t_us = np.round(rows[:, 0] * 1e6).astype(int)
+    u = rows[:, row.u]
+    throws = np.array([load_map("px4").surfaces[s][1].throw for s in SURFACES])
+    topics = px4_topics(t_us, rates=rows[:, col["p"]:col["r"] + 1], V=rows[:, col["V"]], servos=u / throws)
+    topics.append(("sensor_combined", 0, [("uint64_t", "timestamp"), ("float[3]", "gyro_rad"),
+                                          ("float[3]", "accelerometer_m_s2")],
+                   [(int(t), 0.0, 0.0, 0.0, 0.0, float(ay), float(az))
+                    for t, ay, az in zip(t_us, rows[:, col["ay"]], rows[:, col["az"]])]))
+    write_ulog(tmp_path / "f.ulg", topics)
+    ulog_rows = read_flight_log(tmp_path / "f.ulg", "px4", Ts=st.Ts, measurement=VANELESS_MEASUREMENT)
+    assert np.allclose(ulog_rows, rows, rtol=2e-7, atol=1e-6)
+    ref_fdi, _ = replay(rows, fs, st)
+    fdi, _ = replay(check_log(ulog_rows, st, row=row).rows, fs, st)
+    assert events(ref_fdi) and events(ref_fdi)[0][:2] == ("de1", "declared")
+    # float32 a_z (-9.8 m/s^2 to 6e-7) may move a declaration by a sample
+    assert [e[:2] for e in events(fdi)] == [e[:2] for e in events(ref_fdi)]
+    assert all(abs(a[2] - b[2]) <= 0.02 for a, b in zip(events(fdi), events(ref_fdi)))
+    with pytest.raises(LogChannelError, match="airflow_aoa"):  # the vanes' topics, which this log has not
+        read_flight_log(tmp_path / "f.ulg", "px4", Ts=st.Ts)
+    ap = load_map("ardupilot", measurement=VANELESS_MEASUREMENT)
+    assert ap.inputs["az"][0].name == "IMU.AccZ" and ap.inputs["az"][1] == 1.0 and "alpha" not in ap.inputs
+    d = tomllib.loads(resources.files("emmae.fdi").joinpath("maps", "ardupilot.toml").read_text())
+    d["inputs"]["az"]["unit"] = "g"
+    assert map_from_dict(d, measurement=VANELESS_MEASUREMENT).inputs["az"][1] == pytest.approx(9.80665)
+    del d["inputs"]["ay"]
+    with pytest.raises(LogMapError, match=r"inputs\.ay"):
+        map_from_dict(d, measurement=VANELESS_MEASUREMENT)

@@ -152,6 +152,14 @@ def test_short_closed_loop_isolates_a_lock_and_replays(case, tmp_path):
     assert f"fault_{names[-1]}" in fdi_header and "fault_dr" not in fdi_header
     with pytest.raises(FaultScheduleError, match=f"unknown surface 'dr'; expected one of {', '.join(names)}"):
         Simulation(SimConfig(duration=1.0, faults=FaultSchedule([Fault("dr", "lock", 0.5)])), fs).run()
+    # the figures: one panel per surface (and per filter), labelled from the aircraft file
+    from emmae.sim.figures import controls, probabilities, write_all
+
+    (tmp_path / "fig").mkdir()
+    assert len(write_all(r, tmp_path / "fig")) >= 5
+    fig = controls(r)
+    assert len(fig.axes) == len(names) and fig.axes[0].get_ylabel().startswith(ac.surface_layout.descriptions[0] or names[0])
+    assert len(probabilities(r).axes) == len(names) + 1
 
 
 def test_scenarios_and_log_maps_name_unknown_surfaces(tmp_path):
