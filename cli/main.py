@@ -58,7 +58,7 @@ def _cmd_codegen(args) -> int:
 
     _out_dir(args.out)
     ac = load_aircraft(args.aircraft)
-    reg = Registry(ac)
+    reg = Registry(ac, measurement=args.measurement)
     if args.library:
         from emmae.codegen.library import generate_library
 
@@ -69,7 +69,7 @@ def _cmd_codegen(args) -> int:
     c_path, h_path = generate_c(reg, args.out)
     print(f"wrote {c_path} and {h_path}: {len(reg.entries)} functions for aircraft '{ac.name}' ({ac.source})")
     if not args.no_compile:
-        so = compile_shared(c_path, Path(args.out) / f"lib{ac.name}{library_suffix()}", opt=args.opt)
+        so = compile_shared(c_path, Path(args.out) / f"lib{reg.model_name}{library_suffix()}", opt=args.opt)
         print(f"compiled {so}")
     return 0
 
@@ -225,7 +225,7 @@ def _cmd_replay(args) -> int:
     else:
         blocks, time_unit = read_log_blocks(args.log, args.block_rows, fs.registry.row), args.time_unit
     r = replay_log(blocks, args.out, fs, st, args.kind, limits=(fs.aircraft.surface_min, fs.aircraft.surface_max),
-                   time_unit=time_unit)
+                   time_unit=time_unit, row=fs.registry.row)
     fdi = r.fdi
     for w in r.warnings:
         print(f"emmae: warning: {w}", file=sys.stderr)
@@ -362,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--opt", default="-O2", help="optimization flag for the compiler")
     c.add_argument("--library", action="store_true", help="write the embeddable C FDI library instead")
     c.add_argument("--kind", choices=("emmae", "mmae"), default="emmae", help="bank of the C library (with --library)")
+    c.add_argument("--measurement", choices=("paper", "vaneless"), default="paper",
+                   help="the filters' measurement set: p q r alpha beta (the paper's), or p q r ay az (model "
+                        "<aircraft>_vaneless)")
     c.set_defaults(func=_cmd_codegen)
 
     s = sub.add_parser("export", help="write an aircraft in another tool's format (emmae export jsbsim)")

@@ -71,7 +71,7 @@ def logic_layout(n_surf: int) -> Blocks:
     return Blocks("logic", tuple((b, sizes[b]) for b in LOGIC_BLOCKS))
 
 
-def state_layout(sizes, n_surf: int, n_y: int = 5) -> Blocks:
+def state_layout(sizes, n_surf: int, n_x: int = 5) -> Blocks:
     """Blocks of the whole FDI state of a bank with filter state sizes ``sizes``.
 
     ``Z``/``P`` stacked corrected filter states and covariances (column-major),
@@ -83,7 +83,7 @@ def state_layout(sizes, n_surf: int, n_y: int = 5) -> Blocks:
     ``skipped`` count.
     """
     nz, npp = sum(sizes), sum(n * n for n in sizes)
-    head = (("Z", nz), ("P", npp), ("p", len(sizes)), ("xhat", n_y), ("dhat", n_surf), ("estimate", n_surf))
+    head = (("Z", nz), ("P", npp), ("p", len(sizes)), ("xhat", n_x), ("dhat", n_surf), ("estimate", n_surf))
     tail = (("t_last", 1), ("V_last", 1), ("started", 1), ("pending", 1), ("skipped", 1))
     return Blocks("state", head + logic_layout(n_surf).blocks + tail)
 

@@ -178,9 +178,10 @@ class FdiSettings:
         if self.measurement not in MEASUREMENT_SETS:
             raise FdiSettingsError(f"FDI setting measurement must be one of {', '.join(MEASUREMENT_SETS)}, "
                                    f"got {self.measurement!r}")
-        if self.measurement != "paper" and tuple(self.Rv) == SENSOR_RV:
-            raise FdiSettingsError(f"FDI setting Rv is the vanes' default with the {self.measurement} measurement set: "
-                                   "give your sensors' variances (FdiSettings.vaneless() has the simulated ones)")
+        if self.measurement != "paper" and tuple(self.Rv) in (SENSOR_RV, PAPER_RV):
+            raise FdiSettingsError(f"FDI setting Rv is a vane set's ({'the paper' if tuple(self.Rv) == PAPER_RV else 'the default'}"
+                                   f" rates and vanes) with the {self.measurement} measurement set: give your sensors' "
+                                   "variances (FdiSettings.vaneless() has the simulated ones)")
         for f in schema():
             v = get_path(self, f.path)
             if f.size > 1 and (not isinstance(v, (tuple, list)) or len(v) != f.size):

@@ -22,6 +22,8 @@ from emmae.models import (
     ReducedModel, SixDofModel, augment, state_from_measurement, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
 )
 
+from emmae.models.errors import ConfigurationError
+
 from .fdi_logic import StepBuilder
 from .tables import RowLayout, row_layout
 
@@ -219,7 +221,7 @@ class Registry:
                  measurement: str = "paper"):
         _check_covariance_update(covariance_update)
         if measurement not in MEASUREMENT_SETS:
-            raise ValueError(f"measurement must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
+            raise ConfigurationError(f"measurement must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
         self.covariance_update = covariance_update
         self.aircraft = aircraft
         self.measurement = measurement
@@ -406,7 +408,11 @@ class Registry:
             bank = self._bank_entry(kind)
             out.append(bank)
             out += self._step_entries(kind, bank.function)
-        return {e.name: e for e in out}
+        entries = {e.name: e for e in out}
+        if len(entries) != len(out):  # the aircraft file's reserved names keep this from happening
+            names = [e.name for e in out]
+            raise ConfigurationError(f"generated function names collide: {sorted({n for n in names if names.count(n) > 1})}")
+        return entries
 
     def filter_names(self, kind: str = "emmae") -> list[str]:
         """One label per filter of a bank: ``nf``, the surface names (EMMAE) or ``<surface>@<lambda>`` (MMAE)."""

@@ -163,7 +163,7 @@ class FilterBank(BankViews):
         Parameters
         ----------
         y : array (5,)
-            Measurement of step k [rad/s, rad].
+            Measurement of step k, the functions' set [rad/s, rad] or [rad/s, m/s^2].
         U : array (N,) or (n_filters, N)
             Surface inputs of step k-1 [rad]; a single vector feeds every filter,
             a matrix feeds row i to filter i (second-fault handling, Sec. X).

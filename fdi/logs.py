@@ -375,7 +375,7 @@ def read_dataflash(path, logmap: LogMap) -> Series:
 
 
 def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
-    """Every input on one time base at ``Ts`` [s]: rows of :data:`~emmae.fdi.replay.LOG_COLUMNS` (SI, rad).
+    """Every input on one time base at ``Ts`` [s]: log rows of the map's surfaces and measurement set (SI, rad).
 
     The time base starts where every channel has data, at the latest first
     time stamp, and ends at the earliest last one; time is converted to
@@ -431,7 +431,7 @@ def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
 
 def read_flight_log(path, logmap, Ts: float = 0.01, surfaces: Layout = SURFACES,
                     measurement: Layout = MEASUREMENT) -> np.ndarray:
-    """A PX4 or ArduPilot log as replay rows (:data:`~emmae.fdi.replay.LOG_COLUMNS`, SI, rad, t [s]).
+    """A PX4 or ArduPilot log as replay rows (the log row of ``surfaces`` and ``measurement``, SI, rad, t [s]).
 
     Parameters
     ----------
@@ -451,6 +451,10 @@ def read_flight_log(path, logmap, Ts: float = 0.01, surfaces: Layout = SURFACES,
     """
     if not isinstance(logmap, LogMap):
         logmap = load_map(logmap, surfaces, measurement)
+    elif tuple(logmap.surfaces) != surfaces.names or logmap.measurement != measurement:
+        raise LogMapError("<map>", f"the map {logmap.source} is for surfaces {', '.join(logmap.surfaces)} and "
+                          f"measurement {' '.join(logmap.measurement.names)}, not {', '.join(surfaces.names)} and "
+                          f"{' '.join(measurement.names)}", logmap.source)
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")

@@ -1,12 +1,13 @@
 """Offline replay of a recorded flight through the FDI (``emmae replay LOG.csv --out DIR``).
 
 Log format: CSV with a header row naming at least the columns
-``t, p, q, r, alpha, beta, V`` and the aircraft's surfaces (the paper
-aircraft's ``da1, da2, de1, de2, dr``; any order, extra columns ignored; an
-optional second row of units in brackets is skipped).
-Units: SI and radians -- t [s], p q r [rad/s] body rates, alpha beta [rad],
-V [m/s] true airspeed, and the *commanded* surface deflections [rad] issued
-at time t.  Sign conventions are emmae's (README, "Conventions"): body axes x
+``t, p, q, r, alpha, beta, V`` (the vane-less measurement set: ``ay, az`` in
+place of ``alpha, beta``) and the aircraft's surfaces (the paper aircraft's
+``da1, da2, de1, de2, dr``; any order, extra columns ignored; an optional
+second row of units in brackets is skipped).
+Units: SI and radians -- t [s], p q r [rad/s] body rates, alpha beta [rad]
+(ay az [m/s^2] body specific forces), V [m/s] true airspeed, and the
+*commanded* surface deflections [rad] issued at time t.  Sign conventions are emmae's (README, "Conventions"): body axes x
 forward, y right, z down; alpha = atan2(w, u), beta = asin(v / V); a positive
 deflection produces the moment of the sign of its effectiveness coefficient
 (default aircraft: +da1 rolls right, +da2 rolls left, +de pitches nose up,
@@ -329,6 +330,10 @@ class LogChecker:
                 names = ", ".join(self.row.measurement.names[i] for i in angles)
                 raise LogFormatError(f"columns {names}: values beyond 1.2 rad (69 deg) in more than 1 % of the "
                                      "rows: the angles look like degrees; the log must be in radians")
+            accel = [i for i, n in enumerate(self.row.measurement.names) if n == "az"]
+            if accel and np.isfinite(y[:, accel]).any() and np.nanmedian(np.abs(y[:, accel])) < 3.0:
+                raise LogFormatError("column az: the median |az| is below 3 m/s^2 where level flight reads about "
+                                     "9.8: it looks like g; the log must be in m/s^2")
             if _p99(np.abs(y[:, :3])) > 15:
                 raise LogFormatError("columns p, q, r: rates beyond 15 rad/s in more than 1 % of the rows: "
                                      "they look like deg/s; the log must be in rad/s")
@@ -461,7 +466,8 @@ def _python_table(fdi: EmmaeFdi, rows: np.ndarray, u_prev: np.ndarray) -> np.nda
 
 
 def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae",
-               limits=None, time_unit: str = "s", engine: str = "auto", extra: dict | None = None) -> ReplaySummary:
+               limits=None, time_unit: str = "s", engine: str = "auto", extra: dict | None = None,
+               row: RowLayout | None = None) -> ReplaySummary:
     """Check, replay and write a log block by block: ``fdi.csv`` and ``events.json`` in ``out_dir``.
 
     Parameters
@@ -479,6 +485,9 @@ def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | 
         writes its ``fdi.csv`` rows, which it also formats.
     extra : dict, optional
         More entries of ``events.json``.
+    row : RowLayout, optional
+        The blocks' columns, when known (``read_log_blocks``' ``row``): a
+        :class:`LogFormatError` unless they are the FDI's (``functions.registry.row``).
 
     The outputs are those of :func:`write_outputs` after :func:`check_log` and
     :func:`replay` on the whole log, byte for byte (``events.json`` adds the
@@ -493,6 +502,9 @@ def replay_log(blocks, out_dir, functions: FunctionSet, settings: FdiSettings | 
     """
     settings = settings or FdiSettings()
     fdi = streaming_fdi(functions, settings, kind, engine)
+    if row is not None and row != fdi.row:
+        raise LogFormatError(f"the log's columns ({', '.join(row.columns)}) are not the FDI's "
+                             f"({', '.join(fdi.row.columns)})")
     checker = LogChecker(settings, limits, time_unit, fdi.row)
     compiled = hasattr(fdi, "run_table")
     u_prev = np.zeros(len(fdi.surfaces))

@@ -250,14 +250,14 @@ class EmmaeFdi(FdiBinding):
         Probability that each surface has failed: p_i (MMAE: summed over its
         levels), or for the isolated first fault i in second-fault mode
         1 - p_nf (every filter but the no-fault one then contains fault i).
-    filtered : ndarray (6,)
-        Second-stage outputs (0 or 1) of [no fault, da1, ..., dr], Sec. IX.
+    filtered : ndarray (N + 1,)
+        Second-stage outputs (0 or 1) of [no fault, the surfaces in order], Sec. IX.
     declared, excited : ndarray of bool (N,)
     dhat : ndarray (N,)
         The surface filters' deflection estimates [rad]; :meth:`estimate`
         gives the isolated first fault's frozen value (Sec. X).
     xhat : ndarray (5,)
-        Probability-weighted state estimate.
+        Probability-weighted state estimate [p q r alpha beta] (whatever the measurement set).
     first : int or None
         Surface index of the isolated first fault (second-fault mode).
     events : list of FdiEvent

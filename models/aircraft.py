@@ -30,8 +30,10 @@ MIN_SURFACES, MAX_SURFACES = 2, 12
 #: and of second-fault hypothesis names ``<first>_<second>``, hence no underscore).
 SURFACE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*")
 
-#: Names a surface may not take (the no-fault hypothesis).
-RESERVED_SURFACE_NAMES = ("nf",)
+#: Names a surface may not take: the no-fault hypothesis, the generated functions' other
+#: prefixes (``<model>_mmae_...``, ``<model>_sixdof_...``) and the log rows' other columns.
+RESERVED_SURFACE_NAMES = ("nf", "mmae", "emmae", "sixdof", "coefficients", "effectiveness", "state",
+                          "t", "V", "p", "q", "r", "alpha", "beta", "ay", "az")
 
 
 class AircraftFileError(ConfigurationError):
@@ -289,12 +291,17 @@ def _surface(surf_table: Mapping, name: str, source: str) -> Surface:
     if not SURFACE_NAME.fullmatch(name) or name in RESERVED_SURFACE_NAMES:
         raise AircraftFileError(key, "a surface name is a letter followed by letters and digits, and not "
                                 f"{', '.join(RESERVED_SURFACE_NAMES)}", source)
-    t = _table(surf_table, name, source)
+    if not isinstance(surf_table[name], dict):
+        raise AircraftFileError(key, "expected a table", source)
+    t = surf_table[name]
     _no_unknown(t, (*_SURFACE_SCHEMA, *_SURFACE_FLAGS), f"{key}.", source)
     v = {k: (_number(t, key, k, spec, source) if spec[3] is None or k in t else spec[3])
          for k, spec in _SURFACE_SCHEMA.items()}
     if not v["min_deg"] < v["max_deg"]:
         raise AircraftFileError(f"{key}.min_deg", f"must be below max_deg ({v['min_deg']} >= {v['max_deg']})", source)
+    if not v["min_deg"] <= 0.0 <= v["max_deg"]:
+        raise AircraftFileError(f"{key}.min_deg", f"the limits must include 0 deg (a surface rests at 0 out of the "
+                                f"trim), got {v['min_deg']} to {v['max_deg']}", source)
     trim = t.get("trim", False)
     if not isinstance(trim, bool):
         raise AircraftFileError(f"{key}.trim", f"expected true or false, got {trim!r}", source)
@@ -340,8 +347,14 @@ def aircraft_from_dict(data: Mapping, source: str = "<dict>", digest: str = "") 
     if not any(v.trim for v in surfaces.values()):
         raise AircraftFileError("surfaces", "no surface has trim = true (the straight-level trim needs pitch surfaces)",
                                 source)
-    if all(v.CM == 0 for v in surfaces.values() if v.trim):
+    trim = [v for v in surfaces.values() if v.trim]
+    if sum(v.CM for v in trim) == 0:
         raise AircraftFileError("surfaces", "the trim surfaces have no pitch effectiveness (CM = 0)", source)
+    for c, what in (("CL", "roll"), ("CN", "yaw")):
+        total, scale = sum(getattr(v, c) for v in trim), sum(abs(getattr(v, c)) for v in trim)
+        if abs(total) > 1e-9 * scale + 1e-15:
+            raise AircraftFileError("surfaces", f"the trim surfaces' {c} add to {total:g}, not 0: their shared trim "
+                                    f"deflection would {what} the aircraft", source)
 
     mass = values["mass"]
     inertia = np.array(

@@ -58,12 +58,19 @@ def measurement_model(ac: Aircraft, x, u, V, measurement: str = "paper"):
     return ca.vertcat(x[0], x[1], x[2], F[1] / ac.m, F[2] / ac.m)
 
 
+#: Largest angle of attack or sideslip [rad] the vane-less filters start at (30 deg).
+START_ANGLE_LIMIT = 0.5235987755982988
+
+
 def state_from_measurement(ac: Aircraft, y, V, measurement: str = "paper", iterations: int = 6):
     """A filter state x with h(x, 0, V) = y, to start the filters from a measurement.
 
     ``"paper"``: x = y.  ``"vaneless"``: the rates from y; alpha and beta from
     a_y and a_z by Newton's method on h itself (from alpha = beta = 0, a fixed
-    number of steps: the specific forces are nearly linear in both angles).
+    number of steps: the specific forces are nearly linear in both angles),
+    limited to +-:data:`START_ANGLE_LIMIT` (a measurement no attitude of the
+    model explains, e.g. a_z far beyond what the airspeed can lift, starts the
+    filters at the limit, and they converge from there).
     """
     if measurement == "paper":
         return ca.SX(y) if not isinstance(y, ca.SX) else y
@@ -77,6 +84,7 @@ def state_from_measurement(ac: Aircraft, y, V, measurement: str = "paper", itera
         Jk = ca.substitute(J, ca.vertcat(a, b), ab)
         det = Jk[0, 0] * Jk[1, 1] - Jk[0, 1] * Jk[1, 0]
         ab = ab - ca.vertcat(Jk[1, 1] * r[0] - Jk[0, 1] * r[1], -Jk[1, 0] * r[0] + Jk[0, 0] * r[1]) / det
+    ab = ca.fmin(ca.fmax(ab, -START_ANGLE_LIMIT), START_ANGLE_LIMIT)
     return ca.vertcat(y[0], y[1], y[2], ab)
 
 

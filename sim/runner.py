@@ -6,6 +6,7 @@ import copy
 import math
 
 from emmae.codegen import FunctionSet
+from emmae.models import load_aircraft
 
 from .metrics import metrics
 from .scenario import Scenario, check_aircraft, load_scenario, measurement_of, with_seed
@@ -34,7 +35,12 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     (Scenario, SimResult, dict)
         The scenario flown, its result and its metrics (:func:`emmae.sim.metrics.metrics`).
     """
-    sc = copy.deepcopy(spec) if isinstance(spec, Scenario) else load_scenario(spec)
+    if isinstance(spec, Scenario):
+        sc = copy.deepcopy(spec)
+    else:  # checked against the aircraft that flies it
+        surfaces = (functions.registry.surfaces if functions is not None
+                    else load_aircraft(aircraft).surface_layout if aircraft is not None else None)
+        sc = load_scenario(spec, surfaces)
     sc = with_seed(sc, seed)
     sc.config.progress = progress
     sc.config.fdi_engine = fdi_engine

@@ -88,7 +88,7 @@ def _typed(table: dict, spec: dict, prefix: str, source: str) -> dict:
     return out
 
 
-def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
+def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout | None = None) -> Scenario:
     for k in data:
         if k not in _TOP:
             raise ScenarioFileError(k, "unknown key", source)
@@ -234,7 +234,9 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
             raise ScenarioFileError("guidance.radius", f"must be positive [m], got {g['radius']}", source)
         cfg.guidance = Guidance(wps, laps=g.get("laps", 1), radius=g.get("radius", 60.0))
     sc = Scenario(name, data.get("description", ""), cfg, sim.get("aircraft"), second_stage, source, data)
-    if sc.aircraft is None or sc.aircraft in BUILTIN_AIRCRAFT:
+    if surfaces is not None:
+        check_aircraft(sc, surfaces)
+    elif sc.aircraft is None or sc.aircraft in BUILTIN_AIRCRAFT:
         check_aircraft(sc, _builtin_surfaces(sc.aircraft or "paper_uav"))
     return sc
 
@@ -274,8 +276,12 @@ def builtin_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(spec: str | Path) -> Scenario:
-    """A built-in scenario by name, or a TOML file."""
+def load_scenario(spec: str | Path, surfaces: Layout | None = None) -> Scenario:
+    """A built-in scenario by name, or a TOML file.
+
+    Its faults and FDI are checked against ``surfaces`` (the aircraft that will fly it,
+    when that is not the file's: ``--aircraft``), else against the file's aircraft.
+    """
     spec = str(spec)
     if spec in builtin_scenarios():
         text = resources.files("emmae.sim").joinpath("scenarios", f"{spec}.toml").read_text()
@@ -293,12 +299,12 @@ def load_scenario(spec: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioFileError("<toml>", f"not valid TOML: {exc}", source) from None
-    sc = scenario_from_dict(data, source)
+    sc = scenario_from_dict(data, source, surfaces)
     if sc.aircraft is not None and sc.aircraft not in BUILTIN_AIRCRAFT and spec not in builtin_scenarios():
         ac = Path(sc.aircraft)
         if not ac.is_absolute():  # a scenario's aircraft file is relative to the scenario file
             sc.aircraft = str(Path(spec).parent / ac)
-        if Path(sc.aircraft).is_file():  # a missing file is the aircraft loader's error, when the run builds it
+        if surfaces is None and Path(sc.aircraft).is_file():  # a missing file is the loader's error, at the run
             check_aircraft(sc, load_aircraft(sc.aircraft).surface_layout)
     return sc
 

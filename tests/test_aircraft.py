@@ -76,11 +76,11 @@ def test_malformed_file_names_the_key(tmp_path, old, new, key):
 
 
 def test_surface_limits_validated(tmp_path):
-    text = DEFAULT_TEXT.replace("right elevator\"\nmin_deg = -20.0", "right elevator\"\nmin_deg = 30.0")
+    text = DEFAULT_TEXT.replace("elevator 2\"\nmin_deg = -20.0", "elevator 2\"\nmin_deg = 30.0")
     with pytest.raises(AircraftFileError, match=r"surfaces\.de2\.min_deg: must be below max_deg"):
         load_aircraft(write(tmp_path, text))
-    # surface names: a letter, then letters and digits, not "nf" (they name hypotheses and C functions)
-    for bad in ("d_r", "1dr", "nf", "d-r"):
+    # surface names: a letter, then letters and digits, none the functions or log rows already use
+    for bad in ("d_r", "1dr", "nf", "d-r", "mmae", "sixdof", "r", "alpha", "az", "t", "V"):
         text = DEFAULT_TEXT.replace("[surfaces.dr]", f'[surfaces."{bad}"]')
         with pytest.raises(AircraftFileError, match="a surface name is a letter followed by letters and digits"):
             load_aircraft(write(tmp_path, text))
@@ -102,6 +102,24 @@ def test_surface_count_and_trim_surfaces(tmp_path):
     no_pitch = DEFAULT_TEXT.replace("CM = 2.725e-1\nCN = 0.0\ntrim = true", "CM = 0.0\nCN = 0.0\ntrim = true")
     with pytest.raises(AircraftFileError, match="the trim surfaces have no pitch effectiveness"):
         load_aircraft(write(tmp_path, no_pitch))
+
+
+def test_surface_tables_limits_and_trim_roles(tmp_path):
+    text = DEFAULT_TEXT.replace('[surfaces.dr]\ndescription = "rudder"', '[surfaces]\ndr = 1\n[surfaces.xx]\ndescription = "x"')
+    with pytest.raises(AircraftFileError, match=r"surfaces\.dr: expected a table") as err:
+        load_aircraft(write(tmp_path, text))
+    assert err.value.key == "surfaces.dr"
+    # limits that leave out 0: the surfaces rest at 0 outside the trim
+    text = DEFAULT_TEXT.replace('"rudder"\nmin_deg = -25.0', '"rudder"\nmin_deg = 5.0')
+    with pytest.raises(AircraftFileError, match=r"surfaces\.dr\.min_deg: the limits must include 0 deg"):
+        load_aircraft(write(tmp_path, text))
+    # trim surfaces whose roll (or yaw) does not cancel would trim the aircraft rolling (yawing)
+    text = DEFAULT_TEXT.replace("CL = -4.85e-3", "CL = 0.0")
+    with pytest.raises(AircraftFileError, match="the trim surfaces' CL add to 0.00485, not 0: .* would roll"):
+        load_aircraft(write(tmp_path, text))
+    text = DEFAULT_TEXT.replace("CL = -4.85e-3\nCM = 2.725e-1\nCN = 0.0", "CL = -4.85e-3\nCM = 2.725e-1\nCN = 0.01")
+    with pytest.raises(AircraftFileError, match="the trim surfaces' CN add to 0.01, not 0: .* would yaw"):
+        load_aircraft(write(tmp_path, text))
 
 
 def _surface_body(CM: float, trim: bool) -> str:

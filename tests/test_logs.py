@@ -528,6 +528,8 @@ def test_a_vaneless_flight_replays_through_the_px4_and_ardupilot_maps(tmp_path):
     assert all(abs(a[2] - b[2]) <= 0.02 for a, b in zip(events(fdi), events(ref_fdi)))
     with pytest.raises(LogChannelError, match="airflow_aoa"):  # the vanes' topics, which this log has not
         read_flight_log(tmp_path / "f.ulg", "px4", Ts=st.Ts)
+    with pytest.raises(LogMapError, match="is for surfaces da1, da2, de1, de2, dr and measurement p q r alpha beta"):
+        read_flight_log(tmp_path / "f.ulg", load_map("px4"), Ts=st.Ts, measurement=VANELESS_MEASUREMENT)
     ap = load_map("ardupilot", measurement=VANELESS_MEASUREMENT)
     assert ap.inputs["az"][0].name == "IMU.AccZ" and ap.inputs["az"][1] == 1.0 and "alpha" not in ap.inputs
     d = tomllib.loads(resources.files("emmae.fdi").joinpath("maps", "ardupilot.toml").read_text())

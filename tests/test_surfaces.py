@@ -18,7 +18,7 @@ from emmae.models import HypothesisError, load_aircraft, single_fault, trim_stra
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import FaultScheduleError, ScenarioFileError
 from emmae.sim.runner import run_scenario
-from emmae.sim.scenario import scenario_from_dict
+from emmae.sim.scenario import load_scenario, scenario_from_dict
 
 from made_up_aircraft import made_up, made_up_raw
 
@@ -178,6 +178,11 @@ def test_scenarios_and_log_maps_name_unknown_surfaces(tmp_path):
     sc_path.write_text('name = "s"\n[simulation]\nduration = 1.0\n[[faults]]\nsurface = "de1"\nkind = "lock"\nstart = 0.5\n')
     with pytest.raises(ScenarioFileError, match="unknown surface 'de1'; the aircraft has da1, da2, rv1, rv2"):
         run_scenario(str(sc_path), aircraft="vtail_uav")
+    # and one written for the V-tail without naming it, flown with --aircraft: checked against the V-tail
+    sc_path.write_text(sc_path.read_text().replace('"de1"', '"rv1"'))
+    with pytest.raises(ScenarioFileError, match="unknown surface 'rv1'; the aircraft has da1, da2, de1, de2, dr"):
+        load_scenario(str(sc_path))
+    assert load_scenario(str(sc_path), load_aircraft("vtail_uav").surface_layout).config.faults.faults[0].surface == "rv1"
     vt = load_aircraft("vtail_uav").surface_layout
     with pytest.raises(LogMapError, match=r"surfaces\.de1: .*not a surface of the aircraft model \(surfaces: da1, da2, rv1, rv2\)"):
         load_map("px4", vt)

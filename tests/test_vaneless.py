@@ -9,8 +9,9 @@ import pytest
 from emmae.codegen import FunctionSet, Registry, find_compiler
 from emmae.codegen.fdi_settings import SENSOR_RV, VANELESS_RV
 from emmae.codegen.library import compile_library, generate_library
-from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, MeasurementError
+from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, LogFormatError, MeasurementError
 from emmae.fdi.replay import check_log, read_log, replay_log
+from emmae.models.errors import ConfigurationError
 from emmae.models import MEASUREMENT_SETS, VANELESS_MEASUREMENT, load_aircraft, trim_straight_level
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import ScenarioFileError, SimulationError
@@ -85,6 +86,18 @@ def test_the_filters_start_where_h_gives_the_measurement(vaneless, rng):
         np.testing.assert_allclose(np.asarray(x0(y, V)).ravel(), x, atol=1e-9)
 
 
+def test_a_measurement_no_attitude_explains_starts_at_the_angle_limit(vaneless):
+    """At 10 m/s (V_min) the airspeed cannot lift -25 m/s^2: Newton's steps would leave the model's range;
+    the start is held at +-30 deg, where the filters converge from."""
+    from emmae.models.reduced import START_ANGLE_LIMIT
+
+    x0 = np.asarray(vaneless["state_from_measurement"](np.array([0, 0, 0, 0.0, -25.0]), 10.0)).ravel()
+    assert x0[3] == pytest.approx(START_ANGLE_LIMIT) and START_ANGLE_LIMIT == pytest.approx(math.radians(30))
+    for y in ([0, 0, 0, 30.0, -25.0], [0, 0, 0, -30.0, 40.0], [0, 0, 0, 1e6, -1e6]):
+        x0 = np.asarray(vaneless["state_from_measurement"](np.array(y), 10.0)).ravel()
+        assert np.all(np.isfinite(x0)) and np.all(np.abs(x0[3:]) <= START_ANGLE_LIMIT), y
+
+
 def test_sets_are_named_and_the_paper_set_is_unchanged(vaneless):
     reg = vaneless.registry
     assert reg.model_name == "paper_uav_vaneless" and reg.output == VANELESS_MEASUREMENT
@@ -93,15 +106,21 @@ def test_sets_are_named_and_the_paper_set_is_unchanged(vaneless):
     paper = Registry(load_aircraft())
     assert "paper_uav_nf_h" not in paper.entries and "paper_uav_sixdof_specific_force" not in paper.entries
     assert paper.entries["paper_uav_nf_H"].function.n_in() == 1  # H = [I 0] of z alone, as before
-    with pytest.raises(ValueError, match="measurement must be one of paper, vaneless"):
+    with pytest.raises(ConfigurationError, match="measurement must be one of paper, vaneless"):
         Registry(load_aircraft(), measurement="gps")
 
 
 def test_settings_of_the_set(vaneless):
     st = FdiSettings.vaneless()
     assert st.measurement == "vaneless" and st.Rv == VANELESS_RV and VANELESS_RV[3] == pytest.approx(0.09)
-    with pytest.raises(FdiSettingsError, match="Rv is the vanes' default with the vaneless measurement set"):
+    with pytest.raises(FdiSettingsError, match=r"Rv is a vane set's \(the default rates and vanes\) with the vaneless"):
         FdiSettings(measurement="vaneless").validate()
+    paper = FdiSettings.paper()
+    paper.use_measurement("vaneless")  # the paper's Rv is no default: it stays, and is refused
+    with pytest.raises(FdiSettingsError, match=r"Rv is a vane set's \(the paper rates and vanes\)"):
+        paper.validate()
+    with pytest.raises(ScenarioFileError, match="fdi"):
+        scenario_from_dict({"name": "x", "fdi": {"preset": "paper", "measurement": "vaneless"}})
     with pytest.raises(FdiSettingsError, match="measurement must be one of paper, vaneless"):
         FdiSettings(measurement="lidar").validate()
     with pytest.raises(FdiSettingsError, match="generated for 'vaneless'"):
@@ -135,6 +154,12 @@ def test_closed_loop_isolates_locks_without_vanes_and_replays(vaneless, tmp_path
     r.write_log(tmp_path / "log.csv")
     rows = read_log(tmp_path / "log.csv", vaneless.registry.row)
     check_log(rows, st, row=vaneless.registry.row)  # a_z of -9.8 m/s^2 is no angle in degrees
+    in_g = rows.copy()
+    in_g[:, 4:6] /= 9.80665
+    with pytest.raises(LogFormatError, match="column az: .* it looks like g; the log must be in m/s"):
+        check_log(in_g, st, row=vaneless.registry.row)
+    with pytest.raises(LogFormatError, match=r"the log's columns \(t, p, q, r, alpha, beta,"):  # paper rows, vane-less FDI
+        replay_log([rows], tmp_path / "bad", vaneless, st, engine="python", row=Registry(load_aircraft()).row)
     summary = replay_log([rows], tmp_path / "out", vaneless, st, engine="python")
     assert [(e.surface, e.t) for e in summary.fdi.events] == [(e.surface, e.t) for e in r.events]
     with pytest.raises(SimulationError, match="generated for 'vaneless'"):
@@ -146,7 +171,10 @@ def test_closed_loop_isolates_locks_without_vanes_and_replays(vaneless, tmp_path
 def test_c_library_of_the_set_agrees_with_the_python_binding(vaneless, tmp_path, rng):
     if find_compiler() is None:
         pytest.skip("no C compiler")
-    generate_library(vaneless.registry, tmp_path / "lib")
+    from emmae.cli.main import main
+
+    assert main(["codegen", "--library", "--measurement", "vaneless", "--out", str(tmp_path / "lib")]) == 0
+    assert (tmp_path / "lib" / "paper_uav_vaneless_fdi.c").exists()
     config = (tmp_path / "lib" / "emmae_fdi_config.h").read_text()
     assert "#define EMMAE_NY 5 /* measurement: p q r ay az */" in config
     lib = compile_library(tmp_path / "lib", tmp_path / "libfdi.so", opt="-O1")
