@@ -79,11 +79,13 @@ def wind_force_coefficients(ac: Aircraft, alpha, beta, u=None):
     CY = a["CY1"] * beta
     CZ = a["CZ1"] + a["CZ2"] * alpha
     if u is not None:
-        CX, CY, CZ = (c if _is_zero(d) else c + d for c, d in zip((CX, CY, CZ), surface_force_coefficients(ac, u)))
+        CX, CY, CZ = (c if is_zero_term(d) else c + d for c, d in zip((CX, CY, CZ), surface_force_coefficients(ac, u)))
     return CX, CY, CZ
 
 
-def _is_zero(d) -> bool:
+def is_zero_term(d) -> bool:
+    """Whether a term of :func:`surface_force_coefficients` is the plain 0.0 of no surface force
+    (then it is left out of the expression, so an aircraft without surface forces gets the same graph)."""
     return isinstance(d, float) and d == 0.0
 
 

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .aero import _is_zero, body_aero_force, moment_coefficients, moments, rotational_dynamics, surface_force_coefficients
+from .aero import (
+    body_aero_force, is_zero_term, moment_coefficients, moments, rotational_dynamics, surface_force_coefficients,
+)
 from .aircraft import Aircraft
 from .errors import ConfigurationError
 from .layout import AIRDATA, FILTER_STATE, MEASUREMENT_SETS
@@ -40,8 +42,8 @@ def reduced_dynamics(ac: Aircraft, x, u, V):
     qbar = 0.5 * ac.rho * V**2
     _, dY, dZ = surface_force_coefficients(ac, u)
     cz = (a["CX1"] + a["CZ2"]) * alpha + a["CZ1"]
-    alpha_dot = q + ac.g / V * (1 + qbar * ac.S / (ac.m * ac.g) * (cz if _is_zero(dZ) else cz + dZ))
-    if _is_zero(dY):
+    alpha_dot = q + ac.g / V * (1 + qbar * ac.S / (ac.m * ac.g) * (cz if is_zero_term(dZ) else cz + dZ))
+    if is_zero_term(dY):
         beta_dot = -r + qbar * ac.S * a["CY1"] / (ac.m * V) * beta
     else:
         beta_dot = -r + qbar * ac.S / (ac.m * V) * (a["CY1"] * beta + dY)

@@ -192,3 +192,37 @@ def test_scenarios_and_log_maps_name_unknown_surfaces(tmp_path):
         map_from_dict(d, "m.toml", vt)
     d["surfaces"]["rv2"] = d["surfaces"]["rv1"]
     assert tuple(map_from_dict(d, "m.toml", vt).surfaces) == vt.names
+
+
+def test_surface_force_terms_reach_the_plant_the_filters_and_jsbsim(tmp_path):
+    """A surface's wind-frame force effectiveness (CY of a rudder): the 6-DOF force, the reduced model's
+    sideslip equation and the JSBSim export all carry qbar S CY delta; without it the terms are absent."""
+    import casadi as ca
+
+    from emmae.models import ReducedModel, SixDofModel, aircraft_from_dict
+    from emmae.models.jsbsim_export import export_jsbsim
+
+    raw = made_up_raw(3)
+    raw["surfaces"]["rud"]["CY"] = 0.15
+    ac, plain = aircraft_from_dict(raw), made_up(3)
+    assert ac.surfaces["rud"].CY == 0.15 and plain.surfaces["rud"].CY == 0.0
+    V, alpha, beta, d = 30.0, 0.05, 0.02, 0.1
+    u = np.array([0.0, 0.0, d])
+    qS = 0.5 * ac.rho * V**2 * ac.S
+    red, red0 = ReducedModel(ac), ReducedModel(plain)
+    f = ca.Function("f", [red.x, red.u, red.V], [red.f])
+    f0 = ca.Function("f", [red0.x, red0.u, red0.V], [red0.f])
+    x = np.array([0.1, 0.0, -0.05, alpha, beta])
+    diff = np.asarray(f(x, u, V) - f0(x, u, V)).ravel()
+    np.testing.assert_allclose(diff, [0, 0, 0, 0, qS * 0.15 * d / (ac.m * V)], rtol=1e-12, atol=1e-15)
+    six, six0 = SixDofModel(ac), SixDofModel(plain)
+    s = np.zeros(12)
+    s[3:6] = V * np.array([math.cos(alpha) * math.cos(beta), math.sin(beta), math.sin(alpha) * math.cos(beta)])
+    g = ca.Function("g", [six.s, six.u, six.thrust, six.wind, six.gust], [six.f])
+    g0 = ca.Function("g", [six0.s, six0.u, six0.thrust, six0.wind, six0.gust], [six0.f])
+    dv = np.asarray(g(s, u, 0.0, np.zeros(3), np.zeros(3)) - g0(s, u, 0.0, np.zeros(3), np.zeros(3))).ravel()[3:6]
+    Cbw_y = np.array([-math.cos(alpha) * math.sin(beta), math.cos(beta), -math.sin(alpha) * math.sin(beta)])
+    np.testing.assert_allclose(dv, qS * 0.15 * d / ac.m * Cbw_y, rtol=1e-12, atol=1e-15)
+    with_cy = export_jsbsim(ac, tmp_path / "cy").read_text()
+    without = export_jsbsim(plain, tmp_path / "plain").read_text()
+    assert "aero/force/side_rud" in with_cy and "aero/force/side_rud" not in without
