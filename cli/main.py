@@ -239,8 +239,17 @@ def _cmd_replay(args) -> int:
 def _cmd_table(args) -> int:
     from emmae.sim.report import comparison_table, envelope_table, plants_comparison, update_block, update_readme
 
-    if args.plants and args.envelope is not None:
-        raise UsageError("--plants and --envelope: give one of them")
+    if sum([args.plants, args.envelope is not None, args.vtail]) > 1:
+        raise UsageError("--plants, --envelope and --vtail: give one of them")
+    if args.vtail:  # the paper scenarios on the V-tail beside the paper aircraft
+        from emmae.sim.report import vtail_comparison
+
+        text = vtail_comparison(jobs=args.jobs, out=args.campaign_dir, paper_out=args.paper_dir)
+        print(text)
+        if args.update_readme:
+            update_block(args.update_readme, "vtail", text)
+            print(f"updated {args.update_readme}")
+        return 0
     if args.plants:  # the plants campaign: emmae's plant and JSBSim side by side
         text = plants_comparison(jobs=args.jobs, out=args.campaign_dir)
         print(text)
@@ -443,6 +452,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "print their side-by-side table (its README block: plants)")
     s.add_argument("--envelope", default=None, metavar="DIR",
                    help="instead: the control envelope table from the results of `emmae campaign control --out DIR`")
+    s.add_argument("--vtail", action="store_true",
+                   help="fly the vtail-seeds campaign (in --campaign-dir) and paper-seeds (in --paper-dir) instead and "
+                        "print the V-tail beside the paper aircraft (its README block: vtail)")
+    s.add_argument("--paper-dir", default=None, metavar="DIR",
+                   help="with --vtail: keep (or resume) the paper-seeds runs in DIR")
     s.set_defaults(func=_cmd_table)
 
     s = sub.add_parser("settings", help="list every FDI setting: scenario key, default, unit, range, paper reference")

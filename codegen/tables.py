@@ -9,7 +9,7 @@ paper aircraft, the default.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 from emmae.models import AIRDATA, FILTER_STATE, MEASUREMENT, SURFACES, Layout
 
@@ -36,30 +36,30 @@ class RowLayout:
     surfaces: Layout
     measurement: Layout = MEASUREMENT
 
-    @property
+    @cached_property
     def columns(self) -> tuple[str, ...]:
         return ("t",) + self.measurement.names + AIRDATA.names + self.surfaces.names
 
-    @property
+    @cached_property
     def layout(self) -> Layout:
         return Layout("row", self.columns, ("s",) + self.measurement.units + AIRDATA.units + self.surfaces.units)
 
     def __len__(self) -> int:
         return len(self.columns)
 
-    @property
+    @cached_property
     def t(self) -> int:
         return 0
 
-    @property
+    @cached_property
     def V(self) -> int:
         return self.layout.index("V")
 
-    @property
+    @cached_property
     def y(self) -> slice:
         return self.layout.range(self.measurement.names[0], self.measurement.names[-1])
 
-    @property
+    @cached_property
     def u(self) -> slice:
         return self.layout.range(self.surfaces.names[0], self.surfaces.names[-1])
 

@@ -136,8 +136,9 @@ class FilterBank(BankViews):
         deflection states at the commands [rad]."""
         s = self.settings
         if self._x0 is not None:
-            if V is None:
-                raise MeasurementError("the vane-less measurement set starts its filters from y and the airspeed V")
+            if V is None or not (math.isfinite(V) and V > 0):
+                raise MeasurementError(f"the vane-less measurement set starts its filters from y and a positive, "
+                                       f"finite airspeed V, got {V!r}")
             y = np.asarray(self._x0(y, V)).ravel()
         oz = op = 0
         for k, n in enumerate(self.sizes):

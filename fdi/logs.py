@@ -35,8 +35,6 @@ from .replay import TIME_UNITS
 BUILTIN_MAPS = ("px4", "ardupilot")
 #: Log formats: the key naming a channel's source and the file suffix.
 FORMATS = {"ulog": ("topic", ".ulg"), "dataflash": ("message", ".bin")}
-#: The measured inputs a map names for the paper's measurement set (the measurement and airspeed).
-INPUTS = MEASUREMENT + AIRDATA
 #: Every input a map may name: those of every measurement set (a map may serve several; a
 #: replay reads the ones of its set).
 ALL_INPUTS = tuple(dict.fromkeys(n for m in MEASUREMENT_SETS.values() for n in (m + AIRDATA).names))

@@ -216,6 +216,13 @@ def aircraft_xml(ac: Aircraft) -> str:
     w("\n")
 
     # ---- forces: wind axes --------------------------------------------------------------------
+    def surface_forces(coef: str, axis: str, sign: int):
+        """The surfaces' force terms of one wind axis (JSBSim's DRAG and LIFT are -CX and -CZ)."""
+        for s, v in ac.surfaces.items():
+            if getattr(v, coef) != 0:
+                w(_function(f"aero/force/{axis}_{s}", f"{'-' if sign < 0 else ''}{coef} {s}",
+                            _QS + [_num(sign * getattr(v, coef)), surface_property(s)]))
+
     w("    <!-- DRAG = -qbar S CX, CX = CX1 + CX2 alpha + CX3 alpha^2 + CX4 beta^2 (CX along the air-relative\n"
       "         velocity, negative is drag; JSBSim's DRAG is positive backwards). -->\n")
     w('    <axis name="DRAG">\n')
@@ -223,25 +230,19 @@ def aircraft_xml(ac: Aircraft) -> str:
     w(_function("aero/force/drag_alpha", "-CX2 alpha", _QS + [_num(-a["CX2"]), _ALPHA]))
     w(_function("aero/force/drag_alpha2", "-CX3 alpha^2", _QS + [_num(-a["CX3"]), _ALPHA, _ALPHA]))
     w(_function("aero/force/drag_beta2", "-CX4 beta^2", _QS + [_num(-a["CX4"]), _BETA, _BETA]))
-    for s, v in ac.surfaces.items():
-        if v.CX != 0:
-            w(_function(f"aero/force/drag_{s}", f"-CX {s}", _QS + [_num(-v.CX), surface_property(s)]))
+    surface_forces("CX", "drag", -1)
     w("    </axis>\n\n")
     w("    <!-- SIDE = qbar S CY, CY = CY1 beta (along the wind frame's y axis; JSBSim does not change its sign). -->\n")
     w('    <axis name="SIDE">\n')
     w(_function("aero/force/side_beta", "CY1 beta", _QS + [_num(a["CY1"]), _BETA]))
-    for s, v in ac.surfaces.items():
-        if v.CY != 0:
-            w(_function(f"aero/force/side_{s}", f"CY {s}", _QS + [_num(v.CY), surface_property(s)]))
+    surface_forces("CY", "side", 1)
     w("    </axis>\n\n")
     w("    <!-- LIFT = -qbar S CZ, CZ = CZ1 + CZ2 alpha (CZ along the wind frame's z axis, negative is lift;\n"
       "         JSBSim's LIFT is positive up). -->\n")
     w('    <axis name="LIFT">\n')
     w(_function("aero/force/lift_0", "-CZ1", _QS + [_num(-a["CZ1"])]))
     w(_function("aero/force/lift_alpha", "-CZ2 alpha", _QS + [_num(-a["CZ2"]), _ALPHA]))
-    for s, v in ac.surfaces.items():
-        if v.CZ != 0:
-            w(_function(f"aero/force/lift_{s}", f"-CZ {s}", _QS + [_num(-v.CZ), surface_property(s)]))
+    surface_forces("CZ", "lift", -1)
     w("    </axis>\n\n")
 
     # ---- moments: body axes, Eqs. (5)-(7) ----------------------------------------------------

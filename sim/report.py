@@ -93,6 +93,63 @@ def plants_comparison(jobs: int = 2, out=None, progress: bool | None = None) -> 
     return plants_table(df, camp.seeds)
 
 
+def vtail_table(vtail, paper, seeds: tuple[int, int]) -> str:
+    """The paper scenarios on the V-tail beside the paper aircraft, per FDI preset (markdown).
+
+    ``vtail`` and ``paper`` are the results of the ``vtail-seeds`` and ``paper-seeds``
+    campaigns; each row is one fault slot of a scenario (the V-tail flies the rudder's and
+    the elevators' faults on its ruddervators), the medians and worst over the seeds, as
+    :func:`table_from_results` counts them.
+    """
+    from .campaign.summary import describe, fmt
+
+    n_seeds = seeds[1] - seeds[0] + 1
+    for name, df in (("vtail-seeds", vtail), ("paper-seeds", paper)):
+        failed = df[df["error"].notna()]
+        if len(failed):
+            raise RuntimeError(f"{len(failed)} runs of {name} failed; first: {failed['error'].iloc[0]}")
+    parts = []
+    for preset, title in PRESET_TITLES:
+        v, p = vtail[vtail["fdi.preset"] == preset], paper[paper["fdi.preset"] == preset]
+        lines = [f"{title.split(' (')[0]}, V-tail beside the paper aircraft:", "",
+                 f"| scenario | V-tail fault | isolation, median [s] | worst of {n_seeds} [s] | removal, median [s] "
+                 f"| worst [s] | false declarations (runs) | paper aircraft's fault | isolation, median [s] "
+                 f"| removal, median [s] |",
+                 "|---|---|---|---|---|---|---|---|---|---|"]
+        for name in TABLE_SCENARIOS:
+            filtered = "isolation_filtered" in PAPER_RESULTS[name]
+            iso_col, rem_col = ("isolation_filtered", "removal_filtered") if filtered else ("isolation", "removal")
+            dv, dp = v[v["base"] == name], p[p["base"] == name]
+            if dv.empty:
+                continue
+            runs = dv.drop_duplicates("run_id")
+            fa = runs["false_alarm_time"]
+            fa_text = f"{int((fa > 0).sum())}/{len(runs)}, worst {fa.max():.2f} s"
+            fv, fp = dv[dv["fault_index"].notna()], dp[dp["fault_index"].notna()]
+            if fv.empty:
+                lines.append(f"| {name} | none | | | | | {fa_text} | | | |")
+                continue
+            for idx, g in fv.groupby("fault_index", sort=True):
+                h = fp[fp["fault_index"] == idx]
+                f, q = g.iloc[0], h.iloc[0]
+                iso, rem = describe(g[iso_col]), describe(g.loc[g[iso_col].notna(), rem_col])
+                p_iso, p_rem = describe(h[iso_col]), describe(h.loc[h[iso_col].notna(), rem_col])
+                lines.append(f"| {name} | {f['surface']} {f['kind']} {f['start']:g}-{f['end']:g} s | {fmt(iso['median'])} "
+                             f"| {_worst(iso)} | {fmt(rem['median'])} | {_worst(rem) if rem['n'] else '-'} "
+                             f"| {fa_text if idx == fv['fault_index'].min() else ''} "
+                             f"| {q['surface']} {q['kind']} | {fmt(p_iso['median'])} | {fmt(p_rem['median'])} |")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
+
+
+def vtail_comparison(jobs: int = 2, out=None, paper_out=None, progress: bool | None = None) -> str:
+    """Fly (or resume) ``vtail-seeds`` in ``out`` and ``paper-seeds`` in ``paper_out`` and format
+    :func:`vtail_table`."""
+    camp, vt = _fly("vtail-seeds", jobs, out, progress)
+    _, pa = _fly("paper-seeds", jobs, paper_out, progress)
+    return vtail_table(vt, pa, camp.seeds)
+
+
 def comparison_table(jobs: int = 2, out=None, progress: bool | None = None) -> str:
     """Fly the ``paper-seeds`` campaign on ``jobs`` local workers and format the markdown table.
 

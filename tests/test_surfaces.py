@@ -226,3 +226,33 @@ def test_surface_force_terms_reach_the_plant_the_filters_and_jsbsim(tmp_path):
     with_cy = export_jsbsim(ac, tmp_path / "cy").read_text()
     without = export_jsbsim(plain, tmp_path / "plain").read_text()
     assert "aero/force/side_rud" in with_cy and "aero/force/side_rud" not in without
+
+
+def test_vtail_table_pairs_fault_slots_and_counts_never():
+    """`emmae table --vtail`: each fault slot of a scenario beside the paper aircraft's same slot, medians
+    over the seeds with a never-isolated run counted as infinitely late, false declarations per scenario."""
+    import pandas as pd
+
+    from emmae.sim.report import TABLE_SCENARIOS, vtail_table
+
+    def rows(surface, times, fa, preset):
+        return [{"run_id": f"{surface}{preset}{seed}", "seed": seed, "base": "paper-vii", "fdi.preset": preset,
+                 "error": None, "fault_index": 2, "surface": surface, "kind": "lock", "start": 130.0, "end": 160.0,
+                 "isolation": t, "removal": None if t is None else 0.5, "isolation_filtered": None,
+                 "removal_filtered": None, "declared": t, "false_alarm_time": f}
+                for seed, t, f in zip((1, 2, 3), times, fa)]
+
+    vt = pd.DataFrame(rows("rv1", [1.0, 2.0, None], [0.0, 1.5, 0.0], "default")
+                      + rows("rv1", [3.0, 3.0, 3.0], [0.0] * 3, "paper"))
+    pa = pd.DataFrame(rows("dr", [4.0, 5.0, 6.0], [0.0] * 3, "default") + rows("dr", [9.0] * 3, [0.0] * 3, "paper"))
+    text = vtail_table(vt, pa, (1, 3))
+    assert "paper-vii" in TABLE_SCENARIOS
+    paper, default = text.split("\n\nemmae's default FDI")
+    assert paper.startswith("The paper's FDI configuration, V-tail beside the paper aircraft:")
+    assert len([ln for ln in text.splitlines() if ln.startswith("| paper-")]) == 2  # the scenarios flown only
+    line = [ln for ln in default.splitlines() if "rv1 lock" in ln][0]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[1:] == ["rv1 lock 130-160 s", "2.00", "never (1/3)", "0.50", "0.50", "1/3, worst 1.50 s",
+                         "dr lock", "5.00", "0.50"]
+    assert [c.strip() for c in [ln for ln in paper.splitlines() if "rv1 lock" in ln][0].strip("|").split("|")][2] == "3.00"
+    assert all(ln.count("|") == 11 for ln in text.splitlines() if ln.startswith("|"))
