@@ -263,15 +263,21 @@ class LogicExpressions:
         return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat), ca.vertcat(*p_next), moved
 
 
-def excitation_expression(sp, excited, t, s: dict):
+def excitation_expression(sp, excited, t, s: dict, probed=()):
     """Supervisor's excitation [rad] on each surface at time ``t``, Sec. VII.A:
     {base + gain (1 - p_i)} deg x cos(2 pi f_i t) on every excited surface, with
-    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all)."""
+    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all); plus,
+    on each surface whose ``probed`` entry is true (the aircraft's lone surfaces),
+    the continuous probe probe_deg x sin(2 pi probe_hz t), excited or not.  Nothing
+    without the supervisor."""
     out = []
     for i in range(sp.numel()):
         c = ca.cos((2 * np.pi) * (s["frequency"] * (1 + s["spread"] * i)) * t)
         amp = (s["base_deg"] + s["gain_deg"] * (1.0 - sp[i])) * DEG * c
-        out.append(ca.if_else(ca.logic_and(s["supervisor"], excited[i]), amp, 0))
+        exc = ca.if_else(excited[i], amp, 0)
+        if i < len(probed) and probed[i]:
+            exc = exc + s["probe_deg"] * DEG * ca.sin((2 * np.pi) * s["probe_hz"] * t)
+        out.append(ca.if_else(s["supervisor"], exc, 0))
     return ca.vertcat(*out)
 
 
@@ -295,11 +301,17 @@ class StepBuilder:
         Size of the measurement.
     state_from_measurement : callable (y, V) -> x, optional
         The filter state a measurement starts the filters at (default x = y, the paper's set).
+    probed : sequence of bool, optional
+        Per surface: probed continuously by the supervisor (``supervisor.probe_deg``), the
+        aircraft's :attr:`~emmae.models.Aircraft.lone_surfaces` (default: none).
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
-                 state_from_measurement=None):
+                 state_from_measurement=None, probed=()):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        self.probed = tuple(bool(b) for b in probed)
+        if len(self.probed) not in (0, n_surf):
+            raise ValueError(f"probed must have one entry per surface ({n_surf}), got {len(self.probed)}")
         self.n_y = n_y
         self._x0 = state_from_measurement
         self.limits = None if limits is None else (np.asarray(limits[0], float), np.asarray(limits[1], float))
@@ -427,7 +439,8 @@ class StepBuilder:
     def excitation_function(self, name: str) -> ca.Function:
         x, t = ca.SX.sym("state", len(self.layout)), ca.SX.sym("t")
         X = self.layout.split(x)
-        return ca.Function(name, [x, t, self.settings], [ca.densify(excitation_expression(X["sp"], X["excited"], t, self.S))],
+        return ca.Function(name, [x, t, self.settings], [ca.densify(excitation_expression(X["sp"], X["excited"], t, self.S,
+                                                                                    self.probed))],
                            ["state", "t", "settings"], ["excitation"])
 
     STEP_INPUTS = ("state", "t", "y", "V", "u_prev", "settings")

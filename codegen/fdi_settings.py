@@ -97,6 +97,13 @@ class SupervisorSettings:
     spread: float = setting(0.0, "-", "Sec. VII.A (suggested, not done)",
                             "decorrelated excitation: surface i is excited at frequency x (1 + spread i); "
                             "0, the paper's, excites every surface with the same signal", ge=0, le=1)
+    probe_deg: float = setting(1.0, "deg", "beyond Sec. VII.A",
+                               "continuous probe on each surface alone on its axis (no share in the null space of "
+                               "the moment effectiveness: Aircraft.lone_surfaces, the rudder of the paper aircraft): "
+                               "probe_deg x sin(2 pi probe_hz t), with the supervisor on; 0, the paper's, waits for "
+                               "the trigger", ge=0, le=10)
+    probe_hz: float = setting(1.7, "Hz", "beyond Sec. VII.A", "frequency of the probe (apart from the excitation's)",
+                              gt=0)
 
 
 @dataclass
@@ -129,6 +136,12 @@ class FdiSettings:
       simulated ones: 5 deg/s, 2 deg), not the paper's 13 to 16 times larger
       values: the likelihoods of Eq. (24) then separate the hypotheses that
       many times faster.  :meth:`paper` restores the paper's.
+    * ``supervisor.probe_deg`` goes beyond Sec. VII.A: a surface alone on its
+      axis (the rudder) has no redundancy for the null-space injection, and
+      near trim the autopilot commands what a stuck one does, so nothing
+      tells them apart until p_i reaches the trigger (seconds).  A
+      continuous 1 deg probe at 1.7 Hz, apart from the excitation's 1 Hz,
+      keeps that surface observable.  :meth:`paper` turns it off.
     * ``second_release`` goes beyond Sec. X (see
       :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
     """
@@ -205,9 +218,10 @@ class FdiSettings:
     @classmethod
     def paper(cls) -> "FdiSettings":
         """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
-        paper's measurement noise and no second-fault release."""
+        paper's measurement noise, no probe and no second-fault release."""
         s = cls()
         s.supervisor.enabled = True
+        s.supervisor.probe_deg = 0.0
         s.second_release = False
         s.Rv = PAPER_RV
         return s

@@ -436,7 +436,8 @@ class Registry:
             lambda y, V: state_from_measurement(self.aircraft, y, V, self.measurement))
         b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(self.surfaces),
                         limits=(self.aircraft.surface_min, self.aircraft.surface_max), n_y=len(self.output),
-                        state_from_measurement=x0)
+                        state_from_measurement=x0,
+                        probed=[n in self.aircraft.lone_surfaces for n in self.surfaces.names])
         self._steps[kind] = b
         K = kind.upper()
         return [

@@ -231,6 +231,18 @@ class Aircraft:
                          [v.CN for v in self.surfaces.values()]])
 
     @property
+    def lone_surfaces(self) -> tuple[str, ...]:
+        """Surfaces alone on their axis: no deflection pattern that leaves the three moments
+        unchanged moves them (their row of an orthonormal basis of the null space of
+        :attr:`effectiveness` is zero), so only a visible excitation can probe them (the
+        rudder of the paper aircraft; none of the V-tail's)."""
+        B = self.effectiveness
+        _, sv, Vt = np.linalg.svd(B)
+        rank = int(np.sum(sv > sv[0] * 1e-10)) if sv.size and sv[0] > 0 else 0
+        share = np.linalg.norm(Vt[rank:], axis=0)
+        return tuple(n for n, s in zip(self.surfaces, share) if s < 1e-9)
+
+    @property
     def trim_surfaces(self) -> tuple[str, ...]:
         """Surfaces that share the trim deflection (``trim = true`` in the file)."""
         return tuple(k for k, v in self.surfaces.items() if v.trim)

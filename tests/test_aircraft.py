@@ -160,3 +160,20 @@ def test_every_schema_key_is_in_the_default_file():
 
     for section, keys in _SCHEMA.items():
         assert set(data[section]) == set(keys), section
+
+
+def test_lone_surfaces_are_those_no_moment_free_pattern_moves(tmp_path):
+    from made_up_aircraft import made_up
+
+    assert load_aircraft().lone_surfaces == ("dr",)  # alone in yaw
+    assert load_aircraft("vtail_uav").lone_surfaces == ()  # differential ruddervators against the ailerons
+    assert made_up(3).lone_surfaces == ("ail", "elev", "rud")  # B square and regular: no redundancy at all
+    assert made_up(8).lone_surfaces == ()
+    assert load_aircraft().with_surface("dr", CL=-0.004).lone_surfaces == ("dr",)  # its yaw is still its own
+    # an aileron with adverse yaw can cancel the rudder's: the rudder is no longer alone
+    yawing = load_aircraft().with_surface("da1", CN=0.01)
+    assert yawing.lone_surfaces == ()
+    B = yawing.effectiveness
+    _, sv, Vt = np.linalg.svd(B)
+    n = Vt[-1]  # a moment-free pattern with the rudder in it, checked by hand
+    assert abs(n[4]) > 0.01 and np.allclose(B @ n, 0, atol=1e-14)

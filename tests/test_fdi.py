@@ -176,6 +176,34 @@ def test_null_space_injection_isolates_a_near_trim_lock_sooner_at_no_flight_cost
         assert abs(a["altitude_m"] - b["altitude_m"]) < 0.1
 
 
+def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled):
+    """dr locked at -1 deg (near trim, where the autopilot commands about what the stuck rudder
+    does) in calm air, seeds 1-5: with the default probe every seed isolates it (p_dr > 0.9)
+    within 3 s, median <= 1.5 s, and declares nothing else; without it (the trigger alone) the
+    median is slower.  Before the fault the probe moves the sideslip by less than 0.1 deg RMS."""
+    times, beta_rms = {True: [], False: []}, {True: [], False: []}
+    for probe in (True, False):
+        for seed in range(1, 6):
+            st = FdiSettings()
+            st.supervisor.enabled = True
+            if not probe:
+                st.supervisor.probe_deg = 0.0
+            cfg = SimConfig(duration=25.0, faults=FaultSchedule([Fault("dr", "lock", 10.0, 25.0, value=-1 * DEG)]),
+                            fdi=st, seed=seed, reconfigure=False)
+            r = Simulation(cfg, compiled).run()
+            p = r.fdi_p[:, r.fdi_names.index("dr")]
+            after = r.t >= 10.0
+            up = np.flatnonzero(after & (p > 0.9))
+            times[probe].append(r.t[up[0]] - 10.0 if up.size else np.inf)
+            if probe:
+                assert {e.surface for e in r.events if e.kind == "declared"} == {"dr"}, r.events
+            quiet = (r.t > 3.0) & (r.t < 10.0)
+            beta_rms[probe].append(np.degrees(np.std(r["beta"][quiet])))
+    assert max(times[True]) <= 3.0 and np.median(times[True]) <= 1.5, times
+    assert np.median(times[False]) > np.median(times[True]), times
+    assert all(abs(a - b) < 0.1 for a, b in zip(beta_rms[True], beta_rms[False])), beta_rms
+
+
 def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):
     r = closed_loop(compiled, [Fault("de2", "lock", 5.0, 15.0, value=4 * DEG)], 20.0)
     log = tmp_path / "log.csv"

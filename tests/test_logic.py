@@ -160,6 +160,30 @@ def test_decorrelated_excitation_gives_surface_i_the_frequency_f_times_one_plus_
         np.testing.assert_allclose(e, want, rtol=1e-13, atol=1e-17)
 
 
+def test_the_probe_moves_the_lone_rudder_continuously_and_adds_to_its_excitation(registry):
+    b = registry.step_builder("emmae")
+    assert b.probed == (False, False, False, False, True)  # the paper aircraft's rudder, alone in yaw
+    st = FdiSettings()
+    st.supervisor.enabled = True
+    st.supervisor.probe_deg, st.supervisor.probe_hz = 0.75, 2.5
+    sv = np.array(settings_vector(st))
+    x = np.asarray(registry.function("emmae_init")(sv)).ravel()
+    exc = registry.function("emmae_excitation")
+    for t in (0.0, 0.1, 0.37, 1.0):  # nothing excited: the probe alone, on the rudder alone
+        e = np.asarray(exc(x, t, sv)).ravel()
+        np.testing.assert_allclose(e, [0, 0, 0, 0, 0.75 * DEG * math.sin(2 * math.pi * 2.5 * t)], rtol=1e-13, atol=1e-17)
+    x[b.layout.slice("sp")] = [0.0, 0.0, 0.0, 0.0, 0.3]
+    x[b.layout.slice("excited")] = [0, 0, 0, 0, 1]
+    for t in (0.1, 0.37):  # excited: the supervisor's excitation plus the probe
+        e = np.asarray(exc(x, t, sv)).ravel()
+        want = (1 + 3 * 0.7) * DEG * math.cos(2 * math.pi * t) + 0.75 * DEG * math.sin(2 * math.pi * 2.5 * t)
+        np.testing.assert_allclose(e, [0, 0, 0, 0, want], rtol=1e-13, atol=1e-17)
+    st.supervisor.enabled = False  # no supervisor, no probe
+    assert not np.asarray(exc(x, 0.37, np.array(settings_vector(st)))).any()
+    assert FdiSettings.paper().supervisor.probe_deg == 0.0  # the paper waits for the trigger
+    assert FdiSettings().supervisor.probe_deg == 1.0
+
+
 def test_second_stage_low_pass_step_response_and_hysteresis(registry):
     """Pf follows a first-order low-pass of cutoff 0.2 Hz, then the 0.6 / 0.4 hysteresis (Sec. IX)."""
     st = FdiSettings.paper()

@@ -503,7 +503,7 @@ static const casadi_int casadi_s10[3] = {35, 1, 1};
 static const casadi_int casadi_s11[3] = {205, 1, 1};
 static const casadi_int casadi_s12[3] = {5, 30, 1};
 static const casadi_int casadi_s13[3] = {54, 1, 1};
-static const casadi_int casadi_s14[3] = {34, 1, 1};
+static const casadi_int casadi_s14[3] = {36, 1, 1};
 static const casadi_int casadi_s15[3] = {320, 1, 1};
 static const casadi_int casadi_s16[3] = {80, 1, 1};
 static const casadi_int casadi_s17[3] = {400, 1, 1};
@@ -56969,7 +56969,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[34])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[36])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
 static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -57083,12 +57083,12 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a23=(a23?a26:0);
   a21=(a21+a23);
   if (res[0]!=0) res[0][4]=a21;
-  a23=arg[4]? arg[4][32] : 0;
+  a23=arg[4]? arg[4][34] : 0;
   a26=arg[0]? arg[0][11] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a27=(a01<a07);
   a28=6.2831853071795862e+00;
-  a29=arg[4]? arg[4][31] : 0;
+  a29=arg[4]? arg[4][33] : 0;
   a28=(a28*a29);
   a28=(1./a28);
   a28=(a28+a07);
@@ -57102,7 +57102,7 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a26=(a26+a27);
   a27=(a23<a26);
   a29=arg[0]? arg[0][5] : 0;
-  a30=arg[4]? arg[4][33] : 0;
+  a30=arg[4]? arg[4][35] : 0;
   a31=(a26<a30);
   a31=(!a31);
   a29=(a29&&a31);
@@ -58024,7 +58024,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* paper_uav_emmae_init:(settings[34])->(state[320]) */
+/* paper_uav_emmae_init:(settings[36])->(state[320]) */
 static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -58429,7 +58429,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[320],t,y[5],V,u_prev[5],settings[34])->(state_next[320],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_step:(state[320],t,y[5],V,u_prev[5],settings[36])->(state_next[320],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
 static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -67115,11 +67115,11 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][263]=a524;
   if (res[0]!=0) res[0][264]=a519;
   if (res[0]!=0) res[0][265]=a529;
-  a544=arg[5]? arg[5][32] : 0;
+  a544=arg[5]? arg[5][34] : 0;
   a158=arg[0]? arg[0][272] : 0;
   a035=(a016<a164);
   a033=6.2831853071795862e+00;
-  a023=arg[5]? arg[5][31] : 0;
+  a023=arg[5]? arg[5][33] : 0;
   a033=(a033*a023);
   a033=(1./a033);
   a033=(a033+a164);
@@ -67133,7 +67133,7 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a158=(a158+a133);
   a133=(a544<a158);
   a035=arg[0]? arg[0][266] : 0;
-  a023=arg[5]? arg[5][33] : 0;
+  a023=arg[5]? arg[5][35] : 0;
   a171=(a158<a023);
   a171=(!a171);
   a035=(a035&&a171);
@@ -68015,12 +68015,11 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_excitation:(state[320],t,settings[34])->(excitation[5]) */
+/* paper_uav_emmae_excitation:(state[320],t,settings[36])->(excitation[5]) */
 static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=arg[2]? arg[2][23] : 0;
   a01=arg[0]? arg[0][303] : 0;
-  a01=(a00&&a01);
   a02=1.7453292519943295e-02;
   a03=arg[2]? arg[2][27] : 0;
   a04=arg[2]? arg[2][28] : 0;
@@ -68038,9 +68037,9 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=cos(a09);
   a06=(a06*a09);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
   a01=arg[0]? arg[0][304] : 0;
-  a01=(a00&&a01);
   a06=arg[0]? arg[0][262] : 0;
   a06=(a05-a06);
   a06=(a04*a06);
@@ -68054,9 +68053,9 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a11=cos(a11);
   a06=(a06*a11);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
   a01=arg[0]? arg[0][305] : 0;
-  a01=(a00&&a01);
   a06=arg[0]? arg[0][263] : 0;
   a06=(a05-a06);
   a06=(a04*a06);
@@ -68070,9 +68069,9 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a11=cos(a11);
   a06=(a06*a11);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
   a01=arg[0]? arg[0][306] : 0;
-  a01=(a00&&a01);
   a06=arg[0]? arg[0][264] : 0;
   a06=(a05-a06);
   a06=(a04*a06);
@@ -68087,23 +68086,32 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a11=cos(a11);
   a06=(a06*a11);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][3]=a01;
   a01=arg[0]? arg[0][307] : 0;
-  a00=(a00&&a01);
-  a01=arg[0]? arg[0][265] : 0;
-  a01=(a05-a01);
-  a04=(a04*a01);
+  a06=arg[0]? arg[0][265] : 0;
+  a06=(a05-a06);
+  a04=(a04*a06);
   a03=(a03+a04);
-  a02=(a02*a03);
-  a03=4.;
-  a03=(a03*a09);
-  a05=(a05+a03);
+  a03=(a02*a03);
+  a04=4.;
+  a04=(a04*a09);
+  a05=(a05+a04);
   a08=(a08*a05);
-  a07=(a07*a08);
+  a08=(a07*a08);
+  a08=(a08*a10);
+  a08=cos(a08);
+  a03=(a03*a08);
+  a01=(a01?a03:0);
+  a03=arg[2]? arg[2][31] : 0;
+  a02=(a02*a03);
+  a03=arg[2]? arg[2][32] : 0;
+  a07=(a07*a03);
   a07=(a07*a10);
-  a07=cos(a07);
+  a07=sin(a07);
   a02=(a02*a07);
-  a00=(a00?a02:0);
+  a01=(a01+a02);
+  a00=(a00?a01:0);
   if (res[0]!=0) res[0][4]=a00;
   return 0;
 }
@@ -86558,7 +86566,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[34])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
+/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[36])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
 static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -86595,13 +86603,13 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=arg[1]? arg[1][15] : 0;
   a18=(a18+a19);
   if (res[0]!=0) res[0][4]=a18;
-  a20=arg[4]? arg[4][32] : 0;
+  a20=arg[4]? arg[4][34] : 0;
   a21=arg[0]? arg[0][11] : 0;
   a22=0.;
   a23=arg[3]? arg[3][0] : 0;
   a24=(a22<a23);
   a25=6.2831853071795862e+00;
-  a26=arg[4]? arg[4][31] : 0;
+  a26=arg[4]? arg[4][33] : 0;
   a25=(a25*a26);
   a25=(1./a25);
   a25=(a25+a23);
@@ -86617,7 +86625,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a21=(a21+a27);
   a27=(a20<a21);
   a28=arg[0]? arg[0][5] : 0;
-  a29=arg[4]? arg[4][33] : 0;
+  a29=arg[4]? arg[4][35] : 0;
   a30=(a21<a29);
   a30=(!a30);
   a28=(a28&&a30);
@@ -87280,7 +87288,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_mmae_init:(settings[34])->(state[570]) */
+/* paper_uav_mmae_init:(settings[36])->(state[570]) */
 static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -87935,7 +87943,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_step:(state[570],t,y[5],V,u_prev[5],settings[34])->(state_next[570],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
+/* paper_uav_mmae_step:(state[570],t,y[5],V,u_prev[5],settings[36])->(state_next[570],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
 static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -106864,11 +106872,11 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][513]=a0515;
   if (res[0]!=0) res[0][514]=a0710;
   if (res[0]!=0) res[0][515]=a0904;
-  a0349=arg[5]? arg[5][32] : 0;
+  a0349=arg[5]? arg[5][34] : 0;
   a0182=arg[0]? arg[0][522] : 0;
   a0607=(a0016<a0064);
   a0868=6.2831853071795862e+00;
-  a0901=arg[5]? arg[5][31] : 0;
+  a0901=arg[5]? arg[5][33] : 0;
   a0868=(a0868*a0901);
   a0868=(1./a0868);
   a0868=(a0868+a0064);
@@ -106882,7 +106890,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0182=(a0182+a0025);
   a0025=(a0349<a0182);
   a0607=arg[0]? arg[0][516] : 0;
-  a0901=arg[5]? arg[5][33] : 0;
+  a0901=arg[5]? arg[5][35] : 0;
   a0005=(a0182<a0901);
   a0005=(!a0005);
   a0607=(a0607&&a0005);
@@ -108341,12 +108349,11 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_excitation:(state[570],t,settings[34])->(excitation[5]) */
+/* paper_uav_mmae_excitation:(state[570],t,settings[36])->(excitation[5]) */
 static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   a00=arg[2]? arg[2][23] : 0;
   a01=arg[0]? arg[0][553] : 0;
-  a01=(a00&&a01);
   a02=1.7453292519943295e-02;
   a03=arg[2]? arg[2][27] : 0;
   a04=arg[2]? arg[2][28] : 0;
@@ -108364,9 +108371,9 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=cos(a09);
   a06=(a06*a09);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
   a01=arg[0]? arg[0][554] : 0;
-  a01=(a00&&a01);
   a06=arg[0]? arg[0][512] : 0;
   a06=(a05-a06);
   a06=(a04*a06);
@@ -108380,9 +108387,9 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a11=cos(a11);
   a06=(a06*a11);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
   a01=arg[0]? arg[0][555] : 0;
-  a01=(a00&&a01);
   a06=arg[0]? arg[0][513] : 0;
   a06=(a05-a06);
   a06=(a04*a06);
@@ -108396,9 +108403,9 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a11=cos(a11);
   a06=(a06*a11);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
   a01=arg[0]? arg[0][556] : 0;
-  a01=(a00&&a01);
   a06=arg[0]? arg[0][514] : 0;
   a06=(a05-a06);
   a06=(a04*a06);
@@ -108413,23 +108420,32 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a11=cos(a11);
   a06=(a06*a11);
   a01=(a01?a06:0);
+  a01=(a00?a01:0);
   if (res[0]!=0) res[0][3]=a01;
   a01=arg[0]? arg[0][557] : 0;
-  a00=(a00&&a01);
-  a01=arg[0]? arg[0][515] : 0;
-  a01=(a05-a01);
-  a04=(a04*a01);
+  a06=arg[0]? arg[0][515] : 0;
+  a06=(a05-a06);
+  a04=(a04*a06);
   a03=(a03+a04);
-  a02=(a02*a03);
-  a03=4.;
-  a03=(a03*a09);
-  a05=(a05+a03);
+  a03=(a02*a03);
+  a04=4.;
+  a04=(a04*a09);
+  a05=(a05+a04);
   a08=(a08*a05);
-  a07=(a07*a08);
+  a08=(a07*a08);
+  a08=(a08*a10);
+  a08=cos(a08);
+  a03=(a03*a08);
+  a01=(a01?a03:0);
+  a03=arg[2]? arg[2][31] : 0;
+  a02=(a02*a03);
+  a03=arg[2]? arg[2][32] : 0;
+  a07=(a07*a03);
   a07=(a07*a10);
-  a07=cos(a07);
+  a07=sin(a07);
   a02=(a02*a07);
-  a00=(a00?a02:0);
+  a01=(a01+a02);
+  a00=(a00?a01:0);
   if (res[0]!=0) res[0][4]=a00;
   return 0;
 }
