@@ -97,7 +97,7 @@ class SupervisorSettings:
     spread: float = setting(0.0, "-", "Sec. VII.A (suggested, not done)",
                             "decorrelated excitation: surface i is excited at frequency x (1 + spread i); "
                             "0, the paper's, excites every surface with the same signal", ge=0, le=1)
-    probe_deg: float = setting(1.0, "deg", "beyond Sec. VII.A",
+    probe_deg: float = setting(1.5, "deg", "beyond Sec. VII.A",
                                "continuous probe on each surface alone on its axis (no share in the null space of "
                                "the moment effectiveness: Aircraft.lone_surfaces, the rudder of the paper aircraft): "
                                "probe_deg x sin(2 pi probe_hz t), with the supervisor on; 0, the paper's, waits for "
@@ -140,8 +140,10 @@ class FdiSettings:
       axis (the rudder) has no redundancy for the null-space injection, and
       near trim the autopilot commands what a stuck one does, so nothing
       tells them apart until p_i reaches the trigger (seconds).  A
-      continuous 1 deg probe at 1.7 Hz, apart from the excitation's 1 Hz,
-      keeps that surface observable.  :meth:`paper` turns it off.
+      continuous 1.5 deg probe at 1.7 Hz, apart from the excitation's 1 Hz,
+      keeps that surface observable.  Tuned on near-trim rudder locks
+      (seeds 11-12) against 1 deg and 0.7 Hz (which rolls the aircraft);
+      :meth:`paper` turns it off.
     * ``q_delta`` (not given in the paper) is 1e-3 rad^2/s: a deflection
       state that may move 1.8 deg in a second follows a floating surface,
       so a float declared first is not explained away by a second fault

@@ -134,12 +134,13 @@ def estimate_rmse(r: SimResult) -> tuple[dict, dict]:
 
 
 #: Names of :func:`disturbance`'s entries.
-DISTURBANCE = ("phi_deg", "theta_deg", "altitude_m")
+DISTURBANCE = ("phi_deg", "theta_deg", "beta_deg", "altitude_m")
 
 
 def disturbance(r: SimResult, settle: float = 5.0) -> dict:
     """What the excitation costs the flight while nothing has failed: RMS deviations from
-    their mean of the roll and pitch angles [deg] and of the altitude [m] over the
+    their mean of the roll and pitch angles and the sideslip [deg] (where a probed rudder
+    shows) and of the altitude [m] over the
     fault-free part of the run after ``settle`` [s] (up to the first fault's start; the
     whole run when it has none).  None when that window is empty."""
     t = r.t
@@ -148,7 +149,8 @@ def disturbance(r: SimResult, settle: float = 5.0) -> dict:
     if not win.any():
         return {n: None for n in DISTURBANCE}
     out = {}
-    for name, x in (("phi_deg", np.degrees(r["phi"])), ("theta_deg", np.degrees(r["theta"])), ("altitude_m", -r["pd"])):
+    for name, x in (("phi_deg", np.degrees(r["phi"])), ("theta_deg", np.degrees(r["theta"])),
+                    ("beta_deg", np.degrees(r["beta"])), ("altitude_m", -r["pd"])):
         w = x[win]
         out[name] = round(float(np.sqrt(np.mean((w - w.mean()) ** 2))), 4)
     return out

@@ -318,6 +318,7 @@ def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(
     df["disturbance_phi_deg"] = [0.1, 0.3, 0.5, 0.7, 0.2, 0.4, 0.9, None]
     df["disturbance_theta_deg"] = df["disturbance_phi_deg"] / 10
     df["disturbance_altitude_m"] = df["disturbance_phi_deg"] * 2
+    df["disturbance_beta_deg"] = df["disturbance_phi_deg"] * 3
     df.to_parquet(tmp_path / "results.parquet")
     (tmp_path / "campaign.json").write_text(json.dumps({"name": "t", "axes": ["cfg"], "summary_by": ["cfg", "kind"]}))
     summary = write_summary(tmp_path, with_figures=False)
@@ -327,6 +328,7 @@ def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(
                                                        ("p", "lock"): 2}
     assert groups["p", "lock"]["disturbance_phi_deg"] == pytest.approx(0.2)  # median of 0.1 and 0.3
     assert groups["d", "lock"]["disturbance_altitude_m"] == pytest.approx(1.2)
+    assert groups["d", "lock"]["disturbance_beta_deg"] == pytest.approx(1.8)  # median of 0.5 and 0.7, x 3
     assert "| p | lock | 2 |" in (tmp_path / "summary.md").read_text()
 
 

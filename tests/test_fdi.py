@@ -99,8 +99,10 @@ def test_lock_at_plus_4_deg_is_isolated_estimated_and_removed(compiled, surface)
     declared, removed = r.events
     assert 10.0 < declared.t < 30.0 and 40.0 < removed.t < 50.0
     i = SURFACES.index(surface)
-    k = np.searchsorted(r.t, 39.0)
-    assert abs(r.fdi_dhat[k, i] - 4 * DEG) < 0.5 * DEG  # the deflection estimate converged
+    err = np.degrees(r.fdi_dhat[(r.t >= 30.0) & (r.t < 40.0), i]) - 4.0
+    # the deflection estimate converged: no bias, and its noise (a random walk of q_delta against
+    # the measurements: about 0.4 deg RMS with the default 1e-3 rad^2/s) bounded
+    assert abs(err.mean()) < 0.25 and np.sqrt(np.mean(err ** 2)) < 0.6, (err.mean(), np.sqrt(np.mean(err ** 2)))
 
 
 def test_fault_free_flight_declares_nothing(compiled):
@@ -181,6 +183,8 @@ def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled)
     does) in calm air, seeds 1-5: with the default probe every seed isolates it (p_dr > 0.9)
     within 3 s, median <= 1.5 s, and declares nothing else; without it (the trigger alone) the
     median is slower.  Before the fault the probe moves the sideslip by less than 0.1 deg RMS."""
+    from emmae.sim.metrics import disturbance
+
     times, beta_rms = {True: [], False: []}, {True: [], False: []}
     for probe in (True, False):
         for seed in range(1, 6):
@@ -197,11 +201,51 @@ def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled)
             times[probe].append(r.t[up[0]] - 10.0 if up.size else np.inf)
             if probe:
                 assert {e.surface for e in r.events if e.kind == "declared"} == {"dr"}, r.events
-            quiet = (r.t > 3.0) & (r.t < 10.0)
-            beta_rms[probe].append(np.degrees(np.std(r["beta"][quiet])))
+            beta_rms[probe].append(disturbance(r)["beta_deg"])
     assert max(times[True]) <= 3.0 and np.median(times[True]) <= 1.5, times
     assert np.median(times[False]) > np.median(times[True]), times
     assert all(abs(a - b) < 0.1 for a, b in zip(beta_rms[True], beta_rms[False])), beta_rms
+
+
+@pytest.mark.parametrize("surface", ["da1", "da2"])
+def test_a_floating_first_fault_is_followed_not_explained_away_by_a_second(compiled, surface):
+    """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with the default q_delta its
+    deflection state follows the float (median error under 0.7 deg) and nothing but the floating
+    surface is declared; with the earlier 1e-4 the estimate lags and the other aileron is declared
+    a second fault in every run."""
+    other = {"da1": "da2", "da2": "da1"}[surface]
+    i = SURFACES.index(surface)
+    for q, seeds in ((None, (1, 2, 3)), (1e-4, (1, 2, 3))):
+        for seed in seeds:
+            kw = {} if q is None else {"q_delta": q}
+            r = closed_loop(compiled, [Fault(surface, "float_sine", 10.0, 40.0, amplitude=8 * DEG, period=10.0)],
+                            45.0, seed=seed, **kw)
+            declared = [e.surface for e in r.events if e.kind == "declared"]
+            k = (r.t > 15.0) & (r.t < 40.0)
+            err = np.degrees(np.median(np.abs(r.fdi_dhat[k, i] - r["true_" + surface][k])))
+            if q is None:
+                assert declared == [surface], r.events
+                assert err < 0.7, err
+            else:
+                assert other in declared, r.events
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_fast_floats_are_declared_once_and_soon(compiled, seed):
+    """The elevator floating +-6 deg with a 1.5 s period (which beat against the 1 Hz excitation
+    and was declared and removed three times a run with q_delta = 1e-4) is declared once; the rudder
+    floating +-5 deg with a 3 s period at 40 m/s (which the autopilot's command follows; declared
+    up to 9 s after its start before the probe and q_delta = 1e-3) is isolated within 3 s."""
+    r = closed_loop(compiled, [Fault("de1", "float_sine", 10.0, 40.0, amplitude=6 * DEG, period=1.5)], 45.0, seed=seed)
+    assert [(e.surface, e.kind) for e in r.events] == [("de1", "declared"), ("de1", "removed")], r.events
+    st = FdiSettings()
+    st.supervisor.enabled = True
+    cfg = SimConfig(duration=45.0, V0=40.0, fdi=st, seed=seed, reconfigure=False,
+                    faults=FaultSchedule([Fault("dr", "float_sine", 10.0, 40.0, amplitude=5 * DEG, period=3.0)]))
+    r = Simulation(cfg, compiled).run()
+    assert [e.surface for e in r.events if e.kind == "declared"] == ["dr"], r.events
+    up = np.flatnonzero((r.t >= 10.0) & (r.fdi_p[:, r.fdi_names.index("dr")] > 0.9))
+    assert up.size and r.t[up[0]] - 10.0 <= 3.0, r.events  # isolated within the robustness target's 3 s
 
 
 def test_replay_of_a_simulated_log_matches_the_online_run(compiled, tmp_path):

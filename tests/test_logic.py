@@ -181,7 +181,7 @@ def test_the_probe_moves_the_lone_rudder_continuously_and_adds_to_its_excitation
     st.supervisor.enabled = False  # no supervisor, no probe
     assert not np.asarray(exc(x, 0.37, np.array(settings_vector(st)))).any()
     assert FdiSettings.paper().supervisor.probe_deg == 0.0  # the paper waits for the trigger
-    assert FdiSettings().supervisor.probe_deg == 1.0
+    assert FdiSettings().supervisor.probe_deg == 1.5
 
 
 def test_second_stage_low_pass_step_response_and_hysteresis(registry):

@@ -53,7 +53,7 @@ def _false_alarms(runs) -> dict:
 
 
 def _disturbance(runs) -> dict:
-    """Median over runs of the fault-free flight's RMS roll, pitch [deg] and altitude [m] deviations."""
+    """Median over runs of the fault-free flight's RMS roll, pitch, sideslip [deg] and altitude [m] deviations."""
     out = {}
     for n in DISTURBANCE:
         c = f"disturbance_{n}"
@@ -193,7 +193,7 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
     if faulty:
         head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never",
                            "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm",
-                           "roll / pitch RMS [deg]", "altitude RMS [m]", "controlled", "worst bank [deg]",
+                           "roll / pitch / sideslip RMS [deg]", "altitude RMS [m]", "controlled", "worst bank [deg]",
                            "worst altitude loss [m]"]
         lines += ["Injected faults (a row per surface and fault kind):", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -204,7 +204,8 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
             cells += [str(s["never_isolated"]), str(s["wrong_isolations"]), fmt(s["removal_median"]),
                       fmt(s["removal_p90"]), fmt(s["false_alarm_s_per_hour"], 1),
                       f"{s['runs_with_false_alarm']}/{s['runs']}",
-                      f"{fmt(s['disturbance_phi_deg'])} / {fmt(s['disturbance_theta_deg'])}",
+                      f"{fmt(s['disturbance_phi_deg'])} / {fmt(s['disturbance_theta_deg'])} / "
+                      f"{fmt(s['disturbance_beta_deg'])}",
                       fmt(s["disturbance_altitude_m"]),
                       "-" if s["controlled"] != s["controlled"] else f"{100 * s['controlled']:.0f} %",
                       fmt(s["bank_max_worst"], 1), fmt(s["altitude_loss_worst"], 1)]
