@@ -217,6 +217,8 @@ def _cmd_replay(args) -> int:
     st.supervisor.enabled = args.supervisor
     if args.Rv is not None:
         st.Rv = tuple(args.Rv)
+    if args.q_delta is not None:
+        st.q_delta = args.q_delta
     st.validate()
     fs = _functions(args.aircraft, st.measurement)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
@@ -423,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--Rv", type=_positive_float, nargs=5, default=None, metavar=("P", "Q", "R", "Y4", "Y5"),
                    help="measurement noise variances of your sensors [rad^2/s^2 x 3, then rad^2 x 2 for alpha beta "
                         "or m^2/s^4 x 2 for ay az] (None: the preset's)")
+    s.add_argument("--q-delta", type=_positive_float, default=None, metavar="Q",
+                   help="process noise intensity of the estimated deflections [rad^2/s] (None: the preset's; "
+                        "1e-4 by default; 1e-3 follows floating surfaces)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

@@ -144,12 +144,13 @@ class FdiSettings:
       keeps that surface observable.  Tuned on near-trim rudder locks
       (seeds 11-12) against 1 deg and 0.7 Hz (which rolls the aircraft);
       :meth:`paper` turns it off.
-    * ``q_delta`` (not given in the paper) is 1e-3 rad^2/s: a deflection
-      state that may move 1.8 deg in a second follows a floating surface,
-      so a float declared first is not explained away by a second fault
-      at its frozen estimate.  Tuned on a reduced robustness grid (seed 7)
-      and the fault-free circuit's seeds 21-30 against 1e-4 and 3e-3; the
-      built-in campaigns are the check.  :meth:`paper` keeps 1e-4.
+    * ``q_delta`` (not given in the paper) is 1e-4 rad^2/s.  At 1e-3 a
+      deflection state may move 1.8 deg in a second and follows a floating
+      surface (a float declared first is then not explained away by a
+      second fault at its frozen estimate, and fast floats are declared
+      once), at the price of a lock estimate twice as noisy and removals
+      about 0.5 s slower; measured side by side in the ``diagnosis``
+      campaign, it is an option.
     * ``second_release`` goes beyond Sec. X (see
       :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
     """
@@ -158,8 +159,9 @@ class FdiSettings:
                         gt=0, key="simulation.Ts")
     Rw: tuple = setting((0.002,) * 5, "rad^2/s^3, rad^2/s", "Sec. VI.A (0.002 I5, read as an intensity)",
                         "process noise intensity of p q r and alpha beta; Q = Rw Ts per step", gt=0, size=5)
-    q_delta: float = setting(1e-3, "rad^2/s", "not given (FdiSettings.paper(): 1e-4)",
-                             "process noise intensity of each estimated deflection", gt=0)
+    q_delta: float = setting(1e-4, "rad^2/s", "not given",
+                             "process noise intensity of each estimated deflection (1e-3 follows floating surfaces: "
+                             "README, Diagnosis beyond the paper)", gt=0)
     Rv: tuple = setting(SENSOR_RV, "rad^2/s^2, rad^2 (vane-less: m^2/s^4 for a_y a_z)",
                         "Sec. VI.A gives diag(0.1 I3, 0.02 I2) (FdiSettings.paper())",
                         "measurement noise variance of the measurement set's five signals (p q r alpha beta, or "
@@ -227,12 +229,10 @@ class FdiSettings:
     @classmethod
     def paper(cls) -> "FdiSettings":
         """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
-        paper's measurement noise, no probe and no second-fault release; q_delta, which the
-        paper does not give, at 1e-4 rad^2/s, the value its tables were first flown with."""
+        paper's measurement noise, no probe and no second-fault release."""
         s = cls()
         s.supervisor.enabled = True
         s.supervisor.probe_deg = 0.0
-        s.q_delta = 1e-4
         s.second_release = False
         s.Rv = PAPER_RV
         return s

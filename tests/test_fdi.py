@@ -101,7 +101,7 @@ def test_lock_at_plus_4_deg_is_isolated_estimated_and_removed(compiled, surface)
     i = SURFACES.index(surface)
     err = np.degrees(r.fdi_dhat[(r.t >= 30.0) & (r.t < 40.0), i]) - 4.0
     # the deflection estimate converged: no bias, and its noise (a random walk of q_delta against
-    # the measurements: about 0.4 deg RMS with the default 1e-3 rad^2/s) bounded
+    # the measurements: about 0.2 deg RMS with the default 1e-4 rad^2/s, 0.4 with 1e-3) bounded
     assert abs(err.mean()) < 0.25 and np.sqrt(np.mean(err ** 2)) < 0.6, (err.mean(), np.sqrt(np.mean(err ** 2)))
 
 
@@ -208,15 +208,15 @@ def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled)
 
 
 @pytest.mark.parametrize("surface", ["da1", "da2"])
-def test_a_floating_first_fault_is_followed_not_explained_away_by_a_second(compiled, surface):
-    """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with the default q_delta its
-    deflection state follows the float (median error under 0.7 deg) and nothing but the floating
-    surface is declared; with the earlier 1e-4 the estimate lags and the other aileron is declared
-    a second fault in every run."""
+def test_with_q_delta_1e_3_a_floating_first_fault_is_followed_not_explained_away(compiled, surface):
+    """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with the default q_delta = 1e-4
+    the deflection estimate lags (median error over 1 deg) and the other aileron is declared a
+    second fault in every run; with q_delta = 1e-3 the estimate follows the float (under 0.7 deg)
+    and nothing but the floating surface is declared."""
     other = {"da1": "da2", "da2": "da1"}[surface]
     i = SURFACES.index(surface)
-    for q, seeds in ((None, (1, 2, 3)), (1e-4, (1, 2, 3))):
-        for seed in seeds:
+    for q in (1e-3, None):
+        for seed in (1, 2, 3):
             kw = {} if q is None else {"q_delta": q}
             r = closed_loop(compiled, [Fault(surface, "float_sine", 10.0, 40.0, amplitude=8 * DEG, period=10.0)],
                             45.0, seed=seed, **kw)
@@ -224,20 +224,26 @@ def test_a_floating_first_fault_is_followed_not_explained_away_by_a_second(compi
             k = (r.t > 15.0) & (r.t < 40.0)
             err = np.degrees(np.median(np.abs(r.fdi_dhat[k, i] - r["true_" + surface][k])))
             if q is None:
-                assert declared == [surface], r.events
-                assert err < 0.7, err
+                assert other in declared and err > 1.0, (r.events, err)
             else:
-                assert other in declared, r.events
+                assert declared == [surface] and err < 0.7, (r.events, err)
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_fast_floats_are_declared_once_and_soon(compiled, seed):
-    """The elevator floating +-6 deg with a 1.5 s period (which beat against the 1 Hz excitation
-    and was declared and removed three times a run with q_delta = 1e-4) is declared once; the rudder
-    floating +-5 deg with a 3 s period at 40 m/s (which the autopilot's command follows; declared
-    up to 9 s after its start before the probe and q_delta = 1e-3) is isolated within 3 s."""
-    r = closed_loop(compiled, [Fault("de1", "float_sine", 10.0, 40.0, amplitude=6 * DEG, period=1.5)], 45.0, seed=seed)
+def test_with_q_delta_1e_3_fast_floats_are_declared_once(compiled, seed):
+    """The elevator floating +-6 deg with a 1.5 s period beats against the 1 Hz excitation: with
+    the default q_delta = 1e-4 it is declared and removed several times in a run; with 1e-3 once."""
+    fault = [Fault("de1", "float_sine", 10.0, 40.0, amplitude=6 * DEG, period=1.5)]
+    r = closed_loop(compiled, fault, 45.0, seed=seed, q_delta=1e-3)
     assert [(e.surface, e.kind) for e in r.events] == [("de1", "declared"), ("de1", "removed")], r.events
+    r = closed_loop(compiled, fault, 45.0, seed=seed)
+    assert sum(e.kind == "declared" for e in r.events) > 1, r.events
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_probe_isolates_a_fast_rudder_float(compiled, seed):
+    """The rudder floating +-5 deg with a 3 s period at 40 m/s (which the autopilot's command
+    follows; declared up to 9 s after its start before the probe) is isolated within 3 s."""
     st = FdiSettings()
     st.supervisor.enabled = True
     cfg = SimConfig(duration=45.0, V0=40.0, fdi=st, seed=seed, reconfigure=False,
