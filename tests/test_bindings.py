@@ -23,6 +23,7 @@ def twitchy_settings(rng, kind):
     st.second_fault = bool(rng.integers(0, 2))
     st.Rv = tuple(rng.uniform(0.002, 0.02, 5))  # the filters trust the (noisy) sensors too much
     st.floor = 0.01 if kind == "emmae" else 0.005
+    st.supervisor.probe_deg, st.supervisor.probe_hz = rng.choice([0.0, 1.5, 4.0]), rng.uniform(0.5, 3.0)
     return st
 
 
