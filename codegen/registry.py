@@ -434,10 +434,11 @@ class Registry:
     def _step_entries(self, kind: str, bank: ca.Function) -> list[Entry]:
         x0 = None if self.measurement == "paper" else (
             lambda y, V: state_from_measurement(self.aircraft, y, V, self.measurement))
+        lone = self.aircraft.lone_surfaces
         b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(self.surfaces),
                         limits=(self.aircraft.surface_min, self.aircraft.surface_max), n_y=len(self.output),
                         state_from_measurement=x0,
-                        probed=[n in self.aircraft.lone_surfaces for n in self.surfaces.names])
+                        probed=[n in lone for n in self.surfaces.names])
         self._steps[kind] = b
         K = kind.upper()
         return [

@@ -66,7 +66,8 @@ int emmae_init(emmae_fdi *f, const emmae_settings *s);
  * is kept), or EMMAE_ERR_TIME when t does not increase (state kept).  Both
  * are counted in emmae_skipped. */
 int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[EMMAE_NY], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]);
-/* Supervisor excitation [rad] to add to the commands issued at t. */
+/* Supervisor excitation [rad] to add to the commands issued at t: the excitation of the
+   suspected surfaces and the probe of the aircraft's lone surfaces (settings probe_deg, probe_hz). */
 void emmae_excitation(emmae_fdi *f, emmae_real t, emmae_real out[EMMAE_NSURF]);
 /* Best deflection estimate of surface i [rad] (frozen value for the first fault; NaN before the first commands). */
 emmae_real emmae_estimate(const emmae_fdi *f, int i);
