@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from emmae.codegen import fast_sum, FastFunction, compile_functions
-from emmae.models import VIRTUAL_CONTROL
+from emmae.models import VIRTUAL_CONTROL, null_space_basis
 from emmae.models.errors import ConfigurationError
 
 
@@ -387,9 +387,7 @@ class ControlAllocator:
         surface order: deflection patterns that produce no control moment.
 
         Each column's sign makes its largest entry positive (a deterministic basis)."""
-        _, sv, Vt = np.linalg.svd(self.B)
-        rank = int(np.sum(sv > sv[0] * 1e-10)) if sv.size else 0
-        N = Vt[rank:].T.copy()
+        N = null_space_basis(self.B)
         for k in range(N.shape[1]):
             j = int(np.argmax(np.abs(N[:, k])))
             N[:, k] *= np.sign(N[j, k])

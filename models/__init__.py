@@ -2,7 +2,7 @@
 and the fault hypotheses, all written once in CasADi."""
 from .aircraft import (
     BUILTIN_AIRCRAFT, MAX_SURFACES, MIN_SURFACES, Aircraft, AircraftFileError, Surface, SurfaceLimits, aircraft_from_dict,
-    load_aircraft,
+    load_aircraft, null_space_basis,
 )
 from .hypotheses import (
     NO_FAULT, AugmentedModel, Hypothesis, HypothesisError, augment, emmae_hypotheses,

@@ -36,6 +36,16 @@ RESERVED_SURFACE_NAMES = ("nf", "mmae", "emmae", "sixdof", "coefficients", "effe
                           "t", "V", "p", "q", "r", "alpha", "beta", "ay", "az")
 
 
+def null_space_basis(B) -> np.ndarray:
+    """Orthonormal basis of the null space of a moment effectiveness B (3 x N), shape
+    (N, N - rank B), rows in surface order: the deflection patterns that produce no moment
+    (rank: singular values above 1e-10 of the largest)."""
+    B = np.asarray(B, dtype=float)
+    _, sv, Vt = np.linalg.svd(B)
+    rank = int(np.sum(sv > sv[0] * 1e-10)) if sv.size else 0
+    return Vt[rank:].T.copy()
+
+
 class AircraftFileError(ConfigurationError):
     """An aircraft file is malformed; ``key`` is the dotted name of the bad key."""
 
@@ -236,10 +246,7 @@ class Aircraft:
         unchanged moves them (their row of an orthonormal basis of the null space of
         :attr:`effectiveness` is zero), so only a visible excitation can probe them (the
         rudder of the paper aircraft; none of the V-tail's)."""
-        B = self.effectiveness
-        _, sv, Vt = np.linalg.svd(B)
-        rank = int(np.sum(sv > sv[0] * 1e-10)) if sv.size and sv[0] > 0 else 0
-        share = np.linalg.norm(Vt[rank:], axis=0)
+        share = np.linalg.norm(null_space_basis(self.effectiveness), axis=1)
         return tuple(n for n, s in zip(self.surfaces, share) if s < 1e-9)
 
     @property

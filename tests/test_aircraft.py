@@ -162,7 +162,7 @@ def test_every_schema_key_is_in_the_default_file():
         assert set(data[section]) == set(keys), section
 
 
-def test_lone_surfaces_are_those_no_moment_free_pattern_moves(tmp_path):
+def test_lone_surfaces_are_those_no_moment_free_pattern_moves():
     from made_up_aircraft import made_up
 
     assert load_aircraft().lone_surfaces == ("dr",)  # alone in yaw
@@ -175,5 +175,5 @@ def test_lone_surfaces_are_those_no_moment_free_pattern_moves(tmp_path):
     assert yawing.lone_surfaces == ()
     B = yawing.effectiveness
     _, sv, Vt = np.linalg.svd(B)
-    n = Vt[-1]  # a moment-free pattern with the rudder in it, checked by hand
+    n = Vt[-1]  # a moment-free pattern that moves the rudder, checked against B itself
     assert abs(n[4]) > 0.01 and np.allclose(B @ n, 0, atol=1e-14)
