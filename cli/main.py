@@ -51,6 +51,10 @@ def _positive_float(text: str) -> float:
     return _number(text, float, lambda v: 0 < v < float("inf"), "positive and finite")
 
 
+def _nonnegative_float(text: str) -> float:
+    return _number(text, float, lambda v: 0 <= v < float("inf"), ">= 0 and finite")
+
+
 def _cmd_codegen(args) -> int:
     from emmae.codegen import Registry, compile_shared, generate_c
     from emmae.codegen.generate import library_suffix
@@ -219,6 +223,8 @@ def _cmd_replay(args) -> int:
         st.Rv = tuple(args.Rv)
     if args.q_delta is not None:
         st.q_delta = args.q_delta
+    if args.q_isolated is not None:
+        st.q_isolated = args.q_isolated
     st.validate()
     fs = _functions(args.aircraft, st.measurement)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
@@ -428,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--q-delta", type=_positive_float, default=None, metavar="Q",
                    help="process noise intensity of the estimated deflections [rad^2/s] (None: the preset's; "
                         "1e-4 by default; 1e-3 follows floating surfaces)")
+    s.add_argument("--q-isolated", type=_nonnegative_float, default=None, metavar="Q",
+                   help="process noise intensity of a declared fault's deflection in its own filter [rad^2/s] "
+                        "(None: the preset's; 0 keeps q-delta, the paper's)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

@@ -474,8 +474,23 @@ class StepBuilder:
         return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
                 "U": self._bank_inputs_U(u, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
-                "qd": s["q_delta"] * dt, "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
+                "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
                 "floor": s["floor_value"]}
+
+    def _deflection_noise(self, X, dt):
+        """Per-step process noise of each filter's deflection state [rad^2]: ``q_delta`` dt,
+        except in the own filter of a declared surface that estimates it alone (filter i of
+        the isolated first fault i, or of any declared surface without second-fault
+        handling), which has max(``q_isolated``, ``q_delta``) dt: the surface has failed,
+        and a floating one moves faster than the hypothesis of a constant deflection allows
+        (followed there, it is not explained away by a second fault at a stale estimate)."""
+        s, nf = self.S, len(self.sizes)
+        base = s["q_delta"] * dt
+        if self.kind != "emmae":
+            return ca.vertcat(*([base] * nf))
+        iso = ca.fmax(s["q_isolated"], s["q_delta"]) * dt
+        alone = [ca.logic_and(X["declared"][i], ca.logic_or(X["first"] < 0, X["first"] == i)) for i in range(self.N)]
+        return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
 
     def _step_outputs(self, x, t, y, V, u_in, out):
         """The step's outputs from its inputs and the bank's outputs ``out``."""

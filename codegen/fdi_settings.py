@@ -151,6 +151,17 @@ class FdiSettings:
       once), at the price of a lock estimate twice as noisy and removals
       about 0.5 s slower; measured side by side in the ``diagnosis``
       campaign, it is an option.
+    * ``q_isolated`` gives a declared fault's own filter (the isolated
+      first fault's, the one that estimates it alone) a deflection process
+      noise of its own, 5e-4 rad^2/s: the surface has failed and may float.
+      With q_delta alone, an aileron floating +-8 deg lags its estimate and
+      the other aileron is declared a second fault at the stale frozen
+      value (the runs that declared a surface that did not fail in
+      ``robustness`` were mostly these).  Chosen on a tuning grid (seed 7,
+      150 faults per value) from 0, 3e-4, 5e-4, 7e-4, 1e-3 and 3e-3: false
+      declarations 12, 2, 0, 0, 0, 0 runs; lock estimate error 2 s after
+      isolation 0.12, 0.17, 0.22, 0.25, 0.30, 0.40 deg median; lock removal
+      0.19, 0.20, 0.21, 0.25, 0.26, 0.67 s median.  :meth:`paper` sets 0.
     * ``second_release`` goes beyond Sec. X (see
       :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
     """
@@ -162,6 +173,10 @@ class FdiSettings:
     q_delta: float = setting(1e-4, "rad^2/s", "not given",
                              "process noise intensity of each estimated deflection (1e-3 follows floating surfaces: "
                              "README, Diagnosis beyond the paper)", gt=0)
+    q_isolated: float = setting(5e-4, "rad^2/s", "beyond Sec. X",
+                                "process noise intensity of a declared fault's deflection in its own filter, at "
+                                "least q_delta (the surface has failed and may float); 0, the paper's, keeps q_delta",
+                                ge=0)
     Rv: tuple = setting(SENSOR_RV, "rad^2/s^2, rad^2 (vane-less: m^2/s^4 for a_y a_z)",
                         "Sec. VI.A gives diag(0.1 I3, 0.02 I2) (FdiSettings.paper())",
                         "measurement noise variance of the measurement set's five signals (p q r alpha beta, or "
@@ -229,11 +244,13 @@ class FdiSettings:
     @classmethod
     def paper(cls) -> "FdiSettings":
         """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
-        paper's measurement noise, no probe and no second-fault release."""
+        paper's measurement noise, no probe, no second-fault release and one deflection process
+        noise for every filter."""
         s = cls()
         s.supervisor.enabled = True
         s.supervisor.probe_deg = 0.0
         s.second_release = False
+        s.q_isolated = 0.0
         s.Rv = PAPER_RV
         return s
 

@@ -300,8 +300,8 @@ class Registry:
         Inputs: stacked corrected states and covariances of step k-1, prior
         probabilities, y_k, the inputs of step k-1 (one column per filter:
         ``U[:, i]`` is what filter i is fed, Sec. X), V_{k-1}, Ts, the
-        per-step process noise variances Rw (5 states) and qd (deflection
-        states), the measurement noise variances Rv (5), the floor (diagonal
+        per-step process noise variances Rw (5 states) and qd (the deflection
+        state of each filter), the measurement noise variances Rv (5), the floor (diagonal
         covariances: the structural zeros are skipped in the generated code).
         """
         m, nu = len(self.output), len(self.surfaces)
@@ -315,7 +315,7 @@ class Registry:
         Pv = _sym("P", sum(s * s for s in sizes))
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
-        Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", 1), _sym("Rv", m), _sym("floor", 1)
+        Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
         zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
@@ -326,7 +326,7 @@ class Registry:
             inputs = [U[:, k], V]
             if lam is not None:
                 inputs.append(ca.SX(lam))
-            Q = ca.diag(ca.vertcat(Rw, *([qd] * (n - 5))))
+            Q = ca.diag(ca.vertcat(Rw, *([qd[k]] * (n - 5))))
             z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv),
                                                                 self.covariance_update)
             Ss.append(S)

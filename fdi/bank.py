@@ -195,7 +195,7 @@ class FilterBank(BankViews):
             f = self._f
             f.arg("Ts")[0] = dt
             f.arg("Rw")[:] = self._Rw * dt
-            f.arg("qd")[0] = self.settings.q_delta * dt
+            f.arg("qd")[:] = self.settings.q_delta * dt
             self._dt = dt
 
     @property

@@ -221,12 +221,13 @@ def test_replay_in_small_blocks_and_without_a_compiler_writes_the_same_files(fli
 
 def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     """--preset paper is the paper's configuration: on a single fault (no second-fault release at
-    work, no excitation offline) it is the defaults with the paper's Rv; a bad variance is a
-    one-line error."""
+    work, no excitation offline) it is the defaults with the paper's Rv and one deflection process
+    noise (--q-isolated 0); a bad variance is a one-line error."""
     paper = emmae("replay", flight_log, "--out", tmp_path / "paper", "--preset", "paper", "--supervisor")
-    rv = emmae("replay", flight_log, "--out", tmp_path / "rv", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02")
+    rv = emmae("replay", flight_log, "--out", tmp_path / "rv", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
+               "--q-isolated", "0")
     q = emmae("replay", flight_log, "--out", tmp_path / "q", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
-              "--q-delta", "1e-3")
+              "--q-delta", "1e-3", "--q-isolated", "0")
     default = emmae("replay", flight_log, "--out", tmp_path / "default", "--supervisor")
     assert paper.returncode == rv.returncode == default.returncode == 0, (paper.stderr, rv.stderr)
     assert (tmp_path / "paper" / "fdi.csv").read_bytes() == (tmp_path / "rv" / "fdi.csv").read_bytes()
@@ -237,6 +238,9 @@ def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     assert not (tmp_path / "bad").exists()
     bad = emmae("replay", flight_log, "--out", tmp_path / "bad", "--q-delta", "0")
     assert bad.returncode == 2 and "q-delta" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "bad").exists()
+    bad = emmae("replay", flight_log, "--out", tmp_path / "bad", "--q-isolated", "-1e-3")
+    assert bad.returncode == 2 and "q-isolated" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "bad").exists()
 
 

@@ -48,8 +48,8 @@ def random_input(name, sparsity, rng):
         return np.array([rng.uniform(15, 45)])
     if name in ("Ts", "dt"):
         return np.array([0.01])
-    if name == "qd":
-        return np.array([1e-4])
+    if name == "qd":  # a bank's deflection noise, one entry per filter
+        return rng.uniform(1e-5, 1e-3, n)
     if name == "floor":
         return np.array([1e-3])
     if name == "p_prior":

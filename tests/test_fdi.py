@@ -208,35 +208,37 @@ def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled)
 
 
 @pytest.mark.parametrize("surface", ["da1", "da2"])
-def test_with_q_delta_1e_3_a_floating_first_fault_is_followed_not_explained_away(compiled, surface):
-    """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with the default q_delta = 1e-4
-    the deflection estimate lags (median error over 1 deg) and the other aileron is declared a
-    second fault in every run; with q_delta = 1e-3 the estimate follows the float (under 0.7 deg)
-    and nothing but the floating surface is declared."""
+def test_a_floating_first_fault_is_followed_not_explained_away(compiled, surface):
+    """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with q_delta = 1e-4 in every
+    filter (q_isolated = 0) the deflection estimate lags (median error over 1 deg) and the other
+    aileron is declared a second fault in every run; with the defaults (the declared fault's own
+    filter at q_isolated = 5e-4) and with q_delta = 1e-3 the estimate follows the float (under
+    0.7 deg) and nothing but the floating surface is declared."""
     other = {"da1": "da2", "da2": "da1"}[surface]
     i = SURFACES.index(surface)
-    for q in (1e-3, None):
+    for kw in ({"q_isolated": 0.0}, {}, {"q_delta": 1e-3}):
         for seed in (1, 2, 3):
-            kw = {} if q is None else {"q_delta": q}
             r = closed_loop(compiled, [Fault(surface, "float_sine", 10.0, 40.0, amplitude=8 * DEG, period=10.0)],
                             45.0, seed=seed, **kw)
             declared = [e.surface for e in r.events if e.kind == "declared"]
             k = (r.t > 15.0) & (r.t < 40.0)
             err = np.degrees(np.median(np.abs(r.fdi_dhat[k, i] - r["true_" + surface][k])))
-            if q is None:
+            if kw.get("q_isolated") == 0.0:
                 assert other in declared and err > 1.0, (r.events, err)
             else:
-                assert declared == [surface] and err < 0.7, (r.events, err)
+                assert declared == [surface] and err < 0.7, (kw, r.events, err)
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_with_q_delta_1e_3_fast_floats_are_declared_once(compiled, seed):
     """The elevator floating +-6 deg with a 1.5 s period beats against the 1 Hz excitation: with
-    the default q_delta = 1e-4 it is declared and removed several times in a run; with 1e-3 once."""
+    q_delta = 1e-4 in every filter (q_isolated = 0) it is declared and removed several times in a
+    run; with q_delta = 1e-3 once.  (The defaults are in between: once on seed 1, two and three
+    times on seeds 2 and 3.)"""
     fault = [Fault("de1", "float_sine", 10.0, 40.0, amplitude=6 * DEG, period=1.5)]
     r = closed_loop(compiled, fault, 45.0, seed=seed, q_delta=1e-3)
     assert [(e.surface, e.kind) for e in r.events] == [("de1", "declared"), ("de1", "removed")], r.events
-    r = closed_loop(compiled, fault, 45.0, seed=seed)
+    r = closed_loop(compiled, fault, 45.0, seed=seed, q_isolated=0.0)
     assert sum(e.kind == "declared" for e in r.events) > 1, r.events
 
 

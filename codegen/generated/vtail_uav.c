@@ -406,7 +406,7 @@ static const casadi_int casadi_s13[3] = {169, 1, 1};
 static const casadi_int casadi_s14[3] = {4, 5, 1};
 static const casadi_int casadi_s15[3] = {5, 25, 1};
 static const casadi_int casadi_s16[3] = {44, 1, 1};
-static const casadi_int casadi_s17[3] = {36, 1, 1};
+static const casadi_int casadi_s17[3] = {37, 1, 1};
 static const casadi_int casadi_s18[3] = {265, 1, 1};
 static const casadi_int casadi_s19[3] = {65, 1, 1};
 static const casadi_int casadi_s20[3] = {325, 1, 1};
@@ -36450,7 +36450,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_rv2_ekf_work_bytes(casadi_int *sz_arg, c
   return 0;
 }
 
-/* vtail_uav_emmae_bank:(Z_prev[29],P_prev[169],p_prior[5],y[5],U[4x5],V,Ts,Rw[5],qd,Rv[5],floor)->(Z[29],P[169],p[5],xhat[5],R[5x5],loglik[5],dhat[4],S[5x25]) */
+/* vtail_uav_emmae_bank:(Z_prev[29],P_prev[169],p_prior[5],y[5],U[4x5],V,Ts,Rw[5],qd[5],Rv[5],floor)->(Z[29],P[169],p[5],xhat[5],R[5x5],loglik[5],dhat[4],S[5x25]) */
 static int casadi_f120(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -41236,7 +41236,7 @@ static int casadi_f120(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[1]!=0) res[1][57]=a153;
   if (res[1]!=0) res[1][58]=a159;
   if (res[1]!=0) res[1][59]=a169;
-  a169=arg[8]? arg[8][0] : 0;
+  a169=arg[8]? arg[8][1] : 0;
   a174=(a174+a169);
   a152=casadi_sq(a152);
   a198=casadi_sq(a198);
@@ -41484,7 +41484,8 @@ static int casadi_f120(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[1]!=0) res[1][93]=a231;
   if (res[1]!=0) res[1][94]=a237;
   if (res[1]!=0) res[1][95]=a247;
-  a252=(a252+a169);
+  a247=arg[8]? arg[8][2] : 0;
+  a252=(a252+a247);
   a230=casadi_sq(a230);
   a274=casadi_sq(a274);
   a230=(a230+a274);
@@ -41731,7 +41732,8 @@ static int casadi_f120(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[1]!=0) res[1][129]=a307;
   if (res[1]!=0) res[1][130]=a313;
   if (res[1]!=0) res[1][131]=a323;
-  a328=(a328+a169);
+  a323=arg[8]? arg[8][3] : 0;
+  a328=(a328+a323);
   a306=casadi_sq(a306);
   a352=casadi_sq(a352);
   a306=(a306+a352);
@@ -41978,7 +41980,8 @@ static int casadi_f120(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[1]!=0) res[1][165]=a018;
   if (res[1]!=0) res[1][166]=a338;
   if (res[1]!=0) res[1][167]=a384;
-  a389=(a389+a169);
+  a384=arg[8]? arg[8][4] : 0;
+  a389=(a389+a384);
   a017=casadi_sq(a017);
   a403=casadi_sq(a403);
   a017=(a017+a403);
@@ -42681,7 +42684,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_emmae_bank_sparsity_in(casadi_i
     case 5: return casadi_s2;
     case 6: return casadi_s2;
     case 7: return casadi_s0;
-    case 8: return casadi_s2;
+    case 8: return casadi_s0;
     case 9: return casadi_s0;
     case 10: return casadi_s2;
     default: return 0;
@@ -42718,7 +42721,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[36])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[37])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
 static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -42734,9 +42737,9 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a05=(a03-a04);
   a05=(a02?a05:0);
   a02=(!a02);
-  a06=arg[4]? arg[4][22] : 0;
+  a06=arg[4]? arg[4][23] : 0;
   a07=(a06!=a01);
-  a08=arg[4]? arg[4][21] : 0;
+  a08=arg[4]? arg[4][22] : 0;
   a09=(a08!=a01);
   a07=(a07&&a09);
   a09=(a01<=a00);
@@ -42811,12 +42814,12 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=(a19?a22:0);
   a17=(a17+a19);
   if (res[0]!=0) res[0][3]=a17;
-  a19=arg[4]? arg[4][34] : 0;
+  a19=arg[4]? arg[4][35] : 0;
   a22=arg[0]? arg[0][9] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a23=(a01<a07);
   a24=6.2831853071795862e+00;
-  a25=arg[4]? arg[4][33] : 0;
+  a25=arg[4]? arg[4][34] : 0;
   a24=(a24*a25);
   a24=(1./a24);
   a24=(a24+a07);
@@ -42830,7 +42833,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a22=(a22+a23);
   a23=(a19<a22);
   a25=arg[0]? arg[0][4] : 0;
-  a26=arg[4]? arg[4][35] : 0;
+  a26=arg[4]? arg[4][36] : 0;
   a27=(a22<a26);
   a27=(!a27);
   a25=(a25&&a27);
@@ -42885,7 +42888,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][11]=a25;
   if (res[0]!=0) res[0][12]=a27;
   if (res[0]!=0) res[0][13]=a28;
-  a28=arg[4]? arg[4][15] : 0;
+  a28=arg[4]? arg[4][16] : 0;
   a27=(a28<a05);
   a25=arg[0]? arg[0][14] : 0;
   a25=(a25+a07);
@@ -42906,7 +42909,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=(a19+a07);
   a22=(a22?a19:0);
   if (res[0]!=0) res[0][17]=a22;
-  a19=arg[4]? arg[4][17] : 0;
+  a19=arg[4]? arg[4][18] : 0;
   a24=(a05<a19);
   a26=arg[0]? arg[0][18] : 0;
   a26=(a26+a07);
@@ -42927,7 +42930,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a31=(a31+a07);
   a30=(a30?a31:0);
   if (res[0]!=0) res[0][21]=a30;
-  a31=arg[4]? arg[4][24] : 0;
+  a31=arg[4]? arg[4][25] : 0;
   a32=(a31<a05);
   a33=arg[0]? arg[0][22] : 0;
   a33=(a33+a07);
@@ -42969,12 +42972,12 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a31=(a31?a39:0);
   if (res[0]!=0) res[0][29]=a31;
   a39=(!a09);
-  a07=arg[4]? arg[4][16] : 0;
+  a07=arg[4]? arg[4][17] : 0;
   a27=(a07<=a27);
   a39=(a39&&a27);
   a27=(a28<a05);
   a39=(a39&&a27);
-  a27=arg[4]? arg[4][18] : 0;
+  a27=arg[4]? arg[4][19] : 0;
   a24=(a27<=a24);
   a24=(a09&&a24);
   a05=(a05<a19);
@@ -43022,12 +43025,12 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a17=(a20&&a17);
   a17=(a23||a17);
   if (res[0]!=0) res[0][33]=a17;
-  a19=arg[4]? arg[4][23] : 0;
+  a19=arg[4]? arg[4][24] : 0;
   a30=arg[0]? arg[0][34] : 0;
-  a07=arg[4]? arg[4][25] : 0;
+  a07=arg[4]? arg[4][26] : 0;
   a33=(a07<=a33);
   a30=(a30||a33);
-  a33=arg[4]? arg[4][26] : 0;
+  a33=arg[4]? arg[4][27] : 0;
   a32=(a33<=a32);
   a32=(!a32);
   a30=(a30&&a32);
@@ -43579,7 +43582,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* vtail_uav_emmae_init:(settings[36])->(state[265]) */
+/* vtail_uav_emmae_init:(settings[37])->(state[265]) */
 static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -43783,7 +43786,7 @@ static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][197]=a0;
   a1=1.;
   a2=4.;
-  a3=arg[0]? arg[0][12] : 0;
+  a3=arg[0]? arg[0][13] : 0;
   a2=(a2*a3);
   a2=(a1-a2);
   if (res[0]!=0) res[0][198]=a2;
@@ -43929,7 +43932,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_step:(state[265],t,y[5],V,u_prev[4],settings[36])->(state_next[265],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+/* vtail_uav_emmae_step:(state[265],t,y[5],V,u_prev[4],settings[37])->(state_next[265],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
 static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -44017,7 +44020,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a013=casadi_fabs(a012);
   a013=(a013<=a002);
   a001=(a001&&a013);
-  a013=arg[5]? arg[5][19] : 0;
+  a013=arg[5]? arg[5][20] : 0;
   a013=(a013<=a003);
   a013=(a001&&a013);
   a014=arg[0]? arg[0][262] : 0;
@@ -44030,7 +44033,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a019=(a000-a018);
   a020=(a015<a019);
   a017=(a017&&a020);
-  a020=arg[5]? arg[5][20] : 0;
+  a020=arg[5]? arg[5][21] : 0;
   a020=(a020<a019);
   a021=(a017&&a020);
   a022=(a016||a021);
@@ -44044,9 +44047,9 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a029=casadi_sq(a028);
   a030=(a027*a029);
   a031=3.3950000000000001e-02;
-  a032=arg[5]? arg[5][22] : 0;
+  a032=arg[5]? arg[5][23] : 0;
   a033=(a032!=a015);
-  a034=arg[5]? arg[5][21] : 0;
+  a034=arg[5]? arg[5][22] : 0;
   a035=(a034!=a015);
   a033=(a033&&a035);
   a035=arg[0]? arg[0][254] : 0;
@@ -44269,7 +44272,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a107=arg[5]? arg[5][1] : 0;
   a107=(a107*a018);
   a089=(a089+a107);
-  a111=arg[5]? arg[5][7] : 0;
+  a111=arg[5]? arg[5][8] : 0;
   a112=(a089+a111);
   a113=(1./a112);
   a113=sqrt(a113);
@@ -44367,7 +44370,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a125=arg[5]? arg[5][2] : 0;
   a125=(a125*a018);
   a132=(a132+a125);
-  a142=arg[5]? arg[5][8] : 0;
+  a142=arg[5]? arg[5][9] : 0;
   a143=(a132+a142);
   a144=casadi_sq(a136);
   a144=(a143-a144);
@@ -44495,7 +44498,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a103=arg[5]? arg[5][3] : 0;
   a103=(a103*a018);
   a088=(a088+a103);
-  a099=arg[5]? arg[5][9] : 0;
+  a099=arg[5]? arg[5][10] : 0;
   a098=(a088+a099);
   a149=casadi_sq(a039);
   a149=(a098-a149);
@@ -44586,7 +44589,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a134=arg[5]? arg[5][4] : 0;
   a134=(a134*a018);
   a100=(a100+a134);
-  a104=arg[5]? arg[5][10] : 0;
+  a104=arg[5]? arg[5][11] : 0;
   a159=(a100+a104);
   a160=casadi_sq(a137);
   a160=(a159-a160);
@@ -44692,7 +44695,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a106=arg[5]? arg[5][5] : 0;
   a106=(a106*a018);
   a110=(a110+a106);
-  a163=arg[5]? arg[5][11] : 0;
+  a163=arg[5]? arg[5][12] : 0;
   a158=(a110+a163);
   a030=casadi_sq(a095);
   a030=(a158-a030);
@@ -44881,7 +44884,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a173=(a024?a070:0);
   a167=(a167+a173);
   if (res[0]!=0) res[0][4]=a167;
-  a173=arg[5]? arg[5][18] : 0;
+  a173=arg[5]? arg[5][19] : 0;
   a148=(a035==a015);
   a092=arg[0]? arg[0][198] : 0;
   a129=(a022?a092:0);
@@ -47608,7 +47611,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a387=exp(a387);
   a433=(a433+a387);
   a092=(a092/a433);
-  a139=arg[5]? arg[5][12] : 0;
+  a139=arg[5]? arg[5][13] : 0;
   a113=(a092<a139);
   a421=(a113?a139:0);
   a415=(!a113);
@@ -47897,7 +47900,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a051=(a051+a113);
   a148=(a148?a051:0);
   a415=(a415+a148);
-  a148=arg[5]? arg[5][17] : 0;
+  a148=arg[5]? arg[5][18] : 0;
   a051=(a415<a148);
   a113=arg[0]? arg[0][234] : 0;
   a160=(!a016);
@@ -47943,8 +47946,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a162=(a157<a148);
   a423=(a423&&a162);
   a162=(!a036);
-  a250=arg[5]? arg[5][16] : 0;
-  a043=arg[5]? arg[5][15] : 0;
+  a250=arg[5]? arg[5][17] : 0;
+  a043=arg[5]? arg[5][16] : 0;
   a408=(a043<a415);
   a082=arg[0]? arg[0][230] : 0;
   a082=(a082+a160);
@@ -48781,12 +48784,12 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a156=(a035==a052);
   a078=(a156?a279:0);
   a156=(!a156);
-  a035=(a035==a059);
-  a079=(a035?a354:0);
-  a035=(!a035);
-  a035=(a035?a174:0);
-  a079=(a079+a035);
-  a156=(a156?a079:0);
+  a079=(a035==a059);
+  a411=(a079?a354:0);
+  a079=(!a079);
+  a079=(a079?a174:0);
+  a411=(a411+a079);
+  a156=(a156?a411:0);
   a078=(a078+a156);
   a493=(a493?a078:0);
   a151=(a151+a493);
@@ -48962,35 +48965,35 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a156=(a317*a057);
   a156=(a313-a156);
   a156=(a156*a306);
-  a079=(a156*a318);
-  a078=(a078+a079);
-  a079=(a268*a057);
-  a079=(a274-a079);
-  a035=(a319*a156);
-  a079=(a079-a035);
-  a079=(a079*a285);
-  a035=(a079*a323);
-  a078=(a078+a035);
-  a035=casadi_sq(a316);
-  a035=(a281-a035);
-  a411=(a321*a156);
-  a035=(a035-a411);
-  a411=(a296*a079);
-  a035=(a035-a411);
-  a035=(a035*a291);
-  a411=(a035*a315);
+  a411=(a156*a318);
   a078=(a078+a411);
-  a411=(a297*a057);
-  a411=(a283-a411);
-  a033=(a320*a156);
-  a411=(a411-a033);
-  a033=(a298*a079);
-  a411=(a411-a033);
-  a033=(a325*a035);
-  a411=(a411-a033);
-  a411=(a411*a282);
-  a033=(a411*a292);
+  a411=(a268*a057);
+  a411=(a274-a411);
+  a079=(a319*a156);
+  a411=(a411-a079);
+  a411=(a411*a285);
+  a079=(a411*a323);
+  a078=(a078+a079);
+  a079=casadi_sq(a316);
+  a079=(a281-a079);
+  a033=(a321*a156);
+  a079=(a079-a033);
+  a033=(a296*a411);
+  a079=(a079-a033);
+  a079=(a079*a291);
+  a033=(a079*a315);
   a078=(a078+a033);
+  a033=(a297*a057);
+  a033=(a283-a033);
+  a128=(a320*a156);
+  a033=(a033-a128);
+  a128=(a298*a411);
+  a033=(a033-a128);
+  a128=(a325*a079);
+  a033=(a033-a128);
+  a033=(a033*a282);
+  a128=(a033*a292);
+  a078=(a078+a128);
   a305=(a305+a078);
   a078=(a024?a305:0);
   a250=(a250+a078);
@@ -49184,38 +49187,38 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a009=(a022?a007:0);
   a323=(a336*a375);
   a078=(a323*a376);
-  a033=(a393*a323);
-  a033=(a389-a033);
-  a033=(a033*a380);
-  a128=(a033*a394);
-  a078=(a078+a128);
-  a128=(a327*a323);
-  a128=(a349-a128);
-  a118=(a395*a033);
-  a128=(a128-a118);
-  a128=(a128*a360);
-  a118=(a128*a399);
+  a128=(a393*a323);
+  a128=(a389-a128);
+  a128=(a128*a380);
+  a118=(a128*a394);
   a078=(a078+a118);
-  a118=casadi_sq(a392);
-  a118=(a356-a118);
-  a085=(a397*a033);
+  a118=(a327*a323);
+  a118=(a349-a118);
+  a085=(a395*a128);
   a118=(a118-a085);
-  a085=(a371*a128);
-  a118=(a118-a085);
-  a118=(a118*a366);
-  a085=(a118*a391);
+  a118=(a118*a360);
+  a085=(a118*a399);
   a078=(a078+a085);
-  a085=(a372*a323);
-  a085=(a358-a085);
-  a026=(a396*a033);
+  a085=casadi_sq(a392);
+  a085=(a356-a085);
+  a026=(a397*a128);
   a085=(a085-a026);
-  a026=(a373*a128);
+  a026=(a371*a118);
   a085=(a085-a026);
-  a026=(a401*a118);
-  a085=(a085-a026);
-  a085=(a085*a357);
-  a026=(a085*a367);
+  a085=(a085*a366);
+  a026=(a085*a391);
   a078=(a078+a026);
+  a026=(a372*a323);
+  a026=(a358-a026);
+  a412=(a396*a128);
+  a026=(a026-a412);
+  a412=(a373*a118);
+  a026=(a026-a412);
+  a412=(a401*a085);
+  a026=(a026-a412);
+  a026=(a026*a357);
+  a412=(a026*a367);
+  a078=(a078+a412);
   a177=(a177+a078);
   a078=(a024?a177:0);
   a009=(a009+a078);
@@ -49499,7 +49502,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a461=(a461?a214:0);
   a167=(a167+a461);
   if (res[0]!=0) res[0][28]=a167;
-  a167=arg[5]? arg[5][13] : 0;
+  a167=arg[5]? arg[5][14] : 0;
   a461=(a022?a167:0);
   a214=(!a022);
   a024=casadi_sq(a114);
@@ -50000,12 +50003,23 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][86]=a476;
   if (res[0]!=0) res[0][87]=a137;
   if (res[0]!=0) res[0][88]=a461;
-  a461=arg[5]? arg[5][14] : 0;
+  a461=arg[5]? arg[5][15] : 0;
   a137=(a022?a461:0);
   a476=(!a022);
-  a171=arg[5]? arg[5][6] : 0;
-  a171=(a171*a018);
-  a221=(a221+a171);
+  a171=(a035<a015);
+  a428=(a035==a015);
+  a171=(a171||a428);
+  a171=(a036&&a171);
+  a428=arg[5]? arg[5][7] : 0;
+  a483=arg[5]? arg[5][6] : 0;
+  a428=casadi_fmax(a428,a483);
+  a428=(a428*a018);
+  a492=(a171?a428:0);
+  a171=(!a171);
+  a483=(a483*a018);
+  a171=(a171?a483:0);
+  a492=(a492+a171);
+  a221=(a221+a492);
   a222=casadi_sq(a222);
   a241=casadi_sq(a241);
   a222=(a222+a241);
@@ -50064,29 +50078,29 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a190=(a057*a047);
   a241=(a156*a092);
   a190=(a190+a241);
-  a241=(a079*a053);
+  a241=(a411*a053);
   a190=(a190+a241);
-  a241=(a035*a450);
+  a241=(a079*a450);
   a190=(a190+a241);
-  a241=(a411*a446);
+  a241=(a033*a446);
   a190=(a190+a241);
   a190=(a261-a190);
   a240=(a240?a190:0);
   if (res[0]!=0) res[0][93]=a240;
   a241=(!a022);
-  a018=(a300*a047);
-  a428=(a317*a092);
-  a018=(a018+a428);
-  a428=(a268*a053);
-  a018=(a018+a428);
-  a428=(a316*a450);
-  a018=(a018+a428);
-  a428=(a297*a446);
-  a018=(a018+a428);
-  a018=(a258-a018);
-  a241=(a241?a018:0);
+  a492=(a300*a047);
+  a171=(a317*a092);
+  a492=(a492+a171);
+  a171=(a268*a053);
+  a492=(a492+a171);
+  a171=(a316*a450);
+  a492=(a492+a171);
+  a171=(a297*a446);
+  a492=(a492+a171);
+  a492=(a258-a492);
+  a241=(a241?a492:0);
   if (res[0]!=0) res[0][94]=a241;
-  a428=(!a022);
+  a171=(!a022);
   a047=(a277*a047);
   a092=(a231*a092);
   a047=(a047+a092);
@@ -50097,8 +50111,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a446=(a289*a446);
   a047=(a047+a446);
   a267=(a267-a047);
-  a428=(a428?a267:0);
-  if (res[0]!=0) res[0][95]=a428;
+  a171=(a171?a267:0);
+  if (res[0]!=0) res[0][95]=a171;
   if (res[0]!=0) res[0][96]=a137;
   a137=(a022?a167:0);
   a047=(!a022);
@@ -50132,29 +50146,29 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a450=(a057*a452);
   a053=(a156*a441);
   a450=(a450+a053);
-  a053=(a079*a082);
+  a053=(a411*a082);
   a450=(a450+a053);
-  a053=(a035*a038);
+  a053=(a079*a038);
   a450=(a450+a053);
-  a053=(a411*a072);
+  a053=(a033*a072);
   a450=(a450+a053);
   a450=(a313-a450);
   a446=(a446?a450:0);
   if (res[0]!=0) res[0][99]=a446;
   a053=(!a022);
   a092=(a300*a452);
-  a483=(a317*a441);
-  a092=(a092+a483);
-  a483=(a268*a082);
-  a092=(a092+a483);
-  a483=(a316*a038);
-  a092=(a092+a483);
-  a483=(a297*a072);
-  a092=(a092+a483);
+  a018=(a317*a441);
+  a092=(a092+a018);
+  a018=(a268*a082);
+  a092=(a092+a018);
+  a018=(a316*a038);
+  a092=(a092+a018);
+  a018=(a297*a072);
+  a092=(a092+a018);
   a092=(a287-a092);
   a053=(a053?a092:0);
   if (res[0]!=0) res[0][100]=a053;
-  a483=(!a022);
+  a018=(!a022);
   a452=(a277*a452);
   a441=(a231*a441);
   a452=(a452+a441);
@@ -50165,8 +50179,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a072=(a289*a072);
   a452=(a452+a072);
   a303=(a303-a452);
-  a483=(a483?a303:0);
-  if (res[0]!=0) res[0][101]=a483;
+  a018=(a018?a303:0);
+  if (res[0]!=0) res[0][101]=a018;
   if (res[0]!=0) res[0][102]=a222;
   if (res[0]!=0) res[0][103]=a137;
   a137=(a022?a167:0);
@@ -50188,11 +50202,11 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a222=(a057*a387);
   a452=(a156*a174);
   a222=(a222+a452);
-  a452=(a079*a043);
+  a452=(a411*a043);
   a222=(a222+a452);
-  a452=(a035*a151);
+  a452=(a079*a151);
   a222=(a222+a452);
-  a452=(a411*a493);
+  a452=(a033*a493);
   a222=(a222+a452);
   a222=(a274-a222);
   a137=(a137?a222:0);
@@ -50231,11 +50245,11 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a240=casadi_sq(a057);
   a387=casadi_sq(a156);
   a240=(a240+a387);
+  a387=casadi_sq(a411);
+  a240=(a240+a387);
   a387=casadi_sq(a079);
   a240=(a240+a387);
-  a387=casadi_sq(a035);
-  a240=(a240+a387);
-  a387=casadi_sq(a411);
+  a387=casadi_sq(a033);
   a240=(a240+a387);
   a281=(a281-a240);
   a446=(a446?a281:0);
@@ -50245,11 +50259,11 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a446=(a300*a057);
   a240=(a317*a156);
   a446=(a446+a240);
-  a240=(a268*a079);
+  a240=(a268*a411);
   a446=(a446+a240);
-  a240=(a316*a035);
+  a240=(a316*a079);
   a446=(a446+a240);
-  a240=(a297*a411);
+  a240=(a297*a033);
   a446=(a446+a240);
   a446=(a283-a446);
   a137=(a137?a446:0);
@@ -50258,12 +50272,12 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a057=(a277*a057);
   a156=(a231*a156);
   a057=(a057+a156);
-  a079=(a273*a079);
-  a057=(a057+a079);
-  a035=(a322*a035);
-  a057=(a057+a035);
-  a411=(a289*a411);
+  a411=(a273*a411);
   a057=(a057+a411);
+  a079=(a322*a079);
+  a057=(a057+a079);
+  a033=(a289*a033);
+  a057=(a057+a033);
   a284=(a284-a057);
   a240=(a240?a284:0);
   if (res[0]!=0) res[0][113]=a240;
@@ -50299,14 +50313,22 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a294=(a294-a300);
   a137=(a137?a294:0);
   if (res[0]!=0) res[0][119]=a137;
-  if (res[0]!=0) res[0][120]=a428;
-  if (res[0]!=0) res[0][121]=a483;
+  if (res[0]!=0) res[0][120]=a171;
+  if (res[0]!=0) res[0][121]=a018;
   if (res[0]!=0) res[0][122]=a038;
   if (res[0]!=0) res[0][123]=a240;
   if (res[0]!=0) res[0][124]=a137;
   a137=(a022?a461:0);
   a240=(!a022);
-  a299=(a299+a171);
+  a038=(a035<a015);
+  a018=(a035==a046);
+  a038=(a038||a018);
+  a038=(a044&&a038);
+  a018=(a038?a428:0);
+  a038=(!a038);
+  a038=(a038?a483:0);
+  a018=(a018+a038);
+  a299=(a299+a018);
   a277=casadi_sq(a277);
   a231=casadi_sq(a231);
   a277=(a277+a231);
@@ -50363,31 +50385,31 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][128]=a277;
   a322=(!a022);
   a273=(a323*a250);
-  a231=(a033*a292);
+  a231=(a128*a292);
   a273=(a273+a231);
-  a231=(a128*a282);
+  a231=(a118*a282);
   a273=(a273+a231);
-  a231=(a118*a325);
+  a231=(a085*a325);
   a273=(a273+a231);
-  a231=(a085*a298);
+  a231=(a026*a298);
   a273=(a273+a231);
   a273=(a336-a273);
   a322=(a322?a273:0);
   if (res[0]!=0) res[0][129]=a322;
   a231=(!a022);
-  a038=(a375*a250);
-  a483=(a393*a292);
-  a038=(a038+a483);
-  a483=(a327*a282);
-  a038=(a038+a483);
-  a483=(a392*a325);
-  a038=(a038+a483);
-  a483=(a372*a298);
-  a038=(a038+a483);
-  a038=(a333-a038);
-  a231=(a231?a038:0);
+  a018=(a375*a250);
+  a038=(a393*a292);
+  a018=(a018+a038);
+  a038=(a327*a282);
+  a018=(a018+a038);
+  a038=(a392*a325);
+  a018=(a018+a038);
+  a038=(a372*a298);
+  a018=(a018+a038);
+  a018=(a333-a018);
+  a231=(a231?a018:0);
   if (res[0]!=0) res[0][130]=a231;
-  a483=(!a022);
+  a038=(!a022);
   a250=(a352*a250);
   a292=(a384*a292);
   a250=(a250+a292);
@@ -50398,8 +50420,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a298=(a364*a298);
   a250=(a250+a298);
   a342=(a342-a250);
-  a483=(a483?a342:0);
-  if (res[0]!=0) res[0][131]=a483;
+  a038=(a038?a342:0);
+  if (res[0]!=0) res[0][131]=a038;
   if (res[0]!=0) res[0][132]=a137;
   a137=(a022?a167:0);
   a250=(!a022);
@@ -50431,31 +50453,31 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][134]=a137;
   a298=(!a022);
   a325=(a323*a301);
-  a282=(a033*a315);
+  a282=(a128*a315);
   a325=(a325+a282);
-  a282=(a128*a291);
+  a282=(a118*a291);
   a325=(a325+a282);
-  a282=(a118*a296);
+  a282=(a085*a296);
   a325=(a325+a282);
-  a282=(a085*a321);
+  a282=(a026*a321);
   a325=(a325+a282);
   a325=(a389-a325);
   a298=(a298?a325:0);
   if (res[0]!=0) res[0][135]=a298;
   a282=(!a022);
   a292=(a375*a301);
-  a428=(a393*a315);
-  a292=(a292+a428);
-  a428=(a327*a291);
-  a292=(a292+a428);
-  a428=(a392*a296);
-  a292=(a292+a428);
-  a428=(a372*a321);
-  a292=(a292+a428);
+  a171=(a393*a315);
+  a292=(a292+a171);
+  a171=(a327*a291);
+  a292=(a292+a171);
+  a171=(a392*a296);
+  a292=(a292+a171);
+  a171=(a372*a321);
+  a292=(a292+a171);
   a292=(a362-a292);
   a282=(a282?a292:0);
   if (res[0]!=0) res[0][136]=a282;
-  a428=(!a022);
+  a171=(!a022);
   a301=(a352*a301);
   a315=(a384*a315);
   a301=(a301+a315);
@@ -50466,8 +50488,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a321=(a364*a321);
   a301=(a301+a321);
   a378=(a378-a301);
-  a428=(a428?a378:0);
-  if (res[0]!=0) res[0][137]=a428;
+  a171=(a171?a378:0);
+  if (res[0]!=0) res[0][137]=a171;
   if (res[0]!=0) res[0][138]=a277;
   if (res[0]!=0) res[0][139]=a137;
   a137=(a022?a167:0);
@@ -50487,13 +50509,13 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][140]=a137;
   a137=(!a022);
   a277=(a323*a320);
-  a301=(a033*a285);
+  a301=(a128*a285);
   a277=(a277+a301);
-  a301=(a128*a319);
+  a301=(a118*a319);
   a277=(a277+a301);
-  a301=(a118*a318);
+  a301=(a085*a318);
   a277=(a277+a301);
-  a301=(a085*a306);
+  a301=(a026*a306);
   a277=(a277+a301);
   a277=(a349-a277);
   a137=(a137?a277:0);
@@ -50530,13 +50552,13 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a137=(a022?a167:0);
   a298=(!a022);
   a322=casadi_sq(a323);
-  a320=casadi_sq(a033);
-  a322=(a322+a320);
   a320=casadi_sq(a128);
   a322=(a322+a320);
   a320=casadi_sq(a118);
   a322=(a322+a320);
   a320=casadi_sq(a085);
+  a322=(a322+a320);
+  a320=casadi_sq(a026);
   a322=(a322+a320);
   a356=(a356-a322);
   a298=(a298?a356:0);
@@ -50544,27 +50566,27 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][147]=a137;
   a137=(!a022);
   a298=(a375*a323);
-  a322=(a393*a033);
+  a322=(a393*a128);
   a298=(a298+a322);
-  a322=(a327*a128);
+  a322=(a327*a118);
   a298=(a298+a322);
-  a322=(a392*a118);
+  a322=(a392*a085);
   a298=(a298+a322);
-  a322=(a372*a085);
+  a322=(a372*a026);
   a298=(a298+a322);
   a298=(a358-a298);
   a137=(a137?a298:0);
   if (res[0]!=0) res[0][148]=a137;
   a322=(!a022);
   a323=(a352*a323);
-  a033=(a384*a033);
-  a323=(a323+a033);
-  a128=(a348*a128);
+  a128=(a384*a128);
   a323=(a323+a128);
-  a118=(a398*a118);
+  a118=(a348*a118);
   a323=(a323+a118);
-  a085=(a364*a085);
+  a085=(a398*a085);
   a323=(a323+a085);
+  a026=(a364*a026);
+  a323=(a323+a026);
   a359=(a359-a323);
   a322=(a322?a359:0);
   if (res[0]!=0) res[0][149]=a322;
@@ -50600,13 +50622,21 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a369=(a369-a375);
   a137=(a137?a369:0);
   if (res[0]!=0) res[0][155]=a137;
-  if (res[0]!=0) res[0][156]=a483;
-  if (res[0]!=0) res[0][157]=a428;
+  if (res[0]!=0) res[0][156]=a038;
+  if (res[0]!=0) res[0][157]=a171;
   if (res[0]!=0) res[0][158]=a296;
   if (res[0]!=0) res[0][159]=a322;
   if (res[0]!=0) res[0][160]=a137;
   a137=(a022?a461:0);
   a322=(!a022);
+  a296=(a035<a015);
+  a171=(a035==a052);
+  a296=(a296||a171);
+  a296=(a050&&a296);
+  a171=(a296?a428:0);
+  a296=(!a296);
+  a296=(a296?a483:0);
+  a171=(a171+a296);
   a374=(a374+a171);
   a352=casadi_sq(a352);
   a384=casadi_sq(a384);
@@ -50676,19 +50706,19 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a398=(a398?a348:0);
   if (res[0]!=0) res[0][165]=a398;
   a384=(!a022);
-  a296=(a107*a011);
-  a428=(a175*a009);
-  a296=(a296+a428);
-  a428=(a403*a376);
-  a296=(a296+a428);
-  a428=(a146*a367);
-  a296=(a296+a428);
-  a428=(a430*a357);
-  a296=(a296+a428);
-  a296=(a083-a296);
-  a384=(a384?a296:0);
+  a171=(a107*a011);
+  a296=(a175*a009);
+  a171=(a171+a296);
+  a296=(a403*a376);
+  a171=(a171+a296);
+  a296=(a146*a367);
+  a171=(a171+a296);
+  a296=(a430*a357);
+  a171=(a171+a296);
+  a171=(a083-a171);
+  a384=(a384?a171:0);
   if (res[0]!=0) res[0][166]=a384;
-  a428=(!a022);
+  a296=(!a022);
   a011=(a063*a011);
   a009=(a383*a009);
   a011=(a011+a009);
@@ -50699,8 +50729,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a357=(a422*a357);
   a011=(a011+a357);
   a152=(a152-a011);
-  a428=(a428?a152:0);
-  if (res[0]!=0) res[0][167]=a428;
+  a296=(a296?a152:0);
+  if (res[0]!=0) res[0][167]=a296;
   if (res[0]!=0) res[0][168]=a137;
   a137=(a022?a167:0);
   a011=(!a022);
@@ -50745,18 +50775,18 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][171]=a357;
   a376=(!a022);
   a009=(a107*a462);
-  a483=(a175*a401);
-  a009=(a009+a483);
-  a483=(a403*a373);
-  a009=(a009+a483);
-  a483=(a146*a396);
-  a009=(a009+a483);
-  a483=(a430*a391);
-  a009=(a009+a483);
+  a038=(a175*a401);
+  a009=(a009+a038);
+  a038=(a403*a373);
+  a009=(a009+a038);
+  a038=(a146*a396);
+  a009=(a009+a038);
+  a038=(a430*a391);
+  a009=(a009+a038);
   a009=(a420-a009);
   a376=(a376?a009:0);
   if (res[0]!=0) res[0][172]=a376;
-  a483=(!a022);
+  a038=(!a022);
   a462=(a063*a462);
   a401=(a383*a401);
   a462=(a462+a401);
@@ -50767,8 +50797,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a391=(a422*a391);
   a462=(a462+a391);
   a119=(a119-a462);
-  a483=(a483?a119:0);
-  if (res[0]!=0) res[0][173]=a483;
+  a038=(a038?a119:0);
+  if (res[0]!=0) res[0][173]=a038;
   if (res[0]!=0) res[0][174]=a352;
   if (res[0]!=0) res[0][175]=a137;
   a137=(a022?a167:0);
@@ -50901,14 +50931,22 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a427=(a427-a107);
   a167=(a167?a427:0);
   if (res[0]!=0) res[0][191]=a167;
-  if (res[0]!=0) res[0][192]=a428;
-  if (res[0]!=0) res[0][193]=a483;
+  if (res[0]!=0) res[0][192]=a296;
+  if (res[0]!=0) res[0][193]=a038;
   if (res[0]!=0) res[0][194]=a396;
   if (res[0]!=0) res[0][195]=a398;
   if (res[0]!=0) res[0][196]=a167;
   a461=(a022?a461:0);
   a167=(!a022);
-  a432=(a432+a171);
+  a398=(a035<a015);
+  a035=(a035==a059);
+  a398=(a398||a035);
+  a398=(a058&&a398);
+  a428=(a398?a428:0);
+  a398=(!a398);
+  a398=(a398?a483:0);
+  a428=(a428+a398);
+  a432=(a432+a428);
   a063=casadi_sq(a063);
   a383=casadi_sq(a383);
   a063=(a063+a383);
@@ -50932,11 +50970,11 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a087=(a438?a041:0);
   a438=(!a438);
   a383=(a457==a059);
-  a171=(a383?a330:0);
+  a428=(a383?a330:0);
   a383=(!a383);
   a383=(a383?a129:0);
-  a171=(a171+a383);
-  a438=(a438?a171:0);
+  a428=(a428+a383);
+  a438=(a438?a428:0);
   a087=(a087+a438);
   a063=(a063?a087:0);
   a422=(a422+a063);
@@ -51114,11 +51152,11 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][217]=a157;
   if (res[0]!=0) res[0][218]=a443;
   if (res[0]!=0) res[0][219]=a121;
-  a153=arg[5]? arg[5][34] : 0;
+  a153=arg[5]? arg[5][35] : 0;
   a455=arg[0]? arg[0][225] : 0;
   a022=(a015<a160);
   a032=6.2831853071795862e+00;
-  a034=arg[5]? arg[5][33] : 0;
+  a034=arg[5]? arg[5][34] : 0;
   a032=(a032*a034);
   a032=(1./a032);
   a032=(a032+a160);
@@ -51132,7 +51170,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a455=(a455+a129);
   a129=(a153<a455);
   a022=arg[0]? arg[0][220] : 0;
-  a034=arg[5]? arg[5][35] : 0;
+  a034=arg[5]? arg[5][36] : 0;
   a461=(a455<a034);
   a461=(!a461);
   a022=(a022&&a461);
@@ -51195,7 +51233,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][235]=a154;
   if (res[0]!=0) res[0][236]=a442;
   if (res[0]!=0) res[0][237]=a451;
-  a451=arg[5]? arg[5][24] : 0;
+  a451=arg[5]? arg[5][25] : 0;
   a415=(a451<a415);
   a442=arg[0]? arg[0][238] : 0;
   a442=(a442+a160);
@@ -51240,12 +51278,12 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][247]=a458;
   if (res[0]!=0) res[0][248]=a460;
   if (res[0]!=0) res[0][249]=a463;
-  a463=arg[5]? arg[5][23] : 0;
+  a463=arg[5]? arg[5][24] : 0;
   a448=arg[0]? arg[0][250] : 0;
-  a160=arg[5]? arg[5][25] : 0;
+  a160=arg[5]? arg[5][26] : 0;
   a442=(a160<=a442);
   a448=(a448||a442);
-  a442=arg[5]? arg[5][26] : 0;
+  a442=arg[5]? arg[5][27] : 0;
   a415=(a442<=a415);
   a415=(!a415);
   a448=(a448&&a415);
@@ -51357,7 +51395,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a089=(a089+a476);
   a089=(a089+a219);
   a089=(a089+a190);
-  a089=(a089+a018);
+  a089=(a089+a492);
   a089=(a089+a267);
   a089=(a089+a310);
   a089=(a089+a047);
@@ -51378,7 +51416,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a089=(a089+a240);
   a089=(a089+a289);
   a089=(a089+a273);
-  a089=(a089+a038);
+  a089=(a089+a018);
   a089=(a089+a342);
   a089=(a089+a386);
   a089=(a089+a250);
@@ -51399,7 +51437,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a089=(a089+a322);
   a089=(a089+a364);
   a089=(a089+a348);
-  a089=(a089+a296);
+  a089=(a089+a171);
   a089=(a089+a152);
   a089=(a089+a402);
   a089=(a089+a011);
@@ -51868,14 +51906,14 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_excitation:(state[265],t,settings[36])->(excitation[4]) */
+/* vtail_uav_emmae_excitation:(state[265],t,settings[37])->(excitation[4]) */
 static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  a00=arg[2]? arg[2][23] : 0;
+  a00=arg[2]? arg[2][24] : 0;
   a01=arg[0]? arg[0][250] : 0;
   a02=1.7453292519943295e-02;
-  a03=arg[2]? arg[2][27] : 0;
-  a04=arg[2]? arg[2][28] : 0;
+  a03=arg[2]? arg[2][28] : 0;
+  a04=arg[2]? arg[2][29] : 0;
   a05=1.;
   a06=arg[0]? arg[0][216] : 0;
   a06=(a05-a06);
@@ -51883,7 +51921,7 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a03+a06);
   a06=(a02*a06);
   a07=6.2831853071795862e+00;
-  a08=arg[2]? arg[2][29] : 0;
+  a08=arg[2]? arg[2][30] : 0;
   a09=(a07*a08);
   a10=arg[1]? arg[1][0] : 0;
   a09=(a09*a10);
@@ -51898,7 +51936,7 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a09=arg[2]? arg[2][30] : 0;
+  a09=arg[2]? arg[2][31] : 0;
   a11=(a05+a09);
   a11=(a08*a11);
   a11=(a07*a11);
@@ -52019,7 +52057,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_mmae_bank:(Z_prev[65],P_prev[325],p_prior[13],y[5],U[4x13],V,Ts,Rw[5],qd,Rv[5],floor)->(Z[65],P[325],p[13],xhat[5],R[5x13],loglik[13],S[5x65]) */
+/* vtail_uav_mmae_bank:(Z_prev[65],P_prev[325],p_prior[13],y[5],U[4x13],V,Ts,Rw[5],qd[13],Rv[5],floor)->(Z[65],P[325],p[13],xhat[5],R[5x13],loglik[13],S[5x65]) */
 static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -66529,7 +66567,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_mmae_bank_sparsity_in(casadi_in
     case 5: return casadi_s2;
     case 6: return casadi_s2;
     case 7: return casadi_s0;
-    case 8: return casadi_s2;
+    case 8: return casadi_s21;
     case 9: return casadi_s0;
     case 10: return casadi_s2;
     default: return 0;
@@ -66565,7 +66603,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[36])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
+/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[37])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
 static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -66596,13 +66634,13 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a15=arg[1]? arg[1][12] : 0;
   a14=(a14+a15);
   if (res[0]!=0) res[0][3]=a14;
-  a16=arg[4]? arg[4][34] : 0;
+  a16=arg[4]? arg[4][35] : 0;
   a17=arg[0]? arg[0][9] : 0;
   a18=0.;
   a19=arg[3]? arg[3][0] : 0;
   a20=(a18<a19);
   a21=6.2831853071795862e+00;
-  a22=arg[4]? arg[4][33] : 0;
+  a22=arg[4]? arg[4][34] : 0;
   a21=(a21*a22);
   a21=(1./a21);
   a21=(a21+a19);
@@ -66618,7 +66656,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a17=(a17+a23);
   a23=(a16<a17);
   a24=arg[0]? arg[0][4] : 0;
-  a25=arg[4]? arg[4][35] : 0;
+  a25=arg[4]? arg[4][36] : 0;
   a26=(a17<a25);
   a26=(!a26);
   a24=(a24&&a26);
@@ -66673,7 +66711,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][11]=a24;
   if (res[0]!=0) res[0][12]=a26;
   if (res[0]!=0) res[0][13]=a27;
-  a27=arg[4]? arg[4][15] : 0;
+  a27=arg[4]? arg[4][16] : 0;
   a26=(a27<a02);
   a24=arg[0]? arg[0][14] : 0;
   a24=(a24+a19);
@@ -66694,7 +66732,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a16=(a16+a19);
   a17=(a17?a16:0);
   if (res[0]!=0) res[0][17]=a17;
-  a16=arg[4]? arg[4][17] : 0;
+  a16=arg[4]? arg[4][18] : 0;
   a21=(a02<a16);
   a25=arg[0]? arg[0][18] : 0;
   a25=(a25+a19);
@@ -66715,7 +66753,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a30=(a30+a19);
   a29=(a29?a30:0);
   if (res[0]!=0) res[0][21]=a29;
-  a30=arg[4]? arg[4][24] : 0;
+  a30=arg[4]? arg[4][25] : 0;
   a31=(a30<a02);
   a32=arg[0]? arg[0][22] : 0;
   a32=(a32+a19);
@@ -66758,12 +66796,12 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][29]=a30;
   a38=arg[0]? arg[0][30] : 0;
   a19=(!a38);
-  a39=arg[4]? arg[4][16] : 0;
+  a39=arg[4]? arg[4][17] : 0;
   a26=(a39<=a26);
   a19=(a19&&a26);
   a26=(a27<a02);
   a19=(a19&&a26);
-  a26=arg[4]? arg[4][18] : 0;
+  a26=arg[4]? arg[4][19] : 0;
   a21=(a26<=a21);
   a21=(a38&&a21);
   a02=(a02<a16);
@@ -66814,12 +66852,12 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a14=(a23&&a14);
   a14=(a43||a14);
   if (res[0]!=0) res[0][33]=a14;
-  a16=arg[4]? arg[4][23] : 0;
+  a16=arg[4]? arg[4][24] : 0;
   a29=arg[0]? arg[0][34] : 0;
-  a27=arg[4]? arg[4][25] : 0;
+  a27=arg[4]? arg[4][26] : 0;
   a32=(a27<=a32);
   a29=(a29||a32);
-  a32=arg[4]? arg[4][26] : 0;
+  a32=arg[4]? arg[4][27] : 0;
   a31=(a32<=a31);
   a31=(!a31);
   a29=(a29&&a31);
@@ -67155,7 +67193,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_mmae_init:(settings[36])->(state[465]) */
+/* vtail_uav_mmae_init:(settings[37])->(state[465]) */
 static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -67551,7 +67589,7 @@ static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][389]=a0;
   a1=1.;
   a2=12.;
-  a3=arg[0]? arg[0][12] : 0;
+  a3=arg[0]? arg[0][13] : 0;
   a2=(a2*a3);
   a2=(a1-a2);
   if (res[0]!=0) res[0][390]=a2;
@@ -67705,7 +67743,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_step:(state[465],t,y[5],V,u_prev[4],settings[36])->(state_next[465],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
+/* vtail_uav_mmae_step:(state[465],t,y[5],V,u_prev[4],settings[37])->(state_next[465],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
 static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -67827,7 +67865,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a013=casadi_fabs(a012);
   a013=(a013<=a002);
   a001=(a001&&a013);
-  a013=arg[5]? arg[5][19] : 0;
+  a013=arg[5]? arg[5][20] : 0;
   a013=(a013<=a003);
   a013=(a001&&a013);
   a014=arg[0]? arg[0][462] : 0;
@@ -67840,7 +67878,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a019=(a000-a018);
   a020=(a015<a019);
   a017=(a017&&a020);
-  a020=arg[5]? arg[5][20] : 0;
+  a020=arg[5]? arg[5][21] : 0;
   a020=(a020<a019);
   a021=(a017&&a020);
   a022=(a016||a021);
@@ -68029,7 +68067,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a090=arg[5]? arg[5][1] : 0;
   a090=(a090*a018);
   a072=(a072+a090);
-  a094=arg[5]? arg[5][7] : 0;
+  a094=arg[5]? arg[5][8] : 0;
   a095=(a072+a094);
   a096=(1./a095);
   a096=sqrt(a096);
@@ -68127,7 +68165,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a108=arg[5]? arg[5][2] : 0;
   a108=(a108*a018);
   a115=(a115+a108);
-  a125=arg[5]? arg[5][8] : 0;
+  a125=arg[5]? arg[5][9] : 0;
   a126=(a115+a125);
   a127=casadi_sq(a119);
   a127=(a126-a127);
@@ -68255,7 +68293,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a086=arg[5]? arg[5][3] : 0;
   a086=(a086*a018);
   a071=(a071+a086);
-  a082=arg[5]? arg[5][9] : 0;
+  a082=arg[5]? arg[5][10] : 0;
   a081=(a071+a082);
   a136=casadi_sq(a130);
   a136=(a081-a136);
@@ -68346,7 +68384,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a117=arg[5]? arg[5][4] : 0;
   a117=(a117*a018);
   a083=(a083+a117);
-  a087=arg[5]? arg[5][10] : 0;
+  a087=arg[5]? arg[5][11] : 0;
   a146=(a083+a087);
   a147=casadi_sq(a120);
   a147=(a146-a147);
@@ -68452,7 +68490,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a089=arg[5]? arg[5][5] : 0;
   a089=(a089*a018);
   a093=(a093+a089);
-  a150=arg[5]? arg[5][11] : 0;
+  a150=arg[5]? arg[5][12] : 0;
   a145=(a093+a150);
   a030=casadi_sq(a078);
   a030=(a145-a030);
@@ -77349,7 +77387,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a024=(a024?a861:0);
   a023=(a023+a024);
   if (res[0]!=0) res[0][64]=a023;
-  a023=arg[5]? arg[5][13] : 0;
+  a023=arg[5]? arg[5][14] : 0;
   a024=(a022?a023:0);
   a028=(!a022);
   a049=casadi_sq(a097);
@@ -80473,7 +80511,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a865=exp(a865);
   a888=(a888+a865);
   a023=(a023/a888);
-  a188=arg[5]? arg[5][12] : 0;
+  a188=arg[5]? arg[5][13] : 0;
   a096=(a023<a188);
   a090=(a096?a188:0);
   a089=(!a096);
@@ -82586,10 +82624,10 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a011=(a011+a026);
   if (res[0]!=0) res[0][411]=a011;
   a026=arg[0]? arg[0][449] : 0;
-  a012=arg[5]? arg[5][18] : 0;
+  a012=arg[5]? arg[5][19] : 0;
   a707=(a707+a773);
   a707=(a707+a838);
-  a838=arg[5]? arg[5][17] : 0;
+  a838=arg[5]? arg[5][18] : 0;
   a773=(a707<a838);
   a008=arg[0]? arg[0][437] : 0;
   a041=(!a016);
@@ -82706,11 +82744,11 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][417]=a319;
   if (res[0]!=0) res[0][418]=a514;
   if (res[0]!=0) res[0][419]=a707;
-  a348=arg[5]? arg[5][34] : 0;
+  a348=arg[5]? arg[5][35] : 0;
   a477=arg[0]? arg[0][425] : 0;
   a736=(a015<a041);
   a865=6.2831853071795862e+00;
-  a006=arg[5]? arg[5][33] : 0;
+  a006=arg[5]? arg[5][34] : 0;
   a865=(a865*a006);
   a865=(1./a865);
   a865=(a865+a041);
@@ -82724,7 +82762,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a477=(a477+a024);
   a024=(a348<a477);
   a736=arg[0]? arg[0][420] : 0;
-  a006=arg[5]? arg[5][35] : 0;
+  a006=arg[5]? arg[5][36] : 0;
   a825=(a477<a006);
   a825=(!a825);
   a736=(a736&&a825);
@@ -82779,7 +82817,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][427]=a736;
   if (res[0]!=0) res[0][428]=a825;
   if (res[0]!=0) res[0][429]=a806;
-  a806=arg[5]? arg[5][15] : 0;
+  a806=arg[5]? arg[5][16] : 0;
   a825=(a806<a030);
   a736=arg[0]? arg[0][430] : 0;
   a736=(a736+a041);
@@ -82804,7 +82842,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][435]=a450;
   if (res[0]!=0) res[0][436]=a643;
   if (res[0]!=0) res[0][437]=a773;
-  a773=arg[5]? arg[5][24] : 0;
+  a773=arg[5]? arg[5][25] : 0;
   a643=(a773<a030);
   a450=arg[0]? arg[0][438] : 0;
   a450=(a450+a041);
@@ -82846,7 +82884,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a773=(a773?a761:0);
   if (res[0]!=0) res[0][445]=a773;
   a761=(!a032);
-  a041=arg[5]? arg[5][16] : 0;
+  a041=arg[5]? arg[5][17] : 0;
   a825=(a041<=a825);
   a761=(a761&&a825);
   a030=(a806<a030);
@@ -82882,12 +82920,12 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a806=(a026&&a806);
   a806=(a024||a806);
   if (res[0]!=0) res[0][449]=a806;
-  a707=arg[5]? arg[5][23] : 0;
+  a707=arg[5]? arg[5][24] : 0;
   a041=arg[0]? arg[0][450] : 0;
-  a477=arg[5]? arg[5][25] : 0;
+  a477=arg[5]? arg[5][26] : 0;
   a450=(a477<=a450);
   a041=(a041||a450);
-  a450=arg[5]? arg[5][26] : 0;
+  a450=arg[5]? arg[5][27] : 0;
   a643=(a450<=a643);
   a643=(!a643);
   a041=(a041&&a643);
@@ -83922,14 +83960,14 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_excitation:(state[465],t,settings[36])->(excitation[4]) */
+/* vtail_uav_mmae_excitation:(state[465],t,settings[37])->(excitation[4]) */
 static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  a00=arg[2]? arg[2][23] : 0;
+  a00=arg[2]? arg[2][24] : 0;
   a01=arg[0]? arg[0][450] : 0;
   a02=1.7453292519943295e-02;
-  a03=arg[2]? arg[2][27] : 0;
-  a04=arg[2]? arg[2][28] : 0;
+  a03=arg[2]? arg[2][28] : 0;
+  a04=arg[2]? arg[2][29] : 0;
   a05=1.;
   a06=arg[0]? arg[0][416] : 0;
   a06=(a05-a06);
@@ -83937,7 +83975,7 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a03+a06);
   a06=(a02*a06);
   a07=6.2831853071795862e+00;
-  a08=arg[2]? arg[2][29] : 0;
+  a08=arg[2]? arg[2][30] : 0;
   a09=(a07*a08);
   a10=arg[1]? arg[1][0] : 0;
   a09=(a09*a10);
@@ -83952,7 +83990,7 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a09=arg[2]? arg[2][30] : 0;
+  a09=arg[2]? arg[2][31] : 0;
   a11=(a05+a09);
   a11=(a08*a11);
   a11=(a07*a11);
