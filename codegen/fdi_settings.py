@@ -146,22 +146,23 @@ class FdiSettings:
       :meth:`paper` turns it off.
     * ``q_delta`` (not given in the paper) is 1e-4 rad^2/s.  At 1e-3 a
       deflection state may move 1.8 deg in a second and follows a floating
-      surface (a float declared first is then not explained away by a
-      second fault at its frozen estimate, and fast floats are declared
-      once), at the price of a lock estimate twice as noisy and removals
-      about 0.5 s slower; measured side by side in the ``diagnosis``
-      campaign, it is an option.
+      surface in every filter (fast floats are declared once), at the
+      price of a lock estimate twice as noisy and removals about 0.5 s
+      slower; measured side by side in the ``diagnosis`` campaign, it is an
+      option.
     * ``q_isolated`` gives a declared fault's own filter (the isolated
       first fault's, the one that estimates it alone) a deflection process
       noise of its own, 5e-4 rad^2/s: the surface has failed and may float.
       With q_delta alone, an aileron floating +-8 deg lags its estimate and
       the other aileron is declared a second fault at the stale frozen
-      value (the runs that declared a surface that did not fail in
-      ``robustness`` were mostly these).  Chosen on a tuning grid (seed 7,
+      value (most of the runs that declared a surface that did not fail
+      in ``robustness``: 78 of 1470 on seed 1, 33 with it).  Chosen on a tuning grid (seed 7,
       150 faults per value) from 0, 3e-4, 5e-4, 7e-4, 1e-3 and 3e-3: false
       declarations 12, 2, 0, 0, 0, 0 runs; lock estimate error 2 s after
       isolation 0.12, 0.17, 0.22, 0.25, 0.30, 0.40 deg median; lock removal
-      0.19, 0.20, 0.21, 0.25, 0.26, 0.67 s median.  :meth:`paper` sets 0.
+      0.19, 0.20, 0.21, 0.25, 0.26, 0.67 s median.  The price is removal
+      (the faster state follows a healthy-again surface too).
+      :meth:`paper` sets 0.
     * ``second_release`` goes beyond Sec. X (see
       :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
     """
