@@ -156,13 +156,13 @@ class FdiSettings:
       With q_delta alone, an aileron floating +-8 deg lags its estimate and
       the other aileron is declared a second fault at the stale frozen
       value (most of the runs that declared a surface that did not fail
-      in ``robustness``: 78 of 1470 on seed 1, 33 with it).  Chosen on a tuning grid (seed 7,
-      150 faults per value) from 0, 3e-4, 5e-4, 7e-4, 1e-3 and 3e-3: false
-      declarations 12, 2, 0, 0, 0, 0 runs; lock estimate error 2 s after
-      isolation 0.12, 0.17, 0.22, 0.25, 0.30, 0.40 deg median; lock removal
-      0.19, 0.20, 0.21, 0.25, 0.26, 0.67 s median.  The price is removal
-      (the faster state follows a healthy-again surface too).
-      :meth:`paper` sets 0.
+      in ``robustness``: 78 of 1470 on seed 1, 33 with it).  Chosen on a
+      tuning grid (seed 7, 150 faults per value) from 0, 3e-4, 5e-4, 7e-4,
+      1e-3 and 3e-3: false declarations 12, 2, 0, 0, 0, 0 runs; lock
+      estimate error 2 s after isolation 0.12, 0.17, 0.22, 0.25, 0.30,
+      0.40 deg median; lock removal 0.19, 0.20, 0.21, 0.25, 0.26, 0.67 s
+      median.  The price is removal (the faster state follows a
+      healthy-again surface too).  :meth:`paper` sets 0.
     * ``second_release`` goes beyond Sec. X (see
       :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
     """
