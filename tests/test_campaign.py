@@ -58,6 +58,20 @@ def _write(tmp_path, text):
     return p
 
 
+def test_the_q_isolated_tuning_campaigns_load_apart_from_the_checks():
+    """The tuning sets q_isolated was chosen on (README): robustness's bases at seed 7 (150 faults
+    x 6 values) and paper-vii / paper-viii at seeds 21-28; the checks fly other seeds."""
+    from importlib import resources
+
+    here = resources.files("emmae.sim").joinpath("campaigns", "tuning")
+    grid = load_campaign(here / "q-isolated.toml")
+    assert grid.n_runs == 150 * 6 and grid.seeds == (7, 7)
+    assert {v["values"]["fdi.q_isolated"] for v in grid.variants} == {0.0, 3e-4, 5e-4, 7e-4, 1e-3, 3e-3}
+    paper = load_campaign(here / "q-isolated-paper.toml")
+    assert paper.n_runs == 2 * 4 * 8 and paper.seeds == (21, 28)
+    assert load_campaign("robustness").seeds[0] != 7 and load_campaign("paper-seeds").seeds == (1, 20)
+
+
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness",
                                    "robustness-vaneless", "robustness-vtail", "vtail-seeds"]
