@@ -121,7 +121,9 @@ class AllocationResult:
     iterations : int
         OSQP iterations (0 for other backends).
     v_achieved, residual : ndarray (3,)
-        B delta and B delta - v.
+        B delta and B delta - v (B delta summed by the generated :func:`moment_function`, the
+        same operations in every engine of the simulation; numpy's ``B @ delta`` may round
+        differently).
     attainable : bool
         ``max |residual| <= tol``.
     active_lower, active_upper : ndarray of bool (N,)
@@ -146,6 +148,7 @@ class AllocationResult:
     active_tol: float = field(repr=False, default=1e-6)
     command: np.ndarray | None = None
     degraded: bool = False
+    moment: np.ndarray | None = field(repr=False, default=None)
 
     def __post_init__(self):
         if self.command is None:
@@ -153,7 +156,7 @@ class AllocationResult:
 
     @property
     def v_achieved(self) -> np.ndarray:
-        return self.B @ self.delta
+        return self.B @ self.delta if self.moment is None else self.moment
 
     @property
     def residual(self) -> np.ndarray:
@@ -222,6 +225,13 @@ def kkt_certificate_function(n: int, swaps: int) -> ca.Function:
     return ca.Function(f"box_qp_certificate_{n}_{swaps}", [x0, y0, q, l, u, H, tol, c, D, lb, ub],
                        [x_out, ok_out, delta],
                        ["x0", "y0", "q", "l", "u", "H", "tol", "c", "D", "lb", "ub"], ["x", "ok", "delta"])
+
+
+def moment_function(m: int, n: int) -> ca.Function:
+    """CasADi function: the control moment ``v = B delta`` of deflections (inputs ``(B, delta)``,
+    B of shape (m, n), column-major), summed in a fixed order."""
+    B, delta = ca.SX.sym("B", m, n), ca.SX.sym("delta", n)
+    return ca.Function(f"box_qp_moment_{m}_{n}", [B, delta], [ca.mtimes(B, delta)], ["B", "delta"], ["v"])
 
 
 def box_qp_prepare_function(n: int, m: int) -> ca.Function:
@@ -364,6 +374,9 @@ class ControlAllocator:
         self._prep_out = [f.res(n) for n in ("q", "l", "u", "lb", "ub")]
         self._cert_in = {n: self._cert.arg(n) for n in ("x0", "y0", "q", "l", "u", "lb", "ub")}
         self._cert_ok, self._cert_delta = self._cert.res("ok"), self._cert.res("delta")
+        self._moment = _compiled(moment_function, len(VIRTUAL_CONTROL), self.n)
+        self._moment.arg("B")[:] = B.ravel(order="F")
+        self._moment_delta, self._moment_v = self._moment.arg("delta"), self._moment.res("v")
         self._WB = WB
         self._osqp = None
         if solver == "osqp":
@@ -561,8 +574,10 @@ class ControlAllocator:
             command = delta.copy()
             for i in self.failed:
                 command[i] = free.delta[i]
+        self._moment_delta[:] = delta
+        self._moment.eval()
         return AllocationResult(delta, v, lb, ub, name, iters, self.B, self.settings.tol, self.settings.active_tol,
-                                command, self.degraded)
+                                command, self.degraded, self._moment_v.copy())
 
     def _healthy_twin(self) -> "ControlAllocator":
         """The same allocator without failed surfaces (built when first needed)."""

@@ -210,6 +210,16 @@ class FastFunction:
         return self.out
 
 
+#: The shared library each function compiled by :func:`compile_functions` was loaded from, by name.
+_LIBRARY_OF: dict = {}
+
+
+def library_of(function_name: str) -> Path | None:
+    """The compiled library that holds ``function_name`` (a function :func:`compile_functions`
+    compiled in this process), or None.  The compiled closed loop calls its symbol directly."""
+    return _LIBRARY_OF.get(function_name)
+
+
 def compile_functions(name: str, functions: list[ca.Function], directory: str | Path | None = None) -> dict:
     """Compile a few stand-alone CasADi functions (cached by their C source) and load them.
 
@@ -239,4 +249,6 @@ def _compile_functions(name: str, functions: list[ca.Function], directory) -> di
         digest = hashlib.sha256(c_path.read_bytes()).hexdigest()[:16]
         so = directory / f"lib{name}_{digest}{library_suffix()}"
         cached_build(so, lambda target: compile_shared(c_path, target))
+    for f in functions:
+        _LIBRARY_OF[f.name()] = so
     return {f.name(): ca.external(f.name(), str(so)) for f in functions}

@@ -34,6 +34,33 @@ def check_airspeed(V: float, t: float, V_min: float) -> None:
         raise AirspeedTooLowError(f"airspeed {V:.2f} m/s below {V_min} m/s at t = {t:.3f} s")
 
 
+#: What a fault does to its surface over one step (:func:`fault_effect`): the codes of both
+#: engines of the closed loop (this module's :class:`Actuators` and ``templates/emmae_loop.c``).
+HEALTHY, LOCK_HERE, LOCK_AT, SET, RUN_TO, WITH_ALPHA, SCALE = range(7)
+
+
+def fault_effect(f, i: int, t_end: float, dt: float, lower, upper, rate) -> tuple:
+    """``(code, a, b)``: what fault ``f`` of surface ``i`` does over the step that ends at ``t_end`` [s].
+
+    LOCK_HERE: held where it is when the fault starts; LOCK_AT: held at ``a`` [rad] (both keep the
+    value of the fault's first step until the surface is healthy again); SET: at ``a`` [rad];
+    RUN_TO: towards ``a`` [rad] at most ``b`` [rad] a step; WITH_ALPHA: ``a + b alpha``; SCALE: ``a``
+    times the healthy servo's position.  Every position is then clipped to the surface's limits.
+    """
+    if f.kind == "lock":
+        return (LOCK_HERE, 0.0, 0.0) if f.value is None else (LOCK_AT, f.value, 0.0)
+    if f.kind == "hardover":
+        return RUN_TO, (upper[i] if f.direction > 0 else lower[i]), rate[i] * dt
+    if f.kind == "float_square":
+        phase = ((t_end - f.start) / f.period) % 1.0
+        return SET, (f.high if phase < 0.5 else f.low), 0.0
+    if f.kind == "float_sine":
+        return SET, f.offset + f.amplitude * math.sin(2 * math.pi * (t_end - f.start) / f.period), 0.0
+    if f.kind == "float_alpha":
+        return WITH_ALPHA, f.offset, f.gain
+    return SCALE, f.factor, 0.0
+
+
 class Actuators:
     """The aircraft's servos: first-order lag, rate limit, position limit, and their faults.
 
@@ -60,6 +87,26 @@ class Actuators:
         self._locked.clear()
         self._faulty = set()
 
+    def schedule(self, t_end, dt: float) -> tuple:
+        """``(code, a, b)`` of :func:`fault_effect` for steps ending at ``t_end`` [s] (arrays of shape
+        (len(t_end), N); code HEALTHY where no fault is active): the compiled loop's fault inputs."""
+        t_end = np.asarray(t_end, dtype=float)
+        shape = (len(t_end), len(self.lower))
+        code, a, b = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        for f in self.faults:
+            i = self._index[f]
+            on = np.flatnonzero((f.start <= t_end) & (t_end < f.end))
+            if not on.size:
+                continue
+            if f.kind in ("float_square", "float_sine"):  # the value changes with time
+                for r in on:
+                    code[r, i], a[r, i], b[r, i] = fault_effect(f, i, float(t_end[r]), dt, self.lower, self.upper,
+                                                                self.rate)
+            else:
+                code[on, i], a[on, i], b[on, i] = fault_effect(f, i, float(t_end[on[0]]), dt, self.lower,
+                                                               self.upper, self.rate)
+        return code, a, b
+
     def step(self, cmd, t: float, dt: float, alpha: float) -> None:
         if dt != self._dt:
             self._lag = 1.0 - np.exp(-dt / self.tau)
@@ -79,22 +126,19 @@ class Actuators:
         for f in self.faults.active(t_end):
             i = self._index[f]
             active.add(i)
-            if f.kind == "lock":
+            code, a, b = fault_effect(f, i, t_end, dt, self.lower, self.upper, self.rate)
+            if code == LOCK_HERE or code == LOCK_AT:
                 if i not in self._locked:
-                    self._locked[i] = self.position[i] if f.value is None else f.value
+                    self._locked[i] = self.position[i] if code == LOCK_HERE else a
                 pos[i] = self._locked[i]
-            elif f.kind == "hardover":
-                lim = self.upper[i] if f.direction > 0 else self.lower[i]
-                pos[i] = self.position[i] + np.clip(lim - self.position[i], -self.rate[i] * dt, self.rate[i] * dt)
-            elif f.kind == "float_square":
-                phase = ((t_end - f.start) / f.period) % 1.0
-                pos[i] = f.high if phase < 0.5 else f.low
-            elif f.kind == "float_sine":
-                pos[i] = f.offset + f.amplitude * math.sin(2 * math.pi * (t_end - f.start) / f.period)
-            elif f.kind == "float_alpha":
-                pos[i] = f.offset + f.gain * alpha
-            elif f.kind == "loss":
-                pos[i] = f.factor * self.servo[i]
+            elif code == RUN_TO:
+                pos[i] = self.position[i] + np.clip(a - self.position[i], -b, b)
+            elif code == SET:
+                pos[i] = a
+            elif code == WITH_ALPHA:
+                pos[i] = a + b * alpha
+            elif code == SCALE:
+                pos[i] = a * self.servo[i]
             pos[i] = min(max(pos[i], self.lower[i]), self.upper[i])
         for i in self._faulty - active:  # recovered: the servo resumes from where the surface is
             self._locked.pop(i, None)

@@ -43,6 +43,9 @@ from .sensors import Sensors, SensorSettings
 from .wind import W20, WindModel, w20_of
 
 FDI_ENGINES = ("auto", "c", "python")
+#: Engines of the closed loop: this module's Python loop (the reference) and one compiled C step
+#: (:mod:`emmae.sim.compiled_loop`); the same numbers.
+ENGINES = ("python", "compiled")
 #: Truth plants: emmae's own 6-DOF (generated code) and JSBSim (sim/jsbsim_plant.py).
 PLANTS = ("emmae", "jsbsim")
 #: Turbulence models: emmae's Dryden in NED (sim/wind.py, given to either plant) or JSBSim's own.
@@ -69,7 +72,10 @@ class SimConfig:
     jsbsim_frames (JSBSim frames per period Ts: its dt is Ts / jsbsim_frames);
     turbulence_model ("emmae": the Dryden gusts of :mod:`emmae.sim.wind`, given
     to either plant as wind; "jsbsim": JSBSim's own MIL-F-8785C turbulence of
-    the same intensity, with rotational gusts, on plant "jsbsim" only).
+    the same intensity, with rotational gusts, on plant "jsbsim" only);
+    engine ("python": the loop of :meth:`Simulation.run`, the reference;
+    "compiled": the whole step in C, :mod:`emmae.sim.compiled_loop`, the same
+    numbers; plant "emmae" and solver "osqp" only).
     """
 
     duration: float = 60.0
@@ -99,6 +105,7 @@ class SimConfig:
     plant: str = "emmae"
     jsbsim_frames: int = 10
     turbulence_model: str = "emmae"
+    engine: str = "python"
 
     def validate(self) -> None:
         if not (self.duration > 0 and math.isfinite(self.duration)):
@@ -109,6 +116,11 @@ class SimConfig:
             raise SimulationError(f"control_source must be 'estimate' or 'measurement', got {self.control_source!r}")
         if self.fdi_engine not in FDI_ENGINES:
             raise SimulationError(f"fdi_engine must be one of {FDI_ENGINES}, got {self.fdi_engine!r}")
+        if self.engine not in ENGINES:
+            raise SimulationError(f"engine must be one of {ENGINES}, got {self.engine!r}")
+        if self.engine == "compiled" and (self.plant != "emmae" or self.solver != "osqp"):
+            raise SimulationError(f"engine 'compiled' flies plant 'emmae' with solver 'osqp', got plant "
+                                  f"{self.plant!r} and solver {self.solver!r}")
         if self.plant not in PLANTS:
             raise SimulationError(f"plant must be one of {PLANTS}, got {self.plant!r}")
         if self.turbulence_model not in TURBULENCE_MODELS:
@@ -440,25 +452,62 @@ class Simulation:
         surfaces = fs.registry.surfaces
         N = len(surfaces)
         hist = time_history(surfaces, measurement)
-        y_cols = hist.y
         need = cfg.log_bytes(N)
         if need > MAX_LOG_BYTES:
             raise SimulationError(f"a {cfg.duration:g} s run at Ts = {cfg.Ts:g} s would log {need / 2**30:.1f} GiB "
                                   f"(limit {MAX_LOG_BYTES / 2**30:.0f} GiB): shorten the duration or raise Ts")
-        lay = hist.layout
-        cmd_cols, true_cols, exc_cols = hist.group("cmd"), hist.group("true"), hist.group("exc")
-        v_cols, wind_cols = lay.range("v_CL", "v_CN"), lay.range("wind_n", "wind_d")
-        gust_cols, ref_cols = lay.range("gust_rate_n", "gust_rate_d"), lay.range("V_ref", "psi_ref")
-        col = {c: lay.index(c) for c in ("t", "y_V", "throttle", "thrust")}
         n = int(round(cfg.duration / cfg.Ts)) + 1
-        data = np.full((n, len(lay)), np.nan)
+        data = np.full((n, len(hist.layout)), np.nan)
         if fdi is not None:
             nfilt = fdi.n_filters
             log_p, log_sp = np.zeros((n, nfilt)), np.zeros((n, N))
             log_f, log_dec = np.zeros((n, N + 1)), np.zeros((n, N), dtype=bool)
             log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
         u_prev = trim.surfaces.copy()
-        alloc_prev = trim.surfaces.copy()
+        if cfg.engine == "compiled":
+            from types import SimpleNamespace
+
+            from .compiled_loop import check_supported, run_compiled
+
+            check_supported(cfg, fs)
+            logs = {}
+            if fdi is not None:  # the C step writes doubles; converted below
+                log_dec, log_first = np.zeros((n, N)), np.full(n, -1.0)
+                logs = dict(log_p=log_p, log_sp=log_sp, log_f=log_f, log_dec=log_dec, log_dhat=log_dhat,
+                            log_xhat=log_xhat, log_first=log_first)
+            parts = SimpleNamespace(plant=plant, wind=wind, sensors=sensors, autopilot=autopilot, allocator=allocator,
+                                    fdi=fdi, inject=inject, hist=hist, n=n, data=data, u_prev=u_prev, fdi_logs=logs)
+            k_last, stopped, reason, degraded = run_compiled(self, parts)
+            if fdi is not None:
+                log_dec, log_first = log_dec != 0, log_first.astype(int)
+        else:
+            k_last, stopped, reason, degraded = self._loop(
+                cfg, n, plant, wind, sensors, autopilot, allocator, fdi, inject, data, hist, vaneless, u_prev,
+                (log_p, log_sp, log_f, log_dec, log_dhat, log_xhat, log_first) if fdi is not None else None)
+        m = k_last + 1
+        result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped, stop_reason=reason,
+                           degraded_time=degraded * cfg.Ts, surfaces=surfaces, measurement=measurement)
+        if fdi is not None:
+            result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
+            result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]
+            result.fdi_first = log_first[:m]
+            result.events = list(fdi.events)
+            result.skipped = fdi.skipped
+        return result
+
+    @staticmethod
+    def _loop(cfg, n, plant, wind, sensors, autopilot, allocator, fdi, inject, data, hist, vaneless, u_prev, logs):
+        """The reference engine: steps 0 .. n - 1 in Python; returns (k_last, stopped, reason, degraded steps)."""
+        N = len(hist.surfaces)
+        y_cols = hist.y
+        lay = hist.layout
+        cmd_cols, true_cols, exc_cols = hist.group("cmd"), hist.group("true"), hist.group("exc")
+        v_cols, wind_cols = lay.range("v_CL", "v_CN"), lay.range("wind_n", "wind_d")
+        gust_cols, ref_cols = lay.range("gust_rate_n", "gust_rate_d"), lay.range("V_ref", "psi_ref")
+        col = {c: lay.index(c) for c in ("t", "y_V", "throttle", "thrust")}
+        if fdi is not None:
+            log_p, log_sp, log_f, log_dec, log_dhat, log_xhat, log_first = logs
+        alloc_prev = u_prev.copy()
         shortfall = np.zeros(len(VIRTUAL_CONTROL))
         degraded = 0
         x_true = np.zeros(5)
@@ -521,13 +570,4 @@ class Simulation:
                 u_prev = u
         except SimulationError as exc:
             stopped, reason = str(exc), exc.reason
-        m = k_last + 1
-        result = SimResult(cfg, data[:m], fdi.names if fdi else [], stopped=stopped, stop_reason=reason,
-                           degraded_time=degraded * cfg.Ts, surfaces=surfaces, measurement=measurement)
-        if fdi is not None:
-            result.fdi_p, result.fdi_surface_p, result.fdi_filtered = log_p[:m], log_sp[:m], log_f[:m]
-            result.fdi_declared, result.fdi_dhat, result.fdi_xhat = log_dec[:m], log_dhat[:m], log_xhat[:m]
-            result.fdi_first = log_first[:m]
-            result.events = list(fdi.events)
-            result.skipped = fdi.skipped
-        return result
+        return k_last, stopped, reason, degraded
