@@ -3,8 +3,13 @@
     python benchmarks/allocation.py [--cases N] [--seed S]
 
 Rows: the persistent OSQP allocator (emmae's default), a fresh qpsolvers OSQP
-call per solve, and DAQP through qpsolvers (when installed).  The reference
-is scipy's BVLS on the same objective (fixed surfaces eliminated).
+call per solve, DAQP through qpsolvers (when installed), and the QP path of the
+compiled closed loop (:func:`emmae.sim.compiled_loop.allocate_many`: OSQP's
+embedded code and the KKT certificate, all cases in one C call, so its median
+is the mean; the cases without a rate window get the trim's, since the
+compiled step always has one, and the persistent Python allocator flies the
+same sequence to compare).  The reference is scipy's BVLS on the same
+objective (fixed surfaces eliminated).
 """
 from __future__ import annotations
 
@@ -78,6 +83,32 @@ def run(name, al, data, solve=None):
           f"{errs.max():11.2e} {int((errs > 1e-6).sum()):9d} {fallbacks:9d}")
 
 
+def compiled_row(al, data):
+    """The compiled step's QP path on ``data`` (one QP per case), against BVLS and the Python allocator."""
+    from emmae.sim.compiled_loop import allocate_many
+
+    n, N = len(data), al.n
+    v = np.array([c[0] for c in data])
+    prev = np.array([np.zeros(N) if c[2] is None else c[2] for c in data])
+    fixed, value = np.zeros((n, N)), np.zeros((n, N))
+    for j, (_, failed, _) in enumerate(data):
+        for i, d in failed.items():
+            fixed[j, i], value[j, i] = 1.0, d
+    twin = ControlAllocator(al.B, al.lower, al.upper, al.rate, al.Ts, al.settings, "osqp", al.names)
+    delta, ok, seconds = allocate_many(twin, v, prev, fixed, value)
+    py = ControlAllocator(al.B, al.lower, al.upper, al.rate, al.Ts, al.settings, "osqp", al.names)
+    errs, same = [], 0
+    for j, (vj, failed, _) in enumerate(data):
+        py.failed = dict(failed)
+        r = py.allocate(vj, prev[j])
+        lb, ub = py.bounds(prev[j])
+        if ok[j]:
+            errs.append(np.max(np.abs(delta[j] - reference(py, vj, lb, ub))))
+            same += bool(np.array_equal(delta[j], r.delta))
+    return {"us": seconds / n * 1e6, "errors": np.array(errs), "fallbacks": int((~ok).sum()), "same": same,
+            "certified": int(ok.sum())}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=5000)
@@ -99,6 +130,10 @@ def main(argv=None):
         run("qpsolvers DAQP", ControlAllocator.from_functions(fs, solver="daqp", settings=one_qp), data)
     else:
         print("qpsolvers DAQP                     not installed")
+    c = compiled_row(ControlAllocator.from_functions(fs, settings=one_qp), data)
+    print(f"{'compiled step QP path (mean)':34s} {c['us']:9.2f} {'':>9s} {'':>9s} {c['errors'].max():11.2e} "
+          f"{int((c['errors'] > 1e-6).sum()):9d} {c['fallbacks']:9d}   the same deflections as the Python "
+          f"allocator in {c['same']} of {c['certified']} certified cases")
 
 
 if __name__ == "__main__":

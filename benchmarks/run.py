@@ -18,11 +18,17 @@ Rows (each says what it measures):
   portable (``-O2``, the Makefile's default) and for this machine
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
   are compared with the Python FDI's;
-* allocator: persistent OSQP solve (median over random cases);
+* allocator: persistent OSQP solve (median over random cases), and the QP
+  path of the compiled closed loop (OSQP's embedded code and the KKT
+  certificate in C, ``benchmarks/allocation.py``'s cases in one call: the
+  mean per solve, its largest error against BVLS and how many cases give the
+  Python allocator's deflections bit for bit);
 * FDI step on the C library from Python: ``CompiledFdi.step``;
 * closed loop: wall time of the 300 s paper-vii scenario (plant, autopilot,
-  FDI, supervisor, allocator), with :class:`EmmaeFdi` (the default) and with
-  the FDI on the C library;
+  FDI, supervisor, allocator), on the Python engine with :class:`EmmaeFdi`
+  and with the FDI on the C library, and on the compiled engine (the
+  default), best of 3 each, alternated; the compiled run's time history,
+  FDI outputs and events are compared with the Python engine's;
 * ``emmae replay`` of a 10^6-row log (the paper-vii flight, 30,001 rows,
   tiled 34 times with increasing time: 2.8 h at 100 Hz), wall time and peak
   RSS of the command in a subprocess (the libraries compiled and cached by a
@@ -38,13 +44,16 @@ Rows (each says what it measures):
   campaign (its wall time per run against ``run_scenario``'s time on the
   worker: scheduling, transfers, results files); a metrics-only 300 s
   paper-viii run against the same run writing all of ``emmae simulate``'s
-  outputs.
+  outputs; 1,000 runs of the ``robustness`` campaign (seed 1, every
+  1.47th variant) on 2 workers with the compiled engine, and 100 of them on
+  the Python engine (the same runs' metrics compared).
 
 Results that must be identical across paths are compared in the same run.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import shutil
 import subprocess
@@ -298,6 +307,8 @@ def campaign_rows(fs):
         f"{walls[1] / 20:.3f} s per run in the campaign vs {sim:.3f} s in run_scenario on the worker "
         f"(scheduling, transfer, results files); {alone:.3f} s per run in this process", target=(5, "<= 5 %"))
 
+    robustness_rows()
+
     sc8 = load_scenario("paper-viii")
     t0 = time.perf_counter()
     _, r, m = run_scenario(sc8, 1, functions=fs)
@@ -314,6 +325,45 @@ def campaign_rows(fs):
     row("paper-viii 300 s, metrics only", f"{t_metrics:.2f}", "s wall",
         f"{t_metrics / t_all:.2f}x the run writing all outputs ({t_all:.2f} s: time series, fdi.csv, events, figures)")
     print(f"{'':44s} {t_metrics / t_all:>10.2f} {'x':10s} {'<= 0.6x: ' + ('met' if t_metrics / t_all <= 0.6 else 'NOT met'):22s}")
+
+
+def robustness_rows(n_runs: int = 1000, n_python: int = 100):
+    """1,000 runs of the robustness campaign on 2 workers, compiled engine; 100 of them on the Python engine."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    from emmae.sim.campaign import load_campaign, read_results, run_campaign
+    from emmae.sim.campaign.engine import warm
+
+    camp = load_campaign("robustness")
+    camp.seeds = (1, 1)
+    pick = np.unique(np.linspace(0, len(camp.variants) - 1, n_runs).round().astype(int))
+    camp.variants = [camp.variants[i] for i in pick]
+    sample = copy.copy(camp)
+    sample.variants = camp.variants[:: max(1, len(camp.variants) // n_python)][:n_python]
+    warmup = copy.copy(camp)
+    warmup.variants = camp.variants[:4]
+    walls, tables = {}, {}
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client, \
+            tempfile.TemporaryDirectory() as tmp:
+        client.run(warm)
+        run_campaign(warmup, Path(tmp) / "warm", client=client, progress=False, summary=False, engine="compiled")
+        for name, c, engine in (("compiled", camp, "compiled"), ("python", sample, "python"),
+                                ("compiled-sample", sample, "compiled")):
+            t0 = time.perf_counter()
+            run_campaign(c, Path(tmp) / name, client=client, progress=False, summary=False, engine=engine)
+            walls[name] = time.perf_counter() - t0
+            tables[name] = read_results(Path(tmp) / name).drop_duplicates(["run_id", "fault_index"])
+    cols = ["run_id", "fault_index", "isolation", "declared", "removal", "false_alarm_time", "error"]
+    same = tables["python"][cols].sort_values(["run_id", "fault_index"]).reset_index(drop=True).equals(
+        tables["compiled-sample"][cols].sort_values(["run_id", "fault_index"]).reset_index(drop=True))
+    errors = int(tables["compiled"]["error"].notna().sum())
+    row(f"robustness campaign, {len(camp.variants)} runs of 70 s, 2 workers, compiled", f"{walls['compiled']:.1f}",
+        "s wall", f"{errors} failed runs; {len(sample.variants)} of them on the Python engine "
+        f"{walls['python']:.1f} s ({walls['python'] / walls['compiled-sample']:.1f}x the compiled engine's "
+        f"{walls['compiled-sample']:.1f} s), the same metrics: {same}", target=(180, "<= 180 s"))
 
 
 def main(argv=None):
@@ -404,7 +454,7 @@ def main(argv=None):
                     target=(1.7, "<= 1.7"))
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from allocation import cases
+    from allocation import cases, compiled_row
     from emmae.allocation import AllocatorSettings, ControlAllocator
 
     data = cases(3000, 1)
@@ -419,19 +469,39 @@ def main(argv=None):
         row(f"allocator, persistent OSQP (median), failed_command = {command!r}", f"{np.median(ts) * 1e6:.1f}",
             "us/solve", f"3000 random cases (0-2 failed surfaces); {label}")
 
-    events = {}
-    for engine, label in (("auto", "EmmaeFdi (the default)"), ("c", "C library FDI")):
-        sc = load_scenario("paper-vii")
-        sc.config.fdi_engine = engine
-        t0 = time.perf_counter()
-        r = Simulation(sc.config, fs).run()
-        wall = time.perf_counter() - t0
-        events[engine] = [(e.t, e.surface, e.kind) for e in r.events]
-        same = "" if engine == "auto" else f"; same events: {events['c'] == events['auto']}"
-        row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", f"{300 / wall:.0f}x real time{same}",
-            target=(2, "<= 2") if engine == "auto" else None)
-        if engine == "auto":
-            flight = r
+    c = compiled_row(ControlAllocator.from_functions(fs, settings=AllocatorSettings(failed_command="estimate")),
+                     data)
+    row("allocator inside the compiled step (mean)", f"{c['us']:.2f}", "us/solve",
+        f"{len(data)} cases in one C call; max error vs BVLS {c['errors'].max():.1e}, "
+        f"{int((c['errors'] > 1e-6).sum())} cases > 1e-6; {c['fallbacks']} fallbacks; the Python allocator's "
+        f"deflections in {c['same']} of {c['certified']}", target=(3, "<= 3"))
+
+    configs = (("python", "auto", "Python engine, EmmaeFdi"), ("python", "c", "Python engine, C library FDI"),
+               ("compiled", "auto", "compiled engine (the default)"))
+    walls, results = {}, {}
+    for _ in range(3):
+        for engine, fdi_engine, label in configs:
+            sc = load_scenario("paper-vii")
+            sc.config.engine, sc.config.fdi_engine = engine, fdi_engine
+            t0 = time.perf_counter()
+            r = Simulation(sc.config, fs).run()
+            walls[label] = min(walls.get(label, math.inf), time.perf_counter() - t0)
+            results[label] = r
+    ref = results[configs[0][2]]
+    for engine, fdi_engine, label in configs:
+        r, wall = results[label], walls[label]
+        note = f"{300 / wall:.0f}x real time, best of 3"
+        if r is not ref:
+            same = (np.array_equal(r.data, ref.data, equal_nan=True) and np.array_equal(r.fdi_p, ref.fdi_p)
+                    and [(e.t, e.surface, e.kind) for e in r.events] == [(e.t, e.surface, e.kind) for e in ref.events])
+            note += f"; the Python engine's numbers bit for bit: {same}"
+        if engine == "compiled":
+            note += f"; {walls[configs[0][2]] / wall:.1f}x the Python engine (target >= 4x)"
+        row(f"paper-vii, 300 s closed loop, {label}", f"{wall:.2f}", "s wall", note,
+            target=(0.3, "<= 0.3") if engine == "compiled" else None)
+    ratio = walls[configs[0][2]] / walls[configs[2][2]]
+    print(f"{'':44s} {ratio:>10.1f} {'x':10s} {'>= 4x: ' + ('met' if ratio >= 4 else 'NOT met'):22s}")
+    flight = ref
     replay_rows(flight, args.replay_before)
 
     if not args.no_campaign:

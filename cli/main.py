@@ -10,6 +10,9 @@ import numpy as np
 
 from emmae.models.errors import ConfigurationError, EmmaeError
 
+#: emmae.sim.simulation.ENGINES, without importing the simulation to build the parser (a test compares them)
+_ENGINES = ("auto", "python", "compiled")
+
 
 class UsageError(ConfigurationError):
     """A command-line argument that cannot work (checked before any work starts)."""
@@ -130,7 +133,7 @@ def _cmd_simulate(args) -> int:
     out = _out_dir(args.out)
     progress = not args.no_progress and sys.stderr.isatty()
     sc, r, m = run_scenario(args.scenario, args.seed, progress=progress, aircraft=args.aircraft,
-                            fdi_engine=args.fdi_engine)
+                            fdi_engine=args.fdi_engine, engine=args.engine)
     out.mkdir(parents=True, exist_ok=True)
     r.write_timeseries(out / "timeseries.csv")
     r.write_parquet(out / "timeseries.parquet")
@@ -143,7 +146,8 @@ def _cmd_simulate(args) -> int:
     pair = None
     if sc.name in NOFAULT_PAIR and not args.no_figures:  # Fig. 13 compares the two
         other = NOFAULT_PAIR[sc.name]
-        _, r2, _ = run_scenario(other, r.config.seed, aircraft=args.aircraft, fdi_engine=args.fdi_engine)
+        _, r2, _ = run_scenario(other, r.config.seed, aircraft=args.aircraft, fdi_engine=args.fdi_engine,
+                                engine=args.engine)
         pair = (r2, r) if sc.name == "paper-viii-nofault" else (r, r2)
     figs = [] if args.no_figures else write_all(r, out, sc.second_stage, scenario=sc.name, fmt=args.format,
                                                  dpi=args.dpi, nofault_pair=pair)
@@ -341,7 +345,7 @@ def _cmd_campaign(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise CampaignError(f"--workers must be >= 1, got {args.workers}")
     o = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                     keep_logs=args.keep_logs, progress=False if args.no_progress else None)
+                     keep_logs=args.keep_logs, progress=False if args.no_progress else None, engine=args.engine)
     print(f"campaign {camp.name}: {o.flown} runs flown in {o.wall:.1f} s, {o.skipped} done before, "
           f"{o.failed} failed; results in {o.out}/results.parquet, results.csv, summary.md")
     if o.interrupted:
@@ -410,6 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",
                    help="FDI binding: auto and python, EmmaeFdi; c, the C library (the same generated step and numbers)")
+    s.add_argument("--engine", choices=_ENGINES, default=None,
+                   help="closed-loop engine: python, the reference loop; compiled, the whole step in C (the same "
+                        "numbers); auto, compiled where it can (default: the scenario's, auto)")
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")
@@ -497,6 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dry-run", action="store_true", help="print the number of runs and the first variants")
     s.add_argument("--show", type=_nonnegative_int, default=10, help="variants printed by --dry-run")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none off a terminal)")
+    s.add_argument("--engine", choices=_ENGINES, default=None,
+                   help="closed-loop engine of every run (default: each scenario's; the same numbers either way)")
     s.set_defaults(func=_cmd_campaign)
 
     s = sub.add_parser("campaigns", help="list the built-in campaigns")

@@ -214,6 +214,92 @@ def _arr(n) -> np.ndarray:
     return np.zeros(max(int(n), 1))
 
 
+class _Loop:
+    """One ``emmae_loop`` of a loaded library: its buffer, the arrays bound to its slots by name
+    (kept alive here) and its functions: ``fns`` {role: (function, library)} plus the allocator's."""
+
+    def __init__(self, lib: LoopLibrary, allocator, fns: dict):
+        self.lib = lib
+        self._buf = ctypes.create_string_buffer(lib.lib.emmae_loop_size())
+        self.L = ctypes.cast(self._buf, ctypes.c_void_p)
+        self.slots: dict = {}
+        self._libs: list = []
+        fns = dict(fns)
+        for role, ff in (("prepare", allocator._prep), ("certificate", allocator._cert),
+                         ("moment", allocator._moment)):
+            fns[role] = (ff.function, library_of(ff.function.name()))
+        sz_w = sz_iw = 1
+        for role, (fn, path) in fns.items():
+            _check_signature(role, fn)
+            lib.lib.emmae_loop_bind_function(self.L, lib.functions.index(role), _symbol(fn, path, self._libs))
+            sz_w, sz_iw = max(sz_w, fn.sz_w()), max(sz_iw, fn.sz_iw())
+        self.bind("work", np.zeros(sz_w + 1))
+        self.bind("iwork", np.zeros(sz_iw + 1))  # 8-byte integers: the same bytes as float64
+        self.bind("rate_step", allocator._step)
+        self.bind("B", allocator._moment.arg("B"))
+        self.bind("H", allocator._cert.arg("H"))
+        self.bind("c", allocator._c)
+        self.bind("D", allocator._D)
+        self.bind("D_inv", allocator._D_inv)
+        self.bind("Mv", allocator._prep.arg("Mv"))
+        self.bind("q0", allocator._q0)
+        self.bind("lower", allocator.lower)  # the position limits of the servos, of the QP and of merging
+        self.bind("upper", allocator.upper)
+        lib.lib.emmae_loop_reset_qp(float(allocator.settings.osqp.get("rho", 0.1)), allocator.n)
+
+    def bind(self, name: str, array) -> np.ndarray:
+        """Bind ``array`` (float64, contiguous: not copied if it is already) to slot ``name``."""
+        a = np.ascontiguousarray(array, dtype=np.float64)
+        self.slots[name] = a
+        self.lib.lib.emmae_loop_bind(self.L, self.lib.slots.index(name), a.ctypes.data)
+        return a
+
+    @staticmethod
+    def named(names, values: dict) -> np.ndarray:
+        """A vector in the C side's order of ``names``, from ``values`` by name (zero elsewhere)."""
+        out = np.zeros(len(names))
+        for k, v in values.items():
+            out[names.index(k)] = v
+        return out
+
+
+def allocate_many(allocator, v, prev, fixed, value) -> tuple:
+    """``n`` allocations of ``allocator``'s QP by the compiled step's QP path (OSQP's embedded code
+    and the KKT certificate, warm-started from case to case as the persistent Python allocator).
+
+    Parameters
+    ----------
+    v : array (n, 3); prev, fixed, value : arrays (n, N)
+        Virtual controls, previous deflections [rad] (the rate windows), merged-surface flags
+        (0/1) and their values [rad].
+
+    Returns
+    -------
+    (delta, ok, seconds)
+        The deflections [rad] (n, N), whether each case was certified (the others need the exact
+        fallback) and the wall time of the C call [s].
+    """
+    import time
+
+    if allocator.solver != "osqp":
+        raise SimulationError(f"the compiled QP path is OSQP's, got solver {allocator.solver!r}")
+    with _LOCK:
+        lib = _library(allocator)
+        loop = _Loop(lib, allocator, {})
+        loop.bind("cfg", loop.named(lib.cfg, dict(N=allocator.n)))
+        loop.bind("par", loop.named(lib.par, dict(certificate_tol=allocator._cert.arg("tol")[0])))
+        loop.bind("alloc_prev", np.zeros(allocator.n))
+        v, prev, fixed, value = (np.ascontiguousarray(a, dtype=np.float64) for a in (v, prev, fixed, value))
+        n = v.shape[0]
+        delta, ok = np.zeros((n, allocator.n)), np.zeros(n)
+        f = lib.lib.emmae_loop_allocate_many
+        f.restype = ctypes.c_long
+        f.argtypes = [ctypes.c_void_p, ctypes.c_long] + [_DP] * 6
+        t0 = time.perf_counter()
+        f(loop.L, n, *(a.ctypes.data_as(_DP) for a in (v, prev, fixed, value, delta, ok)))
+        return delta, ok != 0, time.perf_counter() - t0
+
+
 def _run(sim, P) -> tuple:
     cfg, fs = sim.config, sim.functions
     reg = fs.registry
@@ -225,8 +311,6 @@ def _run(sim, P) -> tuple:
         raise SimulationError(f"engine 'compiled' flies at most {lib.max_surfaces} surfaces, got {N}")
     if len(reg.output) != 5:
         raise SimulationError("engine 'compiled' needs a measurement of 5 signals")
-    keep = []  # ctypes libraries and arrays the C side points into
-    # ---------------------------------------------------------------- functions
     fns = {
         "airdata": (fs["sixdof_airdata"], fs.library),
         "plant": (fs[f"sixdof_{cfg.integrator}"], fs.library),
@@ -241,29 +325,11 @@ def _run(sim, P) -> tuple:
             fns[role] = (fn, library_of(fn.name()))
     law = autopilot._law.function
     fns["autopilot"] = (law, library_of(law.name()))
-    for role, ff in (("prepare", allocator._prep), ("certificate", allocator._cert), ("moment", allocator._moment)):
-        fns[role] = (ff.function, library_of(ff.function.name()))
-    buf = ctypes.create_string_buffer(lib.lib.emmae_loop_size())
-    L = ctypes.cast(buf, ctypes.c_void_p)
-    sz_w = sz_iw = 1
-    for role, (fn, path) in fns.items():
-        _check_signature(role, fn)
-        lib.lib.emmae_loop_bind_function(L, lib.functions.index(role), _symbol(fn, path, keep))
-        sz_w, sz_iw = max(sz_w, fn.sz_w()), max(sz_iw, fn.sz_iw())
-    slots: dict = {}
-
-    def bind(name, array) -> np.ndarray:
-        a = np.ascontiguousarray(array, dtype=np.float64)
-        slots[name] = a
-        lib.lib.emmae_loop_bind(L, lib.slots.index(name), a.ctypes.data)
-        return a
-
-    def named(names, values: dict) -> np.ndarray:
-        out = np.zeros(len(names))
-        for k, v in values.items():
-            out[names.index(k)] = v
-        return out
-
+    if not (np.array_equal(plant.actuators.lower, allocator.lower) and np.array_equal(plant.actuators.upper,
+                                                                                      allocator.upper)):
+        raise SimulationError("engine 'compiled' needs the servos' and the allocator's position limits equal")
+    loop = _Loop(lib, allocator, fns)
+    L, bind, named, slots = loop.L, loop.bind, loop.named, loop.slots
     # ---------------------------------------------------------------- settings
     ac = fs.aircraft
     act = plant.actuators
@@ -287,21 +353,11 @@ def _run(sim, P) -> tuple:
         V_ref=autopilot.V_ref, h_ref=autopilot.h_ref, psi_ref=autopilot.psi_ref,
         radius=0.0 if guidance is None else guidance.radius,
         certificate_tol=allocator._cert.arg("tol")[0], rho=allocator.settings.osqp.get("rho", 0.1))))
-    bind("lower", act.lower)
-    bind("upper", act.upper)
     bind("lag", 1.0 - np.exp(-Ts / act.tau))
     bind("max_step", act.rate * Ts)
-    bind("rate_step", allocator._step)
     bind("bias_y", sensors.bias_y)
     bind("sigma_y", sensors.sigma_y)
     bind("steady", wind.steady)
-    bind("B", allocator._moment.arg("B"))
-    bind("H", allocator._cert.arg("H"))
-    bind("c", allocator._c)
-    bind("D", allocator._D)
-    bind("D_inv", allocator._D_inv)
-    bind("Mv", allocator._prep.arg("Mv"))
-    bind("q0", allocator._q0)
     bind("waypoints", np.array(wps, dtype=float).ravel() if wps else _arr(1))
     bind("fdi_settings", fdi._settings_vector if has_fdi else _arr(1))
     hist = P.hist
@@ -351,9 +407,6 @@ def _run(sim, P) -> tuple:
     else:
         for name in ("fdi_next", "fdi_R", "fdi_loglik", "fdi_S"):
             bind(name, _arr(1))
-    bind("work", np.zeros(sz_w + 1))
-    bind("iwork", np.zeros(sz_iw + 1))  # 8-byte integers: the same bytes as float64
-    lib.lib.emmae_loop_reset_qp(float(allocator.settings.osqp.get("rho", 0.1)), N)
     ix = {name: lib.cfg.index(name) for name in ("k0", "k1")}
     K_K, K_STOP = lib.counters.index("k"), lib.counters.index("stop_k")
     K_EV, K_DEG = lib.counters.index("n_events"), lib.counters.index("degraded")
@@ -370,6 +423,11 @@ def _run(sim, P) -> tuple:
     stopped = reason = None
     k_last = n - 1
     k0 = 0
+    bar = None
+    if cfg.progress and n > 500:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="step", desc="simulating", leave=False)
     m = len(reg.output)
     while k0 < n:
         k1 = min(n, k0 + BLOCK)
@@ -429,9 +487,13 @@ def _run(sim, P) -> tuple:
                 i = int(stop_value[0])
                 raise AllocationError(f"estimated deflection of {allocator.names[i]} is not a finite number: "
                                       f"{F[fdi.layout.slice('estimate')][i]!r}")
+        if bar is not None:
+            bar.update(k1 - k0)
         if stopped is not None:
             break
         k0 = k1
+    if bar is not None:
+        bar.close()
     drain()
     plant.state = state.copy()
     if has_fdi:

@@ -14,7 +14,7 @@ from .simulation import SimResult, Simulation
 
 
 def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft=None,
-                 fdi_engine: str = "auto", functions: FunctionSet | None = None
+                 fdi_engine: str = "auto", functions: FunctionSet | None = None, engine: str | None = None
                  ) -> tuple[Scenario, SimResult, dict]:
     """Load and fly a scenario.
 
@@ -29,6 +29,8 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     fdi_engine : {"auto", "c", "python"}
     functions : FunctionSet, optional
         Generated functions to reuse (a campaign worker builds them once).
+    engine : {"auto", "python", "compiled"}, optional
+        Overrides the scenario's engine of the closed loop (:data:`emmae.sim.simulation.ENGINES`).
 
     Returns
     -------
@@ -44,6 +46,8 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     sc = with_seed(sc, seed)
     sc.config.progress = progress
     sc.config.fdi_engine = fdi_engine
+    if engine is not None:
+        sc.config.engine = engine
     fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft, measurement=measurement_of(sc))
     check_aircraft(sc, fs.registry.surfaces)
     result = Simulation(sc.config, fs).run()

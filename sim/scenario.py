@@ -25,7 +25,7 @@ from emmae.models.units import DEG
 from .autopilot import Guidance, Waypoint
 from .errors import FaultScheduleError, ScenarioFileError
 from .faults import KINDS, Fault, FaultSchedule
-from .simulation import MAX_LOG_BYTES, PLANTS, TURBULENCE_MODELS, SimConfig
+from .simulation import ENGINES, MAX_LOG_BYTES, PLANTS, TURBULENCE_MODELS, SimConfig
 from .wind import W20
 
 if sys.version_info >= (3, 11):
@@ -38,7 +38,7 @@ _SIM_KEYS = {
     "duration": float, "Ts": float, "integrator": str, "substeps": int, "speed": float, "altitude": float,
     "heading_deg": float, "seed": int, "turbulence": object, "rotational_gusts": bool, "steady_wind": list,
     "reconfigure": bool, "control_source": str, "aircraft": str, "plant": str, "jsbsim_frames": int,
-    "turbulence_model": str,
+    "turbulence_model": str, "engine": str,
 }
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
@@ -132,6 +132,8 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout 
         raise ScenarioFileError("simulation.integrator", "expected rk4 or euler", source)
     if cfg.plant not in PLANTS:
         raise ScenarioFileError("simulation.plant", f"expected {' or '.join(PLANTS)}, got {cfg.plant!r}", source)
+    if cfg.engine not in ENGINES:
+        raise ScenarioFileError("simulation.engine", f"expected {', '.join(ENGINES)}, got {cfg.engine!r}", source)
     if cfg.turbulence_model not in TURBULENCE_MODELS:
         raise ScenarioFileError("simulation.turbulence_model",
                                 f"expected {' or '.join(TURBULENCE_MODELS)}, got {cfg.turbulence_model!r}", source)

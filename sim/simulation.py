@@ -44,8 +44,9 @@ from .wind import W20, WindModel, w20_of
 
 FDI_ENGINES = ("auto", "c", "python")
 #: Engines of the closed loop: this module's Python loop (the reference) and one compiled C step
-#: (:mod:`emmae.sim.compiled_loop`); the same numbers.
-ENGINES = ("python", "compiled")
+#: (:mod:`emmae.sim.compiled_loop`), the same numbers; "auto" flies the compiled one where it can
+#: (:func:`engine_of`).
+ENGINES = ("auto", "python", "compiled")
 #: Truth plants: emmae's own 6-DOF (generated code) and JSBSim (sim/jsbsim_plant.py).
 PLANTS = ("emmae", "jsbsim")
 #: Turbulence models: emmae's Dryden in NED (sim/wind.py, given to either plant) or JSBSim's own.
@@ -75,7 +76,7 @@ class SimConfig:
     the same intensity, with rotational gusts, on plant "jsbsim" only);
     engine ("python": the loop of :meth:`Simulation.run`, the reference;
     "compiled": the whole step in C, :mod:`emmae.sim.compiled_loop`, the same
-    numbers; plant "emmae" and solver "osqp" only).
+    numbers, plant "emmae" and solver "osqp" only; "auto": :func:`engine_of`).
     """
 
     duration: float = 60.0
@@ -105,7 +106,7 @@ class SimConfig:
     plant: str = "emmae"
     jsbsim_frames: int = 10
     turbulence_model: str = "emmae"
-    engine: str = "python"
+    engine: str = "auto"
 
     def validate(self) -> None:
         if not (self.duration > 0 and math.isfinite(self.duration)):
@@ -375,6 +376,17 @@ def write_log_rows(path, rows, row: RowLayout | None = None) -> None:
             w.writerow([repr(float(v)) for v in row])
 
 
+def engine_of(cfg: SimConfig, functions: FunctionSet) -> str:
+    """The engine that flies ``cfg``: its ``engine``, or for "auto" the compiled loop when it can
+    (plant "emmae", solver "osqp", compiled functions) and the FDI binding is not chosen
+    explicitly (``fdi_engine`` "c" or "python" ask for that binding in the Python loop)."""
+    if cfg.engine != "auto":
+        return cfg.engine
+    ok = (cfg.plant == "emmae" and cfg.solver == "osqp" and functions.backend == "compiled"
+          and cfg.fdi_engine == "auto")
+    return "compiled" if ok else "python"
+
+
 def make_fdi(cfg: SimConfig, functions: FunctionSet):
     """The FDI of a run: :class:`EmmaeFdi` (``"auto"``, ``"python"``) or :class:`CompiledFdi` (``"c"``).
 
@@ -464,7 +476,7 @@ class Simulation:
             log_f, log_dec = np.zeros((n, N + 1)), np.zeros((n, N), dtype=bool)
             log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
         u_prev = trim.surfaces.copy()
-        if cfg.engine == "compiled":
+        if engine_of(cfg, fs) == "compiled":
             from types import SimpleNamespace
 
             from .compiled_loop import check_supported, run_compiled

@@ -84,9 +84,24 @@ def test_version_and_defaults_in_help():
     proc = emmae("--version")
     assert proc.returncode == 0 and proc.stdout.startswith("emmae ")
     text = emmae("simulate", "--help").stdout
-    for option in ("--seed", "--out", "--aircraft", "--no-figures", "--fdi-engine"):
+    for option in ("--seed", "--out", "--aircraft", "--no-figures", "--fdi-engine", "--engine"):
         line = text[text.index(option + " "):]
         assert "(default:" in line.split("\n  -")[0], option
+
+
+def test_engine_option_flies_both_engines_to_the_same_outputs(work):
+    from emmae.cli.main import _ENGINES
+    from emmae.sim.simulation import ENGINES
+
+    assert _ENGINES == ENGINES
+    outs = {}
+    for engine in ("python", "compiled"):
+        out = work / engine
+        assert emmae("simulate", "short.toml", "--out", out, "--no-figures", "--engine", engine,
+                     cwd=work).returncode == 0
+        outs[engine] = [(out / f).read_bytes() for f in ("metrics.json", "fdi.csv", "timeseries.csv")]
+    assert outs["python"] == outs["compiled"]
+    assert_clean_failure(emmae("simulate", "short.toml", "--engine", "fortran", cwd=work), "invalid choice")
 
 
 def test_a_closed_pipe_is_not_an_error():

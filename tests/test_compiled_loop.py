@@ -133,3 +133,37 @@ def test_unsupported_configurations_are_refused(compiled):
         SimConfig(engine="fortran").validate()
     with pytest.raises(SimulationError, match="needs FunctionSet\\(backend='compiled'\\)"):
         Simulation(SimConfig(duration=1.0, engine="compiled"), FunctionSet(backend="casadi")).run()
+
+
+def test_scenario_files_choose_the_engine():
+    from emmae.sim.errors import ScenarioFileError
+    from emmae.sim.scenario import scenario_from_dict
+
+    assert scenario_from_dict({"name": "x", "simulation": {"engine": "python"}}).config.engine == "python"
+    with pytest.raises(ScenarioFileError, match="simulation.engine"):
+        scenario_from_dict({"name": "x", "simulation": {"engine": "fortran"}})
+
+
+def test_qp_path_gives_the_python_allocators_deflections(compiled, rng):
+    """The compiled step's QP path (OSQP's embedded code, the certificate, the degraded mode) on a
+    sequence of allocations: the persistent Python allocator's deflections, bit for bit."""
+    from emmae.allocation import ControlAllocator
+
+    settings = AllocatorSettings(failed_command="estimate")
+    al = ControlAllocator.from_functions(compiled, settings=settings)
+    n, N = 400, al.n
+    v = rng.normal(0, 1, (n, 3)) * [0.03, 0.15, 0.03] * rng.choice([0.1, 1.0, 5.0], (n, 1))
+    prev = rng.uniform(-20 * DEG, 20 * DEG, (n, N))
+    fixed = (rng.random((n, N)) < 0.2).astype(float)
+    fixed[::50] = 1.0  # every surface merged: the degraded mode
+    value = rng.uniform(-15 * DEG, 15 * DEG, (n, N)) * fixed
+    delta, ok, _ = compiled_loop.allocate_many(ControlAllocator.from_functions(compiled, settings=settings),
+                                               v, prev, fixed, value)
+    assert ok.mean() > 0.95
+    for j in range(n):
+        al.failed = {i: value[j, i] for i in range(N) if fixed[j, i]}
+        r = al.allocate(v[j], prev[j])
+        if ok[j]:
+            assert np.array_equal(delta[j], r.delta), j
+        if fixed[j].all():
+            assert r.degraded and np.array_equal(delta[j], value[j])

@@ -185,7 +185,7 @@ def test_every_surface_declared_flies_on_flagged(compiled, monkeypatch):
                 allocator.merge_limits(i, 0.0)
 
     monkeypatch.setattr(EmmaeFdi, "apply_to", declare_all)
-    cfg = SimConfig(duration=10.0, fdi=FdiSettings(), reconfigure=True, seed=1)
+    cfg = SimConfig(duration=10.0, fdi=FdiSettings(), reconfigure=True, seed=1, engine="python")  # the patch is Python's
     r = Simulation(cfg, compiled).run()
     assert r.stopped is None and r.t[-1] == pytest.approx(10.0)
     assert r.degraded_time == pytest.approx(5.0, abs=0.02)

@@ -392,8 +392,11 @@ def result_rows(run: Run, campaign: str, column_types: dict, metrics: dict | Non
     return [{**base, "fault_index": n, **{c: f.get(c) for c in FAULT_COLUMNS[1:]}} for n, f in enumerate(faults)]
 
 
-def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str | None = None) -> list[dict]:
-    """Fly runs one after the other in this process (a Dask task); never raises for a failing run."""
+def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str | None = None,
+              engine: str | None = None) -> list[dict]:
+    """Fly runs one after the other in this process (a Dask task); never raises for a failing run.
+
+    ``engine`` overrides the runs' engine of the closed loop (both give the same numbers)."""
     from ..runner import run_scenario
 
     rows = []
@@ -403,7 +406,7 @@ def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str 
             sc = scenario_from_dict(copy.deepcopy(run.raw), run.source)
             fs = _functions(sc.aircraft, measurement_of(sc))
             t1 = time.perf_counter()
-            sc, result, m = run_scenario(sc, run.seed, functions=fs)
+            sc, result, m = run_scenario(sc, run.seed, functions=fs, engine=engine)
             sim = time.perf_counter() - t1
             if logs_dir is not None:
                 _write_logs(Path(logs_dir) / run.run_id, sc, result, m)
@@ -557,7 +560,7 @@ def batch_size(n_runs: int, n_workers: int) -> int:
 
 def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  keep_logs: bool = False, progress: bool | None = None, client=None, runs_per_task: int | None = None,
-                 summary: bool = True) -> CampaignOutcome:
+                 summary: bool = True, engine: str | None = None) -> CampaignOutcome:
     """Fly a campaign and write its results and summary into ``out``.
 
     Parameters
@@ -582,6 +585,9 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
         Runs per Dask task (default :func:`batch_size`).
     summary : bool
         Write ``summary.md``, ``summary.json`` and the figures at the end.
+    engine : {"auto", "python", "compiled"}, optional
+        The closed loop's engine for every run (default: each scenario's; the engines give the
+        same numbers, so the run ids and results do not depend on it).
 
     Returns
     -------
@@ -620,7 +626,7 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
             n_workers = max(1, len(client.scheduler_info().get("workers", {})))
             size = runs_per_task or batch_size(len(todo), n_workers)
             batches = [todo[i:i + size] for i in range(0, len(todo), size)]
-            futures = [client.submit(run_batch, b, camp.name, camp.column_types, logs, pure=False) for b in batches]
+            futures = [client.submit(run_batch, b, camp.name, camp.column_types, logs, engine, pure=False) for b in batches]
             sizes = {f.key: len(b) for f, b in zip(futures, batches)}
             show = sys.stderr.isatty() if progress is None else progress
             bar = tqdm(total=len(todo), unit="run", desc=camp.name, disable=not show, smoothing=0.1)

@@ -334,6 +334,35 @@ static int phase_twin(emmae_loop *L, long k) {
     return -1;
 }
 
+/* n allocations of the main QP alone, one after the other on its persistent workspace (as the
+ * Python allocator with failed_command "estimate"): case j has the virtual control v[3j ..], the
+ * previous deflections prev[Nj ..] and the merged surfaces fixed[Nj ..] (0/1) at value[Nj ..].
+ * Writes delta[Nj ..] and ok[j] (1: certified; 0: the case needs the exact fallback, delta is
+ * not set) and returns the number of certified cases.  For benchmarks and tests of the QP path
+ * of the step; needs cfg (N), par (certificate_tol) and the allocator's slots and functions. */
+long emmae_loop_allocate_many(emmae_loop *L, long n, const double *v, const double *prev, const double *fixed,
+                              const double *value, double *delta, double *ok) {
+    int N = CFG(C_N), i, nfixed;
+    long j, good = 0;
+    double *keep_prev = SL(alloc_prev);
+    for (j = 0; j < n; j++) {
+        for (i = 0; i < 3; i++) L->v[i] = v[3 * j + i];
+        nfixed = 0;
+        for (i = 0; i < N; i++) { L->value[i] = value[N * j + i]; nfixed += fixed[N * j + i] != 0.0; }
+        SL(alloc_prev) = (double *)(void *)(prev + N * j);
+        prepare(L, fixed + N * j, SL(q0), L->q, L->l, L->u, L->lb, L->ub);
+        if (nfixed == N) {
+            for (i = 0; i < N; i++) delta[N * j + i] = L->lb[i];
+            ok[j] = 1.0;
+        } else {
+            ok[j] = solve_qp(L, &@PREFIX@main_solver, L->q, L->l, L->u, L->lb, L->ub, delta + N * j) ? 1.0 : 0.0;
+        }
+        good += ok[j] != 0.0;
+    }
+    SL(alloc_prev) = keep_prev;
+    return good;
+}
+
 /* Phase 2: commands, log row k, plant and wind to t_{k+1}. */
 static int phase_advance(emmae_loop *L, long k) {
     int N = CFG(C_N), i, j;
