@@ -374,6 +374,11 @@ class ControlAllocator:
         self._prep_out = [f.res(n) for n in ("q", "l", "u", "lb", "ub")]
         self._cert_in = {n: self._cert.arg(n) for n in ("x0", "y0", "q", "l", "u", "lb", "ub")}
         self._cert_ok, self._cert_delta = self._cert.res("ok"), self._cert.res("delta")
+        # the guess alone first (no swap: the first candidate of the full function, the same operations);
+        # the full function, nine candidates, only when the guess is not certified
+        guess = _compiled(kkt_certificate_function, self.n, 0).function
+        self._guess = FastFunction(guess, bind={n: self._cert.arg(n) for n in self._cert.name_in})
+        self._guess_ok, self._guess_delta = self._guess.res("ok"), self._guess.res("delta")
         self._moment = _compiled(moment_function, len(VIRTUAL_CONTROL), self.n)
         self._moment.arg("B")[:] = B.ravel(order="F")
         self._moment_delta, self._moment_v = self._moment.arg("delta"), self._moment.res("v")
@@ -607,11 +612,17 @@ class ControlAllocator:
     def _certified(self, x0, y0, q, l, u, lb, ub):
         """Exact deflections [rad] on the active set suggested by OSQP's (x0, y0), or None.
 
-        See :func:`kkt_certificate_function`; evaluated as compiled code.
+        See :func:`kkt_certificate_function`; evaluated as compiled code, the guess alone
+        first (``swaps = 0``, a ninth of the work) and all ``max_swaps`` only when the guess
+        is not certified: the same result as the full function, which returns its first
+        certified candidate.
         """
         a = self._cert_in
         a["x0"][:], a["y0"][:], a["q"][:], a["l"][:], a["u"][:] = x0, y0, q, l, u
         a["lb"][:], a["ub"][:] = lb, ub
+        self._guess.eval()
+        if self._guess_ok[0] > 0.5:
+            return self._guess_delta.copy()
         self._cert.eval()
         return self._cert_delta.copy() if self._cert_ok[0] > 0.5 else None
 

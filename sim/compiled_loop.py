@@ -48,6 +48,9 @@ EVENT_CAPACITY = 256
 _DP = ctypes.POINTER(ctypes.c_double)
 _LOCK = threading.Lock()
 _PREFIX = "emmae_qp_"
+#: Optimisation of the loop's own C and OSQP's (no flag that changes a floating-point result:
+#: no -ffast-math, no FMA contraction beyond the portable x86-64 / the target's default).
+_OPT = ("-O3", "-fno-math-errno")
 _DONE, _EVENTS, _FALLBACK_MAIN, _FALLBACK_TWIN, _STOP_AIRSPEED, _STOP_STATE, _BAD_V, _BAD_ESTIMATE = range(8)
 
 #: Argument and output names the C step calls each function with, in its order.
@@ -64,6 +67,7 @@ _SIGNATURES = {
     "prepare": (("v", "prev", "fixed", "value", "Mv", "q0", "c", "D_inv", "lower", "upper", "step"),
                 ("q", "l", "u", "lb", "ub")),
     "certificate": (("x0", "y0", "q", "l", "u", "H", "tol", "c", "D", "lb", "ub"), ("x", "ok", "delta")),
+    "certificate_guess": (("x0", "y0", "q", "l", "u", "H", "tol", "c", "D", "lb", "ub"), ("x", "ok", "delta")),
     "moment": (("B", "delta"), ("v",)),
     "plant": (("s", "u", "thrust", "wind", "gust", "dt"), ("s_next",)),
     "dryden": (("x", "n", "V", "h", "b", "Ts"), ("x_next",)),
@@ -135,7 +139,7 @@ def loop_library(allocator, directory=None) -> Path:
         template = resources.files("emmae.sim").joinpath("templates", "emmae_loop.c").read_text()
         (out / "emmae_loop.c").write_text(template.replace("@PREFIX@", _PREFIX))
         files = sorted(p for p in out.rglob("*") if p.suffix in (".c", ".h"))
-        h = hashlib.sha256()
+        h = hashlib.sha256(" ".join(_OPT).encode())
         for f in files:
             h.update(str(f.relative_to(out)).encode() + b"\0" + f.read_bytes())
         so = directory / f"libemmae_loop_{allocator.n}_{h.hexdigest()[:16]}{library_suffix()}"
@@ -148,7 +152,7 @@ def loop_library(allocator, directory=None) -> Path:
                                + [(p, ["-std=c99"]) for p in sorted(out.glob("*.c")) if p.name != "emmae_loop.c"]
                                + [(p, ["-std=c99"]) for p in sorted((out / "src").glob("*.c"))]):
                 obj = src.with_suffix(".o")
-                cmd = [cc, *flags, "-O2", "-fPIC", *inc, "-c", str(src), "-o", str(obj)]
+                cmd = [cc, *flags, *_OPT, "-fPIC", *inc, "-c", str(src), "-o", str(obj)]
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 if proc.returncode != 0:
                     raise CodegenError(f"compilation failed: {' '.join(cmd)}\n{proc.stderr[-4000:]}")
@@ -226,7 +230,7 @@ class _Loop:
         self._libs: list = []
         fns = dict(fns)
         for role, ff in (("prepare", allocator._prep), ("certificate", allocator._cert),
-                         ("moment", allocator._moment)):
+                         ("certificate_guess", allocator._guess), ("moment", allocator._moment)):
             fns[role] = (ff.function, library_of(ff.function.name()))
         sz_w = sz_iw = 1
         for role, (fn, path) in fns.items():

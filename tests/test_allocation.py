@@ -76,6 +76,30 @@ def test_osqp_is_exact_on_10000_random_cases(compiled):
     assert fallbacks <= 10  # OSQP + certificate nearly always; a fallback is still exact
 
 
+def test_the_guess_first_certificate_is_the_full_one(compiled):
+    """_certified evaluates the guess alone before every swap: the same deflections, bit for bit,
+    as the full certificate, on OSQP's guesses and on deliberately wrong ones (that need swaps)."""
+    al = make(compiled)
+    rng = np.random.default_rng(5)
+    swapped = 0
+    for v, prev in random_cases(rng, al, 2000):
+        al.allocate(v, prev)
+        q, l, u, lb, ub = (a.copy() for a in al._prepare(v, prev))
+        x0 = al._osqp_solver.solution.x if rng.random() < 0.5 else rng.uniform(-1, 1, al.n)
+        y0 = al._osqp_solver.solution.y if rng.random() < 0.5 else rng.normal(0, 1, al.n)
+        got = al._certified(np.array(x0), np.array(y0), q, l, u, lb, ub)
+        full = al._cert
+        for name, val in zip(("x0", "y0", "q", "l", "u", "lb", "ub"), (x0, y0, q, l, u, lb, ub)):
+            full.arg(name)[:] = val
+        full.eval()
+        want = full.res("delta").copy() if full.res("ok")[0] > 0.5 else None
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert np.array_equal(got, want)
+        swapped += al._guess_ok[0] < 0.5
+    assert swapped > 200  # the wrong guesses did take the full path
+
+
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_backends_agree_with_reference(compiled, solver):
     al = make(compiled, solver=solver)

@@ -25,9 +25,11 @@ typedef long long emmae_int;
 typedef int (*emmae_fn)(const double **arg, double **res, emmae_int *iw, double *w, int mem);
 
 /* The generated functions, in the order of emmae_loop_function_names. */
-enum { F_GUSTS, F_AIR, F_FORCE, F_FDI, F_EXC, F_AUTOPILOT, F_PREPARE, F_CERT, F_MOMENT, F_PLANT, F_DRYDEN, F_COUNT };
+enum { F_GUSTS, F_AIR, F_FORCE, F_FDI, F_EXC, F_AUTOPILOT, F_PREPARE, F_GUESS, F_CERT, F_MOMENT, F_PLANT, F_DRYDEN,
+       F_COUNT };
 static const char *const FUNCTION_NAMES =
-    "gusts airdata specific_force fdi_step fdi_excitation autopilot prepare certificate moment plant dryden";
+    "gusts airdata specific_force fdi_step fdi_excitation autopilot prepare certificate_guess certificate moment "
+    "plant dryden";
 
 #define SLOTS(X) \
     X(cfg) X(par) X(lower) X(upper) X(lag) X(max_step) X(rate_step) X(bias_y) X(sigma_y) X(steady) X(B) \
@@ -159,6 +161,8 @@ static int solve_qp(emmae_loop *L, OSQPSolver *solver, const double *q, const do
     arg[0] = solver->solution->x; arg[1] = solver->solution->y; arg[2] = q; arg[3] = l; arg[4] = u;
     arg[5] = SL(H); arg[6] = &tol; arg[7] = SL(c); arg[8] = SL(D); arg[9] = lb; arg[10] = ub;
     res[0] = xout; res[1] = &ok; res[2] = delta;
+    call(L, F_GUESS, arg, res);  /* the guess alone, then every swap (ControlAllocator._certified) */
+    if (ok > 0.5) return 1;
     call(L, F_CERT, arg, res);
     return ok > 0.5;
 }
