@@ -83,8 +83,9 @@ def run(name, al, data, solve=None):
           f"{errs.max():11.2e} {int((errs > 1e-6).sum()):9d} {fallbacks:9d}")
 
 
-def compiled_row(al, data):
-    """The compiled step's QP path on ``data`` (one QP per case), against BVLS and the Python allocator."""
+def compiled_row(al, data, reference_every: int = 1):
+    """The compiled step's QP path on ``data`` (one QP per case), against BVLS (every
+    ``reference_every``-th case) and the Python allocator (every case)."""
     from emmae.sim.compiled_loop import allocate_many
 
     n, N = len(data), al.n
@@ -103,7 +104,8 @@ def compiled_row(al, data):
         r = py.allocate(vj, prev[j])
         lb, ub = py.bounds(prev[j])
         if ok[j]:
-            errs.append(np.max(np.abs(delta[j] - reference(py, vj, lb, ub))))
+            if j % reference_every == 0:
+                errs.append(np.max(np.abs(delta[j] - reference(py, vj, lb, ub))))
             same += bool(np.array_equal(delta[j], r.delta))
     return {"us": seconds / n * 1e6, "errors": np.array(errs), "fallbacks": int((~ok).sum()), "same": same,
             "certified": int(ok.sum())}

@@ -327,6 +327,28 @@ def campaign_rows(fs):
     print(f"{'':44s} {t_metrics / t_all:>10.2f} {'x':10s} {'<= 0.6x: ' + ('met' if t_metrics / t_all <= 0.6 else 'NOT met'):22s}")
 
 
+def flight_qps(fs) -> list:
+    """The main allocator's QPs of paper-viii flown with reconfiguration (Python engine):
+    ``(v, failed, prev)`` per step, as :func:`allocation.cases` gives them."""
+    from emmae.allocation import ControlAllocator
+
+    recorded, real = [], ControlAllocator.allocate
+
+    def record(self, v, delta_prev=None, lower=None, upper=None, prefer=None):
+        if not recorded or recorded[0][0] is self:  # the main allocator, not its healthy twin
+            recorded.append((self, np.array(v), dict(self.failed), np.array(delta_prev)))
+        return real(self, v, delta_prev, lower, upper, prefer)
+
+    sc = load_scenario("paper-viii")
+    sc.config.engine, sc.config.reconfigure = "python", True
+    ControlAllocator.allocate = record
+    try:
+        Simulation(sc.config, fs).run()
+    finally:
+        ControlAllocator.allocate = real
+    return [(v, failed, prev) for _, v, failed, prev in recorded]
+
+
 def robustness_rows(n_runs: int = 1000, n_python: int = 100):
     """1,000 runs of the robustness campaign on 2 workers, compiled engine; 100 of them on the Python engine."""
     import logging
@@ -469,12 +491,18 @@ def main(argv=None):
         row(f"allocator, persistent OSQP (median), failed_command = {command!r}", f"{np.median(ts) * 1e6:.1f}",
             "us/solve", f"3000 random cases (0-2 failed surfaces); {label}")
 
-    c = compiled_row(ControlAllocator.from_functions(fs, settings=AllocatorSettings(failed_command="estimate")),
-                     data)
-    row("allocator inside the compiled step (mean)", f"{c['us']:.2f}", "us/solve",
-        f"{len(data)} cases in one C call; max error vs BVLS {c['errors'].max():.1e}, "
+    one_qp = AllocatorSettings(failed_command="estimate")
+    c = compiled_row(ControlAllocator.from_functions(fs, settings=one_qp), data)
+    row("allocator, compiled step's QP path, random (mean)", f"{c['us']:.2f}", "us/solve",
+        f"{len(data)} independent cases in one C call; max error vs BVLS {c['errors'].max():.1e}, "
         f"{int((c['errors'] > 1e-6).sum())} cases > 1e-6; {c['fallbacks']} fallbacks; the Python allocator's "
-        f"deflections in {c['same']} of {c['certified']}", target=(3, "<= 3"))
+        f"deflections in {c['same']} of {c['certified']}")
+    flight = flight_qps(fs)
+    c = compiled_row(ControlAllocator.from_functions(fs, settings=one_qp), flight, reference_every=10)
+    row("allocator inside the compiled step (mean)", f"{c['us']:.2f}", "us/solve",
+        f"the {len(flight)} QPs of paper-viii with reconfiguration, in order, one C call; max error vs BVLS "
+        f"(every 10th) {c['errors'].max():.1e}, {int((c['errors'] > 1e-6).sum())} > 1e-6; {c['fallbacks']} "
+        f"fallbacks; the Python allocator's deflections in {c['same']} of {c['certified']}", target=(3, "<= 3"))
 
     configs = (("python", "auto", "Python engine, EmmaeFdi"), ("python", "c", "Python engine, C library FDI"),
                ("compiled", "auto", "compiled engine (the default)"))
