@@ -25,6 +25,7 @@ import re
 import subprocess
 import tempfile
 import threading
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -196,6 +197,30 @@ def _check_signature(role: str, function) -> None:
                            f"it is {got_in} -> {got_out}")
 
 
+def available() -> bool:
+    """Whether this machine can build the compiled loop: a C compiler and OSQP's code generation."""
+    if find_compiler() is None:
+        return False
+    try:
+        import osqp
+
+        return bool(osqp.OSQP().has_capability("OSQP_CAPABILITY_CODEGEN"))
+    except Exception:  # an OSQP without the capability query or the codegen extension
+        return False
+
+
+def loaded(allocator) -> bool:
+    """Build (or find) and load the compiled loop of ``allocator``'s QP now; False, with a warning,
+    when the compiler fails (engine "auto" then flies the Python loop)."""
+    try:
+        _library(allocator)
+        return True
+    except CodegenError as exc:
+        warnings.warn(f"the compiled loop could not be built ({str(exc).splitlines()[0]}): flying the Python "
+                      "loop", RuntimeWarning)
+        return False
+
+
 def check_supported(cfg, functions: FunctionSet) -> None:
     """:class:`SimulationError` for a configuration the compiled loop does not fly (plant "jsbsim",
     a qpsolvers backend, the CasADi virtual machine)."""
@@ -205,6 +230,8 @@ def check_supported(cfg, functions: FunctionSet) -> None:
         raise SimulationError(f"engine 'compiled' solves the allocation with OSQP only, got solver {cfg.solver!r}")
     if functions.backend != "compiled":
         raise SimulationError("engine 'compiled' needs FunctionSet(backend='compiled') (a C compiler)")
+    if not available():
+        raise SimulationError("engine 'compiled' needs a C compiler and OSQP's code generation (osqp >= 1.0)")
 
 
 def run_compiled(sim, parts) -> tuple:

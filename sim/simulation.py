@@ -382,8 +382,10 @@ def engine_of(cfg: SimConfig, functions: FunctionSet) -> str:
     explicitly (``fdi_engine`` "c" or "python" ask for that binding in the Python loop)."""
     if cfg.engine != "auto":
         return cfg.engine
+    from .compiled_loop import available
+
     ok = (cfg.plant == "emmae" and cfg.solver == "osqp" and functions.backend == "compiled"
-          and cfg.fdi_engine == "auto")
+          and cfg.fdi_engine == "auto" and available())
     return "compiled" if ok else "python"
 
 
@@ -476,7 +478,12 @@ class Simulation:
             log_f, log_dec = np.zeros((n, N + 1)), np.zeros((n, N), dtype=bool)
             log_dhat, log_xhat, log_first = np.zeros((n, N)), np.zeros((n, 5)), np.full(n, -1)
         u_prev = trim.surfaces.copy()
-        if engine_of(cfg, fs) == "compiled":
+        engine = engine_of(cfg, fs)
+        if engine == "compiled" and cfg.engine == "auto":
+            from .compiled_loop import loaded
+
+            engine = "compiled" if loaded(allocator) else "python"
+        if engine == "compiled":
             from types import SimpleNamespace
 
             from .compiled_loop import check_supported, run_compiled

@@ -59,10 +59,12 @@ def _scenario(name, duration=None, **changes):
     return cfg
 
 
-@pytest.mark.parametrize("name, duration", [("golden-short", None), ("paper-x", 90.0), ("paper-viii", 70.0)])
-def test_paper_scenarios_fly_the_same_on_both_engines(compiled, name, duration):
-    a, _ = assert_same_run(_scenario(name, duration), compiled)
-    assert a.events  # the runs declare faults: the comparison covers the FDI's logic, not only its filters
+@pytest.mark.parametrize("name", ["golden-short", "paper-vi", "paper-vii", "paper-viii", "paper-viii-nofault",
+                                  "paper-viii-nofault-nosup", "paper-ix", "paper-x"])
+def test_paper_scenarios_fly_the_same_on_both_engines(compiled, name):
+    a, _ = assert_same_run(_scenario(name), compiled)
+    if "nofault" not in name:
+        assert a.events  # the runs declare faults: the comparison covers the FDI's logic, not only its filters
 
 
 def test_second_fault_and_reconfiguration_with_the_healthy_twin(compiled):
