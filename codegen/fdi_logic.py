@@ -263,16 +263,20 @@ class LogicExpressions:
         return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat), ca.vertcat(*p_next), moved
 
 
-def excitation_expression(sp, excited, t, s: dict, probed=()):
+def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):
     """Supervisor's excitation [rad] on each surface at time ``t``, Sec. VII.A:
     {base + gain (1 - p_i)} deg x cos(2 pi f_i t) on every excited surface, with
-    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all); plus,
+    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all), or
+    declared_hz (1 + spread i) while surface i is ``declared`` and declared_hz > 0; plus,
     on each surface whose ``probed`` entry is true (the aircraft's lone surfaces),
     the continuous probe probe_deg x sin(2 pi probe_hz t), excited or not.  Nothing
     without the supervisor."""
     out = []
     for i in range(sp.numel()):
-        c = ca.cos((2 * np.pi) * (s["frequency"] * (1 + s["spread"] * i)) * t)
+        f = s["frequency"]
+        if declared is not None:
+            f = ca.if_else(ca.logic_and(declared[i], s["declared_hz"] > 0), s["declared_hz"], f)
+        c = ca.cos((2 * np.pi) * (f * (1 + s["spread"] * i)) * t)
         amp = (s["base_deg"] + s["gain_deg"] * (1.0 - sp[i])) * DEG * c
         exc = ca.if_else(excited[i], amp, 0)
         if i < len(probed) and probed[i]:
@@ -439,8 +443,8 @@ class StepBuilder:
     def excitation_function(self, name: str) -> ca.Function:
         x, t = ca.SX.sym("state", len(self.layout)), ca.SX.sym("t")
         X = self.layout.split(x)
-        return ca.Function(name, [x, t, self.settings], [ca.densify(excitation_expression(X["sp"], X["excited"], t, self.S,
-                                                                                    self.probed))],
+        return ca.Function(name, [x, t, self.settings], [ca.densify(excitation_expression(
+                               X["sp"], X["excited"], t, self.S, self.probed, X["declared"]))],
                            ["state", "t", "settings"], ["excitation"])
 
     STEP_INPUTS = ("state", "t", "y", "V", "u_prev", "settings")

@@ -104,6 +104,11 @@ class SupervisorSettings:
                                "the trigger", ge=0, le=10)
     probe_hz: float = setting(1.7, "Hz", "beyond Sec. VII.A", "frequency of the probe (apart from the excitation's)",
                               gt=0)
+    declared_hz: float = setting(0.0, "Hz", "beyond Sec. VII.A",
+                                 "excitation frequency of a surface while it is declared failed (the excitation "
+                                 "that shows its recovery), times (1 + spread i); 0 (the paper's) keeps the "
+                                 "supervisor's frequency",
+                                 ge=0, le=10)
 
 
 @dataclass

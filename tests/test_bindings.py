@@ -25,6 +25,7 @@ def twitchy_settings(rng, kind):
     st.floor = 0.01 if kind == "emmae" else 0.005
     st.supervisor.probe_deg, st.supervisor.probe_hz = rng.choice([0.0, 1.5, 4.0]), rng.uniform(0.5, 3.0)
     st.q_isolated = rng.choice([0.0, 5e-5, 1e-3, 1e-2])
+    st.supervisor.declared_hz = rng.choice([0.0, 2.0])
     return st
 
 

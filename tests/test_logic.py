@@ -160,6 +160,27 @@ def test_decorrelated_excitation_gives_surface_i_the_frequency_f_times_one_plus_
         np.testing.assert_allclose(e, want, rtol=1e-13, atol=1e-17)
 
 
+def test_a_declared_surface_is_excited_at_declared_hz_the_others_at_the_supervisor_frequency(registry):
+    b = registry.step_builder("emmae")
+    st = FdiSettings.paper()
+    assert st.supervisor.declared_hz == 0.0 and FdiSettings().supervisor.declared_hz == 0.0
+    st.supervisor.spread, st.supervisor.declared_hz = 0.25, 3.0
+    sv = np.array(settings_vector(st))
+    x = np.asarray(registry.function("emmae_init")(sv)).ravel()
+    sp, on, declared = [0.95, 0.3, 0.2, 0.0, 0.0], [1, 1, 1, 0, 0], [1, 0, 0, 0, 1]
+    x[b.layout.slice("sp")], x[b.layout.slice("excited")], x[b.layout.slice("declared")] = sp, on, declared
+    exc = registry.function("emmae_excitation")
+    for t in (0.1, 0.37, 1.0):  # declared and excited: 3 Hz; excited only: 1 Hz; declared only: nothing
+        e = np.asarray(exc(x, t, sv)).ravel()
+        want = [(1 + 3 * (1 - p)) * DEG * math.cos(2 * math.pi * (3.0 if d else 1.0) * (1 + 0.25 * i) * t) if o else 0.0
+                for i, (p, o, d) in enumerate(zip(sp, on, declared))]
+        np.testing.assert_allclose(e, want, rtol=1e-13, atol=1e-17)
+    st.supervisor.declared_hz = 0.0  # the paper's: one frequency, declared or not
+    sv0 = np.array(settings_vector(st))
+    e = np.asarray(exc(x, 0.37, sv0)).ravel()
+    np.testing.assert_allclose(e[0], (1 + 3 * 0.05) * DEG * math.cos(2 * math.pi * 0.37), rtol=1e-13)
+
+
 def test_the_probe_moves_the_lone_rudder_continuously_and_adds_to_its_excitation(registry):
     b = registry.step_builder("emmae")
     assert b.probed == (False, False, False, False, True)  # the paper aircraft's rudder, alone in yaw

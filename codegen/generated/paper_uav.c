@@ -503,7 +503,7 @@ static const casadi_int casadi_s10[3] = {35, 1, 1};
 static const casadi_int casadi_s11[3] = {205, 1, 1};
 static const casadi_int casadi_s12[3] = {5, 30, 1};
 static const casadi_int casadi_s13[3] = {54, 1, 1};
-static const casadi_int casadi_s14[3] = {37, 1, 1};
+static const casadi_int casadi_s14[3] = {38, 1, 1};
 static const casadi_int casadi_s15[3] = {320, 1, 1};
 static const casadi_int casadi_s16[3] = {80, 1, 1};
 static const casadi_int casadi_s17[3] = {400, 1, 1};
@@ -56973,7 +56973,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[37])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[38])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
 static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -57087,12 +57087,12 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a23=(a23?a26:0);
   a21=(a21+a23);
   if (res[0]!=0) res[0][4]=a21;
-  a23=arg[4]? arg[4][35] : 0;
+  a23=arg[4]? arg[4][36] : 0;
   a26=arg[0]? arg[0][11] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a27=(a01<a07);
   a28=6.2831853071795862e+00;
-  a29=arg[4]? arg[4][34] : 0;
+  a29=arg[4]? arg[4][35] : 0;
   a28=(a28*a29);
   a28=(1./a28);
   a28=(a28+a07);
@@ -57106,7 +57106,7 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a26=(a26+a27);
   a27=(a23<a26);
   a29=arg[0]? arg[0][5] : 0;
-  a30=arg[4]? arg[4][36] : 0;
+  a30=arg[4]? arg[4][37] : 0;
   a31=(a26<a30);
   a31=(!a31);
   a29=(a29&&a31);
@@ -58028,7 +58028,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* paper_uav_emmae_init:(settings[37])->(state[320]) */
+/* paper_uav_emmae_init:(settings[38])->(state[320]) */
 static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -58433,7 +58433,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[320],t,y[5],V,u_prev[5],settings[37])->(state_next[320],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_step:(state[320],t,y[5],V,u_prev[5],settings[38])->(state_next[320],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
 static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -67162,11 +67162,11 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][263]=a524;
   if (res[0]!=0) res[0][264]=a519;
   if (res[0]!=0) res[0][265]=a529;
-  a544=arg[5]? arg[5][35] : 0;
+  a544=arg[5]? arg[5][36] : 0;
   a158=arg[0]? arg[0][272] : 0;
   a035=(a016<a164);
   a033=6.2831853071795862e+00;
-  a023=arg[5]? arg[5][34] : 0;
+  a023=arg[5]? arg[5][35] : 0;
   a033=(a033*a023);
   a033=(1./a033);
   a033=(a033+a164);
@@ -67180,7 +67180,7 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a158=(a158+a133);
   a133=(a544<a158);
   a035=arg[0]? arg[0][266] : 0;
-  a023=arg[5]? arg[5][36] : 0;
+  a023=arg[5]? arg[5][37] : 0;
   a171=(a158<a023);
   a171=(!a171);
   a035=(a035&&a171);
@@ -68062,9 +68062,10 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_excitation:(state[320],t,settings[37])->(excitation[5]) */
+/* paper_uav_emmae_excitation:(state[320],t,settings[38])->(excitation[5]) */
 static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14;
   a00=arg[2]? arg[2][24] : 0;
   a01=arg[0]? arg[0][303] : 0;
   a02=1.7453292519943295e-02;
@@ -68077,12 +68078,21 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a03+a06);
   a06=(a02*a06);
   a07=6.2831853071795862e+00;
-  a08=arg[2]? arg[2][30] : 0;
-  a09=(a07*a08);
-  a10=arg[1]? arg[1][0] : 0;
-  a09=(a09*a10);
-  a09=cos(a09);
-  a06=(a06*a09);
+  a08=arg[0]? arg[0][298] : 0;
+  a09=0.;
+  a10=arg[2]? arg[2][34] : 0;
+  a11=(a09<a10);
+  a08=(a08&&a11);
+  a11=(a08?a10:0);
+  a08=(!a08);
+  a12=arg[2]? arg[2][30] : 0;
+  a08=(a08?a12:0);
+  a11=(a11+a08);
+  a11=(a07*a11);
+  a08=arg[1]? arg[1][0] : 0;
+  a11=(a11*a08);
+  a11=cos(a11);
+  a06=(a06*a11);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
@@ -68092,13 +68102,20 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a09=arg[2]? arg[2][31] : 0;
-  a11=(a05+a09);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a11=arg[0]? arg[0][299] : 0;
+  a13=(a09<a10);
+  a11=(a11&&a13);
+  a13=(a11?a10:0);
+  a11=(!a11);
+  a11=(a11?a12:0);
+  a13=(a13+a11);
+  a11=arg[2]? arg[2][31] : 0;
+  a14=(a05+a11);
+  a13=(a13*a14);
+  a13=(a07*a13);
+  a13=(a13*a08);
+  a13=cos(a13);
+  a06=(a06*a13);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
@@ -68108,13 +68125,20 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a11=(2.*a09);
-  a11=(a05+a11);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a13=arg[0]? arg[0][300] : 0;
+  a14=(a09<a10);
+  a13=(a13&&a14);
+  a14=(a13?a10:0);
+  a13=(!a13);
+  a13=(a13?a12:0);
+  a14=(a14+a13);
+  a13=(2.*a11);
+  a13=(a05+a13);
+  a14=(a14*a13);
+  a14=(a07*a14);
+  a14=(a14*a08);
+  a14=cos(a14);
+  a06=(a06*a14);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
@@ -68124,14 +68148,21 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a11=3.;
-  a11=(a11*a09);
-  a11=(a05+a11);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a14=arg[0]? arg[0][301] : 0;
+  a13=(a09<a10);
+  a14=(a14&&a13);
+  a13=(a14?a10:0);
+  a14=(!a14);
+  a14=(a14?a12:0);
+  a13=(a13+a14);
+  a14=3.;
+  a14=(a14*a11);
+  a14=(a05+a14);
+  a13=(a13*a14);
+  a13=(a07*a13);
+  a13=(a13*a08);
+  a13=cos(a13);
+  a06=(a06*a13);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][3]=a01;
@@ -68141,20 +68172,27 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
   a04=(a04*a06);
   a03=(a03+a04);
   a03=(a02*a03);
+  a04=arg[0]? arg[0][302] : 0;
+  a09=(a09<a10);
+  a04=(a04&&a09);
+  a10=(a04?a10:0);
+  a04=(!a04);
+  a04=(a04?a12:0);
+  a10=(a10+a04);
   a04=4.;
-  a04=(a04*a09);
+  a04=(a04*a11);
   a05=(a05+a04);
-  a08=(a08*a05);
-  a08=(a07*a08);
-  a08=(a08*a10);
-  a08=cos(a08);
-  a03=(a03*a08);
+  a10=(a10*a05);
+  a10=(a07*a10);
+  a10=(a10*a08);
+  a10=cos(a10);
+  a03=(a03*a10);
   a01=(a01?a03:0);
   a03=arg[2]? arg[2][32] : 0;
   a02=(a02*a03);
   a03=arg[2]? arg[2][33] : 0;
   a07=(a07*a03);
-  a07=(a07*a10);
+  a07=(a07*a08);
   a07=sin(a07);
   a02=(a02*a07);
   a01=(a01+a02);
@@ -86613,7 +86651,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[37])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
+/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[38])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
 static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -86650,13 +86688,13 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=arg[1]? arg[1][15] : 0;
   a18=(a18+a19);
   if (res[0]!=0) res[0][4]=a18;
-  a20=arg[4]? arg[4][35] : 0;
+  a20=arg[4]? arg[4][36] : 0;
   a21=arg[0]? arg[0][11] : 0;
   a22=0.;
   a23=arg[3]? arg[3][0] : 0;
   a24=(a22<a23);
   a25=6.2831853071795862e+00;
-  a26=arg[4]? arg[4][34] : 0;
+  a26=arg[4]? arg[4][35] : 0;
   a25=(a25*a26);
   a25=(1./a25);
   a25=(a25+a23);
@@ -86672,7 +86710,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a21=(a21+a27);
   a27=(a20<a21);
   a28=arg[0]? arg[0][5] : 0;
-  a29=arg[4]? arg[4][36] : 0;
+  a29=arg[4]? arg[4][37] : 0;
   a30=(a21<a29);
   a30=(!a30);
   a28=(a28&&a30);
@@ -87335,7 +87373,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_mmae_init:(settings[37])->(state[570]) */
+/* paper_uav_mmae_init:(settings[38])->(state[570]) */
 static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -87990,7 +88028,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_step:(state[570],t,y[5],V,u_prev[5],settings[37])->(state_next[570],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
+/* paper_uav_mmae_step:(state[570],t,y[5],V,u_prev[5],settings[38])->(state_next[570],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
 static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -106919,11 +106957,11 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][513]=a0515;
   if (res[0]!=0) res[0][514]=a0710;
   if (res[0]!=0) res[0][515]=a0904;
-  a0349=arg[5]? arg[5][35] : 0;
+  a0349=arg[5]? arg[5][36] : 0;
   a0182=arg[0]? arg[0][522] : 0;
   a0607=(a0016<a0064);
   a0868=6.2831853071795862e+00;
-  a0901=arg[5]? arg[5][34] : 0;
+  a0901=arg[5]? arg[5][35] : 0;
   a0868=(a0868*a0901);
   a0868=(1./a0868);
   a0868=(a0868+a0064);
@@ -106937,7 +106975,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0182=(a0182+a0025);
   a0025=(a0349<a0182);
   a0607=arg[0]? arg[0][516] : 0;
-  a0901=arg[5]? arg[5][36] : 0;
+  a0901=arg[5]? arg[5][37] : 0;
   a0005=(a0182<a0901);
   a0005=(!a0005);
   a0607=(a0607&&a0005);
@@ -108396,9 +108434,10 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_excitation:(state[570],t,settings[37])->(excitation[5]) */
+/* paper_uav_mmae_excitation:(state[570],t,settings[38])->(excitation[5]) */
 static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14;
   a00=arg[2]? arg[2][24] : 0;
   a01=arg[0]? arg[0][553] : 0;
   a02=1.7453292519943295e-02;
@@ -108411,12 +108450,21 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a03+a06);
   a06=(a02*a06);
   a07=6.2831853071795862e+00;
-  a08=arg[2]? arg[2][30] : 0;
-  a09=(a07*a08);
-  a10=arg[1]? arg[1][0] : 0;
-  a09=(a09*a10);
-  a09=cos(a09);
-  a06=(a06*a09);
+  a08=arg[0]? arg[0][548] : 0;
+  a09=0.;
+  a10=arg[2]? arg[2][34] : 0;
+  a11=(a09<a10);
+  a08=(a08&&a11);
+  a11=(a08?a10:0);
+  a08=(!a08);
+  a12=arg[2]? arg[2][30] : 0;
+  a08=(a08?a12:0);
+  a11=(a11+a08);
+  a11=(a07*a11);
+  a08=arg[1]? arg[1][0] : 0;
+  a11=(a11*a08);
+  a11=cos(a11);
+  a06=(a06*a11);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
@@ -108426,13 +108474,20 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a09=arg[2]? arg[2][31] : 0;
-  a11=(a05+a09);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a11=arg[0]? arg[0][549] : 0;
+  a13=(a09<a10);
+  a11=(a11&&a13);
+  a13=(a11?a10:0);
+  a11=(!a11);
+  a11=(a11?a12:0);
+  a13=(a13+a11);
+  a11=arg[2]? arg[2][31] : 0;
+  a14=(a05+a11);
+  a13=(a13*a14);
+  a13=(a07*a13);
+  a13=(a13*a08);
+  a13=cos(a13);
+  a06=(a06*a13);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
@@ -108442,13 +108497,20 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a11=(2.*a09);
-  a11=(a05+a11);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a13=arg[0]? arg[0][550] : 0;
+  a14=(a09<a10);
+  a13=(a13&&a14);
+  a14=(a13?a10:0);
+  a13=(!a13);
+  a13=(a13?a12:0);
+  a14=(a14+a13);
+  a13=(2.*a11);
+  a13=(a05+a13);
+  a14=(a14*a13);
+  a14=(a07*a14);
+  a14=(a14*a08);
+  a14=cos(a14);
+  a06=(a06*a14);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
@@ -108458,14 +108520,21 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a11=3.;
-  a11=(a11*a09);
-  a11=(a05+a11);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a14=arg[0]? arg[0][551] : 0;
+  a13=(a09<a10);
+  a14=(a14&&a13);
+  a13=(a14?a10:0);
+  a14=(!a14);
+  a14=(a14?a12:0);
+  a13=(a13+a14);
+  a14=3.;
+  a14=(a14*a11);
+  a14=(a05+a14);
+  a13=(a13*a14);
+  a13=(a07*a13);
+  a13=(a13*a08);
+  a13=cos(a13);
+  a06=(a06*a13);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][3]=a01;
@@ -108475,20 +108544,27 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
   a04=(a04*a06);
   a03=(a03+a04);
   a03=(a02*a03);
+  a04=arg[0]? arg[0][552] : 0;
+  a09=(a09<a10);
+  a04=(a04&&a09);
+  a10=(a04?a10:0);
+  a04=(!a04);
+  a04=(a04?a12:0);
+  a10=(a10+a04);
   a04=4.;
-  a04=(a04*a09);
+  a04=(a04*a11);
   a05=(a05+a04);
-  a08=(a08*a05);
-  a08=(a07*a08);
-  a08=(a08*a10);
-  a08=cos(a08);
-  a03=(a03*a08);
+  a10=(a10*a05);
+  a10=(a07*a10);
+  a10=(a10*a08);
+  a10=cos(a10);
+  a03=(a03*a10);
   a01=(a01?a03:0);
   a03=arg[2]? arg[2][32] : 0;
   a02=(a02*a03);
   a03=arg[2]? arg[2][33] : 0;
   a07=(a07*a03);
-  a07=(a07*a10);
+  a07=(a07*a08);
   a07=sin(a07);
   a02=(a02*a07);
   a01=(a01+a02);

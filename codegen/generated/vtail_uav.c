@@ -406,7 +406,7 @@ static const casadi_int casadi_s13[3] = {169, 1, 1};
 static const casadi_int casadi_s14[3] = {4, 5, 1};
 static const casadi_int casadi_s15[3] = {5, 25, 1};
 static const casadi_int casadi_s16[3] = {44, 1, 1};
-static const casadi_int casadi_s17[3] = {37, 1, 1};
+static const casadi_int casadi_s17[3] = {38, 1, 1};
 static const casadi_int casadi_s18[3] = {265, 1, 1};
 static const casadi_int casadi_s19[3] = {65, 1, 1};
 static const casadi_int casadi_s20[3] = {325, 1, 1};
@@ -42721,7 +42721,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[37])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[38])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
 static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -42814,12 +42814,12 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=(a19?a22:0);
   a17=(a17+a19);
   if (res[0]!=0) res[0][3]=a17;
-  a19=arg[4]? arg[4][35] : 0;
+  a19=arg[4]? arg[4][36] : 0;
   a22=arg[0]? arg[0][9] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a23=(a01<a07);
   a24=6.2831853071795862e+00;
-  a25=arg[4]? arg[4][34] : 0;
+  a25=arg[4]? arg[4][35] : 0;
   a24=(a24*a25);
   a24=(1./a24);
   a24=(a24+a07);
@@ -42833,7 +42833,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a22=(a22+a23);
   a23=(a19<a22);
   a25=arg[0]? arg[0][4] : 0;
-  a26=arg[4]? arg[4][36] : 0;
+  a26=arg[4]? arg[4][37] : 0;
   a27=(a22<a26);
   a27=(!a27);
   a25=(a25&&a27);
@@ -43582,7 +43582,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* vtail_uav_emmae_init:(settings[37])->(state[265]) */
+/* vtail_uav_emmae_init:(settings[38])->(state[265]) */
 static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -43932,7 +43932,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_step:(state[265],t,y[5],V,u_prev[4],settings[37])->(state_next[265],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+/* vtail_uav_emmae_step:(state[265],t,y[5],V,u_prev[4],settings[38])->(state_next[265],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
 static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -51152,11 +51152,11 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][217]=a157;
   if (res[0]!=0) res[0][218]=a443;
   if (res[0]!=0) res[0][219]=a121;
-  a153=arg[5]? arg[5][35] : 0;
+  a153=arg[5]? arg[5][36] : 0;
   a455=arg[0]? arg[0][225] : 0;
   a022=(a015<a160);
   a032=6.2831853071795862e+00;
-  a034=arg[5]? arg[5][34] : 0;
+  a034=arg[5]? arg[5][35] : 0;
   a032=(a032*a034);
   a032=(1./a032);
   a032=(a032+a160);
@@ -51170,7 +51170,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a455=(a455+a129);
   a129=(a153<a455);
   a022=arg[0]? arg[0][220] : 0;
-  a034=arg[5]? arg[5][36] : 0;
+  a034=arg[5]? arg[5][37] : 0;
   a461=(a455<a034);
   a461=(!a461);
   a022=(a022&&a461);
@@ -51906,9 +51906,10 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_excitation:(state[265],t,settings[37])->(excitation[4]) */
+/* vtail_uav_emmae_excitation:(state[265],t,settings[38])->(excitation[4]) */
 static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14;
   a00=arg[2]? arg[2][24] : 0;
   a01=arg[0]? arg[0][250] : 0;
   a02=1.7453292519943295e-02;
@@ -51921,12 +51922,21 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a03+a06);
   a06=(a02*a06);
   a07=6.2831853071795862e+00;
-  a08=arg[2]? arg[2][30] : 0;
-  a09=(a07*a08);
-  a10=arg[1]? arg[1][0] : 0;
-  a09=(a09*a10);
-  a09=cos(a09);
-  a06=(a06*a09);
+  a08=arg[0]? arg[0][246] : 0;
+  a09=0.;
+  a10=arg[2]? arg[2][34] : 0;
+  a11=(a09<a10);
+  a08=(a08&&a11);
+  a11=(a08?a10:0);
+  a08=(!a08);
+  a12=arg[2]? arg[2][30] : 0;
+  a08=(a08?a12:0);
+  a11=(a11+a08);
+  a11=(a07*a11);
+  a08=arg[1]? arg[1][0] : 0;
+  a11=(a11*a08);
+  a11=cos(a11);
+  a06=(a06*a11);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
@@ -51936,13 +51946,20 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a09=arg[2]? arg[2][31] : 0;
-  a11=(a05+a09);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a11=arg[0]? arg[0][247] : 0;
+  a13=(a09<a10);
+  a11=(a11&&a13);
+  a13=(a11?a10:0);
+  a11=(!a11);
+  a11=(a11?a12:0);
+  a13=(a13+a11);
+  a11=arg[2]? arg[2][31] : 0;
+  a14=(a05+a11);
+  a13=(a13*a14);
+  a13=(a07*a13);
+  a13=(a13*a08);
+  a13=cos(a13);
+  a06=(a06*a13);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
@@ -51952,13 +51969,20 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a11=(2.*a09);
-  a11=(a05+a11);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a13=arg[0]? arg[0][248] : 0;
+  a14=(a09<a10);
+  a13=(a13&&a14);
+  a14=(a13?a10:0);
+  a13=(!a13);
+  a13=(a13?a12:0);
+  a14=(a14+a13);
+  a13=(2.*a11);
+  a13=(a05+a13);
+  a14=(a14*a13);
+  a14=(a07*a14);
+  a14=(a14*a08);
+  a14=cos(a14);
+  a06=(a06*a14);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
@@ -51968,12 +51992,19 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
   a04=(a04*a06);
   a03=(a03+a04);
   a02=(a02*a03);
+  a03=arg[0]? arg[0][249] : 0;
+  a09=(a09<a10);
+  a03=(a03&&a09);
+  a10=(a03?a10:0);
+  a03=(!a03);
+  a03=(a03?a12:0);
+  a10=(a10+a03);
   a03=3.;
-  a03=(a03*a09);
+  a03=(a03*a11);
   a05=(a05+a03);
-  a08=(a08*a05);
-  a07=(a07*a08);
+  a10=(a10*a05);
   a07=(a07*a10);
+  a07=(a07*a08);
   a07=cos(a07);
   a02=(a02*a07);
   a01=(a01?a02:0);
@@ -66603,7 +66634,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[37])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
+/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[38])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
 static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -66634,13 +66665,13 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a15=arg[1]? arg[1][12] : 0;
   a14=(a14+a15);
   if (res[0]!=0) res[0][3]=a14;
-  a16=arg[4]? arg[4][35] : 0;
+  a16=arg[4]? arg[4][36] : 0;
   a17=arg[0]? arg[0][9] : 0;
   a18=0.;
   a19=arg[3]? arg[3][0] : 0;
   a20=(a18<a19);
   a21=6.2831853071795862e+00;
-  a22=arg[4]? arg[4][34] : 0;
+  a22=arg[4]? arg[4][35] : 0;
   a21=(a21*a22);
   a21=(1./a21);
   a21=(a21+a19);
@@ -66656,7 +66687,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a17=(a17+a23);
   a23=(a16<a17);
   a24=arg[0]? arg[0][4] : 0;
-  a25=arg[4]? arg[4][36] : 0;
+  a25=arg[4]? arg[4][37] : 0;
   a26=(a17<a25);
   a26=(!a26);
   a24=(a24&&a26);
@@ -67193,7 +67224,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_mmae_init:(settings[37])->(state[465]) */
+/* vtail_uav_mmae_init:(settings[38])->(state[465]) */
 static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -67743,7 +67774,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_step:(state[465],t,y[5],V,u_prev[4],settings[37])->(state_next[465],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
+/* vtail_uav_mmae_step:(state[465],t,y[5],V,u_prev[4],settings[38])->(state_next[465],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
 static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -82744,11 +82775,11 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][417]=a319;
   if (res[0]!=0) res[0][418]=a514;
   if (res[0]!=0) res[0][419]=a707;
-  a348=arg[5]? arg[5][35] : 0;
+  a348=arg[5]? arg[5][36] : 0;
   a477=arg[0]? arg[0][425] : 0;
   a736=(a015<a041);
   a865=6.2831853071795862e+00;
-  a006=arg[5]? arg[5][34] : 0;
+  a006=arg[5]? arg[5][35] : 0;
   a865=(a865*a006);
   a865=(1./a865);
   a865=(a865+a041);
@@ -82762,7 +82793,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a477=(a477+a024);
   a024=(a348<a477);
   a736=arg[0]? arg[0][420] : 0;
-  a006=arg[5]? arg[5][36] : 0;
+  a006=arg[5]? arg[5][37] : 0;
   a825=(a477<a006);
   a825=(!a825);
   a736=(a736&&a825);
@@ -83960,9 +83991,10 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_excitation:(state[465],t,settings[37])->(excitation[4]) */
+/* vtail_uav_mmae_excitation:(state[465],t,settings[38])->(excitation[4]) */
 static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14;
   a00=arg[2]? arg[2][24] : 0;
   a01=arg[0]? arg[0][450] : 0;
   a02=1.7453292519943295e-02;
@@ -83975,12 +84007,21 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a03+a06);
   a06=(a02*a06);
   a07=6.2831853071795862e+00;
-  a08=arg[2]? arg[2][30] : 0;
-  a09=(a07*a08);
-  a10=arg[1]? arg[1][0] : 0;
-  a09=(a09*a10);
-  a09=cos(a09);
-  a06=(a06*a09);
+  a08=arg[0]? arg[0][446] : 0;
+  a09=0.;
+  a10=arg[2]? arg[2][34] : 0;
+  a11=(a09<a10);
+  a08=(a08&&a11);
+  a11=(a08?a10:0);
+  a08=(!a08);
+  a12=arg[2]? arg[2][30] : 0;
+  a08=(a08?a12:0);
+  a11=(a11+a08);
+  a11=(a07*a11);
+  a08=arg[1]? arg[1][0] : 0;
+  a11=(a11*a08);
+  a11=cos(a11);
+  a06=(a06*a11);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
@@ -83990,13 +84031,20 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a09=arg[2]? arg[2][31] : 0;
-  a11=(a05+a09);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a11=arg[0]? arg[0][447] : 0;
+  a13=(a09<a10);
+  a11=(a11&&a13);
+  a13=(a11?a10:0);
+  a11=(!a11);
+  a11=(a11?a12:0);
+  a13=(a13+a11);
+  a11=arg[2]? arg[2][31] : 0;
+  a14=(a05+a11);
+  a13=(a13*a14);
+  a13=(a07*a13);
+  a13=(a13*a08);
+  a13=cos(a13);
+  a06=(a06*a13);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
@@ -84006,13 +84054,20 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04*a06);
   a06=(a03+a06);
   a06=(a02*a06);
-  a11=(2.*a09);
-  a11=(a05+a11);
-  a11=(a08*a11);
-  a11=(a07*a11);
-  a11=(a11*a10);
-  a11=cos(a11);
-  a06=(a06*a11);
+  a13=arg[0]? arg[0][448] : 0;
+  a14=(a09<a10);
+  a13=(a13&&a14);
+  a14=(a13?a10:0);
+  a13=(!a13);
+  a13=(a13?a12:0);
+  a14=(a14+a13);
+  a13=(2.*a11);
+  a13=(a05+a13);
+  a14=(a14*a13);
+  a14=(a07*a14);
+  a14=(a14*a08);
+  a14=cos(a14);
+  a06=(a06*a14);
   a01=(a01?a06:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
@@ -84022,12 +84077,19 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
   a04=(a04*a06);
   a03=(a03+a04);
   a02=(a02*a03);
+  a03=arg[0]? arg[0][449] : 0;
+  a09=(a09<a10);
+  a03=(a03&&a09);
+  a10=(a03?a10:0);
+  a03=(!a03);
+  a03=(a03?a12:0);
+  a10=(a10+a03);
   a03=3.;
-  a03=(a03*a09);
+  a03=(a03*a11);
   a05=(a05+a03);
-  a08=(a08*a05);
-  a07=(a07*a08);
+  a10=(a10*a05);
   a07=(a07*a10);
+  a07=(a07*a08);
   a07=cos(a07);
   a02=(a02*a07);
   a01=(a01?a02:0);
