@@ -92,7 +92,8 @@ class Guidance:
 
     def target(self, north: float, east: float) -> Waypoint:
         wp = self.waypoints[self.index]
-        if math.hypot(wp.north - north, wp.east - east) < self.radius and self.lap < self.laps:
+        dn, de = wp.north - north, wp.east - east
+        if dn * dn + de * de < self.radius * self.radius and self.lap < self.laps:  # the compiled loop's test
             self.index += 1
             if self.index == len(self.waypoints):
                 self.index = 0

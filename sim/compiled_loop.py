@@ -49,9 +49,10 @@ EVENT_CAPACITY = 256
 _DP = ctypes.POINTER(ctypes.c_double)
 _LOCK = threading.Lock()
 _PREFIX = "emmae_qp_"
-#: Optimisation of the loop's own C and OSQP's (no flag that changes a floating-point result:
-#: no -ffast-math, no FMA contraction beyond the portable x86-64 / the target's default).
-_OPT = ("-O3", "-fno-math-errno")
+#: Optimisation of the loop's own C and OSQP's, with no flag that changes a floating-point result
+#: (no -ffast-math) and no fused multiply-add (targets with FMA, aarch64 among them, contract by
+#: default; numpy, the Python engine's arithmetic, rounds every product).
+_OPT = ("-O3", "-fno-math-errno", "-ffp-contract=off")
 _DONE, _EVENTS, _FALLBACK_MAIN, _FALLBACK_TWIN, _STOP_AIRSPEED, _STOP_STATE, _BAD_V, _BAD_ESTIMATE = range(8)
 
 #: Argument and output names the C step calls each function with, in its order.

@@ -18,7 +18,6 @@ from pathlib import Path
 from emmae.allocation import InjectionSettings
 from emmae.codegen import DEFAULT_MMAE_LEVELS
 from emmae.codegen.fdi_settings import FDI_PRESETS, schema, set_path
-from emmae.fdi import FdiSettings
 from emmae.models import BUILTIN_AIRCRAFT, MEASUREMENT_SETS, Layout, load_aircraft
 from emmae.models.units import DEG
 

@@ -263,7 +263,8 @@ static int phase_sense(emmae_loop *L, long k) {
             int idx = (int)cnt[K_WP_INDEX], lap = (int)cnt[K_WP_LAP], nwp = CFG(C_N_WP);
             const double *wp = SL(waypoints) + 4 * idx;
             double north = L->nav[3], east = L->nav[4];
-            if (hypot(wp[0] - north, wp[1] - east) < PAR(P_RADIUS) && lap < CFG(C_LAPS)) {
+            double dn = wp[0] - north, de = wp[1] - east;
+            if (dn * dn + de * de < PAR(P_RADIUS) * PAR(P_RADIUS) && lap < CFG(C_LAPS)) {
                 idx += 1;
                 if (idx == nwp) { idx = 0; lap += 1; }
                 wp = SL(waypoints) + 4 * idx;
