@@ -234,16 +234,17 @@ def test_two_worker_campaign_failing_run_resume_and_summary(spec, tmp_path, caps
 def _table():
     """A hand-made results table: four da1 locks, two dr hardovers, one fault-free run, one failed run."""
     rows = []
-    da1 = [(0.5, 1.0, False, 0.0), (1.5, None, True, 0.0), (2.5, 3.0, False, 1.4), (None, None, False, 0.0)]
-    for n, (iso, rem, wrong, fa) in enumerate(da1):
+    da1 = [(0.5, 1.0, False, 0.0, 1.0), (1.5, None, True, 0.0, None), (2.5, 3.0, False, 1.4, 2.75),
+           (None, None, False, 0.0, None)]  # the second isolated (p > 0.9 for a moment) but never declared
+    for n, (iso, rem, wrong, fa, dec) in enumerate(da1):
         rows.append(dict(run_id=f"a{n}", error=None, base="b", fault_index=0, surface="da1", kind="lock", start=20.0,
                          end=50.0, duration=70.0, isolation=iso, removal=rem, wrong_isolation=wrong,
-                         false_alarm_time=fa))
+                         false_alarm_time=fa, declared=dec))
     # dr: the second run stopped at 30 s, before the fault ended: its removal does not count
     for n, (iso, rem, dur) in enumerate([(4.0, 2.0, 70.0), (3.0, None, 30.0)]):
         rows.append(dict(run_id=f"r{n}", error=None, base="b", fault_index=0, surface="dr", kind="hardover",
                          start=20.0, end=50.0, duration=dur, isolation=iso, removal=rem, wrong_isolation=False,
-                         false_alarm_time=0.0))
+                         false_alarm_time=0.0, declared=iso + 0.5))
     rows.append(dict(run_id="n0", error=None, base="b", fault_index=None, surface=None, kind=None, start=None, end=None,
                      duration=360.0, isolation=None, removal=None, wrong_isolation=None, false_alarm_time=2.0))
     rows.append(dict(run_id="x0", error="AircraftFileError: no", base="b", fault_index=None, surface=None, kind=None,
@@ -261,6 +262,8 @@ def test_statistics_of_a_hand_made_table():
     assert math.isinf(a["isolation_max"]) and a["isolation_max_isolated"] == 2.5
     assert (a["isolated_within_1s"], a["isolated_within_2s"], a["isolated_within_3s"]) == (0.25, 0.5, 0.75)
     assert a["never_isolated"] == 1 and a["wrong_isolations"] == 1
+    # declarations 1.0, never, 2.75, never: two never declared, one of them isolated
+    assert a["never_declared"] == 2 and a["declared_median"] == 2.75 and math.isinf(a["declared_p90"])
     # removal over the three isolated faults: 1.0, never, 3.0
     assert a["removal_n"] == 3 and a["removal_median"] == 3.0 and math.isinf(a["removal_p90"])
     assert a["false_alarm_s_per_hour"] == pytest.approx(1.4 / (4 * 70.0 / 3600.0))
@@ -268,9 +271,16 @@ def test_statistics_of_a_hand_made_table():
     d = stats["dr", "hardover"]
     assert d["N"] == 2 and d["isolation_median"] == 3.0 and d["isolation_max"] == 4.0
     assert d["isolated_within_3s"] == 0.5 and d["never_isolated"] == 0
+    assert d["never_declared"] == 0 and d["declared_median"] == 3.5 and d["declared_p90"] == 4.5
     assert d["removal_n"] == 1 and d["removal_median"] == 2.0 and d["flight_hours"] == pytest.approx(100 / 3600, abs=1e-4)
     n = stats["none", "none"]
     assert n["N"] == 0 and n["runs"] == 1 and n["false_alarm_s_per_hour"] == pytest.approx(20.0)
+
+
+def test_statistics_without_a_declared_column_say_so():
+    a = {(s["surface"], s["kind"]): s for s in statistics(_table().drop(columns="declared"))}["da1", "lock"]
+    assert a["never_declared"] is None and math.isnan(a["declared_median"])
+    assert a["never_isolated"] == 1  # the rest as before
 
 
 def test_order_statistic():

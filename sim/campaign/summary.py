@@ -95,7 +95,10 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         isolated), ``isolation_max_isolated`` [s] (worst of those isolated),
         ``isolated_within_1s`` / ``2s`` / ``3s`` (shares of N),
         ``never_isolated``, ``wrong_isolations`` (faults during which another
-        surface's p_j passed 0.9), ``removal_n``, ``removal_median``,
+        surface's p_j passed 0.9), ``declared_median``, ``declared_p90`` [s]
+        and ``never_declared`` (the FDI's declaration, p_i above 0.9 for the
+        dwell: a fault whose p_i passes 0.9 only in moments is isolated but
+        never declared; None without a ``declared`` column), ``removal_n``, ``removal_median``,
         ``removal_p90`` [s], ``runs``, ``flight_hours`` [h],
         ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``,
         ``false_alarm_time_worst`` [s], ``controlled`` (share of N that stayed
@@ -122,6 +125,11 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
             row[f"isolated_within_{t:g}s"] = float((isolated <= t).sum() / iso["n"])
         row.update({"never_isolated": iso["never"], "wrong_isolations": int(g["wrong_isolation"].fillna(False).sum()),
                     "removal_n": rem["n"], "removal_median": rem["median"], "removal_p90": rem["p90"]})
+        if "declared" in g:
+            dec = describe(g["declared"])
+            row.update({"declared_median": dec["median"], "declared_p90": dec["p90"], "never_declared": dec["never"]})
+        else:  # a table written before declarations were kept
+            row.update({"declared_median": math.nan, "declared_p90": math.nan, "never_declared": None})
         row.update(_control(g, iso["n"]))
         row.update(_false_alarms(g.drop_duplicates("run_id")))
         row.update(_disturbance(g.drop_duplicates("run_id")))
@@ -185,14 +193,15 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
              f"{info['runs']} runs of {meta.get('runs', '?')} ({info['failed']} failed, {info['stopped_early']} stopped "
              f"early), {info['flight_hours']:.2f} flight hours.  Times in seconds after the fault's start (removal: "
              "after its end); a fault never isolated counts as infinitely late (`never`); quantiles are order "
-             "statistics.", ""]
+             "statistics; `decl` is the FDI's declaration (p_i above 0.9 for the dwell), which a fault whose p_i "
+             "passes 0.9 only in moments never reaches.", ""]
     if info["first_error"]:
         lines += [f"First error: `{info['first_error']}`", ""]
     faulty = [s for s in stats if s["N"] > 0]
     clean = [s for s in stats if s["N"] == 0]
     if faulty:
         head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never",
-                           "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm",
+                           "decl median", "never declared", "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm",
                            "roll / pitch / sideslip RMS [deg]", "altitude RMS [m]", "controlled", "worst bank [deg]",
                            "worst altitude loss [m]"]
         lines += ["Injected faults (a row per surface and fault kind):", "",
@@ -201,7 +210,9 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
             cells = [_key(s[b]) for b in by] + [str(s["N"]), fmt(s["isolation_median"]), fmt(s["isolation_p90"]),
                                                fmt(s["isolation_max"])]
             cells += [f"{100 * s[f'isolated_within_{t:g}s']:.0f} %" for t in WITHIN]
-            cells += [str(s["never_isolated"]), str(s["wrong_isolations"]), fmt(s["removal_median"]),
+            cells += [str(s["never_isolated"]), fmt(s["declared_median"]),
+                      "-" if s["never_declared"] is None else str(s["never_declared"]),
+                      str(s["wrong_isolations"]), fmt(s["removal_median"]),
                       fmt(s["removal_p90"]), fmt(s["false_alarm_s_per_hour"], 1),
                       f"{s['runs_with_false_alarm']}/{s['runs']}",
                       f"{fmt(s['disturbance_phi_deg'])} / {fmt(s['disturbance_theta_deg'])} / "
