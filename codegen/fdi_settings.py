@@ -109,6 +109,11 @@ class SupervisorSettings:
                                  "that shows its recovery), times (1 + spread i); 0 (the paper's) keeps the "
                                  "supervisor's frequency",
                                  ge=0, le=10)
+    declared_deg: float = setting(0.0, "deg", "beyond Sec. VII.A",
+                                  "excitation amplitude of a surface while it is declared failed, in place of "
+                                  "{base + gain (1 - p_i)} (a stuck or floating surface does not follow it: it moves "
+                                  "the surface only once it has recovered); 0, the paper's, keeps the formula",
+                                  ge=0, le=10)
 
 
 @dataclass

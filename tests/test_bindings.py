@@ -26,6 +26,7 @@ def twitchy_settings(rng, kind):
     st.supervisor.probe_deg, st.supervisor.probe_hz = rng.choice([0.0, 1.5, 4.0]), rng.uniform(0.5, 3.0)
     st.q_isolated = rng.choice([0.0, 5e-5, 1e-3, 1e-2])
     st.supervisor.declared_hz = rng.choice([0.0, 2.0])
+    st.supervisor.declared_deg = rng.choice([0.0, 4.0])
     return st
 
 
