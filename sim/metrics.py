@@ -19,6 +19,11 @@ end for removals; ``null`` when it did not happen in the window):
                          is no loss)
 ``controlled``           the run flew through the fault's window with the bank
                          under ``BANK_LIMIT_DEG`` and the loss under ``ALTITUDE_LOSS_LIMIT``
+``recovery_<name>``      RMS deviations from their mean of the roll and pitch angles and the
+                         sideslip [deg] and of the altitude [m] over the ``RECOVERY_WINDOW``
+                         after the fault's end (up to the next fault's start): what the
+                         recovery and the excitation that shows it cost the flight
+                         (:func:`recovery_disturbance`; null if the fault did not end in the run)
 
 Run-wide: ``stop_reason`` (None, or why the run stopped early: ``"ground"``,
 ``"airspeed"``, ``"attitude"``, ``"non-finite"``); ``degraded_time`` [s], how long every
@@ -44,6 +49,8 @@ from .simulation import SimResult
 CONTROL_SETTLE = 5.0        # [s] transient after a fault's start not judged for altitude
 BANK_LIMIT_DEG = 60.0       # [deg]
 ALTITUDE_LOSS_LIMIT = 30.0  # [m]
+#: Window after a fault's end over which :func:`recovery_disturbance` measures the flight [s].
+RECOVERY_WINDOW = 3.0
 
 
 def control_metrics(r: SimResult, start: float, end: float) -> dict:
@@ -95,6 +102,7 @@ def fault_metrics(r: SimResult) -> list[dict]:
             if k < len(t) and t[k] < end:
                 m["dhat_error_deg"] = round(math.degrees(abs(r.fdi_dhat[k, i] - r[f"true_{f.surface}"][k])), 4)
         m.update(control_metrics(r, f.start, f.end if math.isfinite(f.end) else t[-1] + r.config.Ts))
+        m.update(recovery_disturbance(r, f.end, nxt) if ended else {f"recovery_{n}": None for n in DISTURBANCE})
         out.append(m)
     return out
 
@@ -148,12 +156,27 @@ def disturbance(r: SimResult, settle: float = 5.0) -> dict:
     win = (t >= settle) & (t < t1)
     if not win.any():
         return {n: None for n in DISTURBANCE}
+    return _rms_deviations(r, win)
+
+
+def _rms_deviations(r: SimResult, win) -> dict:
     out = {}
     for name, x in (("phi_deg", np.degrees(r["phi"])), ("theta_deg", np.degrees(r["theta"])),
                     ("beta_deg", np.degrees(r["beta"])), ("altitude_m", -r["pd"])):
         w = x[win]
         out[name] = round(float(np.sqrt(np.mean((w - w.mean()) ** 2))), 4)
     return out
+
+
+def recovery_disturbance(r: SimResult, end: float, next_start: float = math.inf) -> dict:
+    """RMS deviations from their mean of the roll and pitch angles and the sideslip [deg] and of the
+    altitude [m] over [end, end + RECOVERY_WINDOW) [s], cut at ``next_start`` and the run's end, as
+    ``recovery_<name>``; None each when that window is empty."""
+    t = r.t
+    win = (t >= end) & (t < min(end + RECOVERY_WINDOW, next_start))
+    if not win.any():
+        return {f"recovery_{n}": None for n in DISTURBANCE}
+    return {f"recovery_{n}": v for n, v in _rms_deviations(r, win).items()}
 
 
 def metrics(r: SimResult, scenario_name: str = "") -> dict:

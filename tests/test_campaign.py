@@ -72,6 +72,26 @@ def test_the_q_isolated_tuning_campaigns_load_apart_from_the_checks():
     assert load_campaign("robustness").seeds[0] != 7 and load_campaign("paper-seeds").seeds == (1, 20)
 
 
+def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks():
+    """declared_hz and declared_deg were tuned on paper-vii / paper-viii seeds 21-28 and robustness's bases
+    at seed 7; declared_deg was checked on the paper scenarios' seeds 1-20 and robustness seed 1 (README)."""
+    from importlib import resources
+
+    here = resources.files("emmae.sim").joinpath("campaigns", "tuning")
+    for name, axis in (("declared-hz-paper", "fdi.declared_hz"), ("declared-deg-paper", "fdi.declared_deg")):
+        c = load_campaign(here / f"{name}.toml")
+        assert c.n_runs == 2 * 4 * 8 and c.seeds == (21, 28)
+        assert {v["values"][axis] for v in c.variants} == {0.0, 2.0, 3.0, 4.0}
+    losses = load_campaign(here / "declared-deg-losses.toml")
+    assert losses.seeds == (7, 7) and losses.n_runs == 4 * (60 + 60 + 40)
+    check = load_campaign(here / "declared-deg-check-robustness.toml")
+    rob = load_campaign("robustness")
+    per_seed = rob.n_runs // (rob.seeds[1] - rob.seeds[0] + 1)
+    assert check.seeds == (1, 1) and check.n_runs == 3 * per_seed  # three values on robustness's first seed
+    paper = load_campaign(here / "declared-deg-check-paper.toml")
+    assert paper.seeds == (1, 20) and paper.n_runs == 7 * 3 * 20
+
+
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness",
                                    "robustness-vaneless", "robustness-vtail", "vtail-seeds"]

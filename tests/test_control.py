@@ -15,7 +15,9 @@ from emmae.models import SIXDOF_STATE, trim_straight_level
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.autopilot import AutopilotGains, control_law
 from emmae.sim.errors import GroundContactError
-from emmae.sim.metrics import ALTITUDE_LOSS_LIMIT, BANK_LIMIT_DEG, CONTROL_SETTLE, control_metrics, metrics
+from emmae.sim.metrics import (
+    ALTITUDE_LOSS_LIMIT, BANK_LIMIT_DEG, CONTROL_SETTLE, RECOVERY_WINDOW, control_metrics, metrics, recovery_disturbance,
+)
 from emmae.sim.plant import Plant
 from emmae.sim.scenario import load_scenario
 from emmae.sim.simulation import COLUMN_INDEX, COLUMNS, SimResult
@@ -149,6 +151,27 @@ def test_control_metrics_closed_form():
     assert control_metrics(synthetic(np.zeros(n), np.full(n, 150.0), 100.0), 5.0, 15.0)["altitude_loss_m"] == 0.0
     short = synthetic(np.zeros(100), np.full(100, 100.0), 100.0, stopped="ground contact at t = 9.9 s")
     assert not control_metrics(short, 5.0, 15.0)["controlled"]
+
+
+def test_recovery_disturbance_closed_form():
+    """RMS deviations from the mean over the 3 s after a fault's end, cut at the next fault's start."""
+    assert RECOVERY_WINDOW == 3.0
+    n = 200  # 20 s at 0.1 s
+    phi = np.full(n, 7.0)
+    phi[100:130] = 7.0 + 2.0 * np.resize([1.0, -1.0], 30)  # [10, 13) s: +-2 deg about 7 deg
+    phi[130:] = 50.0                                         # after the window: not counted
+    alt = np.full(n, 100.0)
+    alt[100:130] = 100.0 + np.resize([3.0, 1.0], 30)        # mean 102 m, deviations +-1 m
+    r = synthetic(phi, alt, 100.0)
+    m = recovery_disturbance(r, 10.0)
+    assert m["recovery_phi_deg"] == pytest.approx(2.0, abs=1e-12)
+    assert m["recovery_altitude_m"] == pytest.approx(1.0, abs=1e-12)
+    assert m["recovery_theta_deg"] == 0.0 and m["recovery_beta_deg"] == 0.0
+    phi[116:130] = 7.0  # the next fault starts at 11.6 s: only [10, 11.6) counts, still +-2 deg there
+    assert recovery_disturbance(synthetic(phi, alt, 100.0), 10.0, 11.6)["recovery_phi_deg"] == pytest.approx(2.0)
+    assert recovery_disturbance(synthetic(phi, alt, 100.0), 10.0)["recovery_phi_deg"] < 2.0
+    assert recovery_disturbance(r, 25.0) == {f"recovery_{k}": None for k in ("phi_deg", "theta_deg", "beta_deg",
+                                                                             "altitude_m")}  # after the run
 
 
 def test_a_removed_surface_is_free_at_once(compiled):

@@ -60,7 +60,7 @@ _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration":
 STATE_NAMES = FILTER_STATE.names
 FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
                  "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation",
-                 "bank_max_deg", "altitude_loss_m", "controlled"]
+                 "bank_max_deg", "altitude_loss_m", "controlled"] + [f"recovery_{n}" for n in DISTURBANCE]
 RUN_COLUMNS = (["run_id", "campaign", "variant", "case", "seed", "base", "scenario", "second_stage", "error",
                 "wall_time", "sim_time", "duration", "stopped", "stop_reason", "false_alarm_time", "declarations", "skipped_samples"]
                + [f"state_rmse_{n}" for n in STATE_NAMES] + [f"measurement_rmse_{n}" for n in STATE_NAMES]
@@ -461,7 +461,8 @@ class ResultsStore:
         if self.parquet.exists():
             table = pq.read_table(self.parquet)
             if table.column_names != self.columns:
-                raise CampaignError(f"{self.parquet}: its columns are not this campaign's (another campaign's results?)")
+                raise CampaignError(f"{self.parquet}: its columns are not this campaign's (another campaign's "
+                                    "results, or a table written by another version of emmae?)")
             self.rows = table.to_pylist()
         self._write_parquet()
         self._rewrite_csv()

@@ -62,6 +62,17 @@ def _disturbance(runs) -> dict:
     return out
 
 
+def _recovery(g) -> dict:
+    """Median over the faults that ended of the RMS roll, pitch, sideslip [deg] and altitude [m] deviations
+    in the seconds after their end (:func:`emmae.sim.metrics.recovery_disturbance`)."""
+    out = {}
+    for n in DISTURBANCE:
+        c = f"recovery_{n}"
+        v = g[c].dropna().to_numpy(dtype=float) if c in g else np.zeros(0)
+        out[c] = float(np.median(v)) if v.size else math.nan
+    return out
+
+
 def _control(g, n: int) -> dict:
     """Share of the faults through which the aircraft stayed controlled, worst bank [deg] and
     altitude loss [m] (a run that failed or lacks the columns counts as not controlled)."""
@@ -101,7 +112,8 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         never declared; None without a ``declared`` column), ``removal_n``, ``removal_median``,
         ``removal_p90`` [s], ``runs``, ``flight_hours`` [h],
         ``false_alarm_s_per_hour`` [s/h], ``runs_with_false_alarm``,
-        ``false_alarm_time_worst`` [s], ``controlled`` (share of N that stayed
+        ``false_alarm_time_worst`` [s], ``recovery_<name>`` (median over the faults that ended of
+        :func:`emmae.sim.metrics.recovery_disturbance`'s entries), ``controlled`` (share of N that stayed
         controlled, :func:`emmae.sim.metrics.control_metrics`), ``bank_max_worst``
         [deg], ``altitude_loss_worst`` [m], ``disturbance_<name>`` (median over
         the runs of :func:`emmae.sim.metrics.disturbance`'s entries).  Fault-free runs form groups (by the
@@ -131,6 +143,7 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         else:  # a table written before declarations were kept
             row.update({"declared_median": math.nan, "declared_p90": math.nan, "never_declared": None})
         row.update(_control(g, iso["n"]))
+        row.update(_recovery(g))
         row.update(_false_alarms(g.drop_duplicates("run_id")))
         row.update(_disturbance(g.drop_duplicates("run_id")))
         out.append(row)
@@ -193,16 +206,19 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
              f"{info['runs']} runs of {meta.get('runs', '?')} ({info['failed']} failed, {info['stopped_early']} stopped "
              f"early), {info['flight_hours']:.2f} flight hours.  Times in seconds after the fault's start (removal: "
              "after its end); a fault never isolated counts as infinitely late (`never`); quantiles are order "
-             "statistics; `decl` is the FDI's declaration (p_i above 0.9 for the dwell), which a fault whose p_i "
-             "passes 0.9 only in moments never reaches.", ""]
+             "statistics; the RMS deviations are the fault-free flight's before the first fault and, after its "
+             "end, those of the 3 s after each fault; `decl` is the FDI's declaration (p_i above 0.9 for the "
+             "dwell), which a fault whose p_i passes 0.9 only in moments never reaches.", ""]
     if info["first_error"]:
         lines += [f"First error: `{info['first_error']}`", ""]
     faulty = [s for s in stats if s["N"] > 0]
     clean = [s for s in stats if s["N"] == 0]
     if faulty:
         head = list(by) + ["N", "iso median", "iso p90", "iso max", "<= 1 s", "<= 2 s", "<= 3 s", "never",
-                           "decl median", "never declared", "wrong iso", "removal median", "removal p90", "false alarm [s/h]", "runs with false alarm",
-                           "roll / pitch / sideslip RMS [deg]", "altitude RMS [m]", "controlled", "worst bank [deg]",
+                           "decl median", "never declared", "wrong iso", "removal median", "removal p90",
+                           "false alarm [s/h]", "runs with false alarm",
+                           "roll / pitch / sideslip RMS [deg]", "altitude RMS [m]",
+                           "after its end: roll / pitch / sideslip RMS [deg]", "controlled", "worst bank [deg]",
                            "worst altitude loss [m]"]
         lines += ["Injected faults (a row per surface and fault kind):", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -218,6 +234,7 @@ def markdown(meta: dict, info: dict, stats: list[dict], by: tuple, figures: list
                       f"{fmt(s['disturbance_phi_deg'])} / {fmt(s['disturbance_theta_deg'])} / "
                       f"{fmt(s['disturbance_beta_deg'])}",
                       fmt(s["disturbance_altitude_m"]),
+                      f"{fmt(s['recovery_phi_deg'])} / {fmt(s['recovery_theta_deg'])} / {fmt(s['recovery_beta_deg'])}",
                       "-" if s["controlled"] != s["controlled"] else f"{100 * s['controlled']:.0f} %",
                       fmt(s["bank_max_worst"], 1), fmt(s["altitude_loss_worst"], 1)]
             lines.append("| " + " | ".join(cells) + " |")
