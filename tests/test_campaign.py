@@ -90,6 +90,8 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert check.seeds == (1, 1) and check.n_runs == 3 * per_seed  # three values on robustness's first seed
     paper = load_campaign(here / "declared-deg-check-paper.toml")
     assert paper.seeds == (1, 20) and paper.n_runs == 7 * 3 * 20
+    both = load_campaign(here / "injection-declared-paper.toml")
+    assert both.seeds == (1, 20) and both.n_runs == 3 * 2 * 2 * 20
 
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
