@@ -94,6 +94,22 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert both.seeds == (1, 20) and both.n_runs == 3 * 2 * 2 * 20
 
 
+def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):
+    """The output directory's lock: held (here by a second open file, as another process would),
+    the campaign stops before flying anything; released, the same directory is usable."""
+    from emmae.sim.campaign.engine import LOCK_NAME, out_lock
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with out_lock(out):
+        assert main(["campaign", "robustness", "--seeds", "1", "1", "--out", str(out), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "another campaign is writing into it" in err and LOCK_NAME in err
+        assert not (out / "results.parquet").exists()
+    with out_lock(out):  # released when its holder is done
+        pass
+
+
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness",
                                    "robustness-vaneless", "robustness-vtail", "vtail-seeds"]

@@ -28,6 +28,7 @@ without faults or one that failed (``error`` holds the exception).
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import hashlib
@@ -523,6 +524,40 @@ def prepare_out(out) -> Path:
     return out
 
 
+#: The file a campaign holds locked in its output directory while it writes there.
+LOCK_NAME = ".emmae-campaign.lock"
+
+
+@contextlib.contextmanager
+def out_lock(out: Path):
+    """Hold ``out``'s campaign lock (an advisory ``flock`` on :data:`LOCK_NAME`, released with the
+    process): two campaigns writing into one directory would interleave their results tables.
+
+    Raises
+    ------
+    CampaignError
+        When another process holds it.  Where ``fcntl`` does not exist (Windows) nothing is locked.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX
+        yield
+        return
+    fh = open(out / LOCK_NAME, "a+")
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise CampaignError(f"--out {out}: another campaign is writing into it (it holds {out / LOCK_NAME}); "
+                                "wait for it or choose another directory") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    finally:
+        fh.close()
+
+
 def connect(workers: int | None = None, scheduler: str | None = None, timeout: float = 8.0):
     """A ``distributed.Client``: an in-process ``LocalCluster`` of ``workers`` processes, or the cluster at ``scheduler``.
 
@@ -594,11 +629,24 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
     -------
     CampaignOutcome
         A Ctrl-C ends the campaign early with ``interrupted`` set; what finished is kept.
+
+    Raises
+    ------
+    CampaignError
+        ``out`` is not usable, holds another campaign's results, or another campaign is writing
+        into it (:func:`out_lock`).
     """
+    out = prepare_out(out)
+    with out_lock(out):
+        return _run_campaign(camp, out, workers, scheduler, resume, keep_logs, progress, client, runs_per_task,
+                             summary, engine)
+
+
+def _run_campaign(camp, out, workers, scheduler, resume, keep_logs, progress, client, runs_per_task, summary,
+                  engine) -> CampaignOutcome:
     from distributed import as_completed
     from tqdm import tqdm
 
-    out = prepare_out(out)
     columns = columns_of(camp)
     store = ResultsStore(out, columns, camp.column_types)
     meta = out / "campaign.json"
