@@ -386,6 +386,8 @@ def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(
     df["disturbance_theta_deg"] = df["disturbance_phi_deg"] / 10
     df["disturbance_altitude_m"] = df["disturbance_phi_deg"] * 2
     df["disturbance_beta_deg"] = df["disturbance_phi_deg"] * 3
+    # per fault (a fault that did not end has none): the median over the group's faults, not its runs
+    df["recovery_theta_deg"] = [1.0, None, 2.0, 6.0, 3.0, 4.0, None, None]
     df.to_parquet(tmp_path / "results.parquet")
     (tmp_path / "campaign.json").write_text(json.dumps({"name": "t", "axes": ["cfg"], "summary_by": ["cfg", "kind"]}))
     summary = write_summary(tmp_path, with_figures=False)
@@ -396,7 +398,10 @@ def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(
     assert groups["p", "lock"]["disturbance_phi_deg"] == pytest.approx(0.2)  # median of 0.1 and 0.3
     assert groups["d", "lock"]["disturbance_altitude_m"] == pytest.approx(1.2)
     assert groups["d", "lock"]["disturbance_beta_deg"] == pytest.approx(1.8)  # median of 0.5 and 0.7, x 3
+    assert groups["p", "lock"]["recovery_theta_deg"] == 1.0 and groups["d", "lock"]["recovery_theta_deg"] == 4.0
+    assert groups["p", "lock"]["recovery_phi_deg"] is None  # no such column: null in summary.json, not a zero
     assert "| p | lock | 2 |" in (tmp_path / "summary.md").read_text()
+    assert "| - / 4.00 / - |" in (tmp_path / "summary.md").read_text()
 
 
 def test_envelope_table_counts_controlled_faults_and_names_the_worst():

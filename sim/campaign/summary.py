@@ -52,23 +52,14 @@ def _false_alarms(runs) -> dict:
             "false_alarm_time_worst": float(runs["false_alarm_time"].max()) if len(runs) else math.nan}
 
 
-def _disturbance(runs) -> dict:
-    """Median over runs of the fault-free flight's RMS roll, pitch, sideslip [deg] and altitude [m] deviations."""
+def _rms_medians(rows, prefix: str) -> dict:
+    """Median over ``rows`` of the RMS roll, pitch, sideslip [deg] and altitude [m] deviations in the columns
+    ``<prefix>_<name>``: ``disturbance`` (the fault-free flight, over runs) or ``recovery`` (the seconds
+    after a fault's end, over the faults that ended: :func:`emmae.sim.metrics.recovery_disturbance`)."""
     out = {}
     for n in DISTURBANCE:
-        c = f"disturbance_{n}"
-        v = runs[c].dropna().to_numpy(dtype=float) if c in runs else np.zeros(0)
-        out[c] = float(np.median(v)) if v.size else math.nan
-    return out
-
-
-def _recovery(g) -> dict:
-    """Median over the faults that ended of the RMS roll, pitch, sideslip [deg] and altitude [m] deviations
-    in the seconds after their end (:func:`emmae.sim.metrics.recovery_disturbance`)."""
-    out = {}
-    for n in DISTURBANCE:
-        c = f"recovery_{n}"
-        v = g[c].dropna().to_numpy(dtype=float) if c in g else np.zeros(0)
+        c = f"{prefix}_{n}"
+        v = rows[c].dropna().to_numpy(dtype=float) if c in rows else np.zeros(0)
         out[c] = float(np.median(v)) if v.size else math.nan
     return out
 
@@ -143,9 +134,9 @@ def statistics(df, by=("surface", "kind"), clean_by=None) -> list[dict]:
         else:  # a table written before declarations were kept
             row.update({"declared_median": math.nan, "declared_p90": math.nan, "never_declared": None})
         row.update(_control(g, iso["n"]))
-        row.update(_recovery(g))
+        row.update(_rms_medians(g, "recovery"))
         row.update(_false_alarms(g.drop_duplicates("run_id")))
-        row.update(_disturbance(g.drop_duplicates("run_id")))
+        row.update(_rms_medians(g.drop_duplicates("run_id"), "disturbance"))
         out.append(row)
     clean = ok[ok["fault_index"].isna()]
     extra = list(clean_by) if clean_by is not None else [b for b in by if b not in ("surface", "kind")]
