@@ -266,9 +266,10 @@ class LogicExpressions:
 def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):
     """Supervisor's excitation [rad] on each surface at time ``t``, Sec. VII.A:
     {base + gain (1 - p_i)} deg x cos(2 pi f_i t) on every excited surface, with
-    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all); while surface
-    i is ``declared``, declared_deg replaces the amplitude and declared_hz (1 + spread i)
-    the frequency, each where it is > 0 (0, the paper's: no change); plus,
+    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all); declared_deg
+    replaces the amplitude while surface i is ``declared`` or its p_i is above the
+    declaration threshold, declared_hz (1 + spread i) the frequency while it is declared,
+    each where it is > 0 (0, the paper's: no change); plus,
     on each surface whose ``probed`` entry is true (the aircraft's lone surfaces),
     the continuous probe probe_deg x sin(2 pi probe_hz t), excited or not.  Nothing
     without the supervisor."""
@@ -280,7 +281,8 @@ def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):
         c = ca.cos((2 * np.pi) * (f * (1 + s["spread"] * i)) * t)
         a = s["base_deg"] + s["gain_deg"] * (1.0 - sp[i])
         if declared is not None:
-            a = ca.if_else(ca.logic_and(declared[i], s["declared_deg"] > 0), s["declared_deg"], a)
+            suspect = ca.logic_or(declared[i], sp[i] > s["declare_threshold"])
+            a = ca.if_else(ca.logic_and(suspect, s["declared_deg"] > 0), s["declared_deg"], a)
         amp = a * DEG * c
         exc = ca.if_else(excited[i], amp, 0)
         if i < len(probed) and probed[i]:

@@ -110,9 +110,11 @@ class SupervisorSettings:
                                  "supervisor's frequency",
                                  ge=0, le=10)
     declared_deg: float = setting(0.0, "deg", "beyond Sec. VII.A",
-                                  "excitation amplitude of a surface while it is declared failed, in place of "
-                                  "{base + gain (1 - p_i)} (a stuck or floating surface does not follow it: it moves "
-                                  "the surface only once it has recovered); 0, the paper's, keeps the formula",
+                                  "excitation amplitude of a surface declared failed or with p_i above "
+                                  "declare_threshold, in place of {base + gain (1 - p_i)} (a stuck or floating "
+                                  "surface does not follow it: it moves a surface only once it has recovered, or "
+                                  "a healthy one suspected in its place), e.g. 4, base + gain, the formula's "
+                                  "largest; 0, the paper's, keeps the formula",
                                   ge=0, le=10)
 
 
@@ -255,11 +257,12 @@ class FdiSettings:
     @classmethod
     def paper(cls) -> "FdiSettings":
         """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
-        paper's measurement noise, no probe, no second-fault release and one deflection process
-        noise for every filter."""
+        paper's measurement noise, no probe, the paper's excitation amplitude on suspected
+        surfaces too, no second-fault release and one deflection process noise for every filter."""
         s = cls()
         s.supervisor.enabled = True
         s.supervisor.probe_deg = 0.0
+        s.supervisor.declared_deg = 0.0
         s.second_release = False
         s.q_isolated = 0.0
         s.Rv = PAPER_RV

@@ -181,25 +181,32 @@ def test_a_declared_surface_is_excited_at_declared_hz_the_others_at_the_supervis
     np.testing.assert_allclose(e[0], (1 + 3 * 0.05) * DEG * math.cos(2 * math.pi * 0.37), rtol=1e-13)
 
 
-def test_a_declared_surface_is_excited_at_declared_deg_in_place_of_the_formula(registry):
+def test_a_suspected_surface_is_excited_at_declared_deg_in_place_of_the_formula(registry):
+    """declared_deg replaces {base + gain (1 - p_i)} on a surface declared or with p_i above the
+    declaration threshold (0.9 exactly is not above)."""
     b = registry.step_builder("emmae")
     st = FdiSettings.paper()
     assert st.supervisor.declared_deg == 0.0 and FdiSettings().supervisor.declared_deg == 0.0
     st.supervisor.declared_deg = 3.5
     sv = np.array(settings_vector(st))
     x = np.asarray(registry.function("emmae_init")(sv)).ravel()
-    sp, on, declared = [0.95, 0.3, 0.99, 0.0, 0.0], [1, 1, 0, 0, 1], [1, 0, 1, 0, 0]
+    sp, on, declared = [0.3, 0.9, 0.99, 0.0, 0.92], [1, 1, 0, 0, 1], [1, 0, 1, 0, 0]
     x[b.layout.slice("sp")], x[b.layout.slice("excited")], x[b.layout.slice("declared")] = sp, on, declared
     exc = registry.function("emmae_excitation")
-    for t in (0.1, 0.37, 1.0):  # declared and excited: 3.5 deg; excited only: {1 + 3 (1 - p)} deg; else nothing
+    # da1 declared: 3.5 deg; de1 at exactly 0.9: the formula; de2 not excited: nothing; dr above 0.9: 3.5 deg
+    for t in (0.1, 0.37, 1.0):
         e = np.asarray(exc(x, t, sv)).ravel()
-        want = [(3.5 if d else 1 + 3 * (1 - p)) * DEG * math.cos(2 * math.pi * t) if o else 0.0
+        want = [(3.5 if (d or p > 0.9) else 1 + 3 * (1 - p)) * DEG * math.cos(2 * math.pi * t) if o else 0.0
                 for p, o, d in zip(sp, on, declared)]
         np.testing.assert_allclose(e, want, rtol=1e-13, atol=1e-17)
+    assert e[4] != 0 and abs(e[4]) == pytest.approx(3.5 * DEG * abs(math.cos(2 * math.pi)), rel=1e-13)
+    st.declare_threshold = 0.95  # the threshold is the declaration's: dr at 0.92 is no longer suspected
+    e = np.asarray(exc(x, 0.37, np.array(settings_vector(st)))).ravel()
+    np.testing.assert_allclose(e[4], (1 + 3 * 0.08) * DEG * math.cos(2 * math.pi * 0.37), rtol=1e-13)
     st.supervisor.declared_hz = 2.0  # both: the declared surface at 3.5 deg and 2 Hz
     e = np.asarray(exc(x, 0.37, np.array(settings_vector(st)))).ravel()
     np.testing.assert_allclose(e[0], 3.5 * DEG * math.cos(2 * math.pi * 2.0 * 0.37), rtol=1e-13)
-    np.testing.assert_allclose(e[1], (1 + 3 * 0.7) * DEG * math.cos(2 * math.pi * 0.37), rtol=1e-13)
+    np.testing.assert_allclose(e[1], (1 + 3 * 0.1) * DEG * math.cos(2 * math.pi * 0.37), rtol=1e-13)
 
 
 def test_the_probe_moves_the_lone_rudder_continuously_and_adds_to_its_excitation(registry):
