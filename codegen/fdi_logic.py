@@ -183,8 +183,8 @@ class LogicExpressions:
         above, below = [], []
         event, role, ev_dhat = [], [], []
         for i in range(N):
-            a_i = ca.if_else(sp[i] > thr, L["above"][i] + dt, 0)
-            b_i = ca.if_else(sp[i] < rthr, L["below"][i] + dt, 0)
+            a_i = ca.if_else(sp[i] > thr, L["above"][i] + dt, _decayed(L["above"][i], dt, s["dwell_decay"]))
+            b_i = ca.if_else(sp[i] < rthr, L["below"][i] + dt, _decayed(L["below"][i], dt, s["dwell_decay"]))
             above.append(a_i)
             below.append(b_i)
             do_decl = _all([ca.logic_not(dec[i]), a_i >= s["declare_dwell"], sp[i] > thr])
@@ -261,6 +261,12 @@ class LogicExpressions:
                       ex_below=ca.vertcat(*eb_n), declared=ca.vertcat(*dec), excited=ca.vertcat(*ex_n),
                       first=first, frozen=frozen, held=ca.vertcat(*held))
         return L_next, ca.vertcat(*event), ca.vertcat(*role), ca.vertcat(*ev_dhat), ca.vertcat(*p_next), moved
+
+
+def _decayed(dwell, dt, decay):
+    """A dwell [s] after a sample on the wrong side of its threshold: 0 (restart) when ``decay`` is 0,
+    else ``decay`` x dt less, not below 0."""
+    return ca.if_else(decay > 0, ca.fmax(dwell - decay * dt, 0), 0)
 
 
 def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):

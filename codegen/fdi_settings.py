@@ -204,6 +204,10 @@ class FdiSettings:
     declare_dwell: float = setting(0.5, "s", "not given", "... for this long", ge=0)
     remove_threshold: float = setting(0.05, "-", "Sec. VI.A", "a declared fault is removed when p_i falls below this ...", gt=0)
     remove_dwell: float = setting(0.5, "s", "not given", "... for this long", ge=0)
+    dwell_decay: float = setting(0.0, "-", "beyond Sec. VI.A",
+                                 "a sample on the wrong side of its threshold takes dwell_decay x dt off a "
+                                 "declaration or removal dwell instead of restarting it, so single samples do "
+                                 "not; 0, the paper's, restarts it", ge=0)
     V_min: float = setting(10.0, "m/s", "-", "samples with a lower measured airspeed are skipped", gt=0)
     max_gap: float = setting(0.1, "s", "-", "longest gap bridged by one prediction; longer ones re-initialize", ge="Ts")
     second_fault: bool = setting(True, "-", "Sec. X", "second-fault handling (frozen estimate of the first fault)")

@@ -27,6 +27,7 @@ def twitchy_settings(rng, kind):
     st.q_isolated = rng.choice([0.0, 5e-5, 1e-3, 1e-2])
     st.supervisor.declared_hz = rng.choice([0.0, 2.0])
     st.supervisor.declared_deg = rng.choice([0.0, 4.0])
+    st.dwell_decay = rng.choice([0.0, 5.0])
     return st
 
 

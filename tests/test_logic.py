@@ -104,6 +104,32 @@ def test_removal_after_the_dwell_below_the_removal_threshold(registry):
     assert lg.events[-1][:3] == (lg.t, "de1", "removed")
 
 
+def test_dwell_decay_takes_a_single_sample_off_the_dwell_instead_of_restarting_it(registry):
+    st = FdiSettings.paper()
+    assert st.dwell_decay == 0.0 and FdiSettings().dwell_decay == 0.0  # the paper's: a dip restarts
+    st.dwell_decay = 1.0  # a dip takes 1 x dt = 0.125 s off
+    lg = Logic(registry, st)
+    for v in (0.95, 0.95, 0.95, 0.5):  # 0.375 s, then a dip: 0.25 s
+        lg.step(only(1, v))
+    np.testing.assert_array_equal(lg.block("above")[1], 0.25)
+    lg.step(only(1, 0.95))  # 0.375 s
+    assert not lg.declared[1]
+    lg.step(only(1, 0.95))  # 0.5 s: declared two samples after the dip, not four
+    assert lg.declared[1]
+    for v in (0.04, 0.04, 0.04, 0.06):  # removal: 0.375 s below, then 0.25 s
+        lg.step(only(1, v))
+    np.testing.assert_array_equal(lg.block("below")[1], 0.25)
+    lg.step(only(1, 0.04))
+    assert lg.declared[1]
+    lg.step(only(1, 0.04))  # 0.5 s below
+    assert not lg.declared[1] and lg.events[-1][:3] == (lg.t, "da2", "removed")
+    st.dwell_decay = 10.0  # a dip longer than the dwell's worth: back to 0, never below
+    lg = Logic(registry, st)
+    for v in (0.95, 0.95, 0.5):
+        lg.step(only(1, v))
+    np.testing.assert_array_equal(lg.block("above")[1], 0.0)
+
+
 def test_supervisor_starts_after_its_dwell_above_five_percent_and_releases_after_one_second(registry):
     st = FdiSettings.paper()
     st.supervisor.trigger_dwell = 0.25
