@@ -92,6 +92,13 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert paper.seeds == (1, 20) and paper.n_runs == 7 * 3 * 20
     both = load_campaign(here / "injection-declared-paper.toml")
     assert both.seeds == (1, 20) and both.n_runs == 3 * 2 * 2 * 20
+    nofault = load_campaign(here / "declared-deg-check-nofault.toml")
+    assert nofault.seeds == (1, 20) and nofault.n_runs == (2 * 2 + 2) * 20 and nofault.duration == 300.0
+    decay = load_campaign(here / "dwell-decay-check-robustness.toml")
+    assert decay.seeds == (1, 1) and decay.n_runs == 2 * per_seed
+    assert load_campaign(here / "dwell-decay-check-paper.toml").n_runs == 5 * 2 * 20
+    floats = load_campaign(here / "fast-floats-q-delta.toml")
+    assert floats.seeds == (7, 7) and floats.n_runs == 2 * 3 * 5 * 3 * 3 * 2  # bases, turbulences, ..., q_delta
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):

@@ -128,6 +128,17 @@ def test_stops_are_the_same(compiled):
     assert a.stop_reason is not None and a.t[-1] < 30.0
 
 
+def test_a_stop_the_python_checks_would_not_make_is_an_error(compiled, monkeypatch):
+    """The C step's stop tests and the Python checks are one rule: where they disagree the run
+    raises rather than skipping the rest of the block."""
+    import emmae.sim.compiled_loop as cl
+
+    faults = FaultSchedule([Fault("de1", "hardover", 1.0, direction=1), Fault("de2", "hardover", 1.0, direction=1)])
+    monkeypatch.setattr(cl, "check_state", lambda *a, **k: None)
+    with pytest.raises(SimulationError, match="the two engines disagree"):
+        _fly(SimConfig(duration=30.0, altitude=20.0, faults=faults, seed=1), compiled, "compiled")
+
+
 def test_unsupported_configurations_are_refused(compiled):
     with pytest.raises(SimulationError, match="engine 'compiled' flies plant 'emmae' with solver 'osqp'"):
         SimConfig(engine="compiled", solver="daqp").validate()
