@@ -383,6 +383,28 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_completes(tmp_path):
     assert set(kept["run_id"]) <= set(final["run_id"])
 
 
+def test_a_store_write_interrupted_half_way_is_made_whole_by_sync(tmp_path, monkeypatch):
+    from emmae.sim.campaign.engine import ResultsStore
+
+    store = ResultsStore(tmp_path, ["run_id", "error", "x"], {"x": "float64"})
+    store.start()
+    store.add([{"run_id": "a", "error": None, "x": 1.0}])
+    real = ResultsStore._write_parquet
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ResultsStore, "_write_parquet", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        store.add([{"run_id": "b", "error": None, "x": 2.0}, {"run_id": "c", "error": "E: x", "x": None}])
+    assert len(pd.read_csv(tmp_path / "results.csv")) == 3 and pq.read_metadata(tmp_path / "results.parquet").num_rows == 1
+    monkeypatch.setattr(ResultsStore, "_write_parquet", real)
+    store.sync()
+    table, text = pd.read_parquet(tmp_path / "results.parquet"), pd.read_csv(tmp_path / "results.csv")
+    assert list(table["run_id"]) == list(text["run_id"]) == ["a", "b", "c"]
+    assert table["x"].iloc[:2].tolist() == text["x"].iloc[:2].tolist() == [1.0, 2.0]
+
+
 def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(tmp_path):
     from emmae.sim.campaign.summary import write_summary
 

@@ -475,12 +475,18 @@ class ResultsStore:
         self._rewrite_csv()
 
     def add(self, rows: list[dict]) -> None:
+        """Keep ``rows``: both files hold them on return, or, if interrupted, once :meth:`sync` has run."""
         self.rows += rows
         with open(self.csv, "a", newline="") as fh:
             w = csv.writer(fh)
             for r in rows:
                 w.writerow(["" if r[c] is None else r[c] for c in self.columns])
         self._write_parquet()
+
+    def sync(self) -> None:
+        """Rewrite both files from the rows kept, after an :meth:`add` a Ctrl-C stopped half way."""
+        self._write_parquet()
+        self._rewrite_csv()
 
     def _write_parquet(self) -> None:
         import pyarrow as pa
@@ -688,15 +694,17 @@ def _run_campaign(camp, out, workers, scheduler, resume, keep_logs, progress, cl
                         rows = [row for r in batch for row in
                                 result_rows(r, camp.name, camp.column_types, None, error=f"{type(exc).__name__}: {exc}")]
                     store.add(rows)
-                    flown += sizes[fut.key]
-                    failed += len({r["run_id"] for r in rows if r["error"]})
                     bar.update(sizes[fut.key])
             except KeyboardInterrupt:
                 interrupted = True
                 for f in futures:
                     f.cancel()
+                store.sync()
             finally:
                 bar.close()
+                new = [r for r in store.rows if r["run_id"] not in done]
+                flown = len({r["run_id"] for r in new})
+                failed = len({r["run_id"] for r in new if r["error"]})
         finally:
             if own:
                 client.close()
