@@ -229,6 +229,8 @@ def _cmd_replay(args) -> int:
         st.q_delta = args.q_delta
     if args.q_isolated is not None:
         st.q_isolated = args.q_isolated
+    if args.servo_model is not None:
+        st.servo_model = args.servo_model == "on"
     st.validate()
     fs = _functions(args.aircraft, st.measurement)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
@@ -444,6 +446,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--q-isolated", type=_nonnegative_float, default=None, metavar="Q",
                    help="process noise intensity of a declared fault's deflection in its own filter [rad^2/s] "
                         "(None: the preset's; 0 keeps q-delta, the paper's)")
+    s.add_argument("--servo-model", choices=("on", "off"), default=None,
+                   help="the filters take the healthy surfaces' deflections from a model of the aircraft file's "
+                        "servos driven by the log's surface columns (on: the columns are commands) or the columns "
+                        "themselves (off: the paper's, or measured deflections) (None: the preset's, off)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

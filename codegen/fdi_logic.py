@@ -77,13 +77,16 @@ def state_layout(sizes, n_surf: int, n_x: int = 5) -> Blocks:
     ``Z``/``P`` stacked corrected filter states and covariances (column-major),
     ``p`` probabilities, ``xhat`` probability-weighted state estimate,
     ``dhat`` the surface filters' deflection estimates [rad], ``estimate`` the best
-    estimate of each surface [rad] (the frozen value for the first fault), the logic blocks,
+    estimate of each surface [rad] (the frozen value for the first fault), ``servo`` the
+    modelled healthy deflection of each surface at the last sample [rad] (the servo model's
+    state, :meth:`StepBuilder.servo_deflections`), the logic blocks,
     ``t_last`` [s] and ``V_last`` [m/s] of the last processed sample, ``started``,
     ``pending`` (the deflection states await the first commands) and the
     ``skipped`` count.
     """
     nz, npp = sum(sizes), sum(n * n for n in sizes)
-    head = (("Z", nz), ("P", npp), ("p", len(sizes)), ("xhat", n_x), ("dhat", n_surf), ("estimate", n_surf))
+    head = (("Z", nz), ("P", npp), ("p", len(sizes)), ("xhat", n_x), ("dhat", n_surf), ("estimate", n_surf),
+            ("servo", n_surf))
     tail = (("t_last", 1), ("V_last", 1), ("started", 1), ("pending", 1), ("skipped", 1))
     return Blocks("state", head + logic_layout(n_surf).blocks + tail)
 
@@ -320,11 +323,22 @@ class StepBuilder:
     probed : sequence of bool, optional
         Per surface: probed continuously by the supervisor (``supervisor.probe_deg``), the
         aircraft's :attr:`~emmae.models.Aircraft.lone_surfaces` (default: none).
+    servo : (array, array), optional
+        Per surface: the servo's first-order time constant [s] and rate limit [rad/s] (the
+        aircraft file's ``tau`` and ``rate_deg_s``), for the ``servo_model`` setting.  Without
+        them the servo model passes the commands through.
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
-                 state_from_measurement=None, probed=()):
+                 state_from_measurement=None, probed=(), servo=None):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        if servo is not None:
+            tau, rate = (np.asarray(v, float).reshape(-1) for v in servo)
+            if tau.size != n_surf or rate.size != n_surf or not (np.all(tau > 0) and np.all(rate > 0)):
+                raise ValueError(f"servo must give a positive time constant and rate limit for each of the {n_surf} "
+                                 f"surfaces, got {tau!r}, {rate!r}")
+            servo = (tau, rate)
+        self.servo = servo
         self.probed = tuple(bool(b) for b in probed)
         if len(self.probed) not in (0, n_surf):
             raise ValueError(f"probed must have one entry per surface ({n_surf}), got {len(self.probed)}")
@@ -480,6 +494,27 @@ class StepBuilder:
             return u_in
         return ca.vertcat(*[ca.fmin(ca.fmax(u_in[i], self.limits[0][i]), self.limits[1][i]) for i in range(self.N)])
 
+    def servo_deflections(self, X, u, dt):
+        """The healthy deflections over the step [rad] (``servo_model``): the servo model moved
+        from ``X["servo"]`` by the commands ``u`` over ``dt`` [s] as the simulated servos move,
+        an exact first-order lag, then the rate limit and the position limits, the value held
+        over the step; the commands themselves with ``servo_model`` off (the paper's: the
+        filters take the commands for the deflections), on the sample after the first (the
+        servo state starts there) and without servo data."""
+        if self.servo is None:
+            return u
+        tau, rate = self.servo
+        start = X["pending"] != 0
+        out = []
+        for i in range(self.N):
+            x = X["servo"][i]
+            step = ca.fmin(ca.fmax((u[i] - x) * (1 - ca.exp(-dt / tau[i])), -rate[i] * dt), rate[i] * dt)
+            d = x + step
+            if self.limits is not None:
+                d = ca.fmin(ca.fmax(d, self.limits[0][i]), self.limits[1][i])
+            out.append(ca.if_else(ca.logic_or(start, self.S["servo_model"] == 0), u[i], d))
+        return ca.vertcat(*out)
+
     def _bank_inputs(self, x, t, y, V, u_in):
         s, X = self.S, self.layout.split(x)
         u = self._clipped(u_in)
@@ -488,7 +523,7 @@ class StepBuilder:
         # the first sample set the states from its measurement and the deflection states to 0;
         # the first commands start the deflection states (their covariance is already P0)
         return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
-                "U": self._bank_inputs_U(u, X), "V": X["V_last"], "Ts": dt,
+                "U": self._bank_inputs_U(self.servo_deflections(X, u, dt), X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
                 "floor": s["floor_value"]}
@@ -536,6 +571,8 @@ class StepBuilder:
         new["xhat"] = ca.if_else(m_reinit, x0, out["xhat"])
         dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
         new["dhat"] = ca.if_else(m_first, X["dhat"], ca.if_else(m_gap, u, dhat_bank))
+        # a gap restarts the servo model at the commands, as it restarts the filters
+        new["servo"] = ca.if_else(m_reinit, u_init, self.servo_deflections(X, u, dt))
         new["pending"] = ca.if_else(m_first, 1, 0)
         new["started"] = ca.SX(1)
         new["t_last"], new["V_last"] = t, V

@@ -208,6 +208,10 @@ class FdiSettings:
                                  "a sample on the wrong side of its threshold takes dwell_decay x dt off a "
                                  "declaration or removal dwell instead of restarting it, so single samples do "
                                  "not; 0, the paper's, restarts it", ge=0)
+    servo_model: bool = setting(False, "-", "beyond Sec. VI.A",
+                                "the filters take each healthy surface's deflection from a model of its servo (the "
+                                "aircraft file's first-order lag tau and rate limit) driven by the commands; off, "
+                                "the paper's, they take the commands themselves")
     V_min: float = setting(10.0, "m/s", "-", "samples with a lower measured airspeed are skipped", gt=0)
     max_gap: float = setting(0.1, "s", "-", "longest gap bridged by one prediction; longer ones re-initialize", ge="Ts")
     second_fault: bool = setting(True, "-", "Sec. X", "second-fault handling (frozen estimate of the first fault)")
@@ -262,13 +266,15 @@ class FdiSettings:
     def paper(cls) -> "FdiSettings":
         """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
         paper's measurement noise, no probe, the paper's excitation amplitude on suspected
-        surfaces too, no second-fault release and one deflection process noise for every filter."""
+        surfaces too, no second-fault release, one deflection process noise for every filter and
+        the commands taken for the deflections (no servo model)."""
         s = cls()
         s.supervisor.enabled = True
         s.supervisor.probe_deg = 0.0
         s.supervisor.declared_deg = 0.0
         s.second_release = False
         s.q_isolated = 0.0
+        s.servo_model = False
         s.Rv = PAPER_RV
         return s
 

@@ -438,7 +438,8 @@ class Registry:
         b = StepBuilder(kind, bank, self.bank_sizes(kind), self.surface_of(kind), len(self.surfaces),
                         limits=(self.aircraft.surface_min, self.aircraft.surface_max), n_y=len(self.output),
                         state_from_measurement=x0,
-                        probed=[n in lone for n in self.surfaces.names])
+                        probed=[n in lone for n in self.surfaces.names],
+                        servo=(self.aircraft.surface_tau, self.aircraft.surface_rate))
         self._steps[kind] = b
         K = kind.upper()
         return [

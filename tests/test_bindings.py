@@ -28,6 +28,7 @@ def twitchy_settings(rng, kind):
     st.supervisor.declared_hz = rng.choice([0.0, 2.0])
     st.supervisor.declared_deg = rng.choice([0.0, 4.0])
     st.dwell_decay = rng.choice([0.0, 5.0])
+    st.servo_model = bool(rng.integers(0, 2))
     return st
 
 

@@ -101,6 +101,17 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert floats.seeds == (7, 7) and floats.n_runs == 2 * 3 * 5 * 3 * 3 * 2  # bases, turbulences, ..., q_delta
 
 
+def test_the_servo_model_check_is_robustness_seed_1_with_the_two_axes():
+    from importlib import resources
+
+    here = resources.files("emmae.sim").joinpath("campaigns", "tuning")
+    check, rob = load_campaign(here / "servo-model-check-robustness.toml"), load_campaign("robustness")
+    per_seed = rob.n_runs // (rob.seeds[1] - rob.seeds[0] + 1)
+    assert check.seeds == (1, 1) and check.n_runs == 2 * per_seed
+    assert {(v["values"]["fdi.servo_model"], v["values"]["fdi.declared_deg"]) for v in check.variants} == {
+        (True, 0.0), (True, 4.0)}
+
+
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):
     """The output directory's lock: held (here by a second open file, as another process would),
     the campaign stops before flying anything; released, the same directory is usable."""

@@ -236,13 +236,17 @@ def test_replay_in_small_blocks_and_without_a_compiler_writes_the_same_files(fli
 
 def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     """--preset paper is the paper's configuration: on a single fault (no second-fault release at
-    work, no excitation offline) it is the defaults with the paper's Rv and one deflection process
-    noise (--q-isolated 0); a bad variance is a one-line error."""
+    work, no excitation offline) it is the defaults with the paper's Rv, one deflection process
+    noise (--q-isolated 0) and the log's commands taken for the deflections (--servo-model off, the
+    default; on, the filters see another input); a bad variance is a one-line error."""
     paper = emmae("replay", flight_log, "--out", tmp_path / "paper", "--preset", "paper", "--supervisor")
     rv = emmae("replay", flight_log, "--out", tmp_path / "rv", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
-               "--q-isolated", "0")
+               "--q-isolated", "0", "--servo-model", "off")
     q = emmae("replay", flight_log, "--out", tmp_path / "q", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
-              "--q-delta", "1e-3", "--q-isolated", "0")
+              "--q-delta", "1e-3", "--q-isolated", "0", "--servo-model", "off")
+    servo = emmae("replay", flight_log, "--out", tmp_path / "servo", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02",
+                  "0.02", "--q-isolated", "0", "--servo-model", "on")
+    assert servo.returncode == 0 and (tmp_path / "servo" / "fdi.csv").read_bytes() != (tmp_path / "rv" / "fdi.csv").read_bytes()
     default = emmae("replay", flight_log, "--out", tmp_path / "default", "--supervisor")
     assert paper.returncode == rv.returncode == default.returncode == 0, (paper.stderr, rv.stderr)
     assert (tmp_path / "paper" / "fdi.csv").read_bytes() == (tmp_path / "rv" / "fdi.csv").read_bytes()

@@ -546,6 +546,55 @@ def test_process_noise_is_the_intensity_times_the_period(registry, compiled):
         assert not np.allclose(fdi._v_P, bank.res("P"))
 
 
+def test_the_filters_take_the_servo_models_deflections_for_the_healthy_surfaces(registry, compiled):
+    """servo_model: the deflection each filter is fed for a healthy surface is the servo model's,
+    x + clip((u - x)(1 - exp(-dt / tau)), +-rate dt), clipped to the limits, from the commands
+    ``u``; it starts at the first commands, restarts at them after a gap longer than max_gap, and
+    is the commands themselves with servo_model off (the paper's).  Checked on the step's state
+    and on the bank fed those deflections explicitly."""
+    from emmae.fdi import EmmaeFdi
+
+    ac = compiled.aircraft
+    tau, rate, lo, hi = ac.surface_tau, ac.surface_rate, ac.surface_min, ac.surface_max
+    y = np.array([0.01, -0.02, 0.005, 0.08, 0.01])
+    # small moves (the lag), a 30 deg jump on da2 (the rate limit), beyond the limit on dr (the clip)
+    cmds = [np.array([0.01, 0.02, -0.03, 0.04, 0.05]), np.array([0.03, 0.02, -0.01, 0.02, 0.05]),
+            np.array([0.03, 0.02 + 30 * DEG, -0.01, 0.02, 0.05]), np.array([0.0, 0.0, 0.0, 0.0, hi[4] + 0.2])]
+    bank = compiled.fast("emmae_bank")
+    for on in (True, False):
+        st = FdiSettings()
+        st.servo_model = on
+        assert not FdiSettings().servo_model and not FdiSettings.paper().servo_model
+        fdi = EmmaeFdi(compiled, st)
+        lay = fdi.layout
+        fdi.step(0.0, y, 30.0, np.zeros(5))
+        fdi.step(0.01, y, 30.0, cmds[0])
+        x = cmds[0].copy()
+        np.testing.assert_array_equal(fdi._state[lay.slice("servo")], x)  # starts at the first commands
+        t = 0.01
+        for k, u in enumerate(cmds[1:], start=2):
+            dt = k * 0.01 - t  # the step's own dt, to the last bit
+            before = fdi._state.copy()
+            fdi.step(k * 0.01, y, 30.0, u)
+            t = k * 0.01
+            uc = np.clip(u, lo, hi)
+            want = np.clip(x + np.clip((uc - x) * (1 - np.exp(-dt / tau)), -rate * dt, rate * dt), lo, hi) if on else uc
+            np.testing.assert_allclose(fdi._state[lay.slice("servo")], want, rtol=1e-15, atol=1e-18)
+            for name, arg in (("Z", "Z_prev"), ("P", "P_prev"), ("p", "p_prior")):
+                bank.arg(arg)[:] = before[lay.slice(name)]
+            bank.arg("y")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, 30.0, dt
+            bank.arg("U")[:] = np.tile(fdi._state[lay.slice("servo")], 6)
+            bank.arg("Rw")[:], bank.arg("qd")[:] = np.array(st.Rw) * dt, st.q_delta * dt
+            bank.arg("Rv")[:], bank.arg("floor")[:] = st.Rv, st.floor
+            bank.eval()
+            np.testing.assert_array_equal(fdi._v_Z, bank.res("Z"))
+            x = want
+        if on:
+            assert abs(x[1] - cmds[2][1]) > 25 * DEG  # the rate limit held da2 back
+        fdi.step(t + 0.5, y, 30.0, cmds[1])  # a gap: the servo model restarts at the commands
+        np.testing.assert_array_equal(fdi._state[lay.slice("servo")], cmds[1])
+
+
 def test_probability_floor_is_clip_and_share(registry):
     """Eq. (23) with the floor: hypotheses below 0.001 are raised to it, the others share the rest."""
     import casadi as ca
