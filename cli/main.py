@@ -449,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--servo-model", choices=("on", "off"), default=None,
                    help="the filters take the healthy surfaces' deflections from a model of the aircraft file's "
                         "servos driven by the log's surface columns (on: the columns are commands) or the columns "
-                        "themselves (off: the paper's, or measured deflections) (None: the preset's, off)")
+                        "themselves (off: the paper's, or measured deflections) (None: the preset's, on by default)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

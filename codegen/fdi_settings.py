@@ -109,11 +109,11 @@ class SupervisorSettings:
                                  "that shows its recovery), times (1 + spread i); 0 (the paper's) keeps the "
                                  "supervisor's frequency",
                                  ge=0, le=10)
-    declared_deg: float = setting(0.0, "deg", "beyond Sec. VII.A",
+    declared_deg: float = setting(4.0, "deg", "beyond Sec. VII.A",
                                   "excitation amplitude of a surface declared failed or with p_i above "
                                   "declare_threshold, in place of {base + gain (1 - p_i)} (a stuck or floating "
                                   "surface does not follow it: it moves a surface only once it has recovered, or "
-                                  "a healthy one suspected in its place), e.g. 4, base + gain, the formula's "
+                                  "a healthy one suspected in its place); 4, base + gain, the formula's "
                                   "largest; 0, the paper's, keeps the formula",
                                   ge=0, le=10)
 
@@ -177,6 +177,17 @@ class FdiSettings:
       healthy-again surface too).  :meth:`paper` sets 0.
     * ``second_release`` goes beyond Sec. X (see
       :func:`emmae.codegen.fdi_logic.carried`); :meth:`paper` turns it off.
+    * ``servo_model``: the filters take a healthy surface's deflection from
+      a model of its servo (the aircraft file's lag and rate limit) driven
+      by the commands, not the command itself, which leads a 20 ms servo
+      by up to a few degrees in turbulence; and ``supervisor.declared_deg``
+      excites a declared or suspected surface at 4 deg, the paper
+      formula's largest amplitude, instead of about 1 deg: a stuck surface
+      does not follow it, a recovered one or a healthy one suspected in
+      another's place moves and refutes the suspicion.  Together, on
+      ``robustness`` seed 1, they took the runs declaring a surface that did
+      not fail from 33 of 1470 to 1 (README, Diagnosis beyond the paper);
+      :meth:`paper` turns both off.
     """
 
     Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period (a scenario sets it once, for the loop and the FDI)",
@@ -208,7 +219,7 @@ class FdiSettings:
                                  "a sample on the wrong side of its threshold takes dwell_decay x dt off a "
                                  "declaration or removal dwell instead of restarting it, so single samples do "
                                  "not; 0, the paper's, restarts it", ge=0)
-    servo_model: bool = setting(False, "-", "beyond Sec. VI.A",
+    servo_model: bool = setting(True, "-", "beyond Sec. VI.A",
                                 "the filters take each healthy surface's deflection from a model of its servo (the "
                                 "aircraft file's first-order lag tau and rate limit) driven by the commands; off, "
                                 "the paper's, they take the commands themselves")

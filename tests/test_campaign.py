@@ -143,9 +143,10 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor + the defaults without the probe, with q_delta 1e-3 and
-    # with q_isolated 0, declared_deg 4 and declared_hz 2)
-    assert len(diag.variants) == (80 + 10 + 10) * 10 and diag.n_runs == len(diag.variants)
-    assert {v["values"].get("fdi.declared_deg") for v in diag.variants} == {None, 4.0}
+    # with q_isolated 0, declared_deg 0, declared_hz 2 and servo_model off)
+    assert len(diag.variants) == (80 + 10 + 10) * 11 and diag.n_runs == len(diag.variants)
+    assert {v["values"].get("fdi.declared_deg") for v in diag.variants} == {None, 0.0}
+    assert {v["values"].get("fdi.servo_model") for v in diag.variants} == {None, False}
     assert {v["values"].get("fdi.declared_hz") for v in diag.variants} == {None, 2.0}
     assert {v["values"].get("fdi.q_delta") for v in diag.variants} == {None, 1e-3}
     assert {v["values"].get("fdi.q_isolated") for v in diag.variants} == {None, 0.0}

@@ -237,8 +237,8 @@ def test_replay_in_small_blocks_and_without_a_compiler_writes_the_same_files(fli
 def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     """--preset paper is the paper's configuration: on a single fault (no second-fault release at
     work, no excitation offline) it is the defaults with the paper's Rv, one deflection process
-    noise (--q-isolated 0) and the log's commands taken for the deflections (--servo-model off, the
-    default; on, the filters see another input); a bad variance is a one-line error."""
+    noise (--q-isolated 0) and the log's commands taken for the deflections (--servo-model off; on,
+    the default, the filters see another input); a bad variance is a one-line error."""
     paper = emmae("replay", flight_log, "--out", tmp_path / "paper", "--preset", "paper", "--supervisor")
     rv = emmae("replay", flight_log, "--out", tmp_path / "rv", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
                "--q-isolated", "0", "--servo-model", "off")

@@ -84,9 +84,11 @@ def test_probabilities_stay_valid_and_P_stays_positive_definite_for_an_hour(comp
     assert fdi.n_filters == bank.n_filters == 6
 
 
-def closed_loop(compiled, faults, duration, seed=5, **fdi_kw):
+def closed_loop(compiled, faults, duration, seed=5, declared_deg=None, **fdi_kw):
     st = FdiSettings(**fdi_kw)
     st.supervisor.enabled = True
+    if declared_deg is not None:
+        st.supervisor.declared_deg = declared_deg
     cfg = SimConfig(duration=duration, faults=FaultSchedule(faults), fdi=st, seed=seed, reconfigure=False)
     return Simulation(cfg, compiled).run()
 
@@ -129,10 +131,12 @@ def test_two_simultaneous_faults_isolated_in_order(compiled):
     assert 25.0 < first.t < 45.0
     removed = [e.surface for e in r.events if e.kind == "removed"]
     assert removed[:2] == ["de1", "da1"]
-    # the bank stayed N + 1 filters and the first fault's estimate was frozen before the second fault
+    # the bank stayed N + 1 filters and the first fault's estimate was frozen before the second fault;
+    # the second fault's onset pulls it before p_da1 falls below 0.9: on seeds 1-10 the frozen value
+    # is 0.3-1.1 deg high (0.2-1.1 deg with the paper's amplitude and no servo model; README)
     assert r.fdi_p.shape[1] == 6
     k = np.searchsorted(r.t, 40.0)
-    assert abs(r.fdi_dhat[k, 0] - 4 * DEG) < 0.7 * DEG
+    assert abs(r.fdi_dhat[k, 0] - 4 * DEG) < 1.2 * DEG
     assert abs(r.fdi_dhat[k, SURFACES.index("de1")] - 3 * DEG) < 0.7 * DEG
 
 
@@ -210,21 +214,26 @@ def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled)
 @pytest.mark.parametrize("surface", ["da1", "da2"])
 def test_a_floating_first_fault_is_followed_not_explained_away(compiled, surface):
     """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with q_delta = 1e-4 in every
-    filter (q_isolated = 0) the deflection estimate lags (median error over 1 deg) and the other
-    aileron is declared a second fault in every run; with the defaults (the declared fault's own
-    filter at q_isolated = 5e-4) and with q_delta = 1e-3 the estimate follows the float (under
+    filter (q_isolated = 0) the deflection estimate lags (median error over 1 deg); at the paper's
+    excitation amplitude without the servo model the other aileron is then declared a second
+    fault in every run, while the default 4 deg excitation of a suspected surface refutes it
+    (nothing else declared, the estimate still lagging); with the defaults (the declared fault's
+    own filter at q_isolated = 5e-4) and with q_delta = 1e-3 the estimate follows the float (under
     0.7 deg) and nothing but the floating surface is declared."""
     other = {"da1": "da2", "da2": "da1"}[surface]
     i = SURFACES.index(surface)
-    for kw in ({"q_isolated": 0.0}, {}, {"q_delta": 1e-3}):
+    paper_amplitude = {"q_isolated": 0.0, "declared_deg": 0.0, "servo_model": False}
+    for kw in (paper_amplitude, {"q_isolated": 0.0}, {}, {"q_delta": 1e-3}):
         for seed in (1, 2, 3):
             r = closed_loop(compiled, [Fault(surface, "float_sine", 10.0, 40.0, amplitude=8 * DEG, period=10.0)],
                             45.0, seed=seed, **kw)
             declared = [e.surface for e in r.events if e.kind == "declared"]
             k = (r.t > 15.0) & (r.t < 40.0)
             err = np.degrees(np.median(np.abs(r.fdi_dhat[k, i] - r["true_" + surface][k])))
-            if kw.get("q_isolated") == 0.0:
+            if kw is paper_amplitude:
                 assert other in declared and err > 1.0, (r.events, err)
+            elif kw.get("q_isolated") == 0.0:
+                assert set(declared) == {surface} and err > 1.0, (r.events, err)
             else:
                 assert declared == [surface] and err < 0.7, (kw, r.events, err)
 
@@ -233,10 +242,10 @@ def test_a_floating_first_fault_is_followed_not_explained_away(compiled, surface
 def test_with_q_delta_1e_3_fast_floats_are_declared_once(compiled, seed):
     """The elevator floating +-6 deg with a 1.5 s period beats against the 1 Hz excitation: with
     q_delta = 1e-4 in every filter (q_isolated = 0) it is declared and removed several times in a
-    run; with q_delta = 1e-3 once.  (The defaults are in between: once on seed 1, two and three
-    times on seeds 2 and 3.)"""
+    run; with q_delta = 1e-3, at the paper's excitation amplitude, once.  (With the default 4 deg
+    on a declared surface, q_delta = 1e-3 loses the declaration once on seed 2, 14.5-16.9 s.)"""
     fault = [Fault("de1", "float_sine", 10.0, 40.0, amplitude=6 * DEG, period=1.5)]
-    r = closed_loop(compiled, fault, 45.0, seed=seed, q_delta=1e-3)
+    r = closed_loop(compiled, fault, 45.0, seed=seed, q_delta=1e-3, declared_deg=0.0)
     assert [(e.surface, e.kind) for e in r.events] == [("de1", "declared"), ("de1", "removed")], r.events
     r = closed_loop(compiled, fault, 45.0, seed=seed, q_isolated=0.0)
     assert sum(e.kind == "declared" for e in r.events) > 1, r.events

@@ -212,7 +212,7 @@ def test_a_suspected_surface_is_excited_at_declared_deg_in_place_of_the_formula(
     declaration threshold (0.9 exactly is not above)."""
     b = registry.step_builder("emmae")
     st = FdiSettings.paper()
-    assert st.supervisor.declared_deg == 0.0 and FdiSettings().supervisor.declared_deg == 0.0
+    assert st.supervisor.declared_deg == 0.0 and FdiSettings().supervisor.declared_deg == 4.0
     st.supervisor.declared_deg = 3.5
     sv = np.array(settings_vector(st))
     x = np.asarray(registry.function("emmae_init")(sv)).ravel()
@@ -564,7 +564,7 @@ def test_the_filters_take_the_servo_models_deflections_for_the_healthy_surfaces(
     for on in (True, False):
         st = FdiSettings()
         st.servo_model = on
-        assert not FdiSettings().servo_model and not FdiSettings.paper().servo_model
+        assert FdiSettings().servo_model and not FdiSettings.paper().servo_model
         fdi = EmmaeFdi(compiled, st)
         lay = fdi.layout
         fdi.step(0.0, y, 30.0, np.zeros(5))
