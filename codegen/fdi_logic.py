@@ -34,6 +34,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from emmae.models.actuators import servo_step
 from emmae.models.layout import Blocks
 from emmae.models.units import DEG
 
@@ -496,22 +497,19 @@ class StepBuilder:
 
     def servo_deflections(self, X, u, dt):
         """The healthy deflections over the step [rad] (``servo_model``): the servo model moved
-        from ``X["servo"]`` by the commands ``u`` over ``dt`` [s] as the simulated servos move,
-        an exact first-order lag, then the rate limit and the position limits, the value held
+        from ``X["servo"]`` by the commands ``u`` over ``dt`` [s] by the servo law of
+        :func:`emmae.models.actuators.servo_step` (as the simulated servos move), the value held
         over the step; the commands themselves with ``servo_model`` off (the paper's: the
         filters take the commands for the deflections), on the sample after the first (the
         servo state starts there) and without servo data."""
         if self.servo is None:
             return u
         tau, rate = self.servo
+        lo, hi = self.limits if self.limits is not None else (np.full(self.N, -np.inf), np.full(self.N, np.inf))
         start = X["pending"] != 0
         out = []
         for i in range(self.N):
-            x = X["servo"][i]
-            step = ca.fmin(ca.fmax((u[i] - x) * (1 - ca.exp(-dt / tau[i])), -rate[i] * dt), rate[i] * dt)
-            d = x + step
-            if self.limits is not None:
-                d = ca.fmin(ca.fmax(d, self.limits[0][i]), self.limits[1][i])
+            d = servo_step(X["servo"][i], u[i], dt, tau[i], rate[i], lo[i], hi[i])
             out.append(ca.if_else(ca.logic_or(start, self.S["servo_model"] == 0), u[i], d))
         return ca.vertcat(*out)
 

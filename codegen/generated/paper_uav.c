@@ -58674,7 +58674,9 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a048=(a044?a046:0);
   a044=(!a044);
   a049=arg[0]? arg[0][261] : 0;
-  a050=(a046-a049);
+  a050=casadi_fmax(a046,a045);
+  a050=casadi_fmin(a050,a047);
+  a050=(a050-a049);
   a051=1.;
   a052=2.0000000000000000e-02;
   a053=(a019/a052);
@@ -58712,7 +58714,9 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a060=(a058?a059:0);
   a058=(!a058);
   a061=arg[0]? arg[0][262] : 0;
-  a062=(a059-a061);
+  a062=casadi_fmax(a059,a045);
+  a062=casadi_fmin(a062,a047);
+  a062=(a062-a061);
   a063=(a019/a052);
   a063=(-a063);
   a063=exp(a063);
@@ -58748,7 +58752,9 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a068=(a066?a067:0);
   a066=(!a066);
   a069=arg[0]? arg[0][263] : 0;
-  a070=(a067-a069);
+  a070=casadi_fmax(a067,a045);
+  a070=casadi_fmin(a070,a047);
+  a070=(a070-a069);
   a071=(a019/a052);
   a071=(-a071);
   a071=exp(a071);
@@ -58784,7 +58790,9 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a076=(a074?a075:0);
   a074=(!a074);
   a077=arg[0]? arg[0][264] : 0;
-  a078=(a075-a077);
+  a078=casadi_fmax(a075,a045);
+  a078=casadi_fmin(a078,a047);
+  a078=(a078-a077);
   a079=(a019/a052);
   a079=(-a079);
   a079=exp(a079);
@@ -58856,7 +58864,9 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a102=(a042?a100:0);
   a042=(!a042);
   a103=arg[0]? arg[0][265] : 0;
-  a104=(a100-a103);
+  a104=casadi_fmax(a100,a099);
+  a104=casadi_fmin(a104,a101);
+  a104=(a104-a103);
   a105=(a019/a052);
   a105=(-a105);
   a105=exp(a105);
@@ -67447,6 +67457,8 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a181=(a041||a181);
   a035=(a181?a009:0);
   a181=(!a181);
+  a009=casadi_fmax(a009,a045);
+  a009=casadi_fmin(a009,a047);
   a009=(a009-a049);
   a033=(a020/a052);
   a033=(-a033);
@@ -67470,6 +67482,8 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a514=(a041||a514);
   a035=(a514?a010:0);
   a514=(!a514);
+  a010=casadi_fmax(a010,a045);
+  a010=casadi_fmin(a010,a047);
   a010=(a010-a061);
   a181=(a020/a052);
   a181=(-a181);
@@ -67493,6 +67507,8 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a056=(a041||a056);
   a035=(a056?a011:0);
   a056=(!a056);
+  a011=casadi_fmax(a011,a045);
+  a011=casadi_fmin(a011,a047);
   a011=(a011-a069);
   a514=(a020/a052);
   a514=(-a514);
@@ -67516,6 +67532,8 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a553=(a041||a553);
   a035=(a553?a012:0);
   a553=(!a553);
+  a012=casadi_fmax(a012,a045);
+  a012=casadi_fmin(a012,a047);
   a012=(a012-a077);
   a056=(a020/a052);
   a056=(-a056);
@@ -67539,6 +67557,8 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
   a041=(a041||a043);
   a043=(a041?a013:0);
   a041=(!a041);
+  a013=casadi_fmax(a013,a099);
+  a013=casadi_fmin(a013,a101);
   a013=(a013-a103);
   a052=(a020/a052);
   a052=(-a052);
@@ -88738,6 +88758,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0040=(a0036?a0038:0);
   a0036=(!a0036);
   a0041=arg[0]? arg[0][511] : 0;
+  a0038=casadi_fmax(a0038,a0037);
+  a0038=casadi_fmin(a0038,a0039);
   a0038=(a0038-a0041);
   a0042=1.;
   a0043=2.0000000000000000e-02;
@@ -88766,6 +88788,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0048=(a0046?a0047:0);
   a0046=(!a0046);
   a0049=arg[0]? arg[0][512] : 0;
+  a0047=casadi_fmax(a0047,a0037);
+  a0047=casadi_fmin(a0047,a0039);
   a0047=(a0047-a0049);
   a0050=(a0019/a0043);
   a0050=(-a0050);
@@ -88791,6 +88815,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0051=(a0047?a0050:0);
   a0047=(!a0047);
   a0052=arg[0]? arg[0][513] : 0;
+  a0050=casadi_fmax(a0050,a0037);
+  a0050=casadi_fmin(a0050,a0039);
   a0050=(a0050-a0052);
   a0053=(a0019/a0043);
   a0053=(-a0053);
@@ -88816,6 +88842,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0054=(a0050?a0053:0);
   a0050=(!a0050);
   a0055=arg[0]? arg[0][514] : 0;
+  a0053=casadi_fmax(a0053,a0037);
+  a0053=casadi_fmin(a0053,a0039);
   a0053=(a0053-a0055);
   a0056=(a0019/a0043);
   a0056=(-a0056);
@@ -88877,6 +88905,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0076=(a0034?a0074:0);
   a0034=(!a0034);
   a0077=arg[0]? arg[0][515] : 0;
+  a0074=casadi_fmax(a0074,a0073);
+  a0074=casadi_fmin(a0074,a0075);
   a0074=(a0074-a0077);
   a0078=(a0019/a0043);
   a0078=(-a0078);
@@ -107642,6 +107672,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0024=(a0033||a0024);
   a0359=(a0024?a0009:0);
   a0024=(!a0024);
+  a0009=casadi_fmax(a0009,a0037);
+  a0009=casadi_fmin(a0009,a0039);
   a0009=(a0009-a0041);
   a0552=(a0020/a0043);
   a0552=(-a0552);
@@ -107666,6 +107698,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0359=(a0033||a0359);
   a0024=(a0359?a0010:0);
   a0359=(!a0359);
+  a0010=casadi_fmax(a0010,a0037);
+  a0010=casadi_fmin(a0010,a0039);
   a0010=(a0010-a0049);
   a0041=(a0020/a0043);
   a0041=(-a0041);
@@ -107690,6 +107724,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0024=(a0033||a0024);
   a0359=(a0024?a0011:0);
   a0024=(!a0024);
+  a0011=casadi_fmax(a0011,a0037);
+  a0011=casadi_fmin(a0011,a0039);
   a0011=(a0011-a0052);
   a0049=(a0020/a0043);
   a0049=(-a0049);
@@ -107714,6 +107750,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0359=(a0033||a0359);
   a0024=(a0359?a0012:0);
   a0359=(!a0359);
+  a0012=casadi_fmax(a0012,a0037);
+  a0012=casadi_fmin(a0012,a0039);
   a0012=(a0012-a0055);
   a0052=(a0020/a0043);
   a0052=(-a0052);
@@ -107738,6 +107776,8 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0033=(a0033||a0035);
   a0035=(a0033?a0013:0);
   a0033=(!a0033);
+  a0013=casadi_fmax(a0013,a0073);
+  a0013=casadi_fmin(a0013,a0075);
   a0013=(a0013-a0077);
   a0043=(a0020/a0043);
   a0043=(-a0043);

@@ -44144,7 +44144,9 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a047=(a043?a045:0);
   a043=(!a043);
   a048=arg[0]? arg[0][216] : 0;
-  a049=(a045-a048);
+  a049=casadi_fmax(a045,a044);
+  a049=casadi_fmin(a049,a046);
+  a049=(a049-a048);
   a050=1.;
   a051=2.0000000000000000e-02;
   a052=(a018/a051);
@@ -44182,7 +44184,9 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a059=(a057?a058:0);
   a057=(!a057);
   a060=arg[0]? arg[0][217] : 0;
-  a061=(a058-a060);
+  a061=casadi_fmax(a058,a044);
+  a061=casadi_fmin(a061,a046);
+  a061=(a061-a060);
   a062=(a018/a051);
   a062=(-a062);
   a062=exp(a062);
@@ -44220,7 +44224,9 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a069=(a065?a067:0);
   a065=(!a065);
   a070=arg[0]? arg[0][218] : 0;
-  a071=(a067-a070);
+  a071=casadi_fmax(a067,a066);
+  a071=casadi_fmin(a071,a068);
+  a071=(a071-a070);
   a072=(a018/a051);
   a072=(-a072);
   a072=exp(a072);
@@ -44256,7 +44262,9 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a075=(a041?a074:0);
   a041=(!a041);
   a076=arg[0]? arg[0][219] : 0;
-  a077=(a074-a076);
+  a077=casadi_fmax(a074,a066);
+  a077=casadi_fmin(a077,a068);
+  a077=(a077-a076);
   a078=(a018/a051);
   a078=(-a078);
   a078=exp(a078);
@@ -51382,6 +51390,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a467=(a040||a467);
   a008=(a467?a009:0);
   a467=(!a467);
+  a009=casadi_fmax(a009,a044);
+  a009=casadi_fmin(a009,a046);
   a009=(a009-a048);
   a032=(a019/a051);
   a032=(-a032);
@@ -51405,6 +51415,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a432=(a040||a432);
   a008=(a432?a010:0);
   a432=(!a432);
+  a010=casadi_fmax(a010,a044);
+  a010=casadi_fmin(a010,a046);
   a010=(a010-a060);
   a467=(a019/a051);
   a467=(-a467);
@@ -51428,6 +51440,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a055=(a040||a055);
   a008=(a055?a011:0);
   a055=(!a055);
+  a011=casadi_fmax(a011,a066);
+  a011=casadi_fmin(a011,a068);
   a011=(a011-a070);
   a432=(a019/a051);
   a432=(-a432);
@@ -51451,6 +51465,8 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
   a040=(a040||a042);
   a042=(a040?a012:0);
   a040=(!a040);
+  a012=casadi_fmax(a012,a066);
+  a012=casadi_fmin(a012,a068);
   a012=(a012-a076);
   a051=(a019/a051);
   a051=(-a051);
@@ -68360,6 +68376,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a039=(a035?a037:0);
   a035=(!a035);
   a040=arg[0]? arg[0][416] : 0;
+  a037=casadi_fmax(a037,a036);
+  a037=casadi_fmin(a037,a038);
   a037=(a037-a040);
   a041=1.;
   a042=2.0000000000000000e-02;
@@ -68388,6 +68406,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a047=(a045?a046:0);
   a045=(!a045);
   a048=arg[0]? arg[0][417] : 0;
+  a046=casadi_fmax(a046,a036);
+  a046=casadi_fmin(a046,a038);
   a046=(a046-a048);
   a049=(a018/a042);
   a049=(-a049);
@@ -68415,6 +68435,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a052=(a046?a050:0);
   a046=(!a046);
   a053=arg[0]? arg[0][418] : 0;
+  a050=casadi_fmax(a050,a049);
+  a050=casadi_fmin(a050,a051);
   a050=(a050-a053);
   a054=(a018/a042);
   a054=(-a054);
@@ -68440,6 +68462,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a054=(a033?a050:0);
   a033=(!a033);
   a055=arg[0]? arg[0][419] : 0;
+  a050=casadi_fmax(a050,a049);
+  a050=casadi_fmin(a050,a051);
   a050=(a050-a055);
   a056=(a018/a042);
   a056=(-a056);
@@ -83328,6 +83352,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a291=(a032||a291);
   a486=(a291?a009:0);
   a291=(!a291);
+  a009=casadi_fmax(a009,a036);
+  a009=casadi_fmin(a009,a038);
   a009=(a009-a040);
   a740=(a019/a042);
   a740=(-a740);
@@ -83352,6 +83378,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a486=(a032||a486);
   a291=(a486?a010:0);
   a486=(!a486);
+  a010=casadi_fmax(a010,a036);
+  a010=casadi_fmin(a010,a038);
   a010=(a010-a048);
   a040=(a019/a042);
   a040=(-a040);
@@ -83376,6 +83404,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a291=(a032||a291);
   a486=(a291?a011:0);
   a291=(!a291);
+  a011=casadi_fmax(a011,a049);
+  a011=casadi_fmin(a011,a051);
   a011=(a011-a053);
   a048=(a019/a042);
   a048=(-a048);
@@ -83400,6 +83430,8 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a032=(a032||a034);
   a034=(a032?a012:0);
   a032=(!a032);
+  a012=casadi_fmax(a012,a049);
+  a012=casadi_fmin(a012,a051);
   a012=(a012-a055);
   a042=(a019/a042);
   a042=(-a042);
