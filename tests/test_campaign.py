@@ -101,7 +101,7 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert floats.seeds == (7, 7) and floats.n_runs == 2 * 3 * 5 * 3 * 3 * 2  # bases, turbulences, ..., q_delta
 
 
-def test_the_servo_model_check_is_robustness_seed_1_with_the_two_axes():
+def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds_with_their_axes():
     from importlib import resources
 
     here = resources.files("emmae.sim").joinpath("campaigns", "tuning")
@@ -110,6 +110,11 @@ def test_the_servo_model_check_is_robustness_seed_1_with_the_two_axes():
     assert check.seeds == (1, 1) and check.n_runs == 2 * per_seed
     assert {(v["values"]["fdi.servo_model"], v["values"]["fdi.declared_deg"]) for v in check.variants} == {
         (True, 0.0), (True, 4.0)}
+    inj = load_campaign(here / "injection-check-robustness.toml")
+    assert inj.seeds == (1, 1) and inj.n_runs == per_seed
+    assert {v["values"]["injection.amplitude_deg"] for v in inj.variants} == {1.0}
+    paper = load_campaign(here / "injection-check-paper.toml")
+    assert paper.seeds == (1, 20) and paper.n_runs == 3 * 2 * 20
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):
