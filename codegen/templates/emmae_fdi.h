@@ -1,7 +1,10 @@
 /* emmae_fdi.h -- embeddable EMMAE fault detection and isolation (C99).
  *
  * One step processes the measurement taken at time t with the surface
- * commands that acted since the previous sample, exactly like the Python
+ * commands that acted since the previous sample (with the setting servo_model,
+ * the default, the filters take the deflections a model of the aircraft file's
+ * servos makes of them: set it to 0 when u_prev holds measured surface
+ * positions), exactly like the Python
  * emmae.fdi.EmmaeFdi.step: both call the same generated step function
  * (EMMAE_STEP: input checks, all EKFs and the Bayes test, declaration with
  * dwell times, the active supervisor, the second filtering stage and
