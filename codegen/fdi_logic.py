@@ -485,9 +485,12 @@ class StepBuilder:
     def step_function(self, name: str) -> ca.Function:
         """``<model>_<kind>_step``: one FDI step (input checks, the bank, the bookkeeping and the logic)."""
         ins = self._step_symbols()
-        b_in = self._bank_inputs(*ins[:5])
+        X = self.layout.split(ins[0])
+        # the healthy deflections, once for the bank's inputs and the next servo state
+        served = self.servo_deflections(X, self._clipped(ins[4]), ins[1] - X["t_last"])
+        b_in = self._bank_inputs(*ins[:5], served)
         out = self.bank.call({n: b_in[n] for n in self.bank.name_in()})
-        outs = self._step_outputs(*ins[:5], out)
+        outs = self._step_outputs(*ins[:5], out, served)
         return ca.Function(name, ins, [ca.densify(o) for o in outs], list(self.STEP_INPUTS), list(self.STEP_OUTPUTS))
 
     def _clipped(self, u_in):
@@ -513,7 +516,7 @@ class StepBuilder:
             out.append(ca.if_else(ca.logic_or(start, self.S["servo_model"] == 0), u[i], d))
         return ca.vertcat(*out)
 
-    def _bank_inputs(self, x, t, y, V, u_in):
+    def _bank_inputs(self, x, t, y, V, u_in, served):
         s, X = self.S, self.layout.split(x)
         u = self._clipped(u_in)
         dt = t - X["t_last"]
@@ -521,7 +524,7 @@ class StepBuilder:
         # the first sample set the states from its measurement and the deflection states to 0;
         # the first commands start the deflection states (their covariance is already P0)
         return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
-                "U": self._bank_inputs_U(self.servo_deflections(X, u, dt), X), "V": X["V_last"], "Ts": dt,
+                "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
                 "floor": s["floor_value"]}
@@ -541,8 +544,9 @@ class StepBuilder:
         alone = [ca.logic_and(X["declared"][i], ca.logic_or(X["first"] < 0, X["first"] == i)) for i in range(self.N)]
         return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
 
-    def _step_outputs(self, x, t, y, V, u_in, out):
-        """The step's outputs from its inputs and the bank's outputs ``out``."""
+    def _step_outputs(self, x, t, y, V, u_in, out, served):
+        """The step's outputs from its inputs, the bank's outputs ``out`` and the healthy
+        deflections ``served`` (:meth:`servo_deflections`)."""
         s, N, X = self.S, self.N, self.layout.split(x)
         u = self._clipped(u_in)
         finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(self.n_y)]
@@ -570,7 +574,7 @@ class StepBuilder:
         dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
         new["dhat"] = ca.if_else(m_first, X["dhat"], ca.if_else(m_gap, u, dhat_bank))
         # a gap restarts the servo model at the commands, as it restarts the filters
-        new["servo"] = ca.if_else(m_reinit, u_init, self.servo_deflections(X, u, dt))
+        new["servo"] = ca.if_else(m_reinit, u_init, served)
         new["pending"] = ca.if_else(m_first, 1, 0)
         new["started"] = ca.SX(1)
         new["t_last"], new["V_last"] = t, V

@@ -113,8 +113,8 @@ class SupervisorSettings:
                                   "excitation amplitude of a surface declared failed or with p_i above "
                                   "declare_threshold, in place of {base + gain (1 - p_i)} (a stuck or floating "
                                   "surface does not follow it: it moves a surface only once it has recovered, or "
-                                  "a healthy one suspected in its place); 4, base + gain, the formula's "
-                                  "largest; 0, the paper's, keeps the formula",
+                                  "a healthy one suspected in its place); 4 (base + gain at their defaults, the "
+                                  "formula's largest); 0, the paper's, keeps the formula",
                                   ge=0, le=10)
 
 
@@ -158,7 +158,7 @@ class FdiSettings:
       :meth:`paper` turns it off.
     * ``q_delta`` (not given in the paper) is 1e-4 rad^2/s.  At 1e-3 a
       deflection state may move 1.8 deg in a second and follows a floating
-      surface in every filter (fast floats are declared once), at the
+      surface in every filter (fast floats are declared once, at declared_deg = 0), at the
       price of a lock estimate twice as noisy and removals about 0.5 s
       slower; measured side by side in the ``diagnosis`` campaign, it is an
       option.
@@ -186,8 +186,9 @@ class FdiSettings:
       does not follow it, a recovered one or a healthy one suspected in
       another's place moves and refutes the suspicion.  Together, on
       ``robustness`` seed 1, they took the runs declaring a surface that did
-      not fail from 33 of 1470 to 1 (README, Diagnosis beyond the paper);
-      :meth:`paper` turns both off.
+      not fail from 33 of 1470 to 1, on the check seed 2 from 25 to 4 (one
+      situation; 4 with declared_deg alone) (README, Diagnosis beyond the
+      paper); :meth:`paper` turns both off.
     """
 
     Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period (a scenario sets it once, for the loop and the FDI)",

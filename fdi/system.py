@@ -6,7 +6,10 @@ Step contract
 ``fdi.step(t, y, V, u_prev)`` processes the measurement taken at time ``t``
 [s] (y = [p q r alpha beta] in rad/s and rad, V in m/s) given the surface
 commands ``u_prev`` [rad] that acted since the previous sample (the commands
-issued at the previous sample time, excitation included).  After it,
+issued at the previous sample time, excitation included; with the setting
+``servo_model``, the default, the filters take the deflections a model of the
+aircraft file's servos makes of them, so turn it off when ``u_prev`` holds
+measured surface positions).  After it,
 ``fdi.xhat``, the probabilities, the declarations and ``fdi.excitation(t)``
 (the supervisor's signal to add to the commands issued at ``t``) describe time
 ``t``.  Replaying a log row by row with the previous row's commands gives the

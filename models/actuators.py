@@ -1,10 +1,10 @@
-"""The servo law, written once: what a healthy surface does with its command over one step.
+"""The servo law: what a healthy surface does with its command over one step.
 
-The simulated servos (:class:`emmae.sim.plant.Actuators`, and the compiled loop's C
-that is checked against them bit for bit) move this way, and the FDI's servo model
-(``servo_model``, :meth:`emmae.codegen.fdi_logic.StepBuilder.servo_deflections`)
-builds its expressions from :func:`servo_step`; ``tests/test_actuators.py`` checks
-the simulated servos against it.
+The FDI's servo model (``servo_model``,
+:meth:`emmae.codegen.fdi_logic.StepBuilder.servo_deflections`) builds its
+expressions from :func:`servo_step`.  The simulated servos have their own code
+(:class:`emmae.sim.plant.Actuators` in numpy, and the compiled loop's C, checked
+against it bit for bit); ``tests/test_actuators.py`` checks them against this law.
 """
 from __future__ import annotations
 

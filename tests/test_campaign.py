@@ -422,6 +422,29 @@ def test_a_store_write_interrupted_half_way_is_made_whole_by_sync(tmp_path, monk
     assert table["x"].iloc[:2].tolist() == text["x"].iloc[:2].tolist() == [1.0, 2.0]
 
 
+def test_a_ctrl_c_inside_the_drivers_store_write_leaves_the_two_tables_alike(spec, tmp_path, monkeypatch):
+    """The driver's handler: a Ctrl-C that lands between a batch's CSV append and its Parquet
+    rewrite (provoked there) stops the campaign with both tables holding the same rows."""
+    from emmae.sim.campaign import run_campaign
+    from emmae.sim.campaign.engine import ResultsStore
+
+    real, calls = ResultsStore._write_parquet, []
+
+    def write(self):
+        calls.append(1)
+        if len(calls) == 3:  # start(), the first batch, then the second batch's rewrite
+            raise KeyboardInterrupt
+        real(self)
+
+    monkeypatch.setattr(ResultsStore, "_write_parquet", write)
+    out = tmp_path / "out"
+    outcome = run_campaign(load_campaign(spec), out, workers=1, runs_per_task=1, progress=False, summary=False)
+    kept = pd.read_parquet(out / "results.parquet")
+    assert outcome.interrupted and 0 < kept["run_id"].nunique() < 5
+    assert list(pd.read_csv(out / "results.csv")["run_id"]) == list(kept["run_id"])
+    assert outcome.flown == kept["run_id"].nunique()
+
+
 def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(tmp_path):
     from emmae.sim.campaign.summary import write_summary
 

@@ -247,10 +247,12 @@ def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     servo = emmae("replay", flight_log, "--out", tmp_path / "servo", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02",
                   "0.02", "--q-isolated", "0", "--servo-model", "on")
     assert servo.returncode == 0 and (tmp_path / "servo" / "fdi.csv").read_bytes() != (tmp_path / "rv" / "fdi.csv").read_bytes()
+    on = emmae("replay", flight_log, "--out", tmp_path / "on", "--supervisor", "--servo-model", "on")
     default = emmae("replay", flight_log, "--out", tmp_path / "default", "--supervisor")
     assert paper.returncode == rv.returncode == default.returncode == 0, (paper.stderr, rv.stderr)
     assert (tmp_path / "paper" / "fdi.csv").read_bytes() == (tmp_path / "rv" / "fdi.csv").read_bytes()
     assert (tmp_path / "paper" / "fdi.csv").read_bytes() != (tmp_path / "default" / "fdi.csv").read_bytes()
+    assert on.returncode == 0 and (tmp_path / "on" / "fdi.csv").read_bytes() == (tmp_path / "default" / "fdi.csv").read_bytes()
     assert q.returncode == 0 and (tmp_path / "q" / "fdi.csv").read_bytes() != (tmp_path / "rv" / "fdi.csv").read_bytes()
     bad = emmae("replay", flight_log, "--out", tmp_path / "bad", "--Rv", "0.1", "0.1", "0", "0.02", "0.02")
     assert bad.returncode == 2 and "Rv" in bad.stderr and "Traceback" not in bad.stderr

@@ -133,7 +133,8 @@ def test_two_simultaneous_faults_isolated_in_order(compiled):
     assert removed[:2] == ["de1", "da1"]
     # the bank stayed N + 1 filters and the first fault's estimate was frozen before the second fault;
     # the second fault's onset pulls it before p_da1 falls below 0.9: on seeds 1-10 the frozen value
-    # is 0.3-1.1 deg high (0.2-1.1 deg with the paper's amplitude and no servo model; README)
+    # is 0.3-1.1 deg high, 0.74 deg on this seed (0.2-1.1 deg, 0.63 here, with declared_deg = 0 and
+    # no servo model; README, "The FDI")
     assert r.fdi_p.shape[1] == 6
     k = np.searchsorted(r.t, 40.0)
     assert abs(r.fdi_dhat[k, 0] - 4 * DEG) < 1.2 * DEG
@@ -216,8 +217,8 @@ def test_a_floating_first_fault_is_followed_not_explained_away(compiled, surface
     """An aileron floating +-8 deg with a 10 s period, seeds 1-3: with q_delta = 1e-4 in every
     filter (q_isolated = 0) the deflection estimate lags (median error over 1 deg); at the paper's
     excitation amplitude without the servo model the other aileron is then declared a second
-    fault in every run, while the default 4 deg excitation of a suspected surface refutes it
-    (nothing else declared, the estimate still lagging); with the defaults (the declared fault's
+    fault in every run, while with the defaults' 4 deg excitation of a suspected surface and
+    servo model it is refuted (nothing else declared, the estimate still lagging); with the defaults (the declared fault's
     own filter at q_isolated = 5e-4) and with q_delta = 1e-3 the estimate follows the float (under
     0.7 deg) and nothing but the floating surface is declared."""
     other = {"da1": "da2", "da2": "da1"}[surface]
@@ -341,10 +342,12 @@ def test_classical_mmae_bank_runs_on_the_same_loop(compiled):
     assert r.stopped is None
 
 
-def test_one_wild_command_does_not_latch_a_fault(compiled):
+@pytest.mark.parametrize("servo_model", [False, True])
+def test_one_wild_command_does_not_latch_a_fault(compiled, servo_model):
     """A single 10 ms command of pi rad on da1 (a glitch the surface cannot follow) enters the
-    filters clipped to the surface's limits and declares nothing."""
-    fdi = EmmaeFdi(compiled, FdiSettings())
+    filters clipped to the surface's limits (and, with the servo model, limited by its rate, 3 deg
+    in a step) and declares nothing."""
+    fdi = EmmaeFdi(compiled, FdiSettings(servo_model=servo_model))
     u_prev = None
     for k, (t, y, cmd) in enumerate(synthetic_flight(compiled, 800, seed=4)):
         u = cmd if u_prev is None else u_prev

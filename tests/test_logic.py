@@ -595,6 +595,31 @@ def test_the_filters_take_the_servo_models_deflections_for_the_healthy_surfaces(
         np.testing.assert_array_equal(fdi._state[lay.slice("servo")], cmds[1])
 
 
+def test_the_servo_model_is_where_the_simulated_servos_are_at_every_sample(compiled):
+    """The timing: the command issued at t_(k-1) acts over [t_(k-1), t_k] and is the u_prev of the
+    sample at t_k; the FDI's servo state at that sample is the simulated servos' position over
+    that interval (to rounding), from the sample after the first on, over random commands with
+    rate-limited jumps.  A skipped sample (airspeed below V_min) leaves the servo state as it was."""
+    from emmae.fdi import EmmaeFdi
+    from emmae.sim.plant import Actuators
+
+    ac, rng = compiled.aircraft, np.random.default_rng(11)
+    fdi, act = EmmaeFdi(compiled, FdiSettings()), Actuators(ac)
+    y, lay = np.array([0.01, -0.02, 0.005, 0.08, 0.01]), fdi.layout
+    u = rng.uniform(-0.05, 0.05, 5)
+    fdi.step(0.0, y, 30.0, np.zeros(5))
+    act.reset(u)  # the first commands start both (the FDI has seen none yet)
+    for k in range(1, 60):
+        act.step(u, (k - 1) * 0.01, 0.01, 0.0)
+        assert fdi.step(k * 0.01, y, 30.0, u)
+        if k > 1:
+            np.testing.assert_allclose(fdi._state[lay.slice("servo")], act.position, rtol=0, atol=1e-14)
+        u = u + rng.choice([0.01, 0.4], p=[0.8, 0.2]) * rng.uniform(-1, 1, 5)
+    before = fdi._state[lay.slice("servo")].copy()
+    assert not fdi.step(0.6, y, 5.0, u)  # below V_min: skipped
+    np.testing.assert_array_equal(fdi._state[lay.slice("servo")], before)
+
+
 def test_probability_floor_is_clip_and_share(registry):
     """Eq. (23) with the floor: hypotheses below 0.001 are raised to it, the others share the rest."""
     import casadi as ca

@@ -484,9 +484,16 @@ class ResultsStore:
         self._write_parquet()
 
     def sync(self) -> None:
-        """Rewrite both files from the rows kept, after an :meth:`add` a Ctrl-C stopped half way."""
-        self._write_parquet()
-        self._rewrite_csv()
+        """Rewrite both files from the rows kept, after an :meth:`add` a Ctrl-C stopped half way
+        (each file is replaced whole; a second Ctrl-C waits until both are written)."""
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self._write_parquet()
+            self._rewrite_csv()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
 
     def _write_parquet(self) -> None:
         import pyarrow as pa
@@ -497,11 +504,13 @@ class ResultsStore:
         os.replace(tmp, self.parquet)
 
     def _rewrite_csv(self) -> None:
-        with open(self.csv, "w", newline="") as fh:
+        tmp = self.csv.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)
             for r in self.rows:
                 w.writerow(["" if r[c] is None else r[c] for c in self.columns])
+        os.replace(tmp, self.csv)
 
 
 # --------------------------------------------------------------------------- driver
