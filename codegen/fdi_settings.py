@@ -186,9 +186,10 @@ class FdiSettings:
       does not follow it, a recovered one or a healthy one suspected in
       another's place moves and refutes the suspicion.  Together, on
       ``robustness`` seed 1, they took the runs declaring a surface that did
-      not fail from 33 of 1470 to 1, on the check seed 2 from 25 to 4 (one
-      situation; 4 with declared_deg alone) (README, Diagnosis beyond the
-      paper); :meth:`paper` turns both off.
+      not fail from 33 of 1470 to 1, on the check seeds 2 and 3 from 25 to
+      4 and from 38 to 11 (4 and 9 with declared_deg alone: nearly all the
+      gain is the excitation's; the servo model repairs two single cases)
+      (README, Diagnosis beyond the paper); :meth:`paper` turns both off.
     """
 
     Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period (a scenario sets it once, for the loop and the FDI)",
