@@ -486,11 +486,12 @@ class StepBuilder:
         """``<model>_<kind>_step``: one FDI step (input checks, the bank, the bookkeeping and the logic)."""
         ins = self._step_symbols()
         X = self.layout.split(ins[0])
-        # the healthy deflections, once for the bank's inputs and the next servo state
-        served = self.servo_deflections(X, self._clipped(ins[4]), ins[1] - X["t_last"])
-        b_in = self._bank_inputs(*ins[:5], served)
+        # the clipped commands and the healthy deflections, once for the bank's inputs and the next state
+        u = self._clipped(ins[4])
+        served = self.servo_deflections(X, u, ins[1] - X["t_last"])
+        b_in = self._bank_inputs(*ins[:4], u, served)
         out = self.bank.call({n: b_in[n] for n in self.bank.name_in()})
-        outs = self._step_outputs(*ins[:5], out, served)
+        outs = self._step_outputs(*ins[:5], u, out, served)
         return ca.Function(name, ins, [ca.densify(o) for o in outs], list(self.STEP_INPUTS), list(self.STEP_OUTPUTS))
 
     def _clipped(self, u_in):
@@ -516,9 +517,9 @@ class StepBuilder:
             out.append(ca.if_else(ca.logic_or(start, self.S["servo_model"] == 0), u[i], d))
         return ca.vertcat(*out)
 
-    def _bank_inputs(self, x, t, y, V, u_in, served):
+    def _bank_inputs(self, x, t, y, V, u, served):
+        """The bank's inputs from the step's, the clipped commands ``u`` and the healthy deflections ``served``."""
         s, X = self.S, self.layout.split(x)
-        u = self._clipped(u_in)
         dt = t - X["t_last"]
         pending = X["pending"] != 0
         # the first sample set the states from its measurement and the deflection states to 0;
@@ -544,11 +545,10 @@ class StepBuilder:
         alone = [ca.logic_and(X["declared"][i], ca.logic_or(X["first"] < 0, X["first"] == i)) for i in range(self.N)]
         return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
 
-    def _step_outputs(self, x, t, y, V, u_in, out, served):
-        """The step's outputs from its inputs, the bank's outputs ``out`` and the healthy
-        deflections ``served`` (:meth:`servo_deflections`)."""
+    def _step_outputs(self, x, t, y, V, u_in, u, out, served):
+        """The step's outputs from its inputs, the clipped commands ``u``, the bank's outputs ``out``
+        and the healthy deflections ``served`` (:meth:`servo_deflections`)."""
         s, N, X = self.S, self.N, self.layout.split(x)
-        u = self._clipped(u_in)
         finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(self.n_y)]
                          + [_finite(u_in[i]) for i in range(N)])
         valid = ca.logic_and(finite_in, V >= s["V_min"])

@@ -102,7 +102,7 @@ def fault_metrics(r: SimResult) -> list[dict]:
             if k < len(t) and t[k] < end:
                 m["dhat_error_deg"] = round(math.degrees(abs(r.fdi_dhat[k, i] - r[f"true_{f.surface}"][k])), 4)
         m.update(control_metrics(r, f.start, f.end if math.isfinite(f.end) else t[-1] + r.config.Ts))
-        m.update(recovery_disturbance(r, f.end, nxt) if ended else {f"recovery_{n}": None for n in DISTURBANCE})
+        m.update(recovery_disturbance(r, f.end, nxt))  # None each for a fault that did not end in the run
         out.append(m)
     return out
 

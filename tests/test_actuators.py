@@ -1,4 +1,4 @@
-"""The servo law written once (emmae.models.actuators) against the simulated servos."""
+"""The FDI's servo law (emmae.models.actuators) against the simulated servos."""
 import casadi as ca
 import numpy as np
 
