@@ -7,6 +7,9 @@ end for removals; ``null`` when it did not happen in the window):
 ``isolation``            surface probability p_i above 0.9 (the paper's criterion)
 ``isolation_filtered``   second-stage output Pf_i = 1 (Sec. IX)
 ``declared``             the FDI's declaration (0.9 plus the dwell time)
+``removed``              the FDI's removal of that surface's declaration after the
+                         fault ended (below 0.05 plus the dwell; only for a fault that ended
+                         in the run, up to the next fault's start)
 ``removal``              p_i below 0.05 after the fault ended (only for an isolated fault)
 ``removal_filtered``     Pf_i back to 0 (only after Pf_i reached 1)
 ``dhat_error_deg``       |deflection estimate - true deflection| 2 s after isolation [deg]
@@ -91,6 +94,8 @@ def fault_metrics(r: SimResult) -> list[dict]:
         dec = [e.t for e in r.events if e.surface == f.surface and e.kind == "declared" and f.start <= e.t < end]
         m["declared"] = round(dec[0] - f.start, 4) if dec else None
         ended = f.end <= t[-1]
+        rem = [e.t for e in r.events if e.surface == f.surface and e.kind == "removed" and end <= e.t < nxt]
+        m["removed"] = round(rem[0] - end, 4) if ended and rem else None
         m["removal"] = _first(t, after & (sp < 0.05), end) if ended and m["isolation"] is not None else None
         m["removal_filtered"] = (_first(t, after & (r.fdi_filtered[:, i + 1] < 0.5), end)
                                  if ended and m["isolation_filtered"] is not None else None)

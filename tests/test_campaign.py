@@ -115,6 +115,8 @@ def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds
     assert {v["values"]["injection.amplitude_deg"] for v in inj.variants} == {1.0}
     paper = load_campaign(here / "injection-check-paper.toml")
     assert paper.seeds == (1, 20) and paper.n_runs == 3 * 2 * 20
+    cases = load_campaign(here / "suite-cases.toml")
+    assert cases.seeds == (1, 20) and cases.n_runs == 2 * 2 * 2 * 20
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):

@@ -122,6 +122,20 @@ def test_floating_square_wave_is_isolated(compiled):
     assert np.mean(r.fdi_declared[window, SURFACES.index("da2")]) > 0.7
 
 
+def test_the_removed_metric_is_the_fdis_removal_after_the_faults_end(compiled):
+    """metrics' ``removed``: the removal event of the surface's declaration after the fault's end,
+    in seconds after it; None for a fault still on when the run ends."""
+    from emmae.sim.metrics import fault_metrics
+
+    faults = [Fault("da1", "lock", 5.0, 15.0, value=4 * DEG), Fault("de1", "lock", 20.0, 40.0, value=-6 * DEG)]
+    r = closed_loop(compiled, faults, 30.0)
+    removed = [e.t for e in r.events if e.surface == "da1" and e.kind == "removed"]
+    assert len(removed) == 1 and removed[0] > 15.0, r.events
+    m = fault_metrics(r)
+    assert m[0]["removed"] == round(removed[0] - 15.0, 4) and m[1]["removed"] is None
+    assert m[1]["declared"] is not None
+
+
 def test_two_simultaneous_faults_isolated_in_order(compiled):
     faults = [Fault("da1", "lock", 10.0, 70.0, value=4 * DEG), Fault("de1", "lock", 25.0, 50.0, value=3 * DEG)]
     r = closed_loop(compiled, faults, 80.0)

@@ -60,7 +60,7 @@ _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration":
 
 STATE_NAMES = FILTER_STATE.names
 FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
-                 "declared", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation",
+                 "declared", "removed", "removal", "removal_filtered", "dhat_error_deg", "wrong_isolation",
                  "bank_max_deg", "altitude_loss_m", "controlled"] + [f"recovery_{n}" for n in DISTURBANCE]
 RUN_COLUMNS = (["run_id", "campaign", "variant", "case", "seed", "base", "scenario", "second_stage", "error",
                 "wall_time", "sim_time", "duration", "stopped", "stop_reason", "false_alarm_time", "declarations", "skipped_samples"]
