@@ -180,7 +180,7 @@ class FdiSettings:
     * ``servo_model``: the filters take a healthy surface's deflection from
       a model of its servo (the aircraft file's lag and rate limit) driven
       by the commands, not the command itself, which leads a 20 ms servo
-      by up to a few degrees in turbulence; and ``supervisor.declared_deg``
+      (39 % of a command step reaches it in one 10 ms sample); and ``supervisor.declared_deg``
       excites a declared or suspected surface at 4 deg, the paper
       formula's largest amplitude, instead of about 1 deg: a stuck surface
       does not follow it, a recovered one or a healthy one suspected in

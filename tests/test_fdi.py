@@ -148,7 +148,7 @@ def test_two_simultaneous_faults_isolated_in_order(compiled):
     # the bank stayed N + 1 filters and the first fault's estimate was frozen before the second fault;
     # the second fault's onset pulls it before p_da1 falls below 0.9: on seeds 1-10 the frozen value
     # is 0.3-1.1 deg high, 0.74 deg on this seed (0.2-1.1 deg, 0.63 here, with declared_deg = 0 and
-    # no servo model; README, "The FDI")
+    # no servo model; python benchmarks/frozen_estimate.py)
     assert r.fdi_p.shape[1] == 6
     k = np.searchsorted(r.t, 40.0)
     assert abs(r.fdi_dhat[k, 0] - 4 * DEG) < 1.2 * DEG
