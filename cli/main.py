@@ -231,6 +231,10 @@ def _cmd_replay(args) -> int:
         st.q_isolated = args.q_isolated
     if args.servo_model is not None:
         st.servo_model = args.servo_model == "on"
+    if args.mixing_rate is not None:
+        st.mixing_rate = args.mixing_rate
+    if args.first_confirm is not None:
+        st.first_confirm = args.first_confirm
     st.validate()
     fs = _functions(args.aircraft, st.measurement)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
@@ -450,6 +454,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the filters take the healthy surfaces' deflections from a model of the aircraft file's "
                         "servos driven by the log's surface columns (on: the columns are commands) or the columns "
                         "themselves (off: the paper's, or measured deflections) (None: the preset's, on by default)")
+    s.add_argument("--mixing-rate", type=_nonnegative_float, default=None, metavar="R",
+                   help="mixing of the filters' state means, as the IMM estimator's [1/s] (None: the preset's, "
+                        "0 by default and the paper's, which keeps the filters apart)")
+    s.add_argument("--first-confirm", type=_nonnegative_float, default=None, metavar="S",
+                   help="time a declared fault's own filter must dominate before it becomes the first fault of "
+                        "Sec. X [s] (None: the preset's, 0.5 by default; 0 at its declaration, the paper's)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

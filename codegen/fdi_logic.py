@@ -187,12 +187,16 @@ class LogicExpressions:
         above, below = [], []
         event, role, ev_dhat = [], [], []
         for i in range(N):
-            a_i = ca.if_else(sp[i] > thr, L["above"][i] + dt, _decayed(L["above"][i], dt, s["dwell_decay"]))
+            # a declared fault waiting to be confirmed as the first fault counts the time its own
+            # filter dominates less the time it does not, so a float's dips do not restart it
+            pending = _all([second_fault, dec[i], L["first"] < 0])
+            a_i = ca.if_else(sp[i] > thr, L["above"][i] + dt,
+                             _decayed(L["above"][i], dt, ca.if_else(pending, 1.0, s["dwell_decay"])))
             b_i = ca.if_else(sp[i] < rthr, L["below"][i] + dt, _decayed(L["below"][i], dt, s["dwell_decay"]))
-            above.append(a_i)
-            below.append(b_i)
             do_decl = _all([ca.logic_not(dec[i]), a_i >= s["declare_dwell"], sp[i] > thr])
             do_rem = _all([dec[i], b_i >= s["remove_dwell"], sp[i] < rthr])
+            above.append(ca.if_else(ca.logic_and(pending, do_rem), 0, a_i))
+            below.append(b_i)
             none_first = first < 0
             any_dec = _all([ca.logic_not(d) for d in dec])  # "no surface declared"
             is_first = first == i
@@ -212,8 +216,12 @@ class LogicExpressions:
                 held[i] = ca.if_else(track, dh[i], held[i])
             dec[i] = ca.logic_or(do_decl, ca.logic_and(dec[i], ca.logic_not(do_rem)))
             held[i] = ca.if_else(dec[i], held[i], np.nan)
-            # a first fault freezes its estimate ...
-            take = _all([do_decl, second_fault, none_first])
+            # a first fault freezes its estimate once its own filter has confirmed it, at a sample where
+            # it dominates (at its declaration with first_confirm 0; a first fault removed at this
+            # sample is handed over below) ...
+            confirmed = ca.logic_and(sp[i] > thr, a_i >= s["declare_dwell"] + s["first_confirm"])
+            take = _all([dec[i], second_fault, none_first, confirmed,
+                         ca.logic_or(do_decl, ca.logic_not(removed_first))])
             repl = ca.logic_and(do_rem, is_first)
             removed_first = ca.logic_or(removed_first, repl)
             first = ca.if_else(take, i, ca.if_else(repl, -1, first))
@@ -417,6 +425,35 @@ class StepBuilder:
             oz += n
         return ca.vertcat(*zs)
 
+    def _mixed(self, Z, p, dt):
+        """Z with each filter's state mean (its first five entries) mixed with the others', as the
+        IMM estimator's interaction step does: with eps = ``mixing_rate`` dt the probability of
+        leaving a hypothesis at this step (shared equally by the others, e = eps / (n - 1)),
+        filter k's mean becomes
+
+            x_k <- ((1 - eps) p_k x_k + e (sum_j p_j x_j - p_k x_k)) / c_k,
+            c_k = (1 - eps) p_k + e (sum_j p_j - p_k),
+
+        so a filter near the floor takes mostly the others' mean and a dominant one keeps its
+        own.  Deflection states and covariances are not mixed.  Unchanged when eps is 0."""
+        n = len(self.sizes)
+        if n < 2:
+            return Z
+        eps = ca.fmin(ca.fmax(self.S["mixing_rate"] * dt, 0), 0.5)
+        e = eps / (n - 1)
+        offs = np.cumsum([0] + self.sizes[:-1])
+        xs = [Z[o:o + 5] for o in offs]
+        total = sum((p[k] * xs[k] for k in range(1, n)), p[0] * xs[0])
+        p_sum = ca.sum1(p[:n])
+        parts = []
+        for k, (o, size) in enumerate(zip(offs, self.sizes)):
+            c = (1 - eps) * p[k] + e * (p_sum - p[k])
+            mixed = ((1 - eps) * p[k] * xs[k] + e * (total - p[k] * xs[k])) / c
+            parts.append(ca.if_else(eps > 0, mixed, xs[k]))
+            if size > 5:
+                parts.append(Z[o + 5:o + size])
+        return ca.vertcat(*parts)
+
     def _initial_state(self):
         """The state of a new FDI: no sample yet, all probability on no fault (within the floor)."""
         lay, s, N, nf = self.layout, self.S, self.N, len(self.sizes)
@@ -583,6 +620,7 @@ class StepBuilder:
         new["p"] = p_next
         if self.kind == "emmae":
             new["Z"] = self._moved(new["Z"], moved, L_next["frozen"])
+        new["Z"] = self._mixed(new["Z"], new["p"], ca.if_else(m_first, 0, dt))
         new.update(L_next)
         carry = carried(s, new["first"], new["declared"], N) if self.kind == "emmae" else [ca.SX(0)] * N
         new["estimate"] = ca.vertcat(*[ca.if_else(new["first"] == i, new["frozen"],

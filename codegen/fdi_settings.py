@@ -190,6 +190,28 @@ class FdiSettings:
       4 and from 38 to 11 (4 and 9 with declared_deg alone: nearly all the
       gain is the excitation's; the servo model repairs two single cases)
       (README, Diagnosis beyond the paper); :meth:`paper` turns both off.
+    * ``first_confirm`` goes beyond Sec. X.  In the runs of ``robustness``
+      that declared a surface that did not fail for long, the twin of a
+      locked surface (the other aileron or elevator) was declared during
+      the lock's onset and, made the first fault at once, stayed declared
+      for tens of seconds: from then on no filter means "the locked surface
+      alone".  With ``first_confirm`` a declared fault becomes the first
+      fault only after its own filter has dominated 0.5 s more than it has
+      not, so the twin is removed on its own filter's probability and the
+      right surface declared.  Over ``robustness`` seeds 1-7 it took the
+      locks, floats and hardovers that declared a surface that did not
+      fail from 25 runs of 10290 (468 s in all, the worst 61 s) to 24
+      (26 s, the worst 2.8 s), with as many declared within 3 s, at the
+      price of more declarations during losses of effectiveness, which no
+      hypothesis models (from 10 runs and 68 s to 22 and 115 s) (README,
+      Diagnosis beyond the paper).  :meth:`paper` sets 0.
+    * ``mixing_rate`` (0 by default, an option) mixes the filters' state
+      means as the IMM estimator does: it repairs most of what
+      ``first_confirm`` repairs and the rudder declarations after a fast
+      float's end, but a fast float's filter, pulled to the others' states
+      at each dip of its probability, loses its declaration again and
+      again, and about 1 % fewer locks, floats and hardovers are declared
+      within 3 s (README, Diagnosis beyond the paper).
     """
 
     Ts: float = setting(0.01, "s", "not given (100 Hz)", "nominal sampling period (a scenario sets it once, for the loop and the FDI)",
@@ -231,6 +253,21 @@ class FdiSettings:
     second_release: bool = setting(True, "-", "beyond Sec. X",
                                    "while a second fault is declared, the no-fault filter flies it at its held "
                                    "estimate, so the first fault's clearing stays detectable", key="second_fault_release")
+    first_confirm: float = setting(0.5, "s", "beyond Sec. X",
+                                   "a declared fault becomes the first fault of Sec. X (its estimate frozen, the "
+                                   "other filters meaning \"it and another\") only once its own filter has been "
+                                   "above declare_threshold this long more than below it since the declaration "
+                                   "dwell, at a sample where it is; until then the "
+                                   "bank keeps the single-fault hypotheses, so a fault declared in another "
+                                   "surface's place can still be removed and the right one declared; 0, the "
+                                   "paper's, makes it the first fault at its declaration", ge=0)
+    mixing_rate: float = setting(0.0, "1/s", "beyond Sec. VI (the IMM estimator's mixing)",
+                                 "mixing of the filters' state means as in the interacting multiple-model "
+                                 "estimator, with a probability mixing_rate x dt per step of leaving each "
+                                 "hypothesis: each filter's p q r alpha beta estimate becomes its mix with the "
+                                 "others', mostly theirs for a filter near the floor, so a losing hypothesis's "
+                                 "states stay with the flight; deflection states and covariances stay each "
+                                 "filter's own; 0, the paper's, keeps the filters apart", ge=0, le=50)
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
     second_stage: SecondStageSettings = field(default_factory=SecondStageSettings)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,
@@ -279,13 +316,17 @@ class FdiSettings:
     def paper(cls) -> "FdiSettings":
         """The paper's configuration (Secs. VI-X): the defaults with the supervisor on, the
         paper's measurement noise, no probe, the paper's excitation amplitude on suspected
-        surfaces too, no second-fault release, one deflection process noise for every filter and
-        the commands taken for the deflections (no servo model)."""
+        surfaces too, no second-fault release, a declared fault the first fault at once
+        (first_confirm 0), filters that do not mix their states (mixing_rate 0), one deflection
+        process noise for every filter and the commands taken for the deflections (no servo
+        model)."""
         s = cls()
         s.supervisor.enabled = True
         s.supervisor.probe_deg = 0.0
         s.supervisor.declared_deg = 0.0
         s.second_release = False
+        s.first_confirm = 0.0
+        s.mixing_rate = 0.0
         s.q_isolated = 0.0
         s.servo_model = False
         s.Rv = PAPER_RV

@@ -262,7 +262,9 @@ class EmmaeFdi(FdiBinding):
     xhat : ndarray (5,)
         Probability-weighted state estimate [p q r alpha beta] (whatever the measurement set).
     first : int or None
-        Surface index of the isolated first fault (second-fault mode).
+        Surface index of the isolated first fault (second-fault mode): a declared fault
+        becomes it once its own filter has confirmed it (``first_confirm`` after the
+        declaration dwell).
     events : list of FdiEvent
     skipped : int
         Samples skipped (non-finite, airspeed below ``V_min``, non-increasing time).

@@ -29,6 +29,8 @@ def twitchy_settings(rng, kind):
     st.supervisor.declared_deg = rng.choice([0.0, 4.0])
     st.dwell_decay = rng.choice([0.0, 5.0])
     st.servo_model = bool(rng.integers(0, 2))
+    st.first_confirm = rng.choice([0.0, 0.02, 0.05])
+    st.mixing_rate = rng.choice([0.0, 1.0, 20.0])
     return st
 
 

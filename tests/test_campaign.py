@@ -117,6 +117,19 @@ def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds
     assert paper.seeds == (1, 20) and paper.n_runs == 3 * 2 * 20
     cases = load_campaign(here / "suite-cases.toml")
     assert cases.seeds == (1, 20) and cases.n_runs == 2 * 2 * 2 * 20
+    confirm = load_campaign(here / "first-confirm-robustness.toml")
+    assert confirm.seeds == (1, 1) and confirm.n_runs == 3 * per_seed
+    assert {v["values"]["fdi.first_confirm"] for v in confirm.variants} == {0.0, 0.5, 1.0}
+    mixing = load_campaign(here / "mixing-robustness.toml")
+    assert mixing.seeds == (1, 1) and mixing.n_runs == 5 * 2 * per_seed
+    assert {(v["values"]["fdi.mixing_rate"], v["values"]["fdi.first_confirm"]) for v in mixing.variants} == {
+        (m, c) for m in (0.0, 0.03, 0.1, 0.3, 1.0) for c in (0.0, 0.5)}
+    check = load_campaign(here / "mixing-check-robustness.toml")
+    assert check.seeds == (2, 3) and check.n_runs == 2 * 2 * 2 * per_seed
+    fresh = load_campaign(here / "mixing-fresh-check-robustness.toml")
+    assert fresh.seeds == (6, 7) and fresh.n_runs == 2 * 2 * 2 * per_seed
+    assert load_campaign(here / "mixing-check-paper.toml").n_runs == 6 * 2 * 2 * 20
+    assert load_campaign(here / "trigger-paper.toml").n_runs == 2 * 3 * 20
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):
@@ -150,8 +163,10 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor + the defaults without the probe, with q_delta 1e-3 and
-    # with q_isolated 0, declared_deg 0, declared_hz 2 and servo_model off)
-    assert len(diag.variants) == (80 + 10 + 10) * 11 and diag.n_runs == len(diag.variants)
+    # with q_isolated 0, declared_deg 0, declared_hz 2, servo_model off, mixing_rate 0.1 and first_confirm 0)
+    assert len(diag.variants) == (80 + 10 + 10) * 13 and diag.n_runs == len(diag.variants)
+    assert {v["values"].get("fdi.mixing_rate") for v in diag.variants} == {None, 0.1}
+    assert {v["values"].get("fdi.first_confirm") for v in diag.variants} == {None, 0.0}
     assert {v["values"].get("fdi.declared_deg") for v in diag.variants} == {None, 0.0}
     assert {v["values"].get("fdi.servo_model") for v in diag.variants} == {None, False}
     assert {v["values"].get("fdi.declared_hz") for v in diag.variants} == {None, 2.0}

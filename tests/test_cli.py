@@ -237,15 +237,20 @@ def test_replay_in_small_blocks_and_without_a_compiler_writes_the_same_files(fli
 def test_replay_preset_and_sensor_variances(flight_log, tmp_path):
     """--preset paper is the paper's configuration: on a single fault (no second-fault release at
     work, no excitation offline) it is the defaults with the paper's Rv, one deflection process
-    noise (--q-isolated 0) and the log's commands taken for the deflections (--servo-model off; on,
-    the default, the filters see another input); a bad variance is a one-line error."""
+    noise (--q-isolated 0), the log's commands taken for the deflections (--servo-model off; on,
+    the default, the filters see another input), filters that do not mix (--mixing-rate 0) and a
+    first fault at its declaration (--first-confirm 0); a bad variance is a one-line error."""
     paper = emmae("replay", flight_log, "--out", tmp_path / "paper", "--preset", "paper", "--supervisor")
+    paper_like = ("--q-isolated", "0", "--servo-model", "off", "--mixing-rate", "0", "--first-confirm", "0")
     rv = emmae("replay", flight_log, "--out", tmp_path / "rv", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
-               "--q-isolated", "0", "--servo-model", "off")
+               *paper_like)
+    mixed = emmae("replay", flight_log, "--out", tmp_path / "mixed", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02",
+                  "0.02", *paper_like[:-4], "--mixing-rate", "0.1", "--first-confirm", "0")
+    assert mixed.returncode == 0 and (tmp_path / "mixed" / "fdi.csv").read_bytes() != (tmp_path / "rv" / "fdi.csv").read_bytes()
     q = emmae("replay", flight_log, "--out", tmp_path / "q", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02", "0.02",
-              "--q-delta", "1e-3", "--q-isolated", "0", "--servo-model", "off")
+              "--q-delta", "1e-3", *paper_like)
     servo = emmae("replay", flight_log, "--out", tmp_path / "servo", "--supervisor", "--Rv", "0.1", "0.1", "0.1", "0.02",
-                  "0.02", "--q-isolated", "0", "--servo-model", "on")
+                  "0.02", "--q-isolated", "0", "--servo-model", "on", *paper_like[4:])
     assert servo.returncode == 0 and (tmp_path / "servo" / "fdi.csv").read_bytes() != (tmp_path / "rv" / "fdi.csv").read_bytes()
     on = emmae("replay", flight_log, "--out", tmp_path / "on", "--supervisor", "--servo-model", "on")
     default = emmae("replay", flight_log, "--out", tmp_path / "default", "--supervisor")

@@ -356,6 +356,45 @@ def test_classical_mmae_bank_runs_on_the_same_loop(compiled):
     assert r.stopped is None
 
 
+@pytest.mark.parametrize("case", ["elevators", "ailerons"])
+def test_a_surface_declared_in_its_twins_place_does_not_stay_declared(compiled, case):
+    """Two robustness runs where the twin of the locked surface is declared first, during the
+    lock's onset: de1 locked at +5 deg on the circuit in moderate turbulence (seed 2; de2 declared
+    0.66 s after the onset) and da2 at -10 deg, straight at 28 m/s in severe turbulence (seed 4; da1
+    declared after 0.66 s).  Without confirmation (first_confirm 0, the paper's) the twin is the
+    first fault at once, no filter means "the locked one alone" any more,
+    and the twin stays declared for over 25 s; with the defaults (first_confirm 0.5 s) it is removed
+    within 1 s, before it is confirmed, and the locked surface is declared at its lock."""
+    import tomllib
+    from importlib import resources
+
+    from emmae.sim.runner import run_scenario
+    from emmae.sim.scenario import scenario_from_dict
+
+    locked, twin, base, seed = {"elevators": ("de1", "de2", "robustness-circuit", 2),
+                                "ailerons": ("da2", "da1", "robustness-straight", 4)}[case]
+    path = resources.files("emmae.sim").joinpath("campaigns", "bases", f"{base}.toml")
+    raw = tomllib.loads(path.read_text())
+    raw["simulation"]["turbulence"] = "moderate" if case == "elevators" else "severe"
+    if case == "ailerons":
+        raw["simulation"]["speed"] = 28.0
+    value = 5.0 if case == "elevators" else -10.0
+    raw["faults"][0].update(surface=locked, value_deg=value)
+    for paper_like in (True, False):
+        fdi = dict(raw["fdi"], first_confirm=0.0) if paper_like else raw["fdi"]
+        sc = scenario_from_dict(dict(raw, fdi=fdi), str(path))
+        _, result, m = run_scenario(sc, seed=seed, functions=compiled)
+        twin_t = [e.t for e in result.events if e.surface == twin]
+        span = (twin_t[1] if len(twin_t) > 1 else raw["simulation"]["duration"]) - twin_t[0] if twin_t else 0.0
+        mine = [e for e in result.events if e.surface == locked and e.kind == "declared"]
+        if paper_like:
+            assert 20.0 < twin_t[0] < 21.0 and span > 25.0, result.events
+        else:
+            assert 20.0 < twin_t[0] < 21.0 and span < 1.0 and m["false_alarm_time"] < 1.0, result.events
+            assert len(mine) == 1 and mine[0].t < 22.0, result.events
+            assert abs(math.degrees(mine[0].dhat) - value) < 1.0, result.events
+
+
 @pytest.mark.parametrize("servo_model", [False, True])
 def test_one_wild_command_does_not_latch_a_fault(compiled, servo_model):
     """A single 10 ms command of pi rad on da1 (a glitch the surface cannot follow) enters the

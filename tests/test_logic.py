@@ -348,6 +348,58 @@ def test_the_remaining_fault_keeps_the_role_when_it_stays_declared(registry):
     assert lg.block("frozen")[0] == pytest.approx(0.04)  # "de1 alone" dominant: tracked again
 
 
+def test_a_declared_fault_becomes_the_first_fault_once_its_own_filter_confirms_it(registry):
+    """first_confirm: declared after the 0.5 s dwell, da1 becomes the first fault of Sec. X
+    (estimate frozen, P(da1 failed) = 1 - p_nf) once its own filter has dominated 0.25 s more
+    than it has not since then, at a sample where it dominates; until then the bank keeps its
+    single-fault meaning, and a dip (a float's) takes its own length off instead of restarting."""
+    st = FdiSettings.paper()
+    assert st.first_confirm == 0.0 and FdiSettings().first_confirm == 0.5
+    st.first_confirm = 0.25
+    lg = Logic(registry, st)
+    for k in range(4):
+        lg.step(only(0, 0.95), dhat=[0.01 * (k + 1), 0, 0, 0, 0])
+    assert lg.declared[0] and lg.first == -1 and math.isnan(lg.block("frozen")[0])
+    assert lg.events == [(0.5, "da1", "declared", "first", 0.04)]
+    lg.step(only(0, 0.95), dhat=[0.05, 0, 0, 0, 0])  # 0.125 s of the 0.25
+    # a dip: da1's probability is its own filter's, not 1 - p_nf, and the dip takes 0.125 s off
+    lg.step(p=np.array([0.02, 0.5, 0.001, 0.477, 0.001, 0.001]), dhat=[0.05, 0, 0, 0, 0])
+    assert lg.first == -1 and lg.block("sp")[0] == pytest.approx(0.5)
+    np.testing.assert_array_equal(lg.block("above")[0], 0.5)
+    for _ in range(2):  # 0.125 s, then 0.25 s
+        lg.step(only(0, 0.95), dhat=[0.06, 0, 0, 0, 0])
+        assert lg.first == (-1 if _ == 0 else 0)
+    assert lg.block("frozen")[0] == pytest.approx(0.06)
+    lg.step(p=np.array([0.02, 0.08, 0.001, 0.897, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    assert lg.block("sp")[0] == pytest.approx(1 - 0.02)
+    lg.step(p=np.array([0.2, 0.08, 0.001, 0.717, 0.001, 0.001]), dhat=[0.5, 0, 0.03, 0, 0])
+    assert lg.block("above")[0] == 0.0  # confirmed: a dip restarts the dwell again (dwell_decay 0)
+
+
+def test_a_fault_declared_in_another_surfaces_place_is_removed_before_it_is_confirmed(registry):
+    """The case first_confirm is for: de2 is declared during the transient of a de1 lock, then
+    de1's filter takes over.  Unconfirmed, de2 is removed on its own filter's probability and de1
+    is declared and confirmed as the first fault; with first_confirm 0 (the paper's), de2 is the
+    first fault at once, de1's filter then means "de2 and de1" and de2 is never removed."""
+    de1 = np.array([0.001, 0.001, 0.001, 0.995, 0.001, 0.001])
+    for confirm, want in ((0.5, [("de2", "declared"), ("de1", "declared"), ("de2", "removed")]),
+                          (0.0, [("de2", "declared"), ("de1", "declared")])):
+        st = FdiSettings.paper()
+        st.first_confirm = confirm
+        lg = Logic(registry, st)
+        for _ in range(4):
+            lg.step(only(3, 0.95), dhat=[0, 0, 0, 0.01, 0])
+        assert lg.declared[3]
+        for _ in range(12):
+            lg.step(p=de1, dhat=[0, 0, 0.09, 0.01, 0])
+        assert [e[1:3] for e in lg.events] == want, confirm
+        if confirm:
+            assert lg.first == 2 and not lg.declared[3] and lg.block("frozen")[0] == pytest.approx(0.09)
+            assert lg.events[1][0] == lg.events[2][0] == 1.0  # both after 0.5 s of dwell, in surface order
+        else:
+            assert lg.first == 3 and lg.declared[3] and lg.block("sp")[3] == pytest.approx(1 - 0.001)
+
+
 def _da1_then_de1(lg, de1_dhat=0.03):
     for _ in range(4):
         lg.step(only(0, 0.95), dhat=[0.05, 0, 0, 0, 0])
@@ -490,6 +542,85 @@ def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_process_noise(re
     bank.arg("qd")[:] = st.q_delta * 0.01 if want else 3e-3 * 0.01
     bank.eval()
     assert not np.array_equal(fdi._v_P, bank.res("P"))
+
+
+def imm_mixed_means(Z, p, sizes, eps):
+    """The IMM interaction step (Blom and Bar-Shalom) on the state means, written out with its
+    transition matrix: pi[j, k] = P(hypothesis k next | j now) = 1 - eps on the diagonal, eps
+    shared by the others; x_k <- sum_j pi[j, k] p_j x_j / sum_j pi[j, k] p_j."""
+    n = len(sizes)
+    pi = np.full((n, n), eps / (n - 1))
+    np.fill_diagonal(pi, 1 - eps)
+    offs = np.cumsum([0] + list(sizes[:-1]))
+    X = np.array([Z[o:o + 5] for o in offs])
+    out = np.array(Z, float)
+    for k, o in enumerate(offs):
+        w = pi[:, k] * p
+        out[o:o + 5] = w @ X / w.sum()
+    return out
+
+
+@pytest.mark.parametrize("kind", ["emmae", "mmae"])
+def test_mixing_is_the_imm_interaction_of_the_state_means(registry, rng, kind):
+    """mixing_rate r: each filter's first five states are mixed as the IMM estimator's interaction
+    step does with eps = r dt, against its transition-matrix form; the deflection states are each
+    filter's own, r = 0 (the paper's) returns the states bit for bit, and a filter at the floor
+    takes mostly the others' mean while the dominant one keeps its own."""
+    import casadi as ca
+
+    b = registry.step_builder(kind)
+    nz, n = sum(b.sizes), len(b.sizes)
+    Z, P, dt = ca.SX.sym("Z", nz), ca.SX.sym("p", n), ca.SX.sym("dt")
+    f = ca.Function("mixed", [Z, P, dt, b.settings], [b._mixed(Z, P, dt)])
+    z = rng.normal(size=nz)
+    p = np.full(n, 0.001)
+    p[2] = 1 - 0.001 * (n - 1)
+    st = FdiSettings()
+    assert st.mixing_rate == FdiSettings.paper().mixing_rate == 0.0
+    np.testing.assert_array_equal(np.asarray(f(z, p, 0.01, settings_vector(st))).ravel(), z)
+    for rate in (0.1, 3.0, 200.0):  # 200 / s: eps capped at 0.5
+        st.mixing_rate = rate
+        got = np.asarray(f(z, p, 0.01, settings_vector(st))).ravel()
+        np.testing.assert_allclose(got, imm_mixed_means(z, p, b.sizes, min(rate * 0.01, 0.5)), rtol=1e-12, atol=1e-14)
+        own = np.ones(nz, bool)
+        for o in np.cumsum([0] + b.sizes[:-1]):
+            own[o:o + 5] = False
+        np.testing.assert_array_equal(got[own], z[own])
+    st.mixing_rate = 0.1  # eps = 1e-3: a filter at the floor keeps 1/1.2 of its mean, the dominant one all but 1e-6
+    got = np.asarray(f(z, p, 0.01, settings_vector(st))).ravel()
+    o2 = sum(b.sizes[:2])
+    assert np.max(np.abs(got[o2:o2 + 5] - z[o2:o2 + 5])) < 1e-5 * np.max(np.abs(z))
+    share = (0.001 * 0.999) / (0.001 * 0.999 + 1e-3 / (n - 1) * (1 - 0.001))
+    xbar = sum(p[k] * z[o:o + 5] for k, o in enumerate(np.cumsum([0] + b.sizes[:-1])))
+    np.testing.assert_allclose(got[:5], share * z[:5] + (1 - share) * (xbar - 0.001 * z[:5]) / (1 - 0.001),
+                               rtol=1e-12)
+
+
+def test_the_step_mixes_the_banks_updated_means(registry, compiled):
+    """The generated step with mixing_rate > 0 commits the bank's updated states mixed once, with
+    the step's probabilities and period; covariances and probabilities are the bank's."""
+    from emmae.fdi import EmmaeFdi
+
+    y = np.array([0.01, -0.02, 0.005, 0.08, 0.01])
+    u = np.array([0.01, 0.02, -0.03, 0.04, 0.05])
+    runs = {}
+    for rate in (0.0, 2.0):
+        st = FdiSettings(mixing_rate=rate)
+        fdi = EmmaeFdi(compiled, st)
+        for k, t in enumerate((0.0, 0.01, 0.02, 0.03)):
+            fdi.step(t, y + 0.01 * k, 30.0, u * k)
+        before = fdi._state.copy()
+        fdi.step(0.045, y, 30.0, u)
+        runs[rate] = (before, fdi._v_Z.copy(), fdi._v_P.copy(), fdi.p.copy(), fdi)
+    fdi0 = runs[0.0][4]
+    b = registry.step_builder("emmae")
+    fdi0._state[:] = runs[2.0][0]  # the mixed run's state before the last step, stepped without mixing
+    fdi0.step(0.045, y, 30.0, u)
+    np.testing.assert_array_equal(fdi0._v_P, runs[2.0][2])
+    np.testing.assert_array_equal(fdi0.p, runs[2.0][3])
+    np.testing.assert_allclose(runs[2.0][1], imm_mixed_means(fdi0._v_Z, fdi0.p, b.sizes, 2.0 * 0.015),
+                               rtol=1e-12, atol=1e-15)
+    assert not np.allclose(runs[2.0][1], fdi0._v_Z, rtol=1e-9)
 
 
 def test_without_second_fault_handling_nothing_is_frozen(registry):
