@@ -20,18 +20,20 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from emmae.codegen.fdi_settings import FdiSettings, get_path
+from emmae.codegen.fdi_settings import FdiSettings, get_path, schema
 from emmae.sim.campaign.summary import statistics
 
 
 def load(dirs, axes) -> pd.DataFrame:
     defaults = FdiSettings()
+    paths = {f.key: f.path for f in schema()}  # a scenario's [fdi] key -> its FdiSettings attribute
     frames = []
     for k, d in enumerate(dirs):
         df = pd.read_parquet(Path(d) / "results.parquet")
         for a in axes:
             if a not in df:
-                df[a] = float(get_path(defaults, a.removeprefix("fdi.")))
+                key = a.removeprefix("fdi.")
+                df[a] = float(get_path(defaults, paths.get(key, key)))
         df["_order"] = k
         frames.append(df)
     df = pd.concat(frames, ignore_index=True)

@@ -2,6 +2,7 @@
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -130,6 +131,7 @@ def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds
     assert fresh.seeds == (6, 7) and fresh.n_runs == 2 * 2 * 2 * per_seed
     assert load_campaign(here / "mixing-check-paper.toml").n_runs == 6 * 2 * 2 * 20
     assert load_campaign(here / "trigger-paper.toml").n_runs == 2 * 3 * 20
+    assert load_campaign(here / "trigger-robustness.toml").n_runs == 3 * per_seed
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):
@@ -231,6 +233,14 @@ def test_dry_run_prints_the_count(spec, capsys):
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[[cases]]\n"fdi.supervisr" = true\n', "cases[0].fdi.supervisr"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nsummary_by = ["simulation.speed"]\n', "summary_by"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nsummary_by = []\n', "summary_by"),
+    ('name = "x"\nextends = "nowhere.toml"\n', "extends"),
+    ('name = "x"\nextends = 3\n', "extends"),
+    ('name = "x"\nextends = "bad.toml"\n', "extends"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[axes]\n"fdi.supervisor" = true\n', "axes.fdi.supervisor"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[axes]\n"fdi.supervisor" = []\n', "axes.fdi.supervisor"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[axes]\n"fdi.supervisr" = [true]\n', "axes.fdi.supervisr"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[axes]\n"simulation.speed" = [25.0]\n'
+     '[grid]\n"simulation.speed" = [28.0]\n', "axes.simulation.speed"),
 ])
 def test_bad_campaign_files_are_one_line_typed_errors_and_exit_2(tmp_path, capsys, text, key):
     path = _write(tmp_path, text)
@@ -242,6 +252,60 @@ def test_bad_campaign_files_are_one_line_typed_errors_and_exit_2(tmp_path, capsy
     assert err.startswith("emmae: bad.toml: ") and key in err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_campaign_that_extends_another_flies_the_runs_of_the_copy_it_replaces(tmp_path):
+    """``extends`` and ``[axes]`` against the file a user would otherwise write: the other file's
+    grids and cases, each times the axes, their relative bases meaning the files next to it."""
+    from emmae.sim.campaign import campaign_from_dict
+
+    (tmp_path / "p").mkdir()
+    (tmp_path / "c").mkdir()
+    (tmp_path / "p" / "tiny.toml").write_text(BASE)
+    (tmp_path / "p" / "parent.toml").write_text(
+        'name = "parent"\nbase = "tiny.toml"\nseeds = [1, 2]\nsummary_by = ["kind"]\n'
+        '[grid]\n"faults.0.surface" = ["da1", "de1"]\n'
+        '[[grids]]\nbase = ["tiny.toml"]\n"faults.0.value_deg" = [3.0, 4.0]\n'
+        '[[cases]]\n"simulation.speed" = 25.0\n')
+    child = tmp_path / "c" / "child.toml"
+    child.write_text('name = "child"\nextends = "../p/parent.toml"\nseeds = [3, 3]\n'
+                     '[axes]\n"fdi.supervisor" = [true, false]\n"fdi.trigger" = [0.05, 0.02]\n')
+    copy = {"name": "child", "base": "../p/tiny.toml", "seeds": [3, 3], "summary_by": ["kind"], "grids": [
+        {"fdi.supervisor": [True, False], "fdi.trigger": [0.05, 0.02], "faults.0.surface": ["da1", "de1"]},
+        {"fdi.supervisor": [True, False], "fdi.trigger": [0.05, 0.02], "base": ["../p/tiny.toml"],
+         "faults.0.value_deg": [3.0, 4.0]}],
+        "cases": [{"fdi.supervisor": a, "fdi.trigger": b, "simulation.speed": 25.0}
+                  for a in (True, False) for b in (0.05, 0.02)]}
+    got = load_campaign(child)
+    want = campaign_from_dict(copy, "copy.toml", tmp_path / "c")
+    assert got.n_runs == (2 + 2 + 1) * 4 == want.n_runs
+    assert got.seeds == (3, 3) and got.summary_by == ["kind"] and got.axes == want.axes
+    assert [(r.run_id, r.variant, r.case, r.base, r.raw) for r in got.runs()] == [
+        (r.run_id, r.variant, r.case, r.base, r.raw) for r in want.runs()]
+    # a chain of two, and a file extending a file that extends it
+    (tmp_path / "c" / "grandchild.toml").write_text('name = "g"\nextends = "child.toml"\n')
+    assert load_campaign(tmp_path / "c" / "grandchild.toml").n_runs == got.n_runs
+    (tmp_path / "p" / "parent.toml").write_text('name = "parent"\nextends = "../c/child.toml"\n')
+    with pytest.raises(CampaignFileError, match="cycle") as exc:
+        load_campaign(child)
+    assert exc.value.key == "extends"
+
+
+def test_the_tuning_files_that_extend_robustness_fly_its_variants_times_their_axes():
+    from importlib import resources
+
+    here = resources.files("emmae.sim").joinpath("campaigns", "tuning")
+    rob = load_campaign("robustness")
+    per_seed = {json.dumps(r.raw, sort_keys=True) for r in rob.runs() if r.seed == 1}
+    trig = load_campaign(here / "trigger-robustness.toml")
+    assert trig.seeds == (1, 1) and trig.n_runs == 3 * len(per_seed)
+    assert {v["values"]["fdi.trigger"] for v in trig.variants} == {0.05, 0.02, 0.01}
+    for value in (0.05, 0.02, 0.01):
+        runs = [r for r in trig.runs() if r.values["fdi.trigger"] == value]
+        for r in runs:
+            assert r.raw["fdi"]["trigger"] == value
+            del r.raw["fdi"]["trigger"]
+        assert {json.dumps(r.raw, sort_keys=True) for r in runs} == per_seed
 
 
 def test_out_that_is_a_file_and_unreachable_scheduler_exit_2(spec, tmp_path, capsys):
@@ -356,6 +420,31 @@ def test_statistics_of_a_hand_made_table():
     assert d["removal_n"] == 1 and d["removal_median"] == 2.0 and d["flight_hours"] == pytest.approx(100 / 3600, abs=1e-4)
     n = stats["none", "none"]
     assert n["N"] == 0 and n["runs"] == 1 and n["false_alarm_s_per_hour"] == pytest.approx(20.0)
+
+
+def test_the_false_declaration_table_counts_runs_and_takes_a_seed_from_the_first_directory(tmp_path):
+    """``benchmarks/false_declarations.py``: a run counts once however many fault rows it has, a
+    directory without an axis flew its default, and the first directory given wins a seed."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "false_declarations.py"
+    spec = importlib.util.spec_from_file_location("false_declarations", path)
+    fd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fd)
+    a = _table().assign(seed=1)
+    a = pd.concat([a, a.iloc[[2]].assign(fault_index=1)], ignore_index=True)  # run a2: two fault rows
+    b = _table().assign(seed=1, false_alarm_time=9.0)  # the same seed again: not counted
+    c = _table().assign(seed=2, **{"fdi.trigger": 0.01})
+    for name, df in (("a", a), ("b", b), ("c", c)):
+        (tmp_path / name).mkdir()
+        df.to_parquet(tmp_path / name / "results.parquet")
+    df = fd.load([tmp_path / "a", tmp_path / "b", tmp_path / "c"], ["fdi.trigger"])
+    assert sorted(df["fdi.trigger"].unique()) == [0.01, 0.05]  # 0.05: FdiSettings().supervisor.trigger
+    first = df[df["seed"] == 1]
+    assert (first["false_alarm_time"].fillna(0) < 9).all()
+    n, total, worst = fd.false_runs(first)
+    assert (n, total, worst) == (2, pytest.approx(3.4), 2.0)  # a2 (1.4 s, two rows) and n0 (2.0 s)
+    assert fd.false_runs(first[first["kind"] == "lock"])[:2] == (1, pytest.approx(1.4))
 
 
 def test_statistics_without_a_declared_column_say_so():

@@ -14,7 +14,22 @@ variants to fly::
 The runs are the Cartesian product of the grid's values times the seeds.
 ``[[grids]]`` (an array of grid tables) adds further products, ``[[cases]]``
 explicit variants (a table of dotted keys and single values).  The key
-``base`` may itself be a grid axis.  A grid key is a dotted path into the
+``base`` may itself be a grid axis.
+
+A campaign may fly another's variants with more axes, without copying its
+grids::
+
+    name = "trigger-robustness"
+    extends = "robustness"      # built-in campaign or a path relative to this file
+    seeds = [1, 1]              # optional here: the extended campaign's otherwise
+    [axes]
+    "fdi.trigger" = [0.05, 0.02, 0.01]
+
+``extends`` takes the other file's grids and cases (their relative ``base``
+paths still meaning the files next to it), then this file's own; every
+``[axes]`` key multiplies every grid and every case (a case becomes one case
+per combination).  ``description``, ``base``, ``seeds``, ``duration`` and
+``summary_by`` come from the extended file unless this one gives them.  A grid key is a dotted path into the
 base scenario's TOML table (``faults.0.value_deg`` is the first fault's
 ``value_deg``); every variant is built with
 :func:`emmae.sim.scenario.scenario_from_dict` when the campaign is loaded,
@@ -56,7 +71,9 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration": (int, float),
-        "grid": dict, "grids": list, "cases": list, "summary_by": list}
+        "grid": dict, "grids": list, "cases": list, "summary_by": list, "extends": str, "axes": dict}
+#: Keys a campaign that ``extends`` another takes from it unless it gives its own.
+_INHERITED = ("description", "base", "seeds", "duration", "summary_by")
 
 STATE_NAMES = FILTER_STATE.names
 FAULT_COLUMNS = ["fault_index", "surface", "kind", "start", "end", "detection", "isolation", "isolation_filtered",
@@ -203,15 +220,20 @@ def _check_top(data: dict, source: str) -> None:
         raise CampaignFileError("duration", f"must be positive [s], got {data['duration']}", source)
 
 
-def _grid_products(data: dict, source: str) -> list[tuple[str, list[tuple[str, object]]]]:
-    """(origin, overrides) of every grid variant, grids in file order."""
+def _grid_products(data: dict, source: str, labels: list | None = None, name=None) -> list[tuple[str, list[tuple[str, object]]]]:
+    """(origin, overrides) of every grid variant, grids in file order.
+
+    ``labels`` names the grids in errors (default ``grid``, ``grids[n]``); ``name(origin, key)``
+    names a key of one (default ``origin.key``).
+    """
+    name = name or (lambda origin, key: f"{origin}.{key}")
+    labels = labels or (["grid"] if "grid" in data else []) + [f"grids[{n}]" for n in range(len(data.get("grids", [])))]
+    tables = ([data["grid"]] if "grid" in data else []) + list(data.get("grids", []))
     grids = []
-    if "grid" in data:
-        grids.append(("grid", data["grid"]))
-    for n, g in enumerate(data.get("grids", [])):
+    for label, g in zip(labels, tables):
         if not isinstance(g, dict):
-            raise CampaignFileError(f"grids[{n}]", "expected a table", source)
-        grids.append((f"grids[{n}]", g))
+            raise CampaignFileError(label, "expected a table", source)
+        grids.append((label, g))
     out = []
     for origin, g in grids:
         if not g:
@@ -219,30 +241,131 @@ def _grid_products(data: dict, source: str) -> list[tuple[str, list[tuple[str, o
         for k, vals in g.items():
             if not isinstance(vals, list):
                 hint = " (quote dotted keys: \"simulation.speed\" = [...])" if isinstance(vals, dict) else ""
-                raise CampaignFileError(f"{origin}.{k}", f"expected a list of values, got {vals!r}{hint}", source)
+                raise CampaignFileError(name(origin, k), f"expected a list of values, got {vals!r}{hint}", source)
             if not vals:
-                raise CampaignFileError(f"{origin}.{k}", "empty list of values", source)
+                raise CampaignFileError(name(origin, k), "empty list of values", source)
         keys = list(g)
         for combo in itertools.product(*(g[k] for k in keys)):
             out.append((origin, list(zip(keys, combo))))
     return out
 
 
-def _resolve_base(spec: str, here: Path | None, key: str, source: str) -> tuple[dict, str]:
-    if spec in builtin_scenarios():
-        sc = load_scenario(spec)
-        return sc.raw, spec
+def _file(spec: str, here: Path | None, key: str, source: str, what: str, builtins: list[str]) -> Path:
+    """The file a campaign's ``spec`` names, relative to ``here`` unless absolute (not a built-in)."""
     path = Path(spec)
     if not path.is_absolute() and here is not None:
         path = here / path
     if not path.is_file():
-        raise CampaignFileError(key, f"{spec!r} is neither a built-in scenario ({', '.join(builtin_scenarios())}) "
-                                     f"nor a scenario file", source)
+        raise CampaignFileError(key, f"{spec!r} is neither a built-in {what} ({', '.join(builtins)}) "
+                                     f"nor a {what} file", source)
+    return path
+
+
+def _resolve_base(spec: str, here: Path | None, key: str, source: str) -> tuple[dict, str]:
+    if spec in builtin_scenarios():
+        sc = load_scenario(spec)
+        return sc.raw, spec
+    path = _file(spec, here, key, source, "scenario", builtin_scenarios())
     try:
         sc = load_scenario(path)
     except ScenarioFileError as exc:
         raise CampaignFileError(key, f"base scenario: {exc}", source) from None
     return sc.raw, str(path)
+
+
+def _campaign_path(spec: str, here: Path | None, key: str, source: str) -> Path:
+    """The file of a built-in campaign name, or of a path relative to ``here``."""
+    if spec in builtin_campaigns():
+        return Path(str(resources.files("emmae.sim").joinpath("campaigns", f"{spec}.toml")))
+    return _file(spec, here, key, source, "campaign", builtin_campaigns())
+
+
+def _read_toml(path: Path, key: str, source: str) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignFileError(key, f"not valid TOML: {exc}", source) from None
+
+
+def _moved_base(spec, frm: Path, to: Path | None):
+    """A ``base`` written in a file of directory ``frm``, as a file of directory ``to`` writes it."""
+    if not isinstance(spec, str) or spec in builtin_scenarios() or Path(spec).is_absolute():
+        return spec
+    target = frm / spec
+    if to is None:
+        return str(target)
+    try:
+        return os.path.relpath(target, to)
+    except ValueError:  # another drive
+        return str(target.resolve())
+
+
+def _flatten(data: dict, source: str, here: Path | None, chain: tuple = ()) -> tuple[dict, dict | None, list]:
+    """The campaign table ``data`` with its ``extends`` and ``axes`` applied (a table with neither).
+
+    Returns the table, the name in the files of each of its grids and cases (``{"grids": [...],
+    "cases": [...]}``, None for a table without ``extends`` or ``axes``, returned as it is) and
+    its own axes.  The extended file is read and flattened the same
+    way (a file that extends itself, directly or not, is an error), its grids and cases come first
+    and their relative bases are rewritten relative to ``here``; then the ``[axes]`` multiply every
+    grid and case.
+    """
+    if "extends" not in data and "axes" not in data:
+        return data, None, []
+    for k in ("extends", "axes"):
+        if k in data and not isinstance(data[k], _TOP[k]):
+            raise CampaignFileError(k, f"expected {_TOP[k].__name__}, got {data[k]!r}", source)
+    out = {k: v for k, v in data.items() if k not in ("extends", "axes", "grid", "grids", "cases")}
+    grids, cases = [], []
+    labels = {"grids": [], "cases": []}  # the name of each grid and case in the files, for errors
+    if "extends" in data:
+        path = _campaign_path(data["extends"], here, "extends", source)
+        if path.resolve() in chain or (here is not None and path.resolve() == (here / source).resolve()):
+            raise CampaignFileError("extends", f"{data['extends']!r} extends this file again (a cycle)", source)
+        parent, own, _ = _flatten(_read_toml(path, "extends", source), path.name, path.parent, chain + (path.resolve(),))
+        _check_top(parent, path.name)
+        frm = path.parent
+        for k in _INHERITED:
+            if k in parent and k not in out:
+                out[k] = _moved_base(parent[k], frm, here) if k == "base" else parent[k]
+        inherited = ([parent["grid"]] if "grid" in parent else []) + list(parent.get("grids", []))
+        own = own or {"grids": (["grid"] if "grid" in parent else [])
+                      + [f"grids[{n}]" for n in range(len(parent.get("grids", [])))],
+                      "cases": [f"cases[{n}]" for n in range(len(parent.get("cases", [])))]}
+        for g, label in zip(inherited, own["grids"]):
+            grids.append({k: [_moved_base(b, frm, here) for b in v] if k == "base" and isinstance(v, list) else v
+                          for k, v in g.items()} if isinstance(g, dict) else g)
+            labels["grids"].append(label if ":" in label else f"{path.name}:{label}")
+        for c, label in zip(parent.get("cases", []), own["cases"]):
+            cases.append({k: _moved_base(v, frm, here) if k == "base" else v for k, v in c.items()}
+                         if isinstance(c, dict) else c)
+            labels["cases"].append(label if ":" in label else f"{path.name}:{label}")
+    grids += ([data["grid"]] if "grid" in data else []) + list(data.get("grids", []))
+    labels["grids"] += (["grid"] if "grid" in data else []) + [f"grids[{n}]" for n in range(len(data.get("grids", [])))]
+    cases += list(data.get("cases", []))
+    labels["cases"] += [f"cases[{n}]" for n in range(len(data.get("cases", [])))]
+    axes = data.get("axes", {})
+    for k, vals in axes.items():
+        if not isinstance(vals, list) or not vals:
+            raise CampaignFileError(f"axes.{k}", f"expected a non-empty list of values, got {vals!r}", source)
+    if axes:
+        if not grids and not cases:
+            grids, labels["grids"] = [{}], ["axes"]
+        for kind, tables in (("grids", grids), ("cases", cases)):
+            for t, label in zip(tables, labels[kind]):
+                clash = [k for k in axes if isinstance(t, dict) and k in t]
+                if clash:
+                    raise CampaignFileError(f"axes.{clash[0]}", f"also a key of {label}: give it in one place", source)
+        grids = [{**axes, **g} if isinstance(g, dict) else g for g in grids]
+        n_combos = math.prod(len(v) for v in axes.values())
+        cases = [{**dict(zip(axes, combo)), **c} if isinstance(c, dict) else c
+                 for c in cases for combo in itertools.product(*axes.values())]
+        labels["cases"] = [label for label in labels["cases"] for _ in range(n_combos)]
+    if grids:
+        out["grids"] = grids
+    if cases:
+        out["cases"] = cases
+    return out, labels, list(axes)
 
 
 def campaign_from_dict(data: dict, source: str = "<campaign>", here: Path | None = None) -> Campaign:
@@ -255,28 +378,34 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", here: Path | None
     source : str
         The file name used in error messages.
     here : Path, optional
-        Directory that relative ``base`` paths start from.
+        Directory that relative ``base`` and ``extends`` paths start from.
 
     Raises
     ------
     CampaignFileError
         Naming the file and the bad key.
     """
+    data, labels, own_axes = _flatten(data, source, here)
     _check_top(data, source)
-    specs = _grid_products(data, source)
-    for n, case in enumerate(data.get("cases", [])):
+
+    def name(origin: str, key: str) -> str:
+        return f"axes.{key}" if key in own_axes else f"{origin}.{key}"
+
+    specs = [(o, ov, None) for o, ov in _grid_products(data, source, labels and labels["grids"], name)]
+    case_labels = labels["cases"] if labels else [f"cases[{n}]" for n in range(len(data.get("cases", [])))]
+    for n, (label, case) in enumerate(zip(case_labels, data.get("cases", []))):
         if not isinstance(case, dict) or not case:
-            raise CampaignFileError(f"cases[{n}]", "expected a non-empty table of dotted keys", source)
-        specs.append((f"cases[{n}]", list(case.items())))
+            raise CampaignFileError(label, "expected a non-empty table of dotted keys", source)
+        specs.append((label, list(case.items()), n))
     if not specs:
-        specs = [("", [])]
-    if "base" not in data and any(not any(k == "base" for k, _ in ov) for _, ov in specs):
+        specs = [("", [], None)]
+    if "base" not in data and any(not any(k == "base" for k, _ in ov) for _, ov, _ in specs):
         raise CampaignFileError("base", "missing (a built-in scenario name or a path)", source)
 
     camp = Campaign(data["name"], data.get("description", ""), source, tuple(data["seeds"]),
                     float(data["duration"]) if "duration" in data else None, [])
     axes: dict[str, list] = {}
-    for origin, ov in specs:
+    for origin, ov, _ in specs:
         for k, v in ov:
             axes.setdefault(k, []).append(v)
     camp.axes = [k for k in axes if not (k == "base" and len(set(map(str, axes[k]))) == 1)]
@@ -293,32 +422,32 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", here: Path | None
         camp.summary_by = list(data["summary_by"])
 
     seen = {}
-    for index, (origin, ov) in enumerate(specs):
+    for index, (origin, ov, case_index) in enumerate(specs):
         base = data.get("base")
         rest = []
         for k, v in ov:
             if k == "base":
                 if not isinstance(v, str):
-                    raise CampaignFileError(f"{origin}.base", f"expected a scenario name or path, got {v!r}", source)
+                    raise CampaignFileError(name(origin, "base"), f"expected a scenario name or path, got {v!r}", source)
                 base = v
             else:
                 rest.append((k, v))
         if base not in camp._bases:
-            camp._bases[base] = _resolve_base(base, here, f"{origin}.base" if origin else "base", source)
+            camp._bases[base] = _resolve_base(base, here, name(origin, "base") if origin else "base", source)
         values = {k: column_value(v, camp.column_types[k]) for k, v in rest}
-        variant = {"index": index, "origin": origin, "case": int(origin[6:-1]) if origin.startswith("cases") else None,
+        variant = {"index": index, "origin": origin, "case": case_index,
                    "base": base, "overrides": rest, "values": values}
         try:
             raw = camp.variant_raw(variant)
         except KeyError as exc:
             bad = next(k for k, _ in rest if k.startswith(exc.args[0]))
-            raise CampaignFileError(f"{origin}.{bad}", f"names no key of the base scenario ({exc.args[0]} does not exist)",
+            raise CampaignFileError(name(origin, bad), f"names no key of the base scenario ({exc.args[0]} does not exist)",
                                     source) from None
         try:
             scenario_from_dict(raw, f"{Path(base).name} with {origin}")
         except ScenarioFileError as exc:
             key = next((k for k, _ in rest if _same_key(k, exc.key)), None)
-            where = f"{origin}.{key}" if key else (origin or "base")
+            where = name(origin, key) if key else (origin or "base")
             raise CampaignFileError(where, f"variant {dict(rest)!r}: {exc}", source) from None
         rid = run_id(values, base, 0, camp.duration)
         if rid in seen:
@@ -344,11 +473,7 @@ def load_campaign(spec: str | Path) -> Campaign:
         if not path.is_file():
             raise CampaignFileError("<file>", f"no such campaign file or built-in (built-ins: {', '.join(builtin_campaigns())})",
                                     spec)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignFileError("<toml>", f"not valid TOML: {exc}", path.name) from None
-    return campaign_from_dict(data, path.name, path.parent)
+    return campaign_from_dict(_read_toml(path, "<toml>", path.name), path.name, path.parent)
 
 
 # --------------------------------------------------------------------------- worker side
