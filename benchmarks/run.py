@@ -17,7 +17,9 @@ Rows (each says what it measures):
   row), built
   portable (``-O2``, the Makefile's default) and for this machine
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
-  are compared with the Python FDI's;
+  are compared with the Python FDI's; and the library of the filters with
+  the rotational-gust states (``gust_states``) at ``gust_rms`` = 0, whose
+  probabilities are the same;
 * allocator: persistent OSQP solve (median over random cases), and the QP
   path of the compiled closed loop (OSQP's embedded code and the KKT
   certificate in C, ``benchmarks/allocation.py``'s cases in one call: the
@@ -474,6 +476,15 @@ def main(argv=None):
                 row(f"C library in a C loop, {label}", f"{ns / 1000:.2f}", "us/step",
                     f"replay_example, best of 3 x 20 passes; max |dp| vs EmmaeFdi {dp:.1e} (12 digits printed)",
                     target=(1.7, "<= 1.7"))
+            # the filters with the rotational-gust states (8-9 states each), at gust_rms = 0: the same numbers
+            glib = Path(tmp) / "lib_gusts"
+            generate_library(Registry(fs.aircraft, gusts=True), glib,
+                             FdiSettings(gust_states=True, gust_rms=(0.0, 0.0, 0.0)))
+            shutil.copy(logf, glib / "log.csv")
+            ns, dp = c_loop(glib, glib / "log.csv", "", p_py)
+            if ns is not None:
+                row("C library in a C loop, gust states, portable", f"{ns / 1000:.2f}", "us/step",
+                    f"gust_states with gust_rms = 0; max |dp| vs EmmaeFdi without them {dp:.1e} (12 digits printed)")
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases, compiled_row

@@ -65,7 +65,7 @@ def _cmd_codegen(args) -> int:
 
     _out_dir(args.out)
     ac = load_aircraft(args.aircraft)
-    reg = Registry(ac, measurement=args.measurement)
+    reg = Registry(ac, measurement=args.measurement, gusts=args.gust_states)
     if args.library:
         from emmae.codegen.library import generate_library
 
@@ -108,10 +108,10 @@ def _cmd_trim(args) -> int:
     return 0
 
 
-def _functions(aircraft, measurement: str = "paper"):
+def _functions(aircraft, measurement: str = "paper", gusts: bool = False):
     from emmae.codegen import FunctionSet
 
-    return FunctionSet(aircraft, measurement=measurement)
+    return FunctionSet(aircraft, measurement=measurement, gusts=gusts)
 
 
 def _fmt(v) -> str:
@@ -235,8 +235,10 @@ def _cmd_replay(args) -> int:
         st.mixing_rate = args.mixing_rate
     if args.first_confirm is not None:
         st.first_confirm = args.first_confirm
+    if args.gust_states:
+        st.gust_states = True
     st.validate()
-    fs = _functions(args.aircraft, st.measurement)
+    fs = _functions(args.aircraft, st.measurement, st.gust_states)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
         rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces, fs.registry.output)
         blocks = blocks_of(rows, args.block_rows)
@@ -392,6 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--measurement", choices=("paper", "vaneless"), default="paper",
                    help="the filters' measurement set: p q r alpha beta (the paper's), or p q r ay az (model "
                         "<aircraft>_vaneless)")
+    c.add_argument("--gust-states", action="store_true",
+                   help="filters that also estimate the rotational gusts (model <aircraft>[_<set>]_gusts; their RMS "
+                        "is the gust_rms setting)")
     c.set_defaults(func=_cmd_codegen)
 
     s = sub.add_parser("export", help="write an aircraft in another tool's format (emmae export jsbsim)")
@@ -460,6 +465,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--first-confirm", type=_nonnegative_float, default=None, metavar="S",
                    help="time a declared fault's own filter must dominate before it becomes the first fault of "
                         "Sec. X [s] (None: the preset's, 0.5 by default; 0 at its declaration, the paper's)")
+    s.add_argument("--gust-states", action="store_true",
+                   help="filters that also estimate the rotational gusts, at the preset's gust_rms (severe "
+                        "turbulence by default; README, Rotational gusts and the FDI)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

@@ -336,11 +336,16 @@ class StepBuilder:
         Per surface: the servo's first-order time constant [s] and rate limit [rad/s] (the
         aircraft file's ``tau`` and ``rate_deg_s``), for the ``servo_model`` setting.  Without
         them the servo model passes the commands through.
+    n_gust : int
+        Number of rotational-gust states each filter has after x (0, or 3 for a registry with
+        ``gusts``): they start at 0 with the variance ``gust_rms`` ^ 2.
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
-                 state_from_measurement=None, probed=(), servo=None):
+                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        self.n_gust = int(n_gust)
+        self.n_shared = 5 + self.n_gust  # states every filter has before its deflection state
         if servo is not None:
             tau, rate = (np.asarray(v, float).reshape(-1) for v in servo)
             if tau.size != n_surf or rate.size != n_surf or not (np.all(tau > 0) and np.all(rate > 0)):
@@ -370,8 +375,8 @@ class StepBuilder:
         """Filter states from a measurement's state ``x0``; deflection states at the commands [rad]."""
         parts = []
         for k, n in enumerate(self.sizes):
-            parts.append(x0)
-            if n > 5:
+            parts += [x0, ca.SX.zeros(self.n_gust)]
+            if n > self.n_shared:
                 parts.append(u[self.surface_of[k]])
         return ca.vertcat(*parts)
 
@@ -379,9 +384,9 @@ class StepBuilder:
         """Z with each surface filter's deflection state set to its command where ``cond`` holds."""
         parts, o = [], 0
         for k, n in enumerate(self.sizes):
-            parts.append(Z[o:o + 5])
-            if n > 5:
-                parts.append(ca.if_else(cond, u[self.surface_of[k]], Z[o + 5]))
+            parts.append(Z[o:o + self.n_shared])
+            if n > self.n_shared:
+                parts.append(ca.if_else(cond, u[self.surface_of[k]], Z[o + self.n_shared]))
             o += n
         return ca.vertcat(*parts)
 
@@ -403,7 +408,9 @@ class StepBuilder:
                 for i in range(j, n):
                     v = Pv[o + j * n + i]
                     if i == j:
-                        M[i][j] = ca.if_else(cond, s["P0_state"] if i < 5 else s["P0_delta"], v)
+                        p0 = (s["P0_state"] if i < 5 else s[f"gust_rms_{i - 5}"] ** 2 if i < self.n_shared
+                              else s["P0_delta"])
+                        M[i][j] = ca.if_else(cond, p0, v)
                     else:
                         M[i][j] = M[j][i] = ca.if_else(cond, 0, v)
             parts += [M[i][j] for j in range(n) for i in range(n)]
@@ -565,7 +572,7 @@ class StepBuilder:
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"]}
+                "floor": s["floor_value"], "gust_rms": ca.vertcat(*[s[f"gust_rms_{i}"] for i in range(self.n_gust)])}
 
     def _deflection_noise(self, X, dt):
         """Per-step process noise of each filter's deflection state [rad^2]: ``q_delta`` dt,

@@ -38,6 +38,9 @@ SENSOR_SIGMA_ACCEL = 0.3
 VANELESS_RV = SENSOR_RV[:3] + (SENSOR_SIGMA_ACCEL ** 2,) * 2
 #: The default Rv of each measurement set (:data:`emmae.models.MEASUREMENT_SETS`).
 DEFAULT_RV = {"paper": SENSOR_RV, "vaneless": VANELESS_RV}
+#: RMS of the Dryden model's rotational gusts in severe turbulence (W20 = 45 kt) at 100 m for a
+#: 3.1 m span, p_g q_g r_g [rad/s]: the integrals of ``emmae.sim.wind.dryden_spectra`` at 20-40 m/s.
+SEVERE_GUST_RMS = (12.8 * DEG, 7.9 * DEG, 7.9 * DEG)
 
 
 class FdiSettingsError(ConfigurationError):
@@ -270,10 +273,19 @@ class FdiSettings:
                                  "filter's own; 0, the paper's, keeps the filters apart", ge=0, le=50)
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
     second_stage: SecondStageSettings = field(default_factory=SecondStageSettings)
+    gust_rms: tuple = setting(SEVERE_GUST_RMS, "rad/s", "beyond the paper (Dryden, MIL-F-8785C)",
+                              "RMS of the rotational gusts g_p g_q g_r that the filters estimate with gust_states "
+                              "(their initial variance and process noise; default: severe turbulence at 100 m for "
+                              "the paper aircraft's 3.1 m span, 12.8, 7.9, 7.9 deg/s); unused without gust_states",
+                              ge=0, size=3)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,
     #: Sec. IV.B) or "vaneless" (rates and accelerometers).  It chooses the generated functions
     #: (``FunctionSet(..., measurement=...)``), so it is not a number of the C settings.
     measurement: str = field(default="paper", metadata={"structural": True})
+    #: Whether the filters estimate the rotational gusts (``Registry(..., gusts=True)``, not in the
+    #: paper; README, "Rotational gusts and the FDI").  It chooses the generated functions
+    #: (``FunctionSet(..., gusts=...)``), so it is not a number of the C settings.
+    gust_states: bool = field(default=False, metadata={"structural": True})
 
     def validate(self) -> None:
         """Check every field against its declared range.
@@ -353,6 +365,24 @@ class FdiSettings:
 #: ``emmae replay --preset``): emmae's defaults, the paper's configuration, or the defaults
 #: with the vane-less measurement set.
 FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper, "vaneless": FdiSettings.vaneless}
+
+
+def check_structure(s: FdiSettings, registry) -> None:
+    """Check that the settings' structural fields (``measurement``, ``gust_states``) are what
+    ``registry``'s functions are generated for.
+
+    Raises
+    ------
+    FdiSettingsError
+        Naming the field and the ``FunctionSet`` argument that would match.
+    """
+    if s.measurement != registry.measurement:
+        raise FdiSettingsError(f"the settings' measurement set is {s.measurement!r} but the functions are generated "
+                               f"for {registry.measurement!r}: FunctionSet(..., measurement={s.measurement!r})")
+    if s.gust_states != registry.gusts:
+        raise FdiSettingsError(f"the settings' gust_states is {s.gust_states} but the functions are generated "
+                               f"with{'' if registry.gusts else 'out'} the gust states: "
+                               f"FunctionSet(..., gusts={s.gust_states})")
 
 
 def get_path(obj, path: str):

@@ -90,15 +90,17 @@ class FunctionSet:
         The registry to take the functions from (instead of ``aircraft``'s).
     measurement : {"paper", "vaneless"}
         The filters' measurement set (:class:`Registry`); ignored with ``registry``.
+    gusts : bool
+        Whether the filters estimate the rotational gusts (:class:`Registry`); ignored with ``registry``.
     """
 
     def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None,
-                 measurement: str = "paper"):
+                 measurement: str = "paper", gusts: bool = False):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if registry is None:
             ac = aircraft if isinstance(aircraft, Aircraft) else load_aircraft(aircraft)
-            registry = Registry(ac, measurement=measurement)
+            registry = Registry(ac, measurement=measurement, gusts=gusts)
         self.registry = registry
         self.aircraft = registry.aircraft
         self.library: Path | None = None

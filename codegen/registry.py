@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from emmae.models import (
-    MEASUREMENT_SETS, Aircraft, AugmentedModel, Hypothesis,
+    FILTER_STATE, MEASUREMENT_SETS, Aircraft, AugmentedModel, Hypothesis, gust_time_constants,
     ReducedModel, SixDofModel, augment, state_from_measurement, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses,
 )
 
@@ -215,10 +215,14 @@ class Registry:
         The filters' measurement set (:data:`~emmae.models.layout.MEASUREMENT_SETS`).  Any
         set but the paper's names the model ``<aircraft>_<set>`` (``paper_uav_vaneless_nf_ekf``):
         its functions are others under the same quantities.
+    gusts : bool
+        Whether every filter also estimates the rotational gusts
+        (:class:`~emmae.models.reduced.ReducedModel`; not in the paper), their RMS a setting
+        (``gust_rms``).  The model is then ``<aircraft>[_<set>]_gusts``.
     """
 
     def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard",
-                 measurement: str = "paper"):
+                 measurement: str = "paper", gusts: bool = False):
         _check_covariance_update(covariance_update)
         if measurement not in MEASUREMENT_SETS:
             raise ConfigurationError(f"measurement must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
@@ -226,10 +230,14 @@ class Registry:
         self.aircraft = aircraft
         self.measurement = measurement
         self.output = MEASUREMENT_SETS[measurement]
-        self.model_name = aircraft.name if measurement == "paper" else f"{aircraft.name}_{measurement}"
+        self.gusts = bool(gusts)
+        self.model_name = (aircraft.name + ("" if measurement == "paper" else f"_{measurement}")
+                           + ("_gusts" if self.gusts else ""))
         self.mmae_levels = tuple(float(v) for v in mmae_levels)
         self.surfaces = aircraft.surface_layout
-        self.reduced = ReducedModel(aircraft, measurement)
+        self.reduced = ReducedModel(aircraft, measurement, self.gusts)
+        #: States every filter has, before its deflection states: x, then the gusts if any.
+        self.shared_states = len(FILTER_STATE) + self.reduced.g.numel()
         self.sixdof = SixDofModel(aircraft)
         self.emmae = emmae_hypotheses(self.surfaces)
         self.second = second_fault_hypotheses(self.surfaces)
@@ -302,7 +310,9 @@ class Registry:
         ``U[:, i]`` is what filter i is fed, Sec. X), V_{k-1}, Ts, the
         per-step process noise variances Rw (5 states) and qd (the deflection
         state of each filter), the measurement noise variances Rv (5), the floor (diagonal
-        covariances: the structural zeros are skipped in the generated code).
+        covariances: the structural zeros are skipped in the generated code); with ``gusts``,
+        also the gusts' RMS sigma [rad/s], whose per-step variance sigma^2 (1 - (1 - Ts/tau)^2)
+        keeps the Euler-discretized Gauss-Markov process at RMS sigma.
         """
         m, nu = len(self.output), len(self.surfaces)
         if kind == "emmae":
@@ -316,6 +326,10 @@ class Registry:
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
+        ns = self.shared_states
+        sigma = _sym("gust_rms", self.reduced.g.numel())
+        keep = 1 - Ts / gust_time_constants(self.aircraft, V) if self.gusts else ca.SX(0, 1)
+        q_gust = sigma ** 2 * (1 - keep ** 2)
         zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
@@ -326,7 +340,7 @@ class Registry:
             inputs = [U[:, k], V]
             if lam is not None:
                 inputs.append(ca.SX(lam))
-            Q = ca.diag(ca.vertcat(Rw, *([qd[k]] * (n - 5))))
+            Q = ca.diag(ca.vertcat(Rw, q_gust, *([qd[k]] * (n - ns))))
             z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv),
                                                                 self.covariance_update)
             Ss.append(S)
@@ -334,8 +348,8 @@ class Registry:
             Ps_post.append(ca.reshape(P_post, n * n, 1))
             res.append(r)
             lls.append(ll)
-            if n > 5:
-                dh.append(z_post[5])
+            if n > ns:
+                dh.append(z_post[ns])
         loglik = ca.vertcat(*lls)
         p = bayes_update(ca.log(p_prior), loglik, floor)
         xhat = sum(p[k] * zs_post[k][:5] for k in range(nf))
@@ -347,8 +361,9 @@ class Registry:
         outs.append(ca.horzcat(*Ss))
         out_names.append("S")
         fname = self.name(kind, "bank")
-        fun = _dense_function(fname, [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor], outs,
-                          ["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"], out_names)
+        ins = [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor] + ([sigma] if self.gusts else [])
+        names = ["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"]
+        fun = _dense_function(fname, ins, outs, names + (["gust_rms"] if self.gusts else []), out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
         return Entry(fname, fun, doc, "bank")
 
@@ -439,7 +454,7 @@ class Registry:
                         limits=(self.aircraft.surface_min, self.aircraft.surface_max), n_y=len(self.output),
                         state_from_measurement=x0,
                         probed=[n in lone for n in self.surfaces.names],
-                        servo=(self.aircraft.surface_tau, self.aircraft.surface_rate))
+                        servo=(self.aircraft.surface_tau, self.aircraft.surface_rate), n_gust=self.reduced.g.numel())
         self._steps[kind] = b
         K = kind.upper()
         return [
@@ -465,4 +480,4 @@ class Registry:
         """State dimension of each filter of a bank, in bank order."""
         if kind == "emmae":
             return [self.augmented(h).z.numel() for h in self.emmae]
-        return [5] + [5] * (len(self.mmae) * len(self.mmae_levels))
+        return [self.augmented(h).z.numel() for h in (self.emmae[0],) + tuple(h for h in self.mmae for _ in self.mmae_levels)]

@@ -16,6 +16,8 @@ import numpy as np
 from emmae.codegen import fast_sum, FunctionSet
 from emmae.models import FILTER_STATE
 
+from emmae.codegen.fdi_settings import check_structure
+
 from .errors import FdiSettingsError, MeasurementError
 from .settings import FdiSettings
 
@@ -92,10 +94,9 @@ class FilterBank(BankViews):
         self.settings.validate()
         self.kind = kind
         reg = functions.registry
-        if self.settings.measurement != reg.measurement:
-            raise FdiSettingsError(f"the settings' measurement set is {self.settings.measurement!r} but the functions "
-                                   f"are generated for {reg.measurement!r}")
+        check_structure(self.settings, reg)
         self.surfaces = reg.surfaces
+        self._shared = reg.shared_states
         self._x0 = None if reg.measurement == "paper" else functions["state_from_measurement"]
         self.sizes = reg.bank_sizes(kind)
         self.n_filters = len(self.sizes)
@@ -113,6 +114,8 @@ class FilterBank(BankViews):
         self._set_period(s.Ts)
         f.arg("Rv")[:] = s.Rv
         f.arg("floor")[:] = s.floor
+        if reg.gusts:
+            f.arg("gust_rms")[:] = s.gust_rms
         self._Z, self._P, self._p = f.arg("Z_prev"), f.arg("P_prev"), f.arg("p_prior")
         self._y, self._U, self._V = f.arg("y"), f.arg("U").reshape(self.n_filters, len(self.surfaces)), f.arg("V")
         self._out_Z, self._out_P, self._out_p = f.res("Z"), f.res("P"), f.res("p")
@@ -142,10 +145,12 @@ class FilterBank(BankViews):
             y = np.asarray(self._x0(y, V)).ravel()
         oz = op = 0
         for k, n in enumerate(self.sizes):
+            ns = self._shared
             self._Z[oz:oz + 5] = y
-            if n > 5:
-                self._Z[oz + 5] = u[self.surfaces.index(self.surface_of[k])]
-            P = np.diag([s.P0_state] * 5 + [s.P0_delta] * (n - 5))
+            self._Z[oz + 5:oz + ns] = 0.0
+            if n > ns:
+                self._Z[oz + ns] = u[self.surfaces.index(self.surface_of[k])]
+            P = np.diag([s.P0_state] * 5 + [g * g for g in s.gust_rms[:ns - 5]] + [s.P0_delta] * (n - ns))
             self._P[op:op + n * n] = P.ravel(order="F")
             oz, op = oz + n, op + n * n
         self._out_Z[:] = self._Z

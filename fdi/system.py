@@ -24,7 +24,7 @@ import numpy as np
 
 from emmae.codegen import FunctionSet
 from emmae.codegen.fdi_logic import REASONS, STATUS_TIME
-from emmae.codegen.fdi_settings import settings_vector
+from emmae.codegen.fdi_settings import check_structure, settings_vector
 
 from .bank import BankViews
 from .errors import FdiSettingsError, MeasurementError, TimeOrderError
@@ -74,10 +74,7 @@ class FdiBinding(BankViews):
         self.settings.validate()
         self.kind = kind
         reg = functions.registry
-        if self.settings.measurement != reg.measurement:
-            raise FdiSettingsError(f"the settings' measurement set is {self.settings.measurement!r} but the functions "
-                                   f"are generated for {reg.measurement!r}: FunctionSet(..., measurement="
-                                   f"{self.settings.measurement!r})")
+        check_structure(self.settings, reg)
         self.surfaces = reg.surfaces
         self.measurement = reg.output
         self.row = reg.row

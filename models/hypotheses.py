@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 
 from .errors import ConfigurationError
-from .layout import FILTER_STATE, SURFACES, Layout
+from .layout import FILTER_STATE, GUST_STATE, SURFACES, Layout
 from .reduced import ReducedModel
 
 
@@ -119,7 +119,8 @@ class AugmentedModel:
     Attributes
     ----------
     z : casadi.SX
-        Augmented state [x; delta_estimated] (Eq. 13).
+        Augmented state [x; delta_estimated] (Eq. 13); [x; g; delta_estimated] with the
+        rotational-gust states of a model with ``gusts``.
     state : Layout
         Layout of z.
     inputs : list of (str, casadi.SX, Layout)
@@ -196,12 +197,13 @@ def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
     xdot = ca.substitute(model.f, model.u, ca.vertcat(*u_eff))
     h = ca.SX(model.x) if model.measurement == "paper" else ca.substitute(model.h, model.u, ca.vertcat(*u_eff))
 
-    z = ca.vertcat(model.x, delta)
-    f_z = ca.vertcat(xdot, ca.SX.zeros(delta.numel()))
+    z = ca.vertcat(model.x, model.g, delta)
+    f_z = ca.vertcat(xdot, model.f_g, ca.SX.zeros(delta.numel()))
     state = FILTER_STATE
+    if model.gusts:
+        state = Layout("z", state.names + GUST_STATE.names, state.units + GUST_STATE.units)
     if est:
-        state = Layout("z", FILTER_STATE.names + tuple(f"d_{s}" for s in est.names),
-                       FILTER_STATE.units + ("rad",) * len(est))
+        state = Layout("z", state.names + tuple(f"d_{s}" for s in est.names), state.units + ("rad",) * len(est))
     inputs = [("u", model.u, surfaces), ("V", model.V, model.known)]
     if known:
         inputs.append(("dhat", dhat, known))

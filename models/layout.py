@@ -194,6 +194,13 @@ GUST_RATES = Layout(
     ("gust angular velocity about north", "gust angular velocity about east", "gust angular velocity about down"),
 )
 
+#: The filters' rotational-gust states (``Registry(..., gusts=True)``): the body-axis angular
+#: velocity of the air, which the aerodynamic damping sees as p - g_p, q - g_q, r - g_r.
+GUST_STATE = Layout(
+    "g", ("g_p", "g_q", "g_r"), ("rad/s",) * 3,
+    ("rotational gust about body x", "rotational gust about body y", "rotational gust about body z"),
+)
+
 #: Virtual control of the allocator, Sec. XI: v = [C_L C_M C_N]_u.
 VIRTUAL_CONTROL = Layout(
     "v",

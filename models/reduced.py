@@ -4,6 +4,16 @@ Airspeed V_T is a measured, known input.  The rotational part is Eq. (4) with
 the moments of :mod:`emmae.models.aero`; alpha and beta follow Eq. (8), the
 paper's small-angle, wings-level approximation of the same wind-frame forces.
 
+With ``gusts`` (not in the paper) the model also carries the rotational gusts
+g = [g_p g_q g_r] (:data:`~emmae.models.layout.GUST_STATE`), the angular
+velocity of the air in body axes: the moments see the air-relative rates
+p - g_p, q - g_q, r - g_r, as the 6-DOF plant's do, and each gust is a
+first-order Gauss-Markov process, g' = -g / tau, with the Dryden model's time
+constants (MIL-F-8785C: tau = 4 b / (pi V) for g_p and g_q, 3 b / (pi V) for
+g_r; q_g and r_g are in truth high-passed derivatives of the linear gusts, of
+which this keeps the correlation time).  The filters' process noise gives them
+their RMS (:class:`~emmae.codegen.fdi_settings.FdiSettings` ``gust_rms``).
+
 Two measurement sets (:data:`~emmae.models.layout.MEASUREMENT_SETS`):
 
 * ``"paper"``: y = x, rates and vanes (Sec. IV.B);
@@ -22,10 +32,10 @@ from .aero import (
 )
 from .aircraft import Aircraft
 from .errors import ConfigurationError
-from .layout import AIRDATA, FILTER_STATE, MEASUREMENT_SETS
+from .layout import AIRDATA, FILTER_STATE, GUST_STATE, MEASUREMENT_SETS
 
 
-def reduced_dynamics(ac: Aircraft, x, u, V):
+def reduced_dynamics(ac: Aircraft, x, u, V, g=None):
     """Right-hand side xdot = f(x, u, V), Eqs. (4)-(8).
 
     Parameters
@@ -34,9 +44,13 @@ def reduced_dynamics(ac: Aircraft, x, u, V):
     x : filter state in :data:`FILTER_STATE` order
     u : surface deflections in the aircraft's surface order [rad]
     V : true airspeed [m/s]
+    g : rotational gusts in :data:`GUST_STATE` order [rad/s], optional (none)
     """
     p, q, r, alpha, beta = (x[i] for i in range(5))
-    coeffs = moment_coefficients(ac, p, q, r, alpha, beta, V, u)
+    if g is None:
+        coeffs = moment_coefficients(ac, p, q, r, alpha, beta, V, u)
+    else:
+        coeffs = moment_coefficients(ac, p - g[0], q - g[1], r - g[2], alpha, beta, V, u)
     omega_dot = rotational_dynamics(ac, ca.vertcat(p, q, r), moments(ac, V, coeffs))
     a = ac.aero
     qbar = 0.5 * ac.rho * V**2
@@ -48,6 +62,11 @@ def reduced_dynamics(ac: Aircraft, x, u, V):
     else:
         beta_dot = -r + qbar * ac.S / (ac.m * V) * (a["CY1"] * beta + dY)
     return ca.vertcat(omega_dot, alpha_dot, beta_dot)
+
+
+def gust_time_constants(ac: Aircraft, V):
+    """Correlation times [s] of the rotational gusts g_p, g_q, g_r at airspeed V [m/s] (Dryden)."""
+    return ca.vertcat(4 * ac.b / (ca.pi * V), 4 * ac.b / (ca.pi * V), 3 * ac.b / (ca.pi * V))
 
 
 def measurement_model(ac: Aircraft, x, u, V, measurement: str = "paper"):
@@ -98,13 +117,19 @@ class ReducedModel:
     ac : Aircraft
     measurement : {"paper", "vaneless"}
         The filters' measurement set (:data:`~emmae.models.layout.MEASUREMENT_SETS`).
+    gusts : bool
+        Whether the model carries the rotational gusts (module docstring).
 
     Attributes
     ----------
     x, u, V : casadi.SX
         Symbols of the state, the surface commands [rad] and the airspeed [m/s].
+    g : casadi.SX
+        Symbols of the rotational gusts [rad/s] (empty without ``gusts``).
     f : casadi.SX
-        xdot = f(x, u, V).
+        xdot = f(x, g, u, V).
+    f_g : casadi.SX
+        g' = -g / tau(V) (empty without ``gusts``).
     h : casadi.SX
         y = h(x, u, V) (x itself for the paper's set).
     output : Layout
@@ -114,14 +139,17 @@ class ReducedModel:
     state = FILTER_STATE
     known = AIRDATA
 
-    def __init__(self, ac: Aircraft, measurement: str = "paper"):
+    def __init__(self, ac: Aircraft, measurement: str = "paper", gusts: bool = False):
         self.aircraft = ac
         self.inputs = ac.surface_layout
         self.measurement = measurement
+        self.gusts = bool(gusts)
         self.x = FILTER_STATE.sym()
         self.u = self.inputs.sym()
         self.V = AIRDATA.sym()
-        self.f = reduced_dynamics(ac, self.x, self.u, self.V)
+        self.g = GUST_STATE.sym() if self.gusts else ca.SX(0, 1)
+        self.f = reduced_dynamics(ac, self.x, self.u, self.V, self.g if self.gusts else None)
+        self.f_g = -self.g / gust_time_constants(ac, self.V) if self.gusts else ca.SX(0, 1)
         self.h = measurement_model(ac, self.x, self.u, self.V, measurement)
         self.output = MEASUREMENT_SETS[measurement]
         p, q, r, alpha, beta = (self.x[i] for i in range(5))

@@ -224,7 +224,9 @@ def control_law(functions: FunctionSet, gains: AutopilotGains, Ts: float) -> ca.
     beta_int = ca.fmin(ca.fmax(beta_int + x[4] * dt, -0.5), 0.5)
     r_ref = turn * ca.cos(phi) * ca.cos(theta) + k.K_beta * x[4] + k.K_betai * beta_int
     # nonlinear dynamic inversion on the generated model
-    free = functions.registry.function("nf_f")(x, ca.SX.zeros(len(functions.registry.surfaces)), V)[:3]
+    reg = functions.registry
+    x_nf = ca.vertcat(x, ca.SX.zeros(reg.shared_states - x.numel()))  # calm air: no rotational gust
+    free = reg.function("nf_f")(x_nf, ca.SX.zeros(len(reg.surfaces)), V)[:3]
     e = ca.vertcat(p_ref, q_ref, r_ref) - x[:3]
     wdot = ca.DM(k.K_rates) * e + z - free
     gain_i = ca.DM(k.K_rates_i)

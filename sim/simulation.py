@@ -451,6 +451,10 @@ class Simulation:
             raise SimulationError(f"the FDI's measurement set is {cfg.fdi.measurement!r} but the functions are "
                                   f"generated for {fs.registry.measurement!r}: FunctionSet(..., measurement="
                                   f"{cfg.fdi.measurement!r})")
+        if cfg.fdi is not None and cfg.fdi.gust_states != fs.registry.gusts:
+            raise SimulationError(f"the FDI's gust_states is {cfg.fdi.gust_states} but the functions are generated "
+                                  f"with{'' if fs.registry.gusts else 'out'} the gust states: FunctionSet(..., "
+                                  f"gusts={cfg.fdi.gust_states})")
         if vaneless and cfg.control_source == "measurement":
             raise SimulationError("control_source 'measurement' needs measured alpha and beta: the vane-less set "
                                   "has none (fly on the FDI's estimate)")

@@ -177,8 +177,9 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert {v["values"].get("fdi.probe_deg") for v in diag.variants} == {None, 0.0}
     assert load_campaign("paper-seeds").n_runs == 7 * 2 * 20
     nofault = load_campaign("nofault")
-    # supervisor x preset in the paper's turbulence, both presets with rotational gusts, the vane-less set
-    assert nofault.n_runs == (2 * 2 + 2 + 1) * 20 and nofault.duration == 300.0
+    # supervisor x preset in the paper's turbulence, both presets with rotational gusts, the defaults with
+    # the gust states in them, the vane-less set
+    assert nofault.n_runs == (2 * 2 + 2 + 1 + 1) * 20 and nofault.duration == 300.0
     rob = load_campaign("robustness")
     # locks: 5 surfaces x 8 values x (4 speeds straight + circuit) x 3 turbulences; sine and square floats
     # 5 x 4 periods x 3 amplitudes, hardovers 5 x 2, losses 5 x 3, each on both paths x 3 turbulences
@@ -577,6 +578,21 @@ def test_summary_groups_by_the_campaigns_summary_by_with_the_median_disturbance(
     assert groups["p", "lock"]["recovery_phi_deg"] is None  # no such column: null in summary.json, not a zero
     assert "| p | lock | 2 |" in (tmp_path / "summary.md").read_text()
     assert "| - / 4.00 / - |" in (tmp_path / "summary.md").read_text()
+
+
+def test_fault_free_runs_split_on_an_axis_only_some_variants_set(tmp_path):
+    """A case that adds a key (``fdi.gust_states = true`` in ``nofault``) is its own fault-free row,
+    though the other variants leave the column empty."""
+    from emmae.sim.campaign.summary import write_summary
+
+    rows = [dict(run_id=f"n{k}", error=None, base="b", fault_index=None, surface=None, kind=None, duration=100.0,
+                 isolation=None, removal=None, wrong_isolation=None, false_alarm_time=fa, declared=None, stopped=None,
+                 **{"fdi.gust_states": gs}) for k, (fa, gs) in enumerate([(5.0, None), (3.0, None), (0.0, True)])]
+    pd.DataFrame(rows).to_parquet(tmp_path / "results.parquet")
+    (tmp_path / "campaign.json").write_text(json.dumps({"name": "t", "axes": ["fdi.gust_states"]}))
+    groups = [g for g in write_summary(tmp_path, with_figures=False)["groups"] if g["N"] == 0]
+    assert len(groups) == 2
+    assert sorted((g["runs"], g["runs_with_false_alarm"]) for g in groups) == [(1, 0), (2, 2)]
 
 
 def test_envelope_table_counts_controlled_faults_and_names_the_worst():

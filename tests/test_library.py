@@ -262,17 +262,24 @@ def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
 
 def test_every_fdi_setting_reaches_the_c_library():
     """A setting the C struct does not carry would make CompiledFdi silently differ from EmmaeFdi.
-    The one structural field, the measurement set, chooses the generated functions themselves (and the
-    bindings refuse settings of another set than their functions')."""
+    The two structural fields, the measurement set and the gust states, choose the generated
+    functions themselves (and the bindings refuse settings the functions are not generated for)."""
     st = FdiSettings()
-    expected = set()
+    expected, structural = set(), []
     for f in dataclasses.fields(st):
         v = getattr(st, f.name)
         if f.metadata.get("structural"):
-            assert f.name == "measurement"
-            with pytest.raises(FdiSettingsError, match="generated for 'paper'"):
-                EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings.vaneless())
+            structural.append(f.name)
             continue
+        if dataclasses.is_dataclass(v):
+            expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
+        else:
+            expected.add(f.name)
+    assert structural == ["measurement", "gust_states"]
+    with pytest.raises(FdiSettingsError, match="generated for 'paper'"):
+        EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings.vaneless())
+    with pytest.raises(FdiSettingsError, match="generated without the gust states"):
+        EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings(gust_states=True))
         if dataclasses.is_dataclass(v):
             expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
         else:

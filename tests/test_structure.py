@@ -86,4 +86,5 @@ def test_scenario_fdi_keys_come_from_the_settings_schema():
     from emmae.codegen.fdi_settings import schema
     from emmae.sim.scenario import _FDI_KEYS
 
-    assert {f.key for f in schema() if "." not in f.key} | {"enabled", "kind", "second_stage", "preset", "measurement"} == set(_FDI_KEYS)
+    assert {f.key for f in schema() if "." not in f.key} | {"enabled", "kind", "second_stage", "preset", "measurement",
+                                                                                   "gust_states"} == set(_FDI_KEYS)

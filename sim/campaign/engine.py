@@ -63,7 +63,7 @@ from emmae.models import FILTER_STATE
 
 from ..errors import CampaignError, CampaignFileError, ScenarioFileError
 from ..metrics import DISTURBANCE
-from ..scenario import builtin_scenarios, load_scenario, measurement_of, scenario_from_dict
+from ..scenario import builtin_scenarios, gusts_of, load_scenario, measurement_of, scenario_from_dict
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -481,18 +481,19 @@ def load_campaign(spec: str | Path) -> Campaign:
 _FUNCTIONS: dict = {}
 
 
-def _functions(aircraft, measurement: str = "paper"):
-    """The generated functions of an aircraft and measurement set, built once per worker process."""
-    if (aircraft, measurement) not in _FUNCTIONS:
+def _functions(aircraft, measurement: str = "paper", gusts: bool = False):
+    """The generated functions of an aircraft, measurement set and gust states, built once per worker process."""
+    key = (aircraft, measurement, gusts)
+    if key not in _FUNCTIONS:
         from emmae.codegen import FunctionSet
 
-        _FUNCTIONS[aircraft, measurement] = FunctionSet(aircraft, measurement=measurement)
-    return _FUNCTIONS[aircraft, measurement]
+        _FUNCTIONS[key] = FunctionSet(aircraft, measurement=measurement, gusts=gusts)
+    return _FUNCTIONS[key]
 
 
-def warm(aircraft=None, measurement: str = "paper") -> bool:
+def warm(aircraft=None, measurement: str = "paper", gusts: bool = False) -> bool:
     """Build an aircraft's functions in this process now (``client.run(warm)`` on every worker)."""
-    _functions(aircraft, measurement)
+    _functions(aircraft, measurement, gusts)
     return True
 
 
@@ -530,7 +531,7 @@ def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str 
         t0 = time.perf_counter()
         try:
             sc = scenario_from_dict(copy.deepcopy(run.raw), run.source)
-            fs = _functions(sc.aircraft, measurement_of(sc))
+            fs = _functions(sc.aircraft, measurement_of(sc), gusts_of(sc))
             t1 = time.perf_counter()
             sc, result, m = run_scenario(sc, run.seed, functions=fs, engine=engine)
             sim = time.perf_counter() - t1

@@ -331,7 +331,7 @@ def write_summary(out, with_figures: bool = True) -> dict:
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     by = tuple(meta["summary_by"]) if meta.get("summary_by") else (_group_by(df) if len(df) else ("surface", "kind"))
     clean = df[df["fault_index"].isna() & df["error"].isna()] if len(df) else df
-    clean_by = [a for a in ["base"] + meta.get("axes", []) if a in clean and clean[a].nunique() > 1]
+    clean_by = [a for a in ["base"] + meta.get("axes", []) if a in clean and clean[a].nunique(dropna=False) > 1]
     stats = statistics(df, by, clean_by) if len(df) else []
     info = overview(df) if len(df) else {"runs": 0, "failed": 0, "first_error": None, "stopped_early": 0,
                                          "flight_hours": 0.0}
