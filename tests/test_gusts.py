@@ -184,3 +184,21 @@ def test_replay_with_gust_states(gusty_compiled, flight_log, flight, tmp_path):
     _, table = replay(flight, gusty_compiled, dataclasses.replace(FdiSettings(), gust_states=True))
     written = np.loadtxt(tmp_path / "g" / "fdi.csv", delimiter=",", skiprows=1, ndmin=2)
     np.testing.assert_allclose(written[:, 1:7], table[:, 1:7], rtol=0, atol=1e-9)
+
+
+@needs_cc
+def test_the_two_bindings_agree_exactly_with_the_gust_states(gusty_compiled):
+    """The C library of the gust filters (``emmae codegen --library --gust-states``) against the Python
+    FDI on the same functions: a random log with gaps and bad samples, twitchy settings, random RMS."""
+    from emmae.fdi import CompiledFdi, EmmaeFdi
+    from test_bindings import drive, random_log, twitchy_settings
+
+    rng = np.random.default_rng(77)
+    st = dataclasses.replace(twitchy_settings(rng, "emmae"), gust_states=True,
+                             gust_rms=tuple(rng.uniform(0.02, 0.3, 3)))
+    rows = random_log(rng, 1500)
+    py, c = EmmaeFdi(gusty_compiled, st), CompiledFdi(gusty_compiled, st)
+    a, b = drive(py, rows), drive(c, rows)
+    for k, ((ra, sa, ea), (rb, sb, eb)) in enumerate(zip(a, b)):
+        assert ra == rb and np.array_equal(sa, sb, equal_nan=True) and np.array_equal(ea, eb), k
+    assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events] and len(py.events) >= 4
