@@ -236,6 +236,7 @@ def test_dry_run_prints_the_count(spec, capsys):
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nsummary_by = []\n', "summary_by"),
     ('name = "x"\nextends = "nowhere.toml"\n', "extends"),
     ('name = "x"\nextends = 3\n', "extends"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\ngrids = 3\n[axes]\n"fdi.supervisor" = [true]\n', "grids"),
     ('name = "x"\nextends = "bad.toml"\n', "extends"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[axes]\n"fdi.supervisor" = true\n', "axes.fdi.supervisor"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[axes]\n"fdi.supervisor" = []\n', "axes.fdi.supervisor"),

@@ -14,7 +14,11 @@ variants to fly::
 The runs are the Cartesian product of the grid's values times the seeds.
 ``[[grids]]`` (an array of grid tables) adds further products, ``[[cases]]``
 explicit variants (a table of dotted keys and single values).  The key
-``base`` may itself be a grid axis.
+``base`` may itself be a grid axis.  A grid key is a dotted path into the
+base scenario's TOML table (``faults.0.value_deg`` is the first fault's
+``value_deg``); every variant is built with
+:func:`emmae.sim.scenario.scenario_from_dict` when the campaign is loaded,
+so a key the scenario schema does not know is reported before any run.
 
 A campaign may fly another's variants with more axes, without copying its
 grids::
@@ -29,11 +33,7 @@ grids::
 paths still meaning the files next to it), then this file's own; every
 ``[axes]`` key multiplies every grid and every case (a case becomes one case
 per combination).  ``description``, ``base``, ``seeds``, ``duration`` and
-``summary_by`` come from the extended file unless this one gives them.  A grid key is a dotted path into the
-base scenario's TOML table (``faults.0.value_deg`` is the first fault's
-``value_deg``); every variant is built with
-:func:`emmae.sim.scenario.scenario_from_dict` when the campaign is loaded,
-so a key the scenario schema does not know is reported before any run.
+``summary_by`` come from the extended file unless this one gives them.
 
 :func:`run_campaign` flies the runs on a ``distributed`` cluster, a few runs
 per task; each worker process builds the generated functions once.
@@ -304,15 +304,14 @@ def _flatten(data: dict, source: str, here: Path | None, chain: tuple = ()) -> t
     """The campaign table ``data`` with its ``extends`` and ``axes`` applied (a table with neither).
 
     Returns the table, the name in the files of each of its grids and cases (``{"grids": [...],
-    "cases": [...]}``, None for a table without ``extends`` or ``axes``, returned as it is) and
-    its own axes.  The extended file is read and flattened the same
-    way (a file that extends itself, directly or not, is an error), its grids and cases come first
-    and their relative bases are rewritten relative to ``here``; then the ``[axes]`` multiply every
-    grid and case.
+    "cases": [...]}``; None for a table without ``extends`` or ``axes``, returned as it is) and
+    its own axes.  The extended file is read and flattened the same way (a file that extends
+    itself, directly or not, is an error); its grids and cases come first, their relative bases
+    rewritten relative to ``here``; then the ``[axes]`` multiply every grid and case.
     """
     if "extends" not in data and "axes" not in data:
         return data, None, []
-    for k in ("extends", "axes"):
+    for k in ("extends", "axes", "grid", "grids", "cases"):
         if k in data and not isinstance(data[k], _TOP[k]):
             raise CampaignFileError(k, f"expected {_TOP[k].__name__}, got {data[k]!r}", source)
     out = {k: v for k, v in data.items() if k not in ("extends", "axes", "grid", "grids", "cases")}
