@@ -14,9 +14,8 @@ import math
 import numpy as np
 
 from emmae.codegen import fast_sum, FunctionSet
-from emmae.models import FILTER_STATE
-
 from emmae.codegen.fdi_settings import check_structure
+from emmae.models import FILTER_STATE
 
 from .errors import FdiSettingsError, MeasurementError
 from .settings import FdiSettings
@@ -143,9 +142,8 @@ class FilterBank(BankViews):
                 raise MeasurementError(f"the vane-less measurement set starts its filters from y and a positive, "
                                        f"finite airspeed V, got {V!r}")
             y = np.asarray(self._x0(y, V)).ravel()
-        oz = op = 0
+        oz, op, ns = 0, 0, self._shared
         for k, n in enumerate(self.sizes):
-            ns = self._shared
             self._Z[oz:oz + 5] = y
             self._Z[oz + 5:oz + ns] = 0.0
             if n > ns:

@@ -32,6 +32,7 @@ import numpy as np
 from emmae.allocation import AllocatorSettings, ControlAllocator, InjectionSettings, NullSpaceInjection
 from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
+from emmae.codegen.fdi_settings import FdiSettingsError, check_structure
 from emmae.codegen.tables import RowLayout, row_layout
 from emmae.models import AIRDATA, MEASUREMENT, SIXDOF_STATE, SURFACES, VIRTUAL_CONTROL, Layout, trim_straight_level
 
@@ -447,14 +448,11 @@ class Simulation:
                          cfg.Ts, wind_seed, span=ac.b, rotational=cfg.rotational_gusts)
         measurement = fs.registry.output
         vaneless = fs.registry.measurement != "paper"
-        if cfg.fdi is not None and cfg.fdi.measurement != fs.registry.measurement:
-            raise SimulationError(f"the FDI's measurement set is {cfg.fdi.measurement!r} but the functions are "
-                                  f"generated for {fs.registry.measurement!r}: FunctionSet(..., measurement="
-                                  f"{cfg.fdi.measurement!r})")
-        if cfg.fdi is not None and cfg.fdi.gust_states != fs.registry.gusts:
-            raise SimulationError(f"the FDI's gust_states is {cfg.fdi.gust_states} but the functions are generated "
-                                  f"with{'' if fs.registry.gusts else 'out'} the gust states: FunctionSet(..., "
-                                  f"gusts={cfg.fdi.gust_states})")
+        if cfg.fdi is not None:
+            try:
+                check_structure(cfg.fdi, fs.registry)
+            except FdiSettingsError as exc:
+                raise SimulationError(str(exc)) from None
         if vaneless and cfg.control_source == "measurement":
             raise SimulationError("control_source 'measurement' needs measured alpha and beta: the vane-less set "
                                   "has none (fly on the FDI's estimate)")
