@@ -377,6 +377,18 @@ def test_two_worker_campaign_failing_run_resume_and_summary(spec, tmp_path, caps
     assert main(["campaign", "summarize", str(out)]) == 0
     assert "| da1 | lock | 2 |" in (out / "summary.md").read_text()
 
+    # a case with a new key added to the file: resume flies it alone, the earlier rows hold nothing there
+    spec.write_text(spec.read_text() + '[[cases]]\n"fdi.trigger" = 0.02\n')
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "2", "--resume", "--no-progress"]) == 0
+    assert "2 runs flown" in capsys.readouterr().out
+    grown = pd.read_parquet(out / "results.parquet")
+    assert grown["run_id"].nunique() == 8 and grown["fdi.trigger"].notna().sum() == 2
+    assert set(grown["run_id"]) > set(again["run_id"])
+    # a table with another campaign's columns is still refused
+    pq.write_table(pq.read_table(out / "results.parquet").drop(["isolation"]), out / "results.parquet")
+    assert main(["campaign", str(spec), "--out", str(out), "--resume", "--no-progress"]) == 2
+    assert "its columns are not this campaign's" in capsys.readouterr().err
+
 
 def _table():
     """A hand-made results table: four da1 locks, two dr hardovers, one fault-free run, one failed run."""

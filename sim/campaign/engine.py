@@ -575,21 +575,28 @@ class ResultsStore:
     def __init__(self, out: Path, columns: list[str], column_types: dict):
         self.out = out
         self.columns = columns
+        self.axes = set(column_types)
         self.schema = arrow_schema(columns, column_types)
         self.rows: list[dict] = []
         self.parquet = out / "results.parquet"
         self.csv = out / "results.csv"
 
     def load(self) -> set[str]:
-        """Read earlier results (``--resume``); the run ids already done."""
+        """Read earlier results (``--resume``); the run ids already done.
+
+        The earlier table may lack axis columns this campaign has (a grid or case added to the
+        file since): its rows did not set those keys, and hold nothing there.  Any other
+        difference in the columns is another campaign's table, or another version's."""
         import pyarrow.parquet as pq
 
         if self.parquet.exists():
             table = pq.read_table(self.parquet)
-            if table.column_names != self.columns:
+            old = table.column_names
+            added = [c for c in self.columns if c not in old]
+            if not set(old) <= set(self.columns) or not set(added) <= self.axes:
                 raise CampaignError(f"{self.parquet}: its columns are not this campaign's (another campaign's "
                                     "results, or a table written by another version of emmae?)")
-            self.rows = table.to_pylist()
+            self.rows = [{**dict.fromkeys(added), **r} for r in table.to_pylist()]
         self._write_parquet()
         self._rewrite_csv()
         return {r["run_id"] for r in self.rows}
