@@ -139,6 +139,12 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv, covaria
     only in rounding.  log det S = -2 log prod(1 / diag R), one logarithm
     per filter (the product stays in range for noise variances above 1e-100).
 
+    A decaying state (``am.decaying``, the rotational gusts: z_i' = -z_i / tau_i)
+    keeps its Euler factor 1 - Ts / tau_i while that is positive and 0 beyond:
+    over a step longer than tau_i (a bridged gap, a fast aircraft of small span)
+    Euler would overshoot through zero, and for Ts > 2 tau_i diverge; the
+    clamped step forgets the old value, as the exact exp(-Ts / tau_i) nearly does.
+
     Returns
     -------
     z_post, P_post, z_pred, r, S, loglik
@@ -150,6 +156,11 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv, covaria
     f, F = ca.substitute([am.f, am.F], subs_from, [z] + list(inputs))
     Phi = ca.SX.eye(n) + F * Ts
     z_pred = z + Ts * f
+    if am.decaying is not None:  # the rows of a decaying state hold its diagonal entry alone
+        for i in range(am.decaying.start, am.decaying.stop):
+            a = Phi[i, i]
+            z_pred[i] = ca.if_else(a > 0, z_pred[i], 0)
+            Phi[i, i] = ca.fmax(a, 0)
     P_pred = _symmetric(Phi @ P @ Phi.T + Q)
     if am.h_depends_on_inputs:  # h(z, u, V): the inputs of the step, as f's
         H, h = ca.substitute([am.H, am.h], subs_from, [z_pred] + list(inputs))
@@ -311,8 +322,9 @@ class Registry:
         per-step process noise variances Rw (5 states) and qd (the deflection
         state of each filter), the measurement noise variances Rv (5), the floor (diagonal
         covariances: the structural zeros are skipped in the generated code); with ``gusts``,
-        also the gusts' RMS sigma [rad/s], whose per-step variance sigma^2 (1 - (1 - Ts/tau)^2)
-        keeps the Euler-discretized Gauss-Markov process at RMS sigma.
+        also the gusts' RMS sigma [rad/s], whose per-step variance sigma^2 (1 - k^2), with the
+        step's factor k = max(1 - Ts/tau, 0) (:func:`ekf_step_expressions`), keeps the
+        discretized Gauss-Markov process at RMS sigma.
         """
         m, nu = len(self.output), len(self.surfaces)
         if kind == "emmae":
@@ -328,7 +340,7 @@ class Registry:
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
-        keep = 1 - Ts / gust_time_constants(self.aircraft, V) if self.gusts else ca.SX(0, 1)
+        keep = ca.fmax(1 - Ts / gust_time_constants(self.aircraft, V), 0) if self.gusts else ca.SX(0, 1)
         q_gust = sigma ** 2 * (1 - keep ** 2)
         zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0

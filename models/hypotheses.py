@@ -132,6 +132,9 @@ class AugmentedModel:
     h : casadi.SX
         y = h(z, ...): x (Eq. 18) for the paper's measurement set, the
         measurement model of :mod:`emmae.models.reduced` otherwise.
+    decaying : slice or None
+        The states whose dynamics are a pure decay z_i' = -z_i / tau_i(V) (the rotational
+        gusts), for the EKF cycle's discretization; None without them.
     """
 
     hypothesis: Hypothesis
@@ -142,6 +145,7 @@ class AugmentedModel:
     h: ca.SX
     u: ca.SX
     V: ca.SX
+    decaying: slice | None = None
 
     @property
     def F(self) -> ca.SX:
@@ -209,4 +213,5 @@ def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
         inputs.append(("dhat", dhat, known))
     if scaled:
         inputs.append(("lam", lam, Layout("lam", scaled.names, ("-",) * len(scaled))))
-    return AugmentedModel(hyp, z, state, inputs, f_z, h, model.u, model.V)
+    nx, ng = model.x.numel(), model.g.numel()
+    return AugmentedModel(hyp, z, state, inputs, f_z, h, model.u, model.V, slice(nx, nx + ng) if ng else None)

@@ -98,6 +98,32 @@ def test_one_bank_step_adds_the_gauss_markov_variance(gusty, aircraft):
     np.testing.assert_allclose(keep ** 2 * v + sigma ** 2 * (1 - keep ** 2), v, rtol=1e-15)
 
 
+def test_a_step_longer_than_the_gusts_correlation_time_forgets_them(gusty, aircraft):
+    """A bridged gap of 0.2 s at 40 m/s is 2-3 gust correlation times: the Euler factor 1 - Ts/tau
+    would be -1.0 to -1.7 (overshoot, and a negative process noise); clamped at 0 the gusts are
+    predicted at 0 with their stationary variance sigma^2, and every covariance stays positive."""
+    bank = gusty.function("emmae_bank")
+    sizes = gusty.bank_sizes()
+    st = FdiSettings()
+    sigma = np.array([0.2, 0.1, 0.15])
+    V, Ts = 40.0, 0.2
+    assert np.all(Ts * math.pi * V / (np.array([4, 4, 3]) * aircraft.b) > 2)
+    Z = np.concatenate([np.r_[0.01, 0.0, 0.0, 0.05, 0.0, 0.1, -0.1, 0.05, [0.0] * (n - 8)] for n in sizes])
+    P = np.concatenate([np.diag([0.01] * 5 + list(0.25 * sigma ** 2) + [0.003] * (n - 8)).ravel(order="F")
+                        for n in sizes])
+    out = bank(Z_prev=Z, P_prev=P, p_prior=np.full(6, 1 / 6), y=Z[:5], U=np.zeros((5, 6)), V=V, Ts=Ts,
+               Rw=np.array(st.Rw) * Ts, qd=np.full(6, st.q_delta * Ts), Rv=np.array(st.Rv), floor=st.floor,
+               gust_rms=sigma)
+    Zn, Pv = np.asarray(out["Z"]).ravel(), np.asarray(out["P"]).ravel()
+    oz = op = 0
+    for n in sizes:
+        Pk = Pv[op:op + n * n].reshape(n, n, order="F")
+        assert np.all(Zn[oz + 5:oz + 8] == 0.0)
+        np.testing.assert_allclose(np.diag(Pk)[5:8], sigma ** 2, rtol=1e-12)
+        assert np.all(np.linalg.eigvalsh(Pk) > 0)
+        oz, op = oz + n, op + n * n
+
+
 @pytest.fixture(scope="module")
 def flight_log(compiled, tmp_path_factory):
     """A 20 s closed-loop log with a da1 lock (a declaration and its removal)."""
