@@ -476,15 +476,17 @@ def main(argv=None):
                 row(f"C library in a C loop, {label}", f"{ns / 1000:.2f}", "us/step",
                     f"replay_example, best of 3 x 20 passes; max |dp| vs EmmaeFdi {dp:.1e} (12 digits printed)",
                     target=(1.7, "<= 1.7"))
-            # the filters with the rotational-gust states (8-9 states each), at gust_rms = 0: the same numbers
+            # the filters with the rotational-gust states (8-9 states each) and the turbulence meter's filter
+            # (in their step, on or off), at gust_rms = 0: the same numbers
             glib = Path(tmp) / "lib_gusts"
             generate_library(Registry(fs.aircraft, gusts=True), glib,
-                             FdiSettings(gust_states=True, gust_rms=(0.0, 0.0, 0.0)))
+                             FdiSettings(gust_states=True, gust_meter=True, gust_rms=(0.0, 0.0, 0.0)))
             shutil.copy(logf, glib / "log.csv")
             ns, dp = c_loop(glib, glib / "log.csv", "", p_py)
             if ns is not None:
                 row("C library in a C loop, gust states, portable", f"{ns / 1000:.2f}", "us/step",
-                    f"gust_states with gust_rms = 0; max |dp| vs EmmaeFdi without them {dp:.1e} (12 digits printed)")
+                    f"gust_states and gust_meter with gust_rms = 0; max |dp| vs EmmaeFdi without them {dp:.1e} "
+                    "(12 digits printed)")
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases, compiled_row

@@ -237,6 +237,8 @@ def _cmd_replay(args) -> int:
         st.first_confirm = args.first_confirm
     if args.gust_states:
         st.gust_states = True
+    if args.gust_meter:
+        st.gust_states = st.gust_meter = True
     st.validate()
     fs = _functions(args.aircraft, st.measurement, st.gust_states)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
@@ -468,6 +470,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gust-states", action="store_true",
                    help="filters that also estimate the rotational gusts, at the preset's gust_rms (severe "
                         "turbulence by default; README, Rotational gusts and the FDI)")
+    s.add_argument("--gust-meter", action="store_true",
+                   help="the gust states (implies --gust-states) at the preset's gust_rms times the level a "
+                        "turbulence meter measures in the log (gust_meter)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

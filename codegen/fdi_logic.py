@@ -42,6 +42,7 @@ from .fdi_settings import settings_names
 
 #: Largest finite double: ``fabs(x) <= DBL_MAX`` is false exactly for NaN and +-Inf.
 DBL_MAX = float(np.finfo(float).max)
+DBL_MIN = float(np.finfo(float).tiny)
 
 STATUS_PROCESSED, STATUS_SKIPPED, STATUS_TIME = 1, 0, -2
 
@@ -72,7 +73,7 @@ def logic_layout(n_surf: int) -> Blocks:
     return Blocks("logic", tuple((b, sizes[b]) for b in LOGIC_BLOCKS))
 
 
-def state_layout(sizes, n_surf: int, n_x: int = 5) -> Blocks:
+def state_layout(sizes, n_surf: int, n_x: int = 5, meter: int = 0, n_gust: int = 0) -> Blocks:
     """Blocks of the whole FDI state of a bank with filter state sizes ``sizes``.
 
     ``Z``/``P`` stacked corrected filter states and covariances (column-major),
@@ -83,11 +84,15 @@ def state_layout(sizes, n_surf: int, n_x: int = 5) -> Blocks:
     state, :meth:`StepBuilder.servo_deflections`), the logic blocks,
     ``t_last`` [s] and ``V_last`` [m/s] of the last processed sample, ``started``,
     ``pending`` (the deflection states await the first commands) and the
-    ``skipped`` count.
+    ``skipped`` count; with a turbulence meter of ``meter`` states (``gust_meter``),
+    also its state ``Zm``, covariance ``Pm``, the mean squares ``gust_ms`` of its
+    ``n_gust`` gust estimates [rad^2/s^2] and the time ``gust_t`` they have averaged [s].
     """
     nz, npp = sum(sizes), sum(n * n for n in sizes)
     head = (("Z", nz), ("P", npp), ("p", len(sizes)), ("xhat", n_x), ("dhat", n_surf), ("estimate", n_surf),
             ("servo", n_surf))
+    if meter:
+        head += (("Zm", meter), ("Pm", meter * meter), ("gust_ms", n_gust), ("gust_t", 1))
     tail = (("t_last", 1), ("V_last", 1), ("started", 1), ("pending", 1), ("skipped", 1))
     return Blocks("state", head + logic_layout(n_surf).blocks + tail)
 
@@ -339,12 +344,19 @@ class StepBuilder:
     n_gust : int
         Number of rotational-gust states each filter has after x (0, or 3 for a registry with
         ``gusts``): they start at 0 with the variance ``gust_rms`` ^ 2.
+    meter : (casadi.Function, callable), optional
+        With gust states: the no-fault filter's EKF cycle (``<model>_nf_ekf``) and the gusts'
+        correlation times [s] as a function of the airspeed, for the turbulence meter
+        (``gust_meter``, :meth:`meter_update`).
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
-                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0):
+                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0, meter=None):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
         self.n_gust = int(n_gust)
+        if meter is not None and not self.n_gust:
+            raise ValueError("a turbulence meter needs filters with gust states (n_gust > 0)")
+        self.meter = meter
         self.n_shared = 5 + self.n_gust  # states every filter has before its deflection state
         if servo is not None:
             tau, rate = (np.asarray(v, float).reshape(-1) for v in servo)
@@ -359,7 +371,8 @@ class StepBuilder:
         self.n_y = n_y
         self._x0 = state_from_measurement
         self.limits = None if limits is None else (np.asarray(limits[0], float), np.asarray(limits[1], float))
-        self.layout = state_layout(self.sizes, n_surf)
+        self.layout = state_layout(self.sizes, n_surf, meter=self.sizes[0] if meter is not None else 0,
+                                   n_gust=self.n_gust)
         self.logic_layout = logic_layout(n_surf)
         self.names = settings_names()
         self.settings = ca.SX.sym("settings", len(self.names))
@@ -390,32 +403,101 @@ class StepBuilder:
             o += n
         return ca.vertcat(*parts)
 
-    def _lower_sum(self, Pv):
-        """Sum of the lower triangles of the stacked covariances (the upper ones are the same entries)."""
+    def _lower_sum(self, Pv, sizes=None):
+        """Sum of the lower triangles of the stacked covariances (of filters with state sizes
+        ``sizes``, default the bank's; the upper ones are the same entries)."""
         terms, o = [], 0
-        for n in self.sizes:
+        for n in self.sizes if sizes is None else sizes:
             terms += [Pv[o + j * n + i] for j in range(n) for i in range(j, n)]
             o += n * n
         return sum(terms[1:], terms[0])
 
-    def _reinit_P(self, cond, Pv):
-        """The stacked covariances: P0 where ``cond`` holds, else ``Pv``; one select per entry of
-        each lower triangle, the upper triangle the same entries (the covariances are symmetric)."""
+    def _reinit_P(self, cond, Pv, sizes=None, gust_sd=None):
+        """The stacked covariances (of filters with state sizes ``sizes``, default the bank's): P0
+        where ``cond`` holds, else ``Pv``; one select per entry of each lower triangle, the upper
+        triangle the same entries (the covariances are symmetric).  The gust states' P0 is
+        ``gust_sd`` ^ 2 (default ``gust_rms`` ^ 2)."""
         s, parts, o = self.S, [], 0
-        for n in self.sizes:
+        if gust_sd is None:
+            gust_sd = [s[f"gust_rms_{i}"] for i in range(self.n_gust)]
+        for n in self.sizes if sizes is None else sizes:
             M = [[None] * n for _ in range(n)]
             for j in range(n):
                 for i in range(j, n):
                     v = Pv[o + j * n + i]
                     if i == j:
-                        p0 = (s["P0_state"] if i < 5 else s[f"gust_rms_{i - 5}"] ** 2 if i < self.n_shared
-                              else s["P0_delta"])
+                        p0 = s["P0_state"] if i < 5 else gust_sd[i - 5] ** 2 if i < self.n_shared else s["P0_delta"]
                         M[i][j] = ca.if_else(cond, p0, v)
                     else:
                         M[i][j] = M[j][i] = ca.if_else(cond, 0, v)
             parts += [M[i][j] for j in range(n) for i in range(n)]
             o += n * n
         return ca.vertcat(*parts)
+
+    def gust_sigma(self, X):
+        """The gusts' RMS the filters assume over a step from state ``X`` [rad/s]: ``gust_rms``, or
+        with ``gust_meter`` the meter's turbulence level lambda times ``gust_rms``, where
+
+            lambda^2 = sum_k (ms_k - floor_k^2) / sum_k (gain_k rms_k)^2,  0 <= lambda <= 1,
+
+        the least-squares level of the mean squares ms_k of the meter's gust estimates at the last
+        sample (``gust_ms``) over their calm-air floors (``gust_meter_floor``) and the part
+        ``gust_meter_gain`` of each axis's RMS they carry: the Dryden spectra of the three rotational
+        gusts all scale with the one turbulence intensity, so the axes share one level, set mostly
+        by the one the meter sees best (roll)."""
+        s = self.S
+        cap = [s[f"gust_rms_{i}"] for i in range(self.n_gust)]
+        if self.meter is None:
+            return ca.vertcat(*cap)
+        excess = sum(X["gust_ms"][i] - s[f"gust_meter_floor_{i}"] ** 2 for i in range(self.n_gust))
+        scale = sum((s[f"gust_meter_gain_{i}"] * cap[i]) ** 2 for i in range(self.n_gust))
+        level = ca.if_else(scale > 0, ca.fmin(ca.sqrt(ca.fmax(excess, 0) / ca.fmax(scale, DBL_MIN)), 1), 0)
+        on = s["gust_meter"] != 0
+        return ca.vertcat(*[ca.if_else(on, level * cap[i], cap[i]) for i in range(self.n_gust)])
+
+    def gust_sigma_function(self) -> ca.Function:
+        """:meth:`gust_sigma` as a function of the FDI state and the settings vector (inputs
+        ``state``, ``settings``; output ``gust_sigma`` [rad/s])."""
+        x = ca.SX.sym("state", len(self.layout))
+        return ca.Function("gust_sigma", [x, self.settings], [self.gust_sigma(self.layout.split(x))],
+                           ["state", "settings"], ["gust_sigma"])
+
+    def meter_update(self, X, y, u, dt, reinit, x0):
+        """The turbulence meter over one step: (Zm, Pm, gust_ms, gust_t) of the next state.
+
+        The meter is the no-fault filter with the gust states at the fixed RMS ``gust_rms``
+        (its own state and covariance, outside the Bayes test), fed the healthy deflections
+        ``u``.  ``gust_ms`` averages the squares of its gust estimates g over the time
+        ``gust_t`` averaged so far, then over the last ``gust_meter_tau``:
+
+            ms <- ms + a (g^2 - ms),  a = dt / (min(gust_t, tau) + dt),
+
+        the mean of every sample while gust_t < tau (so the level is the flight's within
+        seconds of the start, whatever the initial value), a first-order low-pass of time
+        constant tau after.  Both hold while a surface is suspected or declared (a surface
+        probability above the supervisor's ``trigger`` at the last sample: the no-fault model
+        is then not the flight's, and a fault's first moments, a large float's above all, would
+        read as strong gusts) and over a re-initialization (``reinit``: the first sample, a long
+        gap), where the meter restarts at the measurement's state ``x0``."""
+        ekf, tau = self.meter
+        s, n, ng = self.S, self.sizes[0], self.n_gust
+        V = X["V_last"]
+        sig = [s[f"gust_rms_{i}"] for i in range(ng)]
+        keep = ca.fmax(1 - dt / tau(V), 0)
+        Q = ca.diag(ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)],
+                               *[sig[i] ** 2 * (1 - keep[i] ** 2) for i in range(ng)]))
+        out = ekf.call({"z": X["Zm"], "P": ca.reshape(X["Pm"], n, n), "y": y, "u": u, "V": V, "Ts": dt, "Q": Q,
+                        "Rv": ca.diag(ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]))})
+        zm = ca.if_else(reinit, ca.vertcat(x0, ca.SX.zeros(ng)), out["z_post"])
+        Pm = self._reinit_P(reinit, ca.reshape(out["P_post"], n * n, 1), [n])
+        g = out["z_post"][5:5 + ng]
+        elapsed = X["gust_t"]
+        a = dt / (ca.fmin(elapsed, s["gust_meter_tau"]) + dt)
+        calm = _all([ca.logic_and(X["declared"][i] == 0, X["sp"][i] <= s["trigger"]) for i in range(self.N)])
+        hold = ca.logic_or(reinit, ca.logic_not(calm))
+        ms = X["gust_ms"]
+        ms_next = ca.vertcat(*[ca.if_else(hold, ms[i], ms[i] + a * (g[i] ** 2 - ms[i])) for i in range(ng)])
+        return zm, Pm, ms_next, ca.if_else(hold, elapsed, elapsed + dt), out["z_post"], out["P_post"]
 
     def _moved(self, Z, moved, value):
         """Z with the no-fault filter's state copied into the filter of surface ``moved`` and
@@ -474,6 +556,9 @@ class StepBuilder:
         parts["first"] = ca.SX(-1)
         parts["frozen"] = ca.SX(np.nan)
         parts["held"] = ca.SX(np.full(N, np.nan))
+        if self.meter is not None:  # until its first average, the meter's level is 1
+            parts["gust_ms"] = ca.vertcat(*[(s[f"gust_meter_gain_{i}"] * s[f"gust_rms_{i}"]) ** 2
+                                            + s[f"gust_meter_floor_{i}"] ** 2 for i in range(self.n_gust)])
         return lay.join(parts)
 
     def _bank_inputs_U(self, u_prev, X):
@@ -572,7 +657,7 @@ class StepBuilder:
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"], "gust_rms": ca.vertcat(*[s[f"gust_rms_{i}"] for i in range(self.n_gust)])}
+                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X)}
 
     def _deflection_noise(self, X, dt):
         """Per-step process noise of each filter's deflection state [rad^2]: ``q_delta`` dt,
@@ -601,18 +686,25 @@ class StepBuilder:
         m_first = ca.logic_and(valid, ca.logic_not(started))
         run = _all([valid, started, dt > 0])
         m_time = _all([valid, started, ca.logic_not(dt > 0)])
-        ok = _finite(ca.sum1(out["Z"]) + self._lower_sum(out["P"]) + ca.sum1(out["p"]))
         gap = dt > s["max_gap"]
         m_gap = ca.logic_and(run, gap)
+        m_reinit = ca.logic_or(m_first, m_gap)
+        x0 = self._start(y, V)
+        total = ca.sum1(out["Z"]) + self._lower_sum(out["P"]) + ca.sum1(out["p"])
+        if self.meter is not None:
+            zm, Pm, ms, m_t, zm_post, Pm_post = self.meter_update(X, y, served, dt, m_reinit, x0)
+            total = total + ca.sum1(zm_post) + self._lower_sum(ca.reshape(Pm_post, -1, 1), [self.sizes[0]])
+        ok = _finite(total)
         m_step = _all([run, ca.logic_not(gap), ok])
         m_proc = ca.logic_or(m_first, ca.logic_or(m_gap, m_step))
-        m_reinit = ca.logic_or(m_first, m_gap)
         u_init = ca.if_else(m_first, ca.SX.zeros(N), u)
         new = dict(X)
         # the next state of a processed sample (a binding commits it only when status is 1)
-        x0 = self._start(y, V)
+        if self.meter is not None:
+            new["Zm"], new["Pm"], new["gust_ms"], new["gust_t"] = zm, Pm, ms, m_t
         new["Z"] = ca.if_else(m_reinit, self._init_Z(x0, u_init), out["Z"])
-        new["P"] = self._reinit_P(m_reinit, out["P"])
+        sd = self.gust_sigma(X)  # a re-initialization starts the gusts at the RMS the filters assume
+        new["P"] = self._reinit_P(m_reinit, out["P"], gust_sd=[sd[i] for i in range(self.n_gust)])
         new["p"] = ca.if_else(m_reinit, X["p"], out["p"])
         new["xhat"] = ca.if_else(m_reinit, x0, out["xhat"])
         dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))

@@ -41,6 +41,12 @@ DEFAULT_RV = {"paper": SENSOR_RV, "vaneless": VANELESS_RV}
 #: RMS of the Dryden model's rotational gusts in severe turbulence (W20 = 45 kt) at 100 m for a
 #: 3.1 m span, p_g q_g r_g [rad/s]: the integrals of ``emmae.sim.wind.dryden_spectra`` at 20-40 m/s.
 SEVERE_GUST_RMS = (12.8 * DEG, 7.9 * DEG, 7.9 * DEG)
+#: The turbulence meter's calibration (``gust_meter``): the RMS of its gust estimates g_p g_q g_r in
+#: air without rotational gusts [rad/s], 3 % over the largest, and the part of a true gust RMS they
+#: carry above it, on the paper aircraft with the default sensors: ``benchmarks/gust_meter.py`` on
+#: ``sim/campaigns/tuning/gust-meter-calibration.toml`` (the fault-free circuit, seeds 21-22).
+GUST_METER_FLOOR = (0.0683911, 0.0414026, 0.0366676)  # 3.92, 2.37, 2.10 deg/s
+GUST_METER_GAIN = (0.652, 0.408, 0.127)
 
 
 class FdiSettingsError(ConfigurationError):
@@ -278,6 +284,22 @@ class FdiSettings:
                               "(their initial variance and process noise; default: severe turbulence at 100 m for "
                               "the paper aircraft's 3.1 m span, 12.8, 7.9, 7.9 deg/s); unused without gust_states",
                               ge=0, size=3)
+    gust_meter: bool = setting(False, "-", "beyond the paper",
+                               "with gust_states, the filters assume gust_rms times the turbulence level lambda "
+                               "(0-1) of a meter, a no-fault filter with the gust states at gust_rms: lambda^2 = "
+                               "sum_k (ms_k - floor_k^2) / sum_k (gain_k gust_rms_k)^2 from the mean squares ms_k "
+                               "of its gust estimates; off, the filters assume gust_rms throughout")
+    gust_meter_tau: float = setting(20.0, "s", "beyond the paper",
+                                    "time constant of the meter's mean squares (the mean of every sample "
+                                    "during the first gust_meter_tau of averaging); they hold while a surface is "
+                                    "suspected (p_i above the supervisor's trigger) or declared: the no-fault "
+                                    "meter is not the flight's model then", gt=0)
+    gust_meter_floor: tuple = setting(GUST_METER_FLOOR, "rad/s", "beyond the paper (calibrated in calm air)",
+                                      "RMS of the meter's gust estimates g_p g_q g_r in air without rotational gusts "
+                                      "(the sensors' noise seen through the meter)", ge=0, size=3)
+    gust_meter_gain: tuple = setting(GUST_METER_GAIN, "-", "beyond the paper (calibrated in turbulence)",
+                                     "the part of each rotational gust's RMS the meter's estimate carries above its "
+                                     "floor, g_p g_q g_r", ge=0, le=1, size=3)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,
     #: Sec. IV.B) or "vaneless" (rates and accelerometers).  It chooses the generated functions
     #: (``FunctionSet(..., measurement=...)``), so it is not a number of the C settings.
@@ -304,6 +326,9 @@ class FdiSettings:
             raise FdiSettingsError(f"FDI setting Rv is a vane set's ({'the paper' if tuple(self.Rv) == PAPER_RV else 'the default'}"
                                    f" rates and vanes) with the {self.measurement} measurement set: give your sensors' "
                                    "variances (FdiSettings.vaneless() has the simulated ones)")
+        if self.gust_meter and not self.gust_states:
+            raise FdiSettingsError("FDI setting gust_meter needs gust_states: the meter sets the RMS of the filters' "
+                                   "gust states (set gust_states = true)")
         for f in schema():
             v = get_path(self, f.path)
             if f.size > 1 and (not isinstance(v, (tuple, list)) or len(v) != f.size):

@@ -466,7 +466,9 @@ class Registry:
                         limits=(self.aircraft.surface_min, self.aircraft.surface_max), n_y=len(self.output),
                         state_from_measurement=x0,
                         probed=[n in lone for n in self.surfaces.names],
-                        servo=(self.aircraft.surface_tau, self.aircraft.surface_rate), n_gust=self.reduced.g.numel())
+                        servo=(self.aircraft.surface_tau, self.aircraft.surface_rate), n_gust=self.reduced.g.numel(),
+                        meter=(self._ekf_entry(self.emmae[0], "emmae").function,
+                               lambda V: gust_time_constants(self.aircraft, V)) if self.gusts else None)
         self._steps[kind] = b
         K = kind.upper()
         return [

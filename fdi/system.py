@@ -89,6 +89,7 @@ class FdiBinding(BankViews):
                 f"(floor x filters must stay below 1)")
         self.second_fault = bool(self.settings.second_fault) and kind == "emmae"
         self._settings_vector = np.array(settings_vector(self.settings))
+        self._gust_sigma = builder.gust_sigma_function() if builder.n_gust else None
 
     def _bind_views(self) -> None:
         st, lay = self._state, self.layout
@@ -194,6 +195,15 @@ class FdiBinding(BankViews):
     @property
     def skipped(self) -> int:
         return int(self._v_skipped[0])
+
+    @property
+    def gust_sigma(self) -> np.ndarray:
+        """RMS of the rotational gusts g_p g_q g_r the filters assume at the next sample [rad/s]:
+        ``gust_rms``, or with ``gust_meter`` the turbulence meter's level times it (empty without
+        ``gust_states``)."""
+        if self._gust_sigma is None:
+            return np.zeros(0)
+        return np.asarray(self._gust_sigma(self._state, self._settings_vector), float).ravel()
 
     def estimate(self, i: int) -> float:
         """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""

@@ -178,8 +178,9 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert load_campaign("paper-seeds").n_runs == 7 * 2 * 20
     nofault = load_campaign("nofault")
     # supervisor x preset in the paper's turbulence, both presets with rotational gusts, the defaults with
-    # the gust states in them, the vane-less set
-    assert nofault.n_runs == (2 * 2 + 2 + 1 + 1) * 20 and nofault.duration == 300.0
+    # the gust states in them at a fixed RMS and at the turbulence meter's level, the vane-less set
+    assert nofault.n_runs == (2 * 2 + 2 + 1 + 1 + 1) * 20 and nofault.duration == 300.0
+    assert {v["values"].get("fdi.gust_meter") for v in nofault.variants} == {None, True}
     rob = load_campaign("robustness")
     # locks: 5 surfaces x 8 values x (4 speeds straight + circuit) x 3 turbulences; sine and square floats
     # 5 x 4 periods x 3 amplitudes, hardovers 5 x 2, losses 5 x 3, each on both paths x 3 turbulences

@@ -152,6 +152,8 @@ def test_gust_states_of_zero_rms_change_no_number(aircraft, flight):
     fb, tb = replay(flight, gusty, st0)
     assert np.array_equal(ta, tb, equal_nan=True)
     assert fa.events == fb.events and fa.events
+    fm, tm = replay(flight, gusty, dataclasses.replace(st0, gust_meter=True))  # the meter's level x 0
+    assert np.array_equal(ta, tm, equal_nan=True) and fm.events == fa.events
     # with the default RMS the gusts are estimated and the numbers differ
     fc, tc = replay(flight, gusty, dataclasses.replace(st, gust_states=True))
     assert not np.array_equal(ta, tc, equal_nan=True)
@@ -180,6 +182,12 @@ def test_scenario_files_set_the_gust_states_and_their_rms():
     assert exc.value.key == "fdi.gust_rms"
     with pytest.raises(ScenarioFileError, match="gust_rms"):
         scenario_from_dict({**base, "fdi": {"gust_rms": [0.1, -0.05, 0.05]}})
+    sc = scenario_from_dict({**base, "fdi": {"gust_states": True, "gust_meter": True, "gust_meter_tau": 5.0}})
+    assert sc.config.fdi.gust_meter is True and sc.config.fdi.gust_meter_tau == 5.0
+    with pytest.raises((ScenarioFileError, FdiSettingsError), match="gust_meter needs gust_states"):
+        scenario_from_dict({**base, "fdi": {"gust_meter": True}})
+    with pytest.raises(ScenarioFileError, match="gust_meter_gain"):
+        scenario_from_dict({**base, "fdi": {"gust_states": True, "gust_meter_gain": [0.5, 1.5, 0.2]}})
 
 
 @pytest.fixture(scope="module")
@@ -210,21 +218,134 @@ def test_replay_with_gust_states(gusty_compiled, flight_log, flight, tmp_path):
     _, table = replay(flight, gusty_compiled, dataclasses.replace(FdiSettings(), gust_states=True))
     written = np.loadtxt(tmp_path / "g" / "fdi.csv", delimiter=",", skiprows=1, ndmin=2)
     np.testing.assert_allclose(written[:, 1:7], table[:, 1:7], rtol=0, atol=1e-9)
+    meter = emmae("replay", log, "--out", tmp_path / "m", "--gust-meter")
+    assert meter.returncode == 0, meter.stderr
+    _, table = replay(flight, gusty_compiled, dataclasses.replace(FdiSettings(), gust_states=True, gust_meter=True))
+    written_m = np.loadtxt(tmp_path / "m" / "fdi.csv", delimiter=",", skiprows=1, ndmin=2)
+    np.testing.assert_allclose(written_m[:, 1:7], table[:, 1:7], rtol=0, atol=1e-9)
+    assert not np.allclose(written_m[:, 1:7], written[:, 1:7], rtol=0, atol=1e-6)
 
 
 @needs_cc
-def test_the_two_bindings_agree_exactly_with_the_gust_states(gusty_compiled):
+@pytest.mark.parametrize("meter", [False, True], ids=["fixed-rms", "meter"])
+def test_the_two_bindings_agree_exactly_with_the_gust_states(gusty_compiled, meter):
     """The C library of the gust filters (``emmae codegen --library --gust-states``) against the Python
-    FDI on the same functions: a random log with gaps and bad samples, twitchy settings, random RMS."""
+    FDI on the same functions: a random log with gaps and bad samples, twitchy settings, random RMS,
+    with and without the turbulence meter (a short time constant, so its level moves)."""
     from emmae.fdi import CompiledFdi, EmmaeFdi
     from test_bindings import drive, random_log, twitchy_settings
 
-    rng = np.random.default_rng(77)
+    rng = np.random.default_rng(77 + meter)
     st = dataclasses.replace(twitchy_settings(rng, "emmae"), gust_states=True,
-                             gust_rms=tuple(rng.uniform(0.02, 0.3, 3)))
+                             gust_rms=tuple(rng.uniform(0.02, 0.3, 3)), gust_meter=meter,
+                             gust_meter_tau=float(rng.uniform(0.05, 2.0)))
     rows = random_log(rng, 1500)
     py, c = EmmaeFdi(gusty_compiled, st), CompiledFdi(gusty_compiled, st)
     a, b = drive(py, rows), drive(c, rows)
     for k, ((ra, sa, ea), (rb, sb, eb)) in enumerate(zip(a, b)):
         assert ra == rb and np.array_equal(sa, sb, equal_nan=True) and np.array_equal(ea, eb), k
     assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events] and len(py.events) >= 4
+
+
+# ------------------------------------------------------------------ the turbulence meter (gust_meter)
+def _meter_settings(**kw):
+    return dataclasses.replace(FdiSettings(), gust_states=True, **kw)
+
+
+def _level(ms, st):
+    """The meter's turbulence level by hand: lambda^2 = sum (ms - floor^2) / sum (gain rms)^2, in [0, 1]."""
+    f, g, c = (np.asarray(v) for v in (st.gust_meter_floor, st.gust_meter_gain, st.gust_rms))
+    scale = np.sum((g * c) ** 2)
+    return 0.0 if scale == 0 else min(math.sqrt(max(np.sum(ms - f ** 2), 0.0) / scale), 1.0)
+
+
+def test_the_filters_assume_the_meters_level_times_gust_rms(gusty):
+    """The RMS the step feeds the bank, against the level computed by hand: below the floors 0, above
+    the calibration 1 (gust_rms), off the settings' gust_rms, with gust_rms = 0 no NaN."""
+    import casadi as ca
+    from emmae.codegen.fdi_settings import settings_vector
+
+    b = gusty.step_builder()
+    x = ca.SX.sym("x", len(b.layout))
+    sigma = ca.Function("sigma", [x, b.settings], [b.gust_sigma(b.layout.split(x))])
+    rng = np.random.default_rng(5)
+    cases = [_meter_settings(gust_meter=True)] * 6 + [
+        _meter_settings(gust_meter=True, gust_rms=tuple(rng.uniform(0.01, 0.3, 3)),
+                        gust_meter_floor=tuple(rng.uniform(0, 0.1, 3)), gust_meter_gain=tuple(rng.uniform(0.05, 1, 3)))
+        for _ in range(20)]
+    for k, st in enumerate(cases):
+        f, g, c = (np.asarray(v) for v in (st.gust_meter_floor, st.gust_meter_gain, st.gust_rms))
+        ms = f ** 2 + (g * c) ** 2 * rng.uniform(-0.5, 1.5, 3) if k else f ** 2 + (g * c) ** 2  # k = 0: the start
+        state = np.zeros(len(b.layout))
+        state[b.layout.slice("gust_ms")] = ms
+        got = np.asarray(sigma(state, settings_vector(st))).ravel()
+        np.testing.assert_allclose(got, _level(ms, st) * c, rtol=1e-13, atol=1e-300)
+        off = np.asarray(sigma(state, settings_vector(dataclasses.replace(st, gust_meter=False)))).ravel()
+        assert np.array_equal(off, c)
+    state[b.layout.slice("gust_ms")] = [10.0, 10.0, 10.0]
+    assert np.asarray(sigma(state, settings_vector(_meter_settings(gust_meter=True, gust_rms=(0.0, 0.0, 0.0))))).ravel().tolist() == [0.0] * 3
+    state[b.layout.slice("gust_ms")] = [0.0, 0.0, 0.0]
+    assert np.asarray(sigma(state, settings_vector(_meter_settings(gust_meter=True)))).ravel().tolist() == [0.0] * 3
+
+
+def test_the_meter_is_the_no_fault_filter_at_gust_rms_and_its_mean_square_a_low_pass(gusty, flight):
+    """Meter off (the bank's no-fault filter then also flies gust_rms): the meter's state is the
+    no-fault filter's, bit for bit; its mean squares are ms + dt / (min(t, tau) + dt) (g^2 - ms)
+    with t the time averaged, held while a surface is suspected (p_i above the trigger) or declared
+    and over a long gap; before its first average its level is 1."""
+    from emmae.fdi import EmmaeFdi
+
+    st = _meter_settings(gust_meter_tau=2.0)
+    fdi = EmmaeFdi(FunctionSet(registry=gusty, backend="casadi"), st)
+    lay = fdi.layout
+    ms0 = np.asarray(fdi._state[lay.slice("gust_ms")]).copy()
+    assert _level(ms0, dataclasses.replace(st, gust_meter=True)) == pytest.approx(1.0, abs=1e-12)
+    rows = np.array(flight, dtype=float)
+    rows[300:, 0] += 0.5  # a gap longer than max_gap: the meter restarts, its mean squares hold
+    n_equal = n_held = 0
+    for k, row in enumerate(rows):
+        before = fdi._state.copy()
+        assert fdi.step(row[0], row[1:6], row[6], row[7:12])
+        after = fdi._state
+        ms_b, ms_a = before[lay.slice("gust_ms")], after[lay.slice("gust_ms")]
+        zm = after[lay.slice("Zm")]
+        if k == 0 or k == 300:
+            assert np.array_equal(ms_a, ms_b)
+            assert np.array_equal(zm[:5], row[1:6]) and np.all(zm[5:] == 0)
+            continue
+        if np.any(before[lay.slice("declared")]) or np.any(before[lay.slice("sp")] > st.supervisor.trigger):
+            assert np.array_equal(ms_a, ms_b)
+            n_held += 1
+            continue
+        assert np.array_equal(zm, after[lay.slice("Z")][:8])
+        dt = row[0] - before[lay.slice("t_last")][0]
+        elapsed = before[lay.slice("gust_t")][0]
+        a = dt / (min(elapsed, st.gust_meter_tau) + dt)
+        np.testing.assert_allclose(ms_a, ms_b + a * (zm[5:8] ** 2 - ms_b), rtol=1e-14)
+        assert after[lay.slice("gust_t")][0] == elapsed + dt
+        if n_equal == 0:  # the first average is the first sample's square, whatever came before
+            # ms + 1 (g^2 - ms) rounds twice, each within half an ulp of the larger of ms and g^2
+            assert np.all(np.abs(ms_a - zm[5:8] ** 2) <= 2 * np.finfo(float).eps * np.maximum(ms_b, zm[5:8] ** 2))
+        n_equal += 1
+    assert n_equal > 300 and n_held > 100  # the log's lock is declared for a while
+    assert elapsed > st.gust_meter_tau  # the low-pass was reached too
+
+
+def test_the_meter_measures_the_turbulence(compiled, gusty):
+    """Straight flights (the meter was calibrated on the circuit's seeds 21-22), two seeds each: after
+    90 s the level is below 0.25 without rotational gusts (severe linear gusts) and above 0.7 in
+    severe turbulence with them; the meter's filter never declares anything."""
+    from emmae.fdi import EmmaeFdi
+
+    fs = FunctionSet(registry=gusty, backend="casadi")
+    st = _meter_settings(gust_meter=True)
+    for seed in (1, 2):
+        for rot in (False, True):
+            r = Simulation(SimConfig(duration=90.0, turbulence="severe", rotational_gusts=rot, fdi=FdiSettings(),
+                                     seed=seed, reconfigure=False), compiled).run()
+            rows = r.data[:, [r.history.index[c] for c in r.history.replay_columns()]]
+            fdi = EmmaeFdi(fs, st)
+            for row in rows:
+                fdi.step(row[0], row[1:6], row[6], row[7:12])
+            level = _level(fdi._state[fdi.layout.slice("gust_ms")], st)
+            assert (level > 0.7) if rot else (level < 0.25), (seed, rot, level)
