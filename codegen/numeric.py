@@ -14,6 +14,11 @@ import tempfile
 import warnings
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: concurrent builds of one library both build it (each by atomic rename)
+    fcntl = None
+
 import casadi as ca
 import numpy as np
 
@@ -42,25 +47,37 @@ def _file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _intact(so: Path, side: Path) -> bool:
+    try:
+        return so.exists() and side.exists() and side.read_text().strip() == _file_digest(so)
+    except OSError:
+        return False
+
+
 def cached_build(so: Path, build) -> Path:
     """A cached shared library, built by ``build(so)`` when it is missing or damaged.
 
     The digest of every library built is kept beside it (``<name>.sha256``); a
     library whose bytes no longer match it (cut short, overwritten) is rebuilt
     before anything loads it, since loading a damaged shared object can crash
-    the process.
+    the process.  Processes that need the same missing library (campaign or
+    test workers) build it once: the build holds an exclusive lock on
+    ``<name>.lock`` (where the platform has ``fcntl``), and the others wait for
+    it and then find the library intact.
     """
     side = so.with_name(so.name + ".sha256")
-    if so.exists() and side.exists():
-        try:
-            if side.read_text().strip() == _file_digest(so):
-                return so
-        except OSError:
-            pass
-    build(so)
-    tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
-    tmp.write_text(_file_digest(so) + "\n")
-    os.replace(tmp, side)
+    if _intact(so, side):
+        return so
+    so.parent.mkdir(parents=True, exist_ok=True)
+    with open(so.with_name(so.name + ".lock"), "a") as lock:
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if _intact(so, side):
+            return so
+        build(so)
+        tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+        tmp.write_text(_file_digest(so) + "\n")
+        os.replace(tmp, side)
     return so
 
 

@@ -242,7 +242,36 @@ def test_compiled_fdi_library_is_built_once(compiled, tmp_path):
     mtime = a.stat().st_mtime_ns
     b = compiled_fdi_library(compiled.registry, tmp_path)
     assert a == b and b.stat().st_mtime_ns == mtime
-    assert sorted(p.name for p in tmp_path.iterdir()) == [a.name, a.name + ".sha256"]  # the library and its digest
+    # the library, the lock its builds take and its digest
+    assert sorted(p.name for p in tmp_path.iterdir()) == [a.name, a.name + ".lock", a.name + ".sha256"]
+
+
+def test_concurrent_builds_of_one_library_build_it_once(tmp_path):
+    """Two workers that need the same missing library: one builds it, the other waits on the lock
+    and loads what the first built (both start together and the build takes a while)."""
+    import threading
+    import time
+
+    from emmae.codegen.numeric import cached_build
+
+    so, builds, start = tmp_path / "libx.so", [], threading.Barrier(2)
+
+    def build(target):
+        builds.append(threading.get_ident())
+        time.sleep(0.5)
+        target.write_bytes(b"built once")
+
+    def worker(out):
+        start.wait()
+        out.append(cached_build(so, build))
+
+    got = []
+    threads = [threading.Thread(target=worker, args=(got,)) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(builds) == 1 and got == [so, so] and so.read_bytes() == b"built once"
 
 
 def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
