@@ -334,7 +334,7 @@ def test_the_meter_is_the_no_fault_filter_at_gust_rms_and_its_mean_square_a_low_
 def test_the_meter_measures_the_turbulence(compiled, gusty):
     """Straight flights (the meter was calibrated on the circuit's seeds 21-22), two seeds each: after
     90 s the level is below 0.25 without rotational gusts (severe linear gusts) and above 0.7 in
-    severe turbulence with them; the meter's filter never declares anything."""
+    severe turbulence with them."""
     from emmae.fdi import EmmaeFdi
 
     fs = FunctionSet(registry=gusty, backend="casadi")
