@@ -346,8 +346,8 @@ class StepBuilder:
         ``gusts``): they start at 0 with the variance ``gust_rms`` ^ 2.
     meter : (casadi.Function, callable), optional
         With gust states: the no-fault filter's EKF cycle (``<model>_nf_ekf``) and the gusts'
-        correlation times [s] as a function of the airspeed, for the turbulence meter
-        (``gust_meter``, :meth:`meter_update`).
+        per-step process noise as a function of their RMS, the step and the airspeed
+        (:meth:`Registry.gust_noise`), for the turbulence meter (``gust_meter``, :meth:`meter_update`).
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
@@ -479,13 +479,11 @@ class StepBuilder:
         is then not the flight's, and a fault's first moments, a large float's above all, would
         read as strong gusts) and over a re-initialization (``reinit``: the first sample, a long
         gap), where the meter restarts at the measurement's state ``x0``."""
-        ekf, tau = self.meter
+        ekf, gust_noise = self.meter
         s, n, ng = self.S, self.sizes[0], self.n_gust
         V = X["V_last"]
-        sig = [s[f"gust_rms_{i}"] for i in range(ng)]
-        keep = ca.fmax(1 - dt / tau(V), 0)
-        Q = ca.diag(ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)],
-                               *[sig[i] ** 2 * (1 - keep[i] ** 2) for i in range(ng)]))
+        sig = ca.vertcat(*[s[f"gust_rms_{i}"] for i in range(ng)])
+        Q = ca.diag(ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)], gust_noise(sig, dt, V)))
         out = ekf.call({"z": X["Zm"], "P": ca.reshape(X["Pm"], n, n), "y": y, "u": u, "V": V, "Ts": dt, "Q": Q,
                         "Rv": ca.diag(ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]))})
         zm = ca.if_else(reinit, ca.vertcat(x0, ca.SX.zeros(ng)), out["z_post"])

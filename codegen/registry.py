@@ -313,6 +313,13 @@ class Registry:
                           ["z_post", "P_post", "z_pred", "r", "S", "loglik"])
         return Entry(fname, fun, f"one EKF cycle (Sec. IV.C steps 1-5), hypothesis {hyp.name}", group)
 
+    def gust_noise(self, sigma, Ts, V):
+        """Per-step process noise of the gust states [rad^2/s^2]: sigma^2 (1 - k^2) with
+        k = max(1 - Ts/tau, 0), tau the gusts' correlation times at airspeed ``V`` [s], which keeps
+        the discretized Gauss-Markov process at RMS ``sigma`` [rad/s] (:func:`ekf_step_expressions`)."""
+        keep = ca.fmax(1 - Ts / gust_time_constants(self.aircraft, V), 0)
+        return sigma ** 2 * (1 - keep ** 2)
+
     def _bank_entry(self, kind: str) -> Entry:
         """One step of a whole filter bank and the Bayes test, Eqs. (23)-(24).
 
@@ -340,8 +347,7 @@ class Registry:
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
-        keep = ca.fmax(1 - Ts / gust_time_constants(self.aircraft, V), 0) if self.gusts else ca.SX(0, 1)
-        q_gust = sigma ** 2 * (1 - keep ** 2)
+        q_gust = self.gust_noise(sigma, Ts, V) if self.gusts else ca.SX(0, 1)
         zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
@@ -468,7 +474,7 @@ class Registry:
                         probed=[n in lone for n in self.surfaces.names],
                         servo=(self.aircraft.surface_tau, self.aircraft.surface_rate), n_gust=self.reduced.g.numel(),
                         meter=(self._ekf_entry(self.emmae[0], "emmae").function,
-                               lambda V: gust_time_constants(self.aircraft, V)) if self.gusts else None)
+                               self.gust_noise) if self.gusts else None)
         self._steps[kind] = b
         K = kind.upper()
         return [
