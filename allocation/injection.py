@@ -32,11 +32,15 @@ class InjectionError(ConfigurationError):
 class InjectionSettings:
     """Null-space injection: ``amplitude_deg`` [deg] on each direction's largest surface,
     one sine per null-space direction at ``frequencies_hz`` [Hz] (cycled when there are
-    more directions than frequencies), from ``start`` [s] on."""
+    more directions than frequencies), from ``start`` [s] on; with ``pause`` (the default), none
+    while the FDI excites or has declared a surface: the supervisor's own excitation then probes,
+    and a failed surface does not follow its share of the pattern, so the moments no longer
+    cancel and the other hypotheses see a disturbance (README, "Diagnosis beyond the paper")."""
 
     amplitude_deg: float = 1.0
     frequencies_hz: tuple = (0.8, 1.3)
     start: float = 0.0
+    pause: bool = True
 
     def validate(self) -> None:
         a = self.amplitude_deg
@@ -51,6 +55,8 @@ class InjectionSettings:
         s = self.start
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s >= 0):
             raise InjectionError(f"injection start must be a number >= 0, got {s!r}")
+        if not isinstance(self.pause, bool):
+            raise InjectionError(f"injection pause must be true or false, got {self.pause!r}")
 
 
 class NullSpaceInjection:
@@ -74,6 +80,10 @@ class NullSpaceInjection:
         f = self.settings.frequencies_hz
         self.omega = np.array([2 * math.pi * float(f[k % len(f)]) for k in range(N.shape[1])])
         self.amplitude = float(self.settings.amplitude_deg) * DEG
+
+    def paused(self, excited, declared) -> bool:
+        """Whether the injection pauses, given the FDI's ``excited`` and ``declared`` flags."""
+        return bool(self.settings.pause) and (bool(np.any(excited)) or bool(np.any(declared)))
 
     def offset(self, t: float) -> np.ndarray:
         """Preferred-deflection offset [rad] at time ``t`` [s] (zero before ``start``)."""

@@ -376,7 +376,8 @@ def _run(sim, P) -> tuple:
         reconfigure=cfg.reconfigure, healthy=allocator.settings.failed_command == "healthy",
         has_faults=bool(act.faults.faults), substeps=plant.substeps, n_waypoints=len(wps),
         laps=0 if guidance is None else guidance.laps, fdi_nstate=0 if fdi is None else len(fdi.layout),
-        n_filters=0 if fdi is None else fdi.n_filters, event_capacity=EVENT_CAPACITY, prefer=inject is not None)))
+        n_filters=0 if fdi is None else fdi.n_filters, event_capacity=EVENT_CAPACITY, prefer=inject is not None,
+        pause=inject is not None and inject.settings.pause)))
     ss = sensors.settings
     bind("par", named(lib.par, dict(
         Ts=Ts, W20=wind.w20, span=wind.span, V_min=plant.V_min, theta_max=plant.theta_max, bias_V=ss.bias_V,
@@ -402,7 +403,7 @@ def _run(sim, P) -> tuple:
     if has_fdi:
         fl = fdi.layout
         cols.update({f"fdi_{b}": fl.slice(b if b != "sp" else "sp").start for b in
-                     ("p", "sp", "filtered", "declared", "estimate", "xhat", "first", "skipped")})
+                     ("p", "sp", "filtered", "declared", "excited", "estimate", "xhat", "first", "skipped")})
     for name, (a, b) in (("state_position", ("pn", "pd")), ("state_euler", ("phi", "psi")), ("state_rates", ("p", "r"))):
         block = SIXDOF_STATE.range(a, b)
         if block.stop - block.start != 3:
@@ -495,7 +496,10 @@ def _run(sim, P) -> tuple:
             if rc == _EVENTS:
                 drain()
             elif rc in (_FALLBACK_MAIN, _FALLBACK_TWIN):
-                pref = slots["pref_step"][k - k0] if inject is not None else allocator.delta_pref
+                if inject is None or (has_fdi and inject.paused(F[fl.slice("excited")], F[fl.slice("declared")])):
+                    pref = allocator.delta_pref
+                else:
+                    pref = slots["pref_step"][k - k0]
                 delta = allocator._solve_exact(qp_v.copy(), qp_lb.copy(), qp_ub.copy(), pref)
                 qp_delta[:] = np.minimum(np.maximum(delta, qp_lb), qp_ub)
                 pending[0] = 1.0 if rc == _FALLBACK_MAIN else 2.0

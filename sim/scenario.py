@@ -52,7 +52,7 @@ _FAULT_KEYS = {
     "direction": int, "factor": float,
 }
 _GUIDANCE_KEYS = {"laps": int, "radius": float, "waypoints": list}
-_INJECTION_KEYS = {"amplitude_deg": float, "frequencies_hz": list, "start": float}
+_INJECTION_KEYS = {"amplitude_deg": float, "frequencies_hz": list, "start": float, "pause": bool}
 _TOP = {"name", "description", "simulation", "fdi", "faults", "guidance", "metrics", "injection"}
 _METRIC_KEYS = {"probabilities": str}
 

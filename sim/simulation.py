@@ -560,7 +560,11 @@ class Simulation:
                 v, thr = autopilot.step(x_ctrl, V_meas, nav, shortfall)
                 if fdi is not None and cfg.reconfigure:
                     fdi.apply_to(allocator)
-                res = allocator.allocate(v, alloc_prev, prefer=None if inject is None else inject.offset(t))
+                if inject is None or (fdi is not None and inject.paused(fdi.excited, fdi.declared)):
+                    offset = None
+                else:
+                    offset = inject.offset(t)
+                res = allocator.allocate(v, alloc_prev, prefer=offset)
                 alloc_prev = res.command  # what the servos were told: the next step's rate windows
                 shortfall = res.residual
                 exc = fdi.excitation(t) if fdi is not None else np.zeros(N)

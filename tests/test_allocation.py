@@ -307,10 +307,21 @@ def test_injection_signal_is_one_sine_per_direction():
     np.testing.assert_allclose(inj.offset(t), want, atol=1e-15)
 
 
+def test_injection_pauses_only_when_asked_while_a_surface_is_excited_or_declared():
+    from emmae.allocation import InjectionSettings, NullSpaceInjection
+
+    N = np.array([[1.0], [-1.0], [0.0], [0.0], [0.0]])
+    on, off = NullSpaceInjection(N), NullSpaceInjection(N, InjectionSettings(pause=False))  # paused by default
+    quiet, one = np.zeros(5), np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    assert not on.paused(quiet, quiet)
+    assert on.paused(one, quiet) and on.paused(quiet, one)
+    assert not off.paused(one, one)
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(amplitude_deg=-1.0), "amplitude_deg"), (dict(amplitude_deg=math.nan), "amplitude_deg"),
     (dict(frequencies_hz=()), "frequencies_hz"), (dict(frequencies_hz=(1.0, 1.0)), "differ"),
-    (dict(frequencies_hz=(0.0,)), "frequencies_hz"), (dict(start=-1.0), "start"),
+    (dict(frequencies_hz=(0.0,)), "frequencies_hz"), (dict(start=-1.0), "start"), (dict(pause=1), "pause"),
 ])
 def test_bad_injection_settings_are_typed_errors(kw, match):
     from emmae.allocation import InjectionError, InjectionSettings

@@ -132,6 +132,13 @@ def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds
     assert load_campaign(here / "mixing-check-paper.toml").n_runs == 6 * 2 * 2 * 20
     assert load_campaign(here / "trigger-paper.toml").n_runs == 2 * 3 * 20
     assert load_campaign(here / "trigger-robustness.toml").n_runs == 3 * per_seed
+    pause = load_campaign(here / "injection-pause-robustness.toml")
+    assert pause.seeds == (1, 1) and pause.n_runs == 2 * per_seed
+    assert {v["values"]["injection.pause"] for v in pause.variants} == {True, False}
+    assert load_campaign(here / "injection-pause-paper.toml").n_runs == 3 * 3 * 20
+    assert load_campaign(here / "injection-pause-nofault.toml").n_runs == 2 * 2 * 20
+    unpaused = load_campaign(here / "injection-check-robustness.toml")
+    assert {v["values"]["injection.pause"] for v in unpaused.variants} == {False}  # flown before the pause
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):

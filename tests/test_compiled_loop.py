@@ -102,10 +102,25 @@ def test_blocks_and_event_drains_resume_where_they_stopped(compiled, monkeypatch
 
 def test_injection_measurement_control_and_estimate_commands(compiled):
     faults = FaultSchedule([Fault("da1", "lock", 4.0, 14.0, value=3 * DEG)])
-    cfg = SimConfig(duration=18.0, seed=8, faults=faults, fdi=FdiSettings(), injection=InjectionSettings(),
+    cfg = SimConfig(duration=18.0, seed=8, faults=faults, fdi=FdiSettings(), injection=InjectionSettings(pause=False),
                     control_source="measurement", allocator=AllocatorSettings(failed_command="estimate"),
                     steady_wind=(2.0, -1.0, 0.0), turbulence="severe", rotational_gusts=False, substeps=2)
     assert_same_run(cfg, compiled)
+
+
+def test_injection_paused_by_the_fdi(compiled):
+    """The pause reads the FDI's excited and declared flags of the step in both engines, the exact
+    fallback's preferred deflection included (OSQP stopped after two iterations)."""
+    s = AllocatorSettings()
+    faults = FaultSchedule([Fault("de1", "lock", 3.0, 11.0, value=4 * DEG)])
+    cfg = SimConfig(duration=14.0, seed=3, faults=faults, fdi=FdiSettings(), turbulence="moderate",
+                    injection=InjectionSettings(), allocator=dataclasses.replace(s, osqp={**s.osqp, "max_iter": 2}))
+    a, _ = assert_same_run(cfg, compiled)
+    assert any(e.kind == "declared" and e.surface == "de1" for e in a.events)
+    cfg.injection = InjectionSettings(pause=False)
+    b = _fly(cfg, compiled, "compiled")
+    k = np.searchsorted(a.t, 3.0)
+    assert np.array_equal(a.data[:k], b.data[:k]) and not np.array_equal(a["cmd_da1"], b["cmd_da1"])
 
 
 def test_mmae_bank_and_no_fdi(compiled):

@@ -197,6 +197,34 @@ def test_null_space_injection_isolates_a_near_trim_lock_sooner_at_no_flight_cost
         assert abs(a["altitude_m"] - b["altitude_m"]) < 0.1
 
 
+def test_paused_injection_does_not_hand_a_fast_float_to_its_twin(compiled):
+    """de1 floating as a +-5 deg square wave of 1 s period, straight and level in moderate and
+    severe turbulence (robustness's case), seeds 1-4: with the injection running on through the
+    fault, the elevators' null-space pattern no longer cancels (de1 does not follow its share) and
+    most runs isolate or declare de2 for a while; paused while the FDI excites or has declared a
+    surface, none of the 8 runs does."""
+    import tomllib
+    from importlib import resources
+
+    from emmae.sim.runner import run_scenario
+    from emmae.sim.scenario import scenario_from_dict
+
+    path = resources.files("emmae.sim").joinpath("campaigns", "bases", "robustness-straight.toml")
+    raw = tomllib.loads(path.read_text())
+    raw["faults"][0] = dict(surface="de1", kind="float_square", start=20.0, end=50.0, low_deg=-5.0, high_deg=5.0,
+                            period=1.0)
+    false = {False: [], True: []}
+    for pause in (False, True):
+        for turbulence in ("moderate", "severe"):
+            for seed in (1, 2, 3, 4):
+                raw["simulation"]["turbulence"] = turbulence
+                sc = scenario_from_dict(dict(raw, injection=dict(amplitude_deg=1.0, pause=pause)), str(path))
+                _, result, m = run_scenario(sc, seed=seed, functions=compiled)
+                false[pause].append(m["false_alarm_time"])
+    assert all(f == 0.0 for f in false[True]), false
+    assert sum(f > 0.0 for f in false[False]) >= 4, false
+
+
 def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled):
     """dr locked at -1 deg (near trim, where the autopilot commands about what the stuck rudder
     does) in calm air, seeds 1-5: with the default probe every seed isolates it (p_dr > 0.9)

@@ -49,10 +49,10 @@ static const char *const SLOT_NAMES = SLOTS(SLOT_NAME);
 /* cfg: integer settings (as doubles), in this order */
 enum { C_N, C_K0, C_K1, C_N_STEPS, C_HAS_FDI, C_TURB, C_ROTATIONAL, C_VANELESS, C_ESTIMATE, C_RECONFIGURE,
        C_HEALTHY, C_HAS_FAULTS, C_SUBSTEPS, C_N_WP, C_LAPS, C_FDI_NSTATE, C_NFILT, C_EV_CAP, C_PREFER,
-       C_COUNT };
+       C_PAUSE, C_COUNT };
 static const char *const CFG_NAMES =
     "N k0 k1 n_steps has_fdi turbulence rotational vaneless estimate reconfigure healthy has_faults "
-    "substeps n_waypoints laps fdi_nstate n_filters event_capacity prefer";
+    "substeps n_waypoints laps fdi_nstate n_filters event_capacity prefer pause";
 /* par: real parameters */
 enum { P_TS, P_W20, P_SPAN, P_V_MIN, P_THETA_MAX, P_BIAS_V, P_SIGMA_V, P_SIG_ATT, P_SIG_POS, P_SIG_CLIMB,
        P_THRUST_MAX, P_THRUST_FAC, P_V_REF, P_H_REF, P_PSI_REF, P_RADIUS, P_CERT_TOL, P_RHO, P_COUNT };
@@ -61,11 +61,11 @@ static const char *const PAR_NAMES =
     "thrust_factor V_ref h_ref psi_ref radius certificate_tol rho";
 /* cols: column offsets of the time-history row and of the FDI state's blocks */
 enum { L_NCOL, L_T, L_STATE, L_AIR, L_Y, L_YV, L_CMD, L_TRUE, L_EXC, L_V, L_THR, L_THRUST, L_WIND, L_REF, L_GUST,
-       L_F_P, L_F_SP, L_F_FILT, L_F_DEC, L_F_EST, L_F_XHAT, L_F_FIRST, L_F_SKIPPED, L_S_POS, L_S_EULER, L_S_RATES,
-       L_COUNT };
+       L_F_P, L_F_SP, L_F_FILT, L_F_DEC, L_F_EXC, L_F_EST, L_F_XHAT, L_F_FIRST, L_F_SKIPPED, L_S_POS, L_S_EULER,
+       L_S_RATES, L_COUNT };
 static const char *const COL_NAMES =
     "ncol t state air y y_V cmd true exc v throttle thrust wind ref gust "
-    "fdi_p fdi_sp fdi_filtered fdi_declared fdi_estimate fdi_xhat fdi_first fdi_skipped "
+    "fdi_p fdi_sp fdi_filtered fdi_declared fdi_excited fdi_estimate fdi_xhat fdi_first fdi_skipped "
     "state_position state_euler state_rates"; /* and where pn, phi and p start in the 6-DOF state */
 /* counters: persistent loop state */
 enum { K_K, K_PHASE, K_DEGRADED, K_N_EVENTS, K_WP_INDEX, K_WP_LAP, K_STOP_K, K_COUNT };
@@ -283,10 +283,24 @@ static int phase_sense(emmae_loop *L, long k) {
     return -1;
 }
 
+/* The QP's linear term of step k: with the injection's offset unless there is none or it pauses
+   (pause: while the FDI excites or has declared a surface; NullSpaceInjection.paused is the Python
+   engine's, and tests/test_compiled_loop.py flies both engines to the same numbers). */
+static const double *step_q0(emmae_loop *L, long k) {
+    int N = CFG(C_N), i;
+    if (!CFG(C_PREFER)) return SL(q0);
+    if (CFG(C_PAUSE) && CFG(C_HAS_FDI)) {
+        const double *dec = SL(fdi_state) + COL(L_F_DEC), *exc = SL(fdi_state) + COL(L_F_EXC);
+        for (i = 0; i < N; i++)
+            if (dec[i] != 0.0 || exc[i] != 0.0) return SL(q0);
+    }
+    return SL(q0_step) + (k - CFG(C_K0)) * N;
+}
+
 /* The main QP (phase 0 -> 1). */
 static int phase_allocate(emmae_loop *L, long k) {
     int N = CFG(C_N), i, nfixed = 0;
-    const double *q0 = CFG(C_PREFER) ? SL(q0_step) + (k - CFG(C_K0)) * N : SL(q0);
+    const double *q0 = step_q0(L, k);
     if (!isfinite(L->v[0] + L->v[1] + L->v[2])) {
         SL(counters)[K_STOP_K] = (double)k;
         for (i = 0; i < 3; i++) SL(qp_v)[i] = L->v[i];
@@ -326,7 +340,7 @@ static int phase_allocate(emmae_loop *L, long k) {
 static int phase_twin(emmae_loop *L, long k) {
     int N = CFG(C_N), i, any = 0;
     double nofix[MAXN], tq[MAXN], tl[MAXN], tu[MAXN];
-    const double *q0 = CFG(C_PREFER) ? SL(q0_step) + (k - CFG(C_K0)) * N : SL(q0);
+    const double *q0 = step_q0(L, k);
     for (i = 0; i < N; i++) { any |= L->fixed[i] != 0.0; nofix[i] = 0.0; L->ucmd[i] = L->delta[i]; }
     if (!any || !CFG(C_HEALTHY)) return -1;
     prepare(L, nofix, q0, tq, tl, tu, L->tlb, L->tub);
