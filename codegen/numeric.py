@@ -82,7 +82,9 @@ def cached_build(so: Path, build) -> Path:
 
 
 def compiled_library(registry: Registry, directory: str | Path | None = None) -> Path:
-    """Generate, compile (once, keyed by the C source's hash) and return the library path."""
+    """Generate, compile (once, keyed by the C source's hash) and return the library path of every
+    function of ``registry`` in one library, the C of ``emmae codegen`` (a :class:`FunctionSet`
+    compiles the registry's library units instead, each when it is first needed)."""
     directory = Path(directory) if directory is not None else cache_dir()
     with tempfile.TemporaryDirectory() as tmp:
         c_path, _ = generate_c(registry, tmp)
@@ -95,14 +97,23 @@ def compiled_library(registry: Registry, directory: str | Path | None = None) ->
 class FunctionSet:
     """The generated functions of one aircraft, ready to call.
 
+    With the compiled backend the functions come in library units
+    (:attr:`Registry.library_units`: the 6-DOF model, each bank kind's
+    hypotheses, bank and FDI step, ...), each compiled the first time one of
+    its functions is asked for and cached on disk by the hash of its C source.
+    A run that flies the EMMAE FDI compiles neither the MMAE bank nor the
+    second-fault hypotheses' Jacobians.
+
     Parameters
     ----------
     aircraft : Aircraft, str, Path or None
         An :class:`Aircraft`, a built-in name or a TOML path (default aircraft if None).
     backend : {"auto", "compiled", "casadi"}
-        ``auto`` compiles when a C compiler is present and works, and falls
-        back to the CasADi virtual machine (slower, same numbers) with a
-        warning otherwise; ``compiled`` raises :class:`CodegenError` instead.
+        ``auto`` compiles when a C compiler is present and works (the small
+        ``model`` unit is compiled at once to find out), and falls back to the
+        CasADi virtual machine (slower, same numbers) with a warning otherwise;
+        ``compiled`` raises :class:`CodegenError` instead, at construction or
+        when a unit first needed does not compile.
     registry : Registry, optional
         The registry to take the functions from (instead of ``aircraft``'s).
     measurement : {"paper", "vaneless"}
@@ -120,39 +131,73 @@ class FunctionSet:
             registry = Registry(ac, measurement=measurement, gusts=gusts)
         self.registry = registry
         self.aircraft = registry.aircraft
-        self.library: Path | None = None
-        if backend == "auto":
-            if find_compiler() is None:
-                warnings.warn("no C compiler found: using CasADi's virtual machine (slower)", RuntimeWarning)
-                backend = "casadi"
-            else:
-                try:
-                    self.library = compiled_library(registry)
-                    backend = "compiled"
-                except CodegenError as exc:
-                    first = str(exc).splitlines()[0]
-                    warnings.warn(f"the C compiler failed ({first}): using CasADi's virtual machine (slower)",
-                                  RuntimeWarning)
-                    backend = "casadi"
-        elif backend == "compiled":
-            self.library = compiled_library(registry)
-        self.backend = backend
         self._cache: dict[str, ca.Function] = {}
+        self._libraries: dict[str, Path | None] = {}  # unit -> its compiled library (None: not compiled)
+        self._unit_of = {n: u for u, names in registry.library_units.items() for n in names}
+        if backend == "auto" and find_compiler() is None:
+            warnings.warn("no C compiler found: using CasADi's virtual machine (slower)", RuntimeWarning)
+            backend = "casadi"
+        self._strict = backend == "compiled"  # a unit that does not compile raises (else: the VM, warned)
+        self.backend = "casadi" if backend == "casadi" else "compiled"
+        if self.backend == "compiled":
+            try:
+                self._load_unit("model", probe=True)
+            except CodegenError as exc:
+                if self._strict:
+                    raise
+                first = str(exc).splitlines()[0]
+                warnings.warn(f"the C compiler failed ({first}): using CasADi's virtual machine (slower)",
+                              RuntimeWarning)
+                self.backend = "casadi"
+
+    def _load_unit(self, unit: str, probe: bool = False) -> None:
+        """Compile (or find in the cache) and load the library of ``unit``; ``probe``: let a
+        :class:`CodegenError` through (the constructor's compiler check)."""
+        names = self.registry.library_units[unit]
+        fns = [self.registry.entries[n].function for n in names]
+        try:
+            loaded = _compile_functions(f"{self.registry.model_name}_{unit}", fns, None)
+        except CodegenError as exc:
+            if self._strict or probe:
+                raise
+            warnings.warn(f"the C compiler failed on {unit} ({str(exc).splitlines()[0]}): its functions run on "
+                          "CasADi's virtual machine (slower)", RuntimeWarning)
+            self._libraries[unit] = None
+            self._cache.update({n: self.registry.entries[n].function for n in names})
+            return
+        self._libraries[unit] = _LIBRARY_OF[names[0]]
+        self._cache.update(loaded)
+
+    def _full(self, name: str) -> str:
+        """``name`` with the model prefix."""
+        return name if name.startswith(self.registry.model_name + "_") else self.registry.name(name)
 
     def __getitem__(self, name: str) -> ca.Function:
-        full = name if name.startswith(self.registry.model_name + "_") else self.registry.name(name)
+        full = self._full(name)
         if full not in self._cache:
             if full not in self.registry.entries:
                 raise KeyError(f"no generated function {full!r}")
-            if self.backend == "compiled":
-                self._cache[full] = ca.external(full, str(self.library))
-            else:
+            if self.backend == "casadi":
                 self._cache[full] = self.registry.entries[full].function
+            else:
+                self._load_unit(self._unit_of[full])
         return self._cache[full]
+
+    def library_of(self, name: str) -> Path | None:
+        """The compiled library that holds the function ``name`` (full, or without the model prefix),
+        compiling its unit if needed; None with the CasADi backend.  The compiled closed loop calls
+        its C symbol directly."""
+        full = self._full(name)
+        self[full]
+        return self._libraries.get(self._unit_of[full]) if self.backend != "casadi" else None
+
+    def compiled_units(self) -> list[str]:
+        """The library units compiled (or found in the cache) and loaded so far, in the order they were."""
+        return [u for u, lib in self._libraries.items() if lib is not None]
 
     def __contains__(self, name: str) -> bool:
         """Whether the registry generates ``name`` (full, or without the model prefix)."""
-        full = name if name.startswith(self.registry.model_name + "_") else self.registry.name(name)
+        full = self._full(name)
         return full in self.registry.entries
 
     def fast(self, name: str, bind: dict | None = None) -> "FastFunction":

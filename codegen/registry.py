@@ -33,12 +33,23 @@ DEFAULT_MMAE_LEVELS = (0.0, 1.0 / 3.0, 2.0 / 3.0)
 
 @dataclass(frozen=True)
 class Entry:
-    """One generated function: its CasADi definition and a one-line description."""
+    """One generated function: its CasADi definition and a one-line description.
+
+    ``unit`` names the compiled library of :class:`~emmae.codegen.numeric.FunctionSet` that
+    holds it (default: its ``group``); a FunctionSet compiles a unit the first time one of
+    its functions is asked for.
+    """
 
     name: str
     function: ca.Function
     doc: str
     group: str
+    unit: str = ""
+
+    @property
+    def library_unit(self) -> str:
+        """The compiled library unit of this function: ``unit``, or ``group`` when it is empty."""
+        return self.unit or self.group
 
 
 def _dense_function(name, ins, outs, in_names, out_names) -> ca.Function:
@@ -383,7 +394,7 @@ class Registry:
         names = ["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"]
         fun = _dense_function(fname, ins, outs, names + (["gust_rms"] if self.gusts else []), out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
-        return Entry(fname, fun, doc, "bank")
+        return Entry(fname, fun, doc, "bank", unit=f"{kind}_bank")
 
     def _model_entries(self) -> list[Entry]:
         red, six = self.reduced, self.sixdof
@@ -447,6 +458,14 @@ class Registry:
             raise ConfigurationError(f"generated function names collide: {sorted({n for n in names if names.count(n) > 1})}")
         return entries
 
+    @cached_property
+    def library_units(self) -> dict[str, list[str]]:
+        """The entries' names by compiled library unit (:attr:`Entry.library_unit`), in entry order."""
+        out: dict[str, list[str]] = {}
+        for e in self.entries.values():
+            out.setdefault(e.library_unit, []).append(e.name)
+        return out
+
     def filter_names(self, kind: str = "emmae") -> list[str]:
         """One label per filter of a bank: ``nf``, the surface names (EMMAE) or ``<surface>@<lambda>`` (MMAE)."""
         if kind == "emmae":
@@ -476,16 +495,16 @@ class Registry:
                         meter=(self._ekf_entry(self.emmae[0], "emmae").function,
                                self.gust_noise) if self.gusts else None)
         self._steps[kind] = b
-        K = kind.upper()
+        K, unit = kind.upper(), f"{kind}_fdi"
         return [
             Entry(self.name(kind, "logic"), b.logic_function(self.name(kind, "logic")),
-                  f"{K} logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)", "fdi"),
+                  f"{K} logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)", "fdi", unit),
             Entry(self.name(kind, "init"), b.init_function(self.name(kind, "init")),
-                  f"initial {K} FDI state from the settings", "fdi"),
+                  f"initial {K} FDI state from the settings", "fdi", unit),
             Entry(self.name(kind, "step"), b.step_function(self.name(kind, "step")),
-                  f"one {K} FDI step: input checks, bank, Bayes test and logic", "fdi"),
+                  f"one {K} FDI step: input checks, bank, Bayes test and logic", "fdi", unit),
             Entry(self.name(kind, "excitation"), b.excitation_function(self.name(kind, "excitation")),
-                  f"{K} supervisor excitation at time t (Sec. VII.A)", "fdi"),
+                  f"{K} supervisor excitation at time t (Sec. VII.A)", "fdi", unit),
         ]
 
     def function(self, name: str) -> ca.Function:

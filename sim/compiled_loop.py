@@ -343,15 +343,12 @@ def _run(sim, P) -> tuple:
         raise SimulationError(f"engine 'compiled' flies at most {lib.max_surfaces} surfaces, got {N}")
     if len(reg.output) != 5:
         raise SimulationError("engine 'compiled' needs a measurement of 5 signals")
-    fns = {
-        "airdata": (fs["sixdof_airdata"], fs.library),
-        "plant": (fs[f"sixdof_{cfg.integrator}"], fs.library),
-    }
+    names = {"airdata": "sixdof_airdata", "plant": f"sixdof_{cfg.integrator}"}
     if reg.measurement != "paper":
-        fns["specific_force"] = (fs["sixdof_specific_force"], fs.library)
+        names["specific_force"] = "sixdof_specific_force"
     if fdi is not None:
-        fns["fdi_step"] = (fs[f"{fdi.kind}_step"], fs.library)
-        fns["fdi_excitation"] = (fs[f"{fdi.kind}_excitation"], fs.library)
+        names["fdi_step"], names["fdi_excitation"] = f"{fdi.kind}_step", f"{fdi.kind}_excitation"
+    fns = {role: (fs[name], fs.library_of(name)) for role, name in names.items()}
     if wind.enabled:
         for role, fn in (("gusts", wind._out.function), ("dryden", wind._step.function)):
             fns[role] = (fn, library_of(fn.name()))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from emmae.cli.main import main
-from emmae.codegen import FastFunction, Registry, find_compiler, generate_c
+from emmae.codegen import FastFunction, FunctionSet, Registry, find_compiler, generate_c
 from emmae.codegen.fdi_settings import FdiSettings, settings_vector
 from emmae.models import load_aircraft
 
@@ -113,6 +113,57 @@ def fdi_input(registry, kind, name, rng):
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 def test_compiled_equals_casadi(registry, compiled):
     check_compiled_equals_casadi(registry, compiled)
+
+
+def test_library_units_partition_the_registry(registry):
+    """Every generated function is in exactly one library unit; the two bank kinds' banks and FDI
+    steps are units of their own, apart from the hypotheses' functions and the 6-DOF model."""
+    units = registry.library_units
+    names = [n for ns in units.values() for n in ns]
+    assert sorted(names) == sorted(registry.entries) and len(names) == len(set(names))
+    for kind in ("emmae", "mmae"):
+        assert units[f"{kind}_fdi"] == [registry.name(kind, q) for q in ("logic", "init", "step", "excitation")]
+        assert units[f"{kind}_bank"] == [registry.name(kind, "bank")]
+    assert registry.name("sixdof", "rk4") in units["sixdof"] and registry.name("nf", "F") in units["emmae"]
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_a_function_set_compiles_a_unit_when_one_of_its_functions_is_first_asked_for(registry):
+    fs = FunctionSet(registry=registry, backend="compiled")
+    assert fs.compiled_units() == ["model"]  # the compiler check
+    fs["emmae_step"]
+    assert fs.compiled_units() == ["model", "emmae_fdi"]
+    lib = fs.library_of("emmae_excitation")
+    assert lib == fs.library_of(registry.name("emmae", "step")) and lib.name.startswith("libpaper_uav_emmae_fdi_")
+    assert fs.library_of("sixdof_rk4") != lib and fs.compiled_units() == ["model", "emmae_fdi", "sixdof"]
+    assert FunctionSet(registry=registry, backend="casadi").library_of("emmae_step") is None
+    with pytest.raises(KeyError, match="no generated function 'paper_uav_nope'"):
+        fs["nope"]
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_a_unit_that_does_not_compile_raises_or_runs_on_the_virtual_machine(registry, monkeypatch):
+    """backend "compiled": CodegenError; "auto": a warning naming the unit, and that unit's functions
+    (the same numbers) from CasADi's virtual machine, no library."""
+    import emmae.codegen.numeric as numeric
+    from emmae.codegen import CodegenError
+
+    strict, auto = FunctionSet(registry=registry, backend="compiled"), FunctionSet(registry=registry)
+    real = numeric._compile_functions
+
+    def failing(name, functions, directory):
+        if name.endswith("_emmae_bank"):
+            raise CodegenError("compilation failed: out of memory")
+        return real(name, functions, directory)
+
+    monkeypatch.setattr(numeric, "_compile_functions", failing)
+    with pytest.raises(CodegenError, match="out of memory"):
+        strict["emmae_bank"]
+    with pytest.warns(RuntimeWarning, match="the C compiler failed on emmae_bank"):
+        f = auto["emmae_bank"]
+    assert f is registry.entries[registry.name("emmae", "bank")].function
+    assert auto.library_of("emmae_bank") is None and auto.backend == "compiled"
+    assert auto.library_of("sixdof_rk4") is not None
 
 
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
