@@ -100,6 +100,11 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert load_campaign(here / "dwell-decay-check-paper.toml").n_runs == 5 * 2 * 20
     floats = load_campaign(here / "fast-floats-q-delta.toml")
     assert floats.seeds == (7, 7) and floats.n_runs == 2 * 3 * 5 * 3 * 3 * 2  # bases, turbulences, ..., q_delta
+    for name, axis, values in (("fast-floats-excitation", "fdi.frequency", {1.0, 1.3, 0.7}),
+                               ("fast-floats-spread", "fdi.spread", {0.0, 0.15, 0.3})):
+        c = load_campaign(here / f"{name}.toml")  # sine and square floats of periods 1 and 2 s, seed 7
+        assert c.seeds == (7, 7) and c.n_runs == 3 * 2 * 3 * 5 * 3 * 2 * 2  # values, bases, ..., periods, kinds
+        assert {v["values"][axis] for v in c.variants} == values
 
 
 def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds_with_their_axes():
