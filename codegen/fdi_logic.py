@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 from emmae.models.actuators import servo_step
+from emmae.models.errors import ConfigurationError
 from emmae.models.layout import Blocks
 from emmae.models.units import DEG
 
@@ -355,19 +356,19 @@ class StepBuilder:
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
         self.n_gust = int(n_gust)
         if meter is not None and not self.n_gust:
-            raise ValueError("a turbulence meter needs filters with gust states (n_gust > 0)")
+            raise ConfigurationError("a turbulence meter needs filters with gust states (n_gust > 0)")
         self.meter = meter
         self.n_shared = 5 + self.n_gust  # states every filter has before its deflection state
         if servo is not None:
             tau, rate = (np.asarray(v, float).reshape(-1) for v in servo)
             if tau.size != n_surf or rate.size != n_surf or not (np.all(tau > 0) and np.all(rate > 0)):
-                raise ValueError(f"servo must give a positive time constant and rate limit for each of the {n_surf} "
+                raise ConfigurationError(f"servo must give a positive time constant and rate limit for each of the {n_surf} "
                                  f"surfaces, got {tau!r}, {rate!r}")
             servo = (tau, rate)
         self.servo = servo
         self.probed = tuple(bool(b) for b in probed)
         if len(self.probed) not in (0, n_surf):
-            raise ValueError(f"probed must have one entry per surface ({n_surf}), got {len(self.probed)}")
+            raise ConfigurationError(f"probed must have one entry per surface ({n_surf}), got {len(self.probed)}")
         self.n_y = n_y
         self._x0 = state_from_measurement
         self.limits = None if limits is None else (np.asarray(limits[0], float), np.asarray(limits[1], float))

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from emmae.models.errors import ConfigurationError
+
 from .fdi_settings import FdiSettings, c_checks, get_path, schema
 from .generate import _PRAGMA, STRICT_CFLAGS, CodegenError, banner, compile_shared, library_suffix
 from .registry import Registry
@@ -131,7 +133,7 @@ def table_macros(filter_names, row: RowLayout = PAPER_ROW) -> list[str]:
 def generate_library(registry: Registry, out_dir, settings: FdiSettings | None = None, kind: str = "emmae") -> list[Path]:
     """Write the C library for ``registry``'s aircraft and bank ``kind`` with ``settings`` as the defaults."""
     if kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        raise ConfigurationError(f"kind must be one of {KINDS}, got {kind!r}")
     settings = settings or FdiSettings()
     settings.validate()
     out = Path(out_dir)
@@ -168,7 +170,8 @@ def generate_library(registry: Registry, out_dir, settings: FdiSettings | None =
         else:
             ref = f"settings.{f.c_name}" if f.size > 1 else f"&settings.{f.c_name}"
             options.append(f'    {{"{f.c_name}", 0, {ref}, {f.size}}},')
-    checks = " &&\n          ".join(c_checks("s"))
+    # the turbulence meter lives in the gust filters' step (FdiSettingsError in Python)
+    checks = " &&\n          ".join(c_checks("s") + ([] if registry.gusts else ["!s->gust_meter"]))
     reps = {"@SETTINGS_FIELDS@": "\n".join(fields), "@SETTINGS_DEFAULTS@": "\n".join(defaults),
             "@SETTINGS_PACK@": "\n".join(pack), "@SETTINGS_CHECKS@": checks,
             "@SETTINGS_OPTIONS@": "\n".join(options)}

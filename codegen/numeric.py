@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from emmae.models import Aircraft, load_aircraft
+from emmae.models.errors import ConfigurationError
 
 from .generate import _PRAGMA, CodegenError, compile_shared, find_compiler, generate_c, library_suffix
 from .registry import Registry
@@ -125,7 +126,7 @@ class FunctionSet:
     def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None,
                  measurement: str = "paper", gusts: bool = False):
         if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+            raise ConfigurationError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if registry is None:
             ac = aircraft if isinstance(aircraft, Aircraft) else load_aircraft(aircraft)
             registry = Registry(ac, measurement=measurement, gusts=gusts)

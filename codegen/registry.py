@@ -73,7 +73,7 @@ COVARIANCE_UPDATES = ("standard", "joseph")
 
 def _check_covariance_update(form: str) -> None:
     if form not in COVARIANCE_UPDATES:
-        raise ValueError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {form!r}")
+        raise ConfigurationError(f"covariance_update must be one of {COVARIANCE_UPDATES}, got {form!r}")
 
 
 def cholesky_upper(S):

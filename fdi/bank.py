@@ -16,6 +16,7 @@ import numpy as np
 from emmae.codegen import fast_sum, FunctionSet
 from emmae.codegen.fdi_settings import check_structure
 from emmae.models import FILTER_STATE
+from emmae.models.errors import ConfigurationError
 
 from .errors import FdiSettingsError, MeasurementError
 from .settings import FdiSettings
@@ -88,7 +89,7 @@ class FilterBank(BankViews):
 
     def __init__(self, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae"):
         if kind not in ("emmae", "mmae"):
-            raise ValueError(f"kind must be 'emmae' or 'mmae', got {kind!r}")
+            raise ConfigurationError(f"kind must be 'emmae' or 'mmae', got {kind!r}")
         self.settings = settings or FdiSettings()
         self.settings.validate()
         self.kind = kind

@@ -12,7 +12,7 @@ from typing import Iterator, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .errors import EmmaeError
+from .errors import ConfigurationError, EmmaeError
 
 
 class LayoutError(EmmaeError, KeyError):
@@ -48,11 +48,11 @@ class Layout:
         object.__setattr__(self, "units", tuple(self.units))
         object.__setattr__(self, "descriptions", tuple(self.descriptions))
         if len(self.units) != len(self.names):
-            raise ValueError(f"layout {self.name!r}: {len(self.names)} names but {len(self.units)} units")
+            raise ConfigurationError(f"layout {self.name!r}: {len(self.names)} names but {len(self.units)} units")
         if self.descriptions and len(self.descriptions) != len(self.names):
-            raise ValueError(f"layout {self.name!r}: descriptions do not match names")
+            raise ConfigurationError(f"layout {self.name!r}: descriptions do not match names")
         if len(set(self.names)) != len(self.names):
-            raise ValueError(f"layout {self.name!r}: duplicate names in {self.names}")
+            raise ConfigurationError(f"layout {self.name!r}: duplicate names in {self.names}")
 
     def __len__(self) -> int:
         return len(self.names)
@@ -91,11 +91,11 @@ class Layout:
         """Map element names to the entries of ``vec`` (symbolic or numeric)."""
         if isinstance(vec, (ca.SX, ca.MX, ca.DM)):
             if vec.numel() != len(self):
-                raise ValueError(f"layout {self.name!r} has {len(self)} elements, vector has {vec.numel()}")
+                raise ConfigurationError(f"layout {self.name!r} has {len(self)} elements, vector has {vec.numel()}")
             return {n: vec[i] for i, n in enumerate(self.names)}
         arr = np.asarray(vec)
         if arr.shape[-1] != len(self):
-            raise ValueError(f"layout {self.name!r} has {len(self)} elements, vector has {arr.shape[-1]}")
+            raise ConfigurationError(f"layout {self.name!r} has {len(self)} elements, vector has {arr.shape[-1]}")
         return {n: arr[..., i] for i, n in enumerate(self.names)}
 
     def pack(self, values: Mapping[str, float]) -> np.ndarray:
@@ -227,7 +227,7 @@ class Blocks:
         object.__setattr__(self, "blocks", tuple((str(n), int(s)) for n, s in self.blocks))
         names = [n for n, _ in self.blocks]
         if len(set(names)) != len(names):
-            raise ValueError(f"blocks {self.name!r}: duplicate names in {names}")
+            raise ConfigurationError(f"blocks {self.name!r}: duplicate names in {names}")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -260,7 +260,7 @@ class Blocks:
         """Map block names to the parts of ``vec`` (symbolic or numeric)."""
         n = vec.numel() if isinstance(vec, (ca.SX, ca.MX, ca.DM)) else np.shape(vec)[-1]
         if n != len(self):
-            raise ValueError(f"blocks {self.name!r} have {len(self)} entries, vector has {n}")
+            raise ConfigurationError(f"blocks {self.name!r} have {len(self)} entries, vector has {n}")
         return {b: vec[self.slice(b)] for b in self.names}
 
     def join(self, parts: Mapping[str, object]):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emmae.models.errors import ConfigurationError
 from emmae.models.units import RAD
 
 from .simulation import SimResult
@@ -271,7 +272,7 @@ def write_all(r: SimResult, out_dir, second_stage: bool = False, scenario: str |
         The fault-free circuit without and with the supervisor, for Fig. 13.
     """
     if fmt not in FORMATS:
-        raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        raise ConfigurationError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     dpi = max(int(dpi), 150)
     plt = _plt()
     out = Path(out_dir)

@@ -10,6 +10,7 @@ import re
 import tempfile
 from pathlib import Path
 
+from .errors import SimulationError
 from .paper import PAPER_RESULTS, TABLE_SCENARIOS
 
 BEGIN, END = "<!-- emmae table: begin -->", "<!-- emmae table: end -->"
@@ -38,7 +39,7 @@ def table_from_results(df, seeds: tuple[int, int]) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     failed = df[df["error"].notna()]
     if len(failed):
-        raise RuntimeError(f"{len(failed)} runs of the table failed; first: {failed['error'].iloc[0]}")
+        raise SimulationError(f"{len(failed)} runs of the table failed; first: {failed['error'].iloc[0]}")
     for name in TABLE_SCENARIOS:
         paper = PAPER_RESULTS[name]
         fig = paper["figure"]
@@ -107,7 +108,7 @@ def vtail_table(vtail, paper, seeds: tuple[int, int]) -> str:
     for name, df in (("vtail-seeds", vtail), ("paper-seeds", paper)):
         failed = df[df["error"].notna()]
         if len(failed):
-            raise RuntimeError(f"{len(failed)} runs of {name} failed; first: {failed['error'].iloc[0]}")
+            raise SimulationError(f"{len(failed)} runs of {name} failed; first: {failed['error'].iloc[0]}")
     parts = []
     for preset, title in PRESET_TITLES:
         v, p = vtail[vtail["fdi.preset"] == preset], paper[paper["fdi.preset"] == preset]
@@ -266,7 +267,7 @@ def plants_table(df, seeds: tuple[int, int]) -> str:
 
     failed = df[df["error"].notna()]
     if len(failed):
-        raise RuntimeError(f"{len(failed)} runs of the plants table failed; first: {failed['error'].iloc[0]}")
+        raise SimulationError(f"{len(failed)} runs of the plants table failed; first: {failed['error'].iloc[0]}")
     df = df.assign(plant_run=_plant_label(df))
     labels = [label for label, _, _ in PLANT_RUNS]
     n = seeds[1] - seeds[0] + 1

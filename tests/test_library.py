@@ -118,7 +118,8 @@ def test_replay_example_writes_the_fdi_csv_of_emmae_replay(example, compiled, ex
 
 def test_replay_example_checks_its_options(example, example_log):
     for bad, match in ((["--bogus"], b"unknown option"), (["--Ts", "-1"], b"rejected the settings"),
-                       (["--Rv", "0.1,0.2"], b"bad value"), ([], b"usage")):
+                       (["--Rv", "0.1,0.2"], b"bad value"), ([], b"usage"),
+                       (["--gust-meter"], b"rejected the settings")):  # this library has no gust states
         args = [str(example), *([str(example_log)] if bad else []), *bad]
         proc = subprocess.run(args, capture_output=True)
         assert proc.returncode == 2 and match in proc.stderr, (bad, proc.stderr)

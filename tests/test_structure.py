@@ -74,6 +74,22 @@ def test_every_typed_error_has_one_root():
             assert issubclass(c, ConfigurationError), c
 
 
+def test_the_package_raises_its_typed_errors_not_bare_builtins():
+    """No ``raise ValueError(...)``, ``TypeError``, ``RuntimeError`` or ``Exception`` in the package:
+    a caller catches ``EmmaeError`` (``KeyError`` stays, the mapping protocol of FunctionSet and
+    Registry)."""
+    bare = {"ValueError", "TypeError", "RuntimeError", "Exception"}
+    offenders = []
+    for package in RANK:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call):
+                    f = node.exc.func
+                    if isinstance(f, ast.Name) and f.id in bare:
+                        offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} {f.id}")
+    assert not offenders, offenders
+
+
 def test_readme_settings_table_is_the_generated_one():
     from emmae.codegen.fdi_settings import settings_markdown
 

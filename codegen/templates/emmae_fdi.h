@@ -62,7 +62,8 @@ typedef struct {
 #define EMMAE_ERR_TIME (-2)
 
 void emmae_default_settings(emmae_settings *s);
-/* Returns EMMAE_OK or EMMAE_ERR_SETTINGS (a setting out of its range, or floor x filters >= 1). */
+/* Returns EMMAE_OK or EMMAE_ERR_SETTINGS (a setting out of its range, floor x filters >= 1, or
+ * gust_meter set in a library generated without the gust states). */
 int emmae_init(emmae_fdi *f, const emmae_settings *s);
 /* Returns 1 if the sample was processed, 0 if skipped (non-finite input,
  * airspeed below V_min, or a bank update that would not be finite; the state
