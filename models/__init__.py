@@ -11,7 +11,7 @@ from .hypotheses import (
 from .layout import (
     AIRDATA, FILTER_STATE, GUST_RATES, GUST_STATE, MEASUREMENT, MEASUREMENT_SETS, SIXDOF_STATE, VANELESS_MEASUREMENT, SURFACES, THRUST, VIRTUAL_CONTROL, WIND, Layout, LayoutError,
 )
-from .reduced import ReducedModel, gust_time_constants, measurement_model, reduced_dynamics, state_from_measurement
+from .reduced import DRYDEN_SPAN_FACTORS, ReducedModel, gust_time_constants, measurement_model, reduced_dynamics, state_from_measurement
 from .sixdof import SixDofModel, air_data, ned_velocity, sixdof_dynamics
 from .trim import Trim, TrimError, trim_straight_level
 

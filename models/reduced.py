@@ -64,9 +64,16 @@ def reduced_dynamics(ac: Aircraft, x, u, V, g=None):
     return ca.vertcat(omega_dot, alpha_dot, beta_dot)
 
 
+#: The Dryden model's rotational gusts (MIL-F-8785C): p_g, q_g and r_g are filtered with the corner
+#: frequencies pi V / (c b) [rad/s], span b [m], these c [-]; the simulated turbulence
+#: (:mod:`emmae.sim.wind`) and the filters' gust states (:func:`gust_time_constants`) share them.
+DRYDEN_SPAN_FACTORS = (4, 4, 3)
+
+
 def gust_time_constants(ac: Aircraft, V):
-    """Correlation times [s] of the rotational gusts g_p, g_q, g_r at airspeed V [m/s] (Dryden)."""
-    return ca.vertcat(4 * ac.b / (ca.pi * V), 4 * ac.b / (ca.pi * V), 3 * ac.b / (ca.pi * V))
+    """Correlation times c b / (pi V) [s] of the rotational gusts g_p, g_q, g_r at airspeed V [m/s]
+    (Dryden, :data:`DRYDEN_SPAN_FACTORS`)."""
+    return ca.vertcat(*[c * ac.b / (ca.pi * V) for c in DRYDEN_SPAN_FACTORS])
 
 
 def measurement_model(ac: Aircraft, x, u, V, measurement: str = "paper"):

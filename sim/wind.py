@@ -98,6 +98,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
 from emmae.codegen import FastFunction, compile_functions
+from emmae.models import DRYDEN_SPAN_FACTORS
 
 from .errors import SimulationError
 
@@ -159,9 +160,10 @@ def dryden_spectra(omega, V: float, altitude: float, intensity: str | float, spa
     pu = su**2 * 2 * Lu / (math.pi * V) / (1 + xu)
     pv = sv**2 * Lv / (math.pi * V) * (1 + 3 * xv) / (1 + xv) ** 2
     pw = sw**2 * Lw / (math.pi * V) * (1 + 3 * xw) / (1 + xw) ** 2
-    pp = sw**2 * 0.8 / V * (math.pi / (4 * b)) ** (1 / 3) / Lw ** (2 / 3) / (1 + (4 * b * om / (math.pi * V)) ** 2)
-    pq = (om / V) ** 2 / (1 + (4 * b * om / (math.pi * V)) ** 2) * pw
-    pr = (om / V) ** 2 / (1 + (3 * b * om / (math.pi * V)) ** 2) * pv
+    kp, kq, kr = DRYDEN_SPAN_FACTORS
+    pp = sw**2 * 0.8 / V * (math.pi / (kp * b)) ** (1 / 3) / Lw ** (2 / 3) / (1 + (kp * b * om / (math.pi * V)) ** 2)
+    pq = (om / V) ** 2 / (1 + (kq * b * om / (math.pi * V)) ** 2) * pw
+    pr = (om / V) ** 2 / (1 + (kr * b * om / (math.pi * V)) ** 2) * pv
     return np.array([pu, pv, pw, pp, pq, pr])
 
 
@@ -178,10 +180,11 @@ def shaping_filters(V: float, altitude: float, intensity: str | float, span: flo
     A = np.zeros((N_STATES, N_STATES))
     B = np.zeros((N_STATES, N_NOISE))
     C = np.zeros((len(GUSTS), N_STATES))
-    a_u, c_p = V / Lu, math.pi * V / (4 * b)
+    kp, kq, kr = DRYDEN_SPAN_FACTORS
+    a_u, c_p = V / Lu, math.pi * V / (kp * b)
     A[0, 0], B[0, 0] = -a_u, math.sqrt(2 * a_u)
     A[7, 7], B[7, 3] = -c_p, math.sqrt(2 * c_p)
-    for o, L, c, noise in ((1, Lv, math.pi * V / (3 * b), 1), (4, Lw, math.pi * V / (4 * b), 2)):
+    for o, L, c, noise in ((1, Lv, math.pi * V / (kr * b), 1), (4, Lw, math.pi * V / (kq * b), 2)):
         a = V / L
         A[o:o + 3, o:o + 3] = [[-a, 0, 0], [a, -a, 0], [c * SQ3, c * (1 - SQ3), -c]]
         B[o, noise] = math.sqrt(2 * a)
@@ -189,9 +192,9 @@ def shaping_filters(V: float, altitude: float, intensity: str | float, span: flo
     C[0, 0] = su
     C[1, 1:3] = sv / math.sqrt(2) * y
     C[2, 4:6] = sw / math.sqrt(2) * y
-    C[3, 7] = sw * math.pi * math.sqrt(0.1 / b) * (math.pi / (4 * b)) ** (1 / 6) / Lw ** (1 / 3)
-    C[4, 4:7] = -math.pi / (4 * b) * sw / math.sqrt(2) * np.r_[y, -1.0]
-    C[5, 1:4] = math.pi / (3 * b) * sv / math.sqrt(2) * np.r_[y, -1.0]
+    C[3, 7] = sw * math.pi * math.sqrt(0.1 / b) * (math.pi / (kp * b)) ** (1 / 6) / Lw ** (1 / 3)
+    C[4, 4:7] = -math.pi / (kq * b) * sw / math.sqrt(2) * np.r_[y, -1.0]
+    C[5, 1:4] = math.pi / (kr * b) * sv / math.sqrt(2) * np.r_[y, -1.0]
     return A, B, C
 
 
@@ -258,7 +261,7 @@ def _sigmas(h, w20, b):
     hf = ca.fmin(ca.fmax(h / FT, H_MIN_FT), H_MAX_FT)
     sw = 0.1 * w20
     su = sw / (0.177 + 0.000823 * hf) ** 0.4
-    sp = sw * math.pi * ca.sqrt(0.1 / b) * (math.pi / (4 * b)) ** (1 / 6) / (hf * FT) ** (1 / 3)
+    sp = sw * math.pi * ca.sqrt(0.1 / b) * (math.pi / (DRYDEN_SPAN_FACTORS[0] * b)) ** (1 / 6) / (hf * FT) ** (1 / 3)
     return su, sw, sp, hf
 
 
@@ -279,11 +282,12 @@ def dryden_functions() -> dict:
     hf = ca.fmin(ca.fmax(h / FT, H_MIN_FT), H_MAX_FT)
     Lw = hf * FT
     Lu = hf / (0.177 + 0.000823 * hf) ** 1.2 * FT
+    kp, kq, kr = DRYDEN_SPAN_FACTORS
     x_next = ca.vertcat(
         _gauss_markov(x[0], n[0], Vf / Lu, Ts),
-        _block_step(x[1:4], n[1:4], Vf / Lu, math.pi * Vf / (3 * b), Ts),
-        _block_step(x[4:7], n[4:7], Vf / Lw, math.pi * Vf / (4 * b), Ts),
-        _gauss_markov(x[7], n[7], math.pi * Vf / (4 * b), Ts),
+        _block_step(x[1:4], n[1:4], Vf / Lu, math.pi * Vf / (kr * b), Ts),
+        _block_step(x[4:7], n[4:7], Vf / Lw, math.pi * Vf / (kq * b), Ts),
+        _gauss_markov(x[7], n[7], math.pi * Vf / (kp * b), Ts),
     )
     step = ca.Function("emmae_dryden_step", [x, n, V, h, b, Ts], [x_next],
                        ["x", "n", "V", "h", "b", "Ts"], ["x_next"])
@@ -292,7 +296,7 @@ def dryden_functions() -> dict:
     yv = SQ3 * x[1] + (1 - SQ3) * x[2]
     yw = SQ3 * x[4] + (1 - SQ3) * x[5]
     g = ca.vertcat(su * x[0], su * r2 * yv, sw * r2 * yw, sp * x[7],
-                   -math.pi / (4 * b) * sw * r2 * (yw - x[6]), math.pi / (3 * b) * su * r2 * (yv - x[3]))
+                   -math.pi / (kq * b) * sw * r2 * (yw - x[6]), math.pi / (kr * b) * su * r2 * (yv - x[3]))
     cp, sn = ca.cos(psi), ca.sin(psi)
     def ned(v):
         return ca.vertcat(cp * v[0] - sn * v[1], sn * v[0] + cp * v[1], v[2])

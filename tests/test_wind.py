@@ -101,6 +101,21 @@ def test_realization_has_the_standard_transfer_functions():
         np.testing.assert_allclose(np.sum(np.abs(H) ** 2, axis=1) / math.pi, phi[:, j], rtol=1e-10)
 
 
+@pytest.mark.parametrize("V, b", [(15.0, 1.2), (30.0, SPAN), (45.0, 6.0)])
+def test_the_filters_gust_states_decay_as_the_simulated_rotational_gusts(V, b):
+    """The filters' gust correlation times (``gust_time_constants``) are the MIL-F-8785C values
+    4b / (pi V), 4b / (pi V), 3b / (pi V) and the poles of p_g, zeta_q and zeta_r in the
+    simulated turbulence's shaping filters."""
+    from types import SimpleNamespace
+
+    from emmae.models import gust_time_constants
+
+    tau = np.asarray(gust_time_constants(SimpleNamespace(b=b), V), dtype=float).ravel()
+    np.testing.assert_allclose(tau, [4 * b / (math.pi * V), 4 * b / (math.pi * V), 3 * b / (math.pi * V)], rtol=1e-15)
+    A, _, _ = shaping_filters(V, 100.0, "severe", b)
+    np.testing.assert_allclose(-1 / tau, [A[7, 7], A[6, 6], A[3, 3]], rtol=1e-15)
+
+
 @pytest.fixture(scope="module")
 def long_sequence():
     V, h = 40.0, 20.0
