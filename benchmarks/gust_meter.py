@@ -50,11 +50,10 @@ def meter_rms(ts: pd.DataFrame, fs: FunctionSet, st: FdiSettings, after: float, 
     reports at its end (with ``gust_meter`` on: the filters' RMS over ``gust_rms``, roll axis)."""
     rows = ts[LOG + [f"cmd_{s}" for s in surfaces]].to_numpy()
     fdi = EmmaeFdi(fs, st)
-    lay = fdi.layout
     g = np.full((len(rows), 3), np.nan)
     for k, row in enumerate(rows):
         fdi.step(row[0], row[1:6], row[6], row[7:])
-        g[k] = fdi._state[lay.slice("Zm")][5:8]
+        g[k] = fdi.meter_gusts
     keep = rows[:, 0] > after
     return np.sqrt(np.mean(g[keep] ** 2, axis=0)), float(fdi.gust_sigma[0] / st.gust_rms[0])
 

@@ -25,6 +25,7 @@ import numpy as np
 from emmae.codegen import FunctionSet
 from emmae.codegen.fdi_logic import REASONS, STATUS_TIME
 from emmae.codegen.fdi_settings import check_structure, settings_vector
+from emmae.models import FILTER_STATE
 
 from .bank import BankViews
 from .errors import FdiSettingsError, MeasurementError, TimeOrderError
@@ -204,6 +205,24 @@ class FdiBinding(BankViews):
         if self._gust_sigma is None:
             return np.zeros(0)
         return np.asarray(self._gust_sigma(self._state, self._settings_vector), float).ravel()
+
+    @property
+    def meter_gusts(self) -> np.ndarray:
+        """The turbulence meter's estimates of the rotational gusts g_p g_q g_r [rad/s] (its filter
+        state's gust entries, a copy; empty without ``gust_states``): what ``gust_meter_floor`` and
+        ``gust_meter_gain`` are calibrated from (``benchmarks/gust_meter.py``)."""
+        if "Zm" not in self.layout:
+            return np.zeros(0)
+        zm = self._state[self.layout.slice("Zm")]  # the no-fault filter's [x, g]
+        return np.array(zm[len(FILTER_STATE):], dtype=float)
+
+    @property
+    def meter_mean_squares(self) -> np.ndarray:
+        """The meter's mean squares ms_k of g_p g_q g_r [rad^2/s^2] behind its level (a copy; empty
+        without ``gust_states``)."""
+        if "gust_ms" not in self.layout:
+            return np.zeros(0)
+        return np.array(self._state[self.layout.slice("gust_ms")], dtype=float)
 
     def estimate(self, i: int) -> float:
         """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""

@@ -245,6 +245,18 @@ def test_the_two_bindings_agree_exactly_with_the_gust_states(gusty_compiled, met
     for k, ((ra, sa, ea), (rb, sb, eb)) in enumerate(zip(a, b)):
         assert ra == rb and np.array_equal(sa, sb, equal_nan=True) and np.array_equal(ea, eb), k
     assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events] and len(py.events) >= 4
+    for view in ("meter_gusts", "meter_mean_squares"):  # the meter's public views, a copy each
+        va, vb = getattr(py, view), getattr(c, view)
+        assert va.shape == (3,) and np.array_equal(va, vb, equal_nan=True)
+        va[:] = 1e9
+        assert not np.array_equal(getattr(py, view), va)
+
+
+def test_a_binding_without_gust_states_has_no_meter(compiled):
+    from emmae.fdi import EmmaeFdi
+
+    fdi = EmmaeFdi(compiled, FdiSettings())
+    assert fdi.meter_gusts.shape == (0,) and fdi.meter_mean_squares.shape == (0,) and fdi.gust_sigma.shape == (0,)
 
 
 # ------------------------------------------------------------------ the turbulence meter (gust_meter)
@@ -309,6 +321,7 @@ def test_the_meter_is_the_no_fault_filter_at_gust_rms_and_its_mean_square_a_low_
         after = fdi._state
         ms_b, ms_a = before[lay.slice("gust_ms")], after[lay.slice("gust_ms")]
         zm = after[lay.slice("Zm")]
+        assert np.array_equal(fdi.meter_gusts, zm[5:8]) and np.array_equal(fdi.meter_mean_squares, ms_a)
         if k == 0 or k == 300:
             assert np.array_equal(ms_a, ms_b)
             assert np.array_equal(zm[:5], row[1:6]) and np.all(zm[5:] == 0)
@@ -347,5 +360,5 @@ def test_the_meter_measures_the_turbulence(compiled, gusty):
             fdi = EmmaeFdi(fs, st)
             for row in rows:
                 fdi.step(row[0], row[1:6], row[6], row[7:12])
-            level = _level(fdi._state[fdi.layout.slice("gust_ms")], st)
+            level = _level(fdi.meter_mean_squares, st)
             assert (level > 0.7) if rot else (level < 0.25), (seed, rot, level)
