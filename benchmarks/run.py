@@ -18,8 +18,9 @@ Rows (each says what it measures):
   portable (``-O2``, the Makefile's default) and for this machine
   (``make ARCH=-march=native``); the probabilities it prints (12 digits)
   are compared with the Python FDI's; and the library of the filters with
-  the rotational-gust states (``gust_states``) at ``gust_rms`` = 0, whose
-  probabilities are the same;
+  the rotational-gust states (``gust_states``) at ``gust_rms`` = 0 and of
+  the deflection rate states (``rate_states``) at ``q_rate`` = ``P0_rate`` = 0,
+  whose probabilities are the same;
 * allocator: persistent OSQP solve (median over random cases), and the QP
   path of the compiled closed loop (OSQP's embedded code and the KKT
   certificate in C, ``benchmarks/allocation.py``'s cases in one call: the
@@ -476,17 +477,22 @@ def main(argv=None):
                 row(f"C library in a C loop, {label}", f"{ns / 1000:.2f}", "us/step",
                     f"replay_example, best of 3 x 20 passes; max |dp| vs EmmaeFdi {dp:.1e} (12 digits printed)",
                     target=(1.7, "<= 1.7"))
-            # the filters with the rotational-gust states (8-9 states each) and the turbulence meter's filter
-            # (in their step, on or off), at gust_rms = 0: the same numbers
-            glib = Path(tmp) / "lib_gusts"
-            generate_library(Registry(fs.aircraft, gusts=True), glib,
-                             FdiSettings(gust_states=True, gust_meter=True, gust_rms=(0.0, 0.0, 0.0)))
-            shutil.copy(logf, glib / "log.csv")
-            ns, dp = c_loop(glib, glib / "log.csv", "", p_py)
-            if ns is not None:
-                row("C library in a C loop, gust states, portable", f"{ns / 1000:.2f}", "us/step",
-                    f"gust_states and gust_meter with gust_rms = 0; max |dp| vs EmmaeFdi without them {dp:.1e} "
-                    "(12 digits printed)")
+            # the libraries of two options at the values that give the default filters' numbers: the
+            # rotational-gust states (8-9 states each) with the turbulence meter's filter (in their step,
+            # on or off) at gust_rms = 0, and a rate state for each deflection at q_rate = P0_rate = 0
+            options = (("gust states", {"gusts": True},
+                        FdiSettings(gust_states=True, gust_meter=True, gust_rms=(0.0, 0.0, 0.0)),
+                        "gust_states and gust_meter with gust_rms = 0"),
+                       ("rate states", {"rates": True}, FdiSettings(rate_states=True, q_rate=0.0, P0_rate=0.0),
+                        "rate_states with q_rate = P0_rate = 0"))
+            for label, structure, settings, note in options:
+                olib = Path(tmp) / f"lib_{label.replace(' ', '_')}"
+                generate_library(Registry(fs.aircraft, **structure), olib, settings)
+                shutil.copy(logf, olib / "log.csv")
+                ns, dp = c_loop(olib, olib / "log.csv", "", p_py)
+                if ns is not None:
+                    row(f"C library in a C loop, {label}, portable", f"{ns / 1000:.2f}", "us/step",
+                        f"{note}; max |dp| vs EmmaeFdi without them {dp:.1e} (12 digits printed)")
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases, compiled_row

@@ -65,7 +65,7 @@ def _cmd_codegen(args) -> int:
 
     _out_dir(args.out)
     ac = load_aircraft(args.aircraft)
-    reg = Registry(ac, measurement=args.measurement, gusts=args.gust_states)
+    reg = Registry(ac, measurement=args.measurement, gusts=args.gust_states, rates=args.rate_states)
     if args.library:
         from emmae.codegen.library import generate_library
 
@@ -108,10 +108,10 @@ def _cmd_trim(args) -> int:
     return 0
 
 
-def _functions(aircraft, measurement: str = "paper", gusts: bool = False):
+def _functions(aircraft, measurement: str = "paper", gusts: bool = False, rates: bool = False):
     from emmae.codegen import FunctionSet
 
-    return FunctionSet(aircraft, measurement=measurement, gusts=gusts)
+    return FunctionSet(aircraft, measurement=measurement, gusts=gusts, rates=rates)
 
 
 def _fmt(v) -> str:
@@ -239,8 +239,10 @@ def _cmd_replay(args) -> int:
         st.gust_states = True
     if args.gust_meter:
         st.gust_states = st.gust_meter = True
+    if args.rate_states:
+        st.rate_states = True
     st.validate()
-    fs = _functions(args.aircraft, st.measurement, st.gust_states)
+    fs = _functions(args.aircraft, st.measurement, st.gust_states, st.rate_states)
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
         rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces, fs.registry.output)
         blocks = blocks_of(rows, args.block_rows)
@@ -399,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--gust-states", action="store_true",
                    help="filters that also estimate the rotational gusts (model <aircraft>[_<set>]_gusts; their RMS "
                         "is the gust_rms setting)")
+    c.add_argument("--rate-states", action="store_true",
+                   help="a rate state for each estimated deflection (model <aircraft>[_<set>][_gusts]_rates; its "
+                        "process noise is the q_rate setting)")
     c.set_defaults(func=_cmd_codegen)
 
     s = sub.add_parser("export", help="write an aircraft in another tool's format (emmae export jsbsim)")
@@ -473,6 +478,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gust-meter", action="store_true",
                    help="the gust states (implies --gust-states) at the preset's gust_rms times the level a "
                         "turbulence meter measures in the log (gust_meter)")
+    s.add_argument("--rate-states", action="store_true",
+                   help="a rate state for each estimated deflection, at the preset's q_rate (README, Diagnosis "
+                        "beyond the paper)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

@@ -352,8 +352,9 @@ class StepBuilder:
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
-                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0, meter=None):
+                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0, meter=None, rates: bool = False):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
+        self.rates = bool(rates)  # each deflection state followed by its rate state
         self.n_gust = int(n_gust)
         if meter is not None and not self.n_gust:
             raise ConfigurationError("a turbulence meter needs filters with gust states (n_gust > 0)")
@@ -386,21 +387,24 @@ class StepBuilder:
         return y if self._x0 is None else self._x0(y, V)
 
     def _init_Z(self, x0, u):
-        """Filter states from a measurement's state ``x0``; deflection states at the commands [rad]."""
+        """Filter states from a measurement's state ``x0``; deflection states at the commands [rad],
+        their rate states (with ``rates``) at 0."""
         parts = []
         for k, n in enumerate(self.sizes):
             parts += [x0, ca.SX.zeros(self.n_gust)]
             if n > self.n_shared:
-                parts.append(u[self.surface_of[k]])
+                parts += [u[self.surface_of[k]], ca.SX.zeros(n - self.n_shared - 1)]
         return ca.vertcat(*parts)
 
     def _with_deflections(self, Z, u, cond):
-        """Z with each surface filter's deflection state set to its command where ``cond`` holds."""
+        """Z with each surface filter's deflection state set to its command, and its rate state
+        (with ``rates``) to 0, where ``cond`` holds."""
         parts, o = [], 0
         for k, n in enumerate(self.sizes):
             parts.append(Z[o:o + self.n_shared])
             if n > self.n_shared:
                 parts.append(ca.if_else(cond, u[self.surface_of[k]], Z[o + self.n_shared]))
+                parts += [ca.if_else(cond, 0, Z[o + j]) for j in range(self.n_shared + 1, n)]
             o += n
         return ca.vertcat(*parts)
 
@@ -427,7 +431,8 @@ class StepBuilder:
                 for i in range(j, n):
                     v = Pv[o + j * n + i]
                     if i == j:
-                        p0 = s["P0_state"] if i < 5 else gust_sd[i - 5] ** 2 if i < self.n_shared else s["P0_delta"]
+                        p0 = (s["P0_state"] if i < 5 else gust_sd[i - 5] ** 2 if i < self.n_shared
+                              else s["P0_delta"] if i == self.n_shared else s["P0_rate"])
                         M[i][j] = ca.if_else(cond, p0, v)
                     else:
                         M[i][j] = M[j][i] = ca.if_else(cond, 0, v)
@@ -509,7 +514,8 @@ class StepBuilder:
         for k, n in enumerate(self.sizes[1:], start=1):
             cond = moved == self.surface_of[k]
             zs += [ca.if_else(cond, Z[j], Z[oz + j]) for j in range(nz)]
-            zs += [ca.if_else(cond, value, Z[oz + j]) if j == nz else Z[oz + j] for j in range(nz, n)]
+            # the deflection at ``value``, its rate (with ``rates``) at 0
+            zs += [ca.if_else(cond, value if j == nz else 0, Z[oz + j]) for j in range(nz, n)]
             oz += n
         return ca.vertcat(*zs)
 
@@ -656,7 +662,7 @@ class StepBuilder:
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X)}
+                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": s["q_rate"] * dt}
 
     def _deflection_noise(self, X, dt):
         """Per-step process noise of each filter's deflection state [rad^2]: ``q_delta`` dt,

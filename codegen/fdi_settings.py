@@ -300,6 +300,12 @@ class FdiSettings:
     gust_meter_gain: tuple = setting(GUST_METER_GAIN, "-", "beyond the paper (calibrated in turbulence)",
                                      "the part of each rotational gust's RMS the meter's estimate carries above its "
                                      "floor, g_p g_q g_r", ge=0, le=1, size=3)
+    q_rate: float = setting(0.3, "rad^2/s^3", "beyond the paper",
+                            "with rate_states, process noise intensity of each estimated deflection's rate state "
+                            "w (delta' = w, w' = noise): how fast the hypothesis lets a floating surface's "
+                            "deflection turn; unused without rate_states", ge=0)
+    P0_rate: float = setting(0.1, "rad^2/s^2", "not given",
+                             "with rate_states, initial covariance of a deflection rate state", ge=0)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,
     #: Sec. IV.B) or "vaneless" (rates and accelerometers).  It chooses the generated functions
     #: (``FunctionSet(..., measurement=...)``), so it is not a number of the C settings.
@@ -308,6 +314,10 @@ class FdiSettings:
     #: paper; README, "Rotational gusts and the FDI").  It chooses the generated functions
     #: (``FunctionSet(..., gusts=...)``), so it is not a number of the C settings.
     gust_states: bool = field(default=False, metadata={"structural": True})
+    #: Whether each estimated deflection has a rate state (``Registry(..., rates=True)``, not in the
+    #: paper; README, "Diagnosis beyond the paper").  It chooses the generated functions
+    #: (``FunctionSet(..., rates=...)``), so it is not a number of the C settings.
+    rate_states: bool = field(default=False, metadata={"structural": True})
 
     def validate(self) -> None:
         """Check every field against its declared range.
@@ -393,7 +403,7 @@ FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper, "vaneless": F
 
 
 def check_structure(s: FdiSettings, registry) -> None:
-    """Check that the settings' structural fields (``measurement``, ``gust_states``) are what
+    """Check that the settings' structural fields (``measurement``, ``gust_states``, ``rate_states``) are what
     ``registry``'s functions are generated for.
 
     Raises
@@ -408,6 +418,10 @@ def check_structure(s: FdiSettings, registry) -> None:
         raise FdiSettingsError(f"the settings' gust_states is {s.gust_states} but the functions are generated "
                                f"with{'' if registry.gusts else 'out'} the gust states: "
                                f"FunctionSet(..., gusts={s.gust_states})")
+    if s.rate_states != getattr(registry, "rates", False):
+        raise FdiSettingsError(f"the settings' rate_states is {s.rate_states} but the functions are generated "
+                               f"with{'' if registry.rates else 'out'} the deflection rate states: "
+                               f"FunctionSet(..., rates={s.rate_states})")
 
 
 def get_path(obj, path: str):

@@ -121,15 +121,17 @@ class FunctionSet:
         The filters' measurement set (:class:`Registry`); ignored with ``registry``.
     gusts : bool
         Whether the filters estimate the rotational gusts (:class:`Registry`); ignored with ``registry``.
+    rates : bool
+        Whether each estimated deflection has a rate state (:class:`Registry`); ignored with ``registry``.
     """
 
     def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None,
-                 measurement: str = "paper", gusts: bool = False):
+                 measurement: str = "paper", gusts: bool = False, rates: bool = False):
         if backend not in BACKENDS:
             raise ConfigurationError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if registry is None:
             ac = aircraft if isinstance(aircraft, Aircraft) else load_aircraft(aircraft)
-            registry = Registry(ac, measurement=measurement, gusts=gusts)
+            registry = Registry(ac, measurement=measurement, gusts=gusts, rates=rates)
         self.registry = registry
         self.aircraft = registry.aircraft
         self._cache: dict[str, ca.Function] = {}

@@ -241,10 +241,14 @@ class Registry:
         Whether every filter also estimates the rotational gusts
         (:class:`~emmae.models.reduced.ReducedModel`; not in the paper), their RMS a setting
         (``gust_rms``).  The model is then ``<aircraft>[_<set>]_gusts``.
+    rates : bool
+        Whether each estimated deflection has a rate state (:func:`~emmae.models.hypotheses.augment`;
+        not in the paper), its process noise a setting (``q_rate``).  The model is then
+        ``<aircraft>[_<set>][_gusts]_rates``.
     """
 
     def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard",
-                 measurement: str = "paper", gusts: bool = False):
+                 measurement: str = "paper", gusts: bool = False, rates: bool = False):
         _check_covariance_update(covariance_update)
         if measurement not in MEASUREMENT_SETS:
             raise ConfigurationError(f"measurement must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
@@ -253,8 +257,9 @@ class Registry:
         self.measurement = measurement
         self.output = MEASUREMENT_SETS[measurement]
         self.gusts = bool(gusts)
+        self.rates = bool(rates)
         self.model_name = (aircraft.name + ("" if measurement == "paper" else f"_{measurement}")
-                           + ("_gusts" if self.gusts else ""))
+                           + ("_gusts" if self.gusts else "") + ("_rates" if self.rates else ""))
         self.mmae_levels = tuple(float(v) for v in mmae_levels)
         self.surfaces = aircraft.surface_layout
         self.reduced = ReducedModel(aircraft, measurement, self.gusts)
@@ -275,7 +280,7 @@ class Registry:
     # ------------------------------------------------------------------ models
     def augmented(self, hyp: Hypothesis) -> AugmentedModel:
         if hyp.name not in self._augmented:
-            self._augmented[hyp.name] = augment(self.reduced, hyp)
+            self._augmented[hyp.name] = augment(self.reduced, hyp, self.rates)
         return self._augmented[hyp.name]
 
     def name(self, *parts: str) -> str:
@@ -342,7 +347,8 @@ class Registry:
         covariances: the structural zeros are skipped in the generated code); with ``gusts``,
         also the gusts' RMS sigma [rad/s], whose per-step variance sigma^2 (1 - k^2), with the
         step's factor k = max(1 - Ts/tau, 0) (:func:`ekf_step_expressions`), keeps the
-        discretized Gauss-Markov process at RMS sigma.
+        discretized Gauss-Markov process at RMS sigma; with ``rates``, also qr, the per-step
+        process noise variance of every filter's deflection rate state.
         """
         m, nu = len(self.output), len(self.surfaces)
         if kind == "emmae":
@@ -356,6 +362,8 @@ class Registry:
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
+        qr = _sym("qr", 1)
+        per = 2 if self.rates else 1  # states per estimated deflection: delta, and its rate
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
         q_gust = self.gust_noise(sigma, Ts, V) if self.gusts else ca.SX(0, 1)
@@ -369,7 +377,8 @@ class Registry:
             inputs = [U[:, k], V]
             if lam is not None:
                 inputs.append(ca.SX(lam))
-            Q = ca.diag(ca.vertcat(Rw, q_gust, *([qd[k]] * (n - ns))))
+            n_est = (n - ns) // per
+            Q = ca.diag(ca.vertcat(Rw, q_gust, *([qd[k]] * n_est), *([qr] * (n - ns - n_est))))
             z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv),
                                                                 self.covariance_update)
             Ss.append(S)
@@ -390,9 +399,11 @@ class Registry:
         outs.append(ca.horzcat(*Ss))
         out_names.append("S")
         fname = self.name(kind, "bank")
-        ins = [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor] + ([sigma] if self.gusts else [])
-        names = ["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"]
-        fun = _dense_function(fname, ins, outs, names + (["gust_rms"] if self.gusts else []), out_names)
+        ins = [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor] + ([sigma] if self.gusts else []) + (
+            [qr] if self.rates else [])
+        names = (["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"]
+                 + (["gust_rms"] if self.gusts else []) + (["qr"] if self.rates else []))
+        fun = _dense_function(fname, ins, outs, names, out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
         return Entry(fname, fun, doc, "bank", unit=f"{kind}_bank")
 
@@ -493,7 +504,7 @@ class Registry:
                         probed=[n in lone for n in self.surfaces.names],
                         servo=(self.aircraft.surface_tau, self.aircraft.surface_rate), n_gust=self.reduced.g.numel(),
                         meter=(self._ekf_entry(self.emmae[0], "emmae").function,
-                               self.gust_noise) if self.gusts else None)
+                               self.gust_noise) if self.gusts else None, rates=self.rates)
         self._steps[kind] = b
         K, unit = kind.upper(), f"{kind}_fdi"
         return [

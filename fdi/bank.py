@@ -111,6 +111,7 @@ class FilterBank(BankViews):
         s = self.settings
         self._Rw = np.asarray(s.Rw, dtype=float)
         self._dt = None
+        self._rates = reg.rates
         self._set_period(s.Ts)
         f.arg("Rv")[:] = s.Rv
         f.arg("floor")[:] = s.floor
@@ -147,9 +148,11 @@ class FilterBank(BankViews):
         for k, n in enumerate(self.sizes):
             self._Z[oz:oz + 5] = y
             self._Z[oz + 5:oz + ns] = 0.0
-            if n > ns:
+            if n > ns:  # the deflection at its command, its rate (with rate states) at 0
                 self._Z[oz + ns] = u[self.surfaces.index(self.surface_of[k])]
-            P = np.diag([s.P0_state] * 5 + [g * g for g in s.gust_rms[:ns - 5]] + [s.P0_delta] * (n - ns))
+                self._Z[oz + ns + 1:oz + n] = 0.0
+            P = np.diag([s.P0_state] * 5 + [g * g for g in s.gust_rms[:ns - 5]]
+                        + ([s.P0_delta] + [s.P0_rate] * (n - ns - 1) if n > ns else []))
             self._P[op:op + n * n] = P.ravel(order="F")
             oz, op = oz + n, op + n * n
         self._out_Z[:] = self._Z
@@ -200,6 +203,8 @@ class FilterBank(BankViews):
             f.arg("Ts")[0] = dt
             f.arg("Rw")[:] = self._Rw * dt
             f.arg("qd")[:] = self.settings.q_delta * dt
+            if self._rates:
+                f.arg("qr")[:] = self.settings.q_rate * dt
             self._dt = dt
 
     @property

@@ -3,7 +3,9 @@
 A hypothesis says, for each surface, where its deflection comes from:
 
 * ``command`` - the commanded value (healthy surface);
-* ``state``   - an augmented state delta_j with delta_j' = 0 (EMMAE, Eqs. 13-15);
+* ``state``   - an augmented state delta_j with delta_j' = 0 (EMMAE, Eqs. 13-15); with
+  rate states (``augment(..., rates=True)``, beyond the paper) delta_j' = w_j, w_j' = 0,
+  the rate w_j a second augmented state, so the filter follows a moving (floating) surface;
 * ``known``   - a known input delta_hat_j, the frozen estimate of an isolated
   first fault (second-fault handling, Sec. X);
 * ``scaled``  - the command times a loss-of-effectiveness factor lambda_j
@@ -120,7 +122,8 @@ class AugmentedModel:
     ----------
     z : casadi.SX
         Augmented state [x; delta_estimated] (Eq. 13); [x; g; delta_estimated] with the
-        rotational-gust states of a model with ``gusts``.
+        rotational-gust states of a model with ``gusts``; then [...; w_estimated], the
+        deflection rates, with ``rates``.
     state : Layout
         Layout of z.
     inputs : list of (str, casadi.SX, Layout)
@@ -176,8 +179,12 @@ class AugmentedModel:
         return [name for name, _, _ in self.inputs]
 
 
-def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
-    """Substitute hypothesis ``hyp`` into ``model`` (Eqs. 13-15 and Sec. X, Eq. 2)."""
+def augment(model: ReducedModel, hyp: Hypothesis, rates: bool = False) -> AugmentedModel:
+    """Substitute hypothesis ``hyp`` into ``model`` (Eqs. 13-15 and Sec. X, Eq. 2).
+
+    With ``rates`` (beyond the paper) each estimated deflection delta_j has a rate state w_j,
+    delta_j' = w_j and w_j' = 0 (an integrated random walk with the process noise on w_j), so
+    the filter can follow a surface that floats; without, delta_j' = 0 (Eq. 15)."""
     surfaces = model.inputs
     hyp.check(surfaces)
     est = surfaces.subset(hyp.estimated, "d") if hyp.estimated else None
@@ -201,13 +208,17 @@ def augment(model: ReducedModel, hyp: Hypothesis) -> AugmentedModel:
     xdot = ca.substitute(model.f, model.u, ca.vertcat(*u_eff))
     h = ca.SX(model.x) if model.measurement == "paper" else ca.substitute(model.h, model.u, ca.vertcat(*u_eff))
 
-    z = ca.vertcat(model.x, model.g, delta)
-    f_z = ca.vertcat(xdot, model.f_g, ca.SX.zeros(delta.numel()))
+    rate = ca.vertcat(*[ca.SX.sym(f"w_{s}") for s in hyp.estimated]) if (rates and est) else ca.SX(0, 1)
+    z = ca.vertcat(model.x, model.g, delta, rate)
+    f_z = ca.vertcat(xdot, model.f_g, rate if rate.numel() else ca.SX.zeros(delta.numel()),
+                     ca.SX.zeros(rate.numel()))
     state = FILTER_STATE
     if model.gusts:
         state = Layout("z", state.names + GUST_STATE.names, state.units + GUST_STATE.units)
     if est:
         state = Layout("z", state.names + tuple(f"d_{s}" for s in est.names), state.units + ("rad",) * len(est))
+    if rate.numel():
+        state = Layout("z", state.names + tuple(f"w_{s}" for s in est.names), state.units + ("rad/s",) * len(est))
     inputs = [("u", model.u, surfaces), ("V", model.V, model.known)]
     if known:
         inputs.append(("dhat", dhat, known))

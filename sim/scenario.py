@@ -42,7 +42,7 @@ _SIM_KEYS = {
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
 _FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool, "preset": str, "measurement": str,
-                 "gust_states": bool}
+                 "gust_states": bool, "rate_states": bool}
 _FDI_SETTING_FIELDS = {f.key: f for f in schema() if "." not in f.key}
 _FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
                                  for k, f in _FDI_SETTING_FIELDS.items()}}
@@ -164,6 +164,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout 
                                         f"{fdi['measurement']!r}", source)
             st.use_measurement(fdi["measurement"])  # before Rv, which a file may set for its sensors
         st.gust_states = fdi.get("gust_states", st.gust_states)
+        st.rate_states = fdi.get("rate_states", st.rate_states)
         for k, v in fdi.items():
             if k in _FDI_RUN_KEYS:
                 continue
@@ -257,6 +258,11 @@ def measurement_of(sc: Scenario) -> str:
 def gusts_of(sc: Scenario) -> bool:
     """Whether the scenario's FDI estimates the rotational gusts (its functions are generated so)."""
     return sc.config.fdi.gust_states if sc.config.fdi is not None else False
+
+
+def rates_of(sc: Scenario) -> bool:
+    """Whether the scenario's FDI gives each estimated deflection a rate state (its functions are generated so)."""
+    return sc.config.fdi.rate_states if sc.config.fdi is not None else False
 
 
 def check_aircraft(sc: Scenario, surfaces: Layout) -> None:

@@ -78,6 +78,18 @@ def drive(fdi, rows, replay=False):
     return out
 
 
+def assert_bindings_agree(py, c, rows, min_events: int) -> None:
+    """The two bindings driven through ``rows`` give equal results, states, excitations and events,
+    ``min_events`` of them at least (the logic was exercised)."""
+    a, b = drive(py, rows), drive(c, rows)
+    for k, ((ra, sa, ea), (rb, sb, eb)) in enumerate(zip(a, b)):
+        assert ra == rb, k
+        assert np.array_equal(sa, sb, equal_nan=True), k
+        assert np.array_equal(ea, eb), k
+    assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events]
+    assert len(py.events) >= min_events, "the logic was not exercised"
+
+
 @pytest.mark.parametrize("case", range(8))
 def test_the_two_bindings_agree_exactly(compiled, case):
     rng = np.random.default_rng(1000 + case)
@@ -85,14 +97,8 @@ def test_the_two_bindings_agree_exactly(compiled, case):
     st = twitchy_settings(rng, kind)
     rows = random_log(rng, 1500)
     py, c = EmmaeFdi(compiled, st, kind), CompiledFdi(compiled, st, kind)
-    a, b = drive(py, rows), drive(c, rows)
-    for k, ((ra, sa, ea), (rb, sb, eb)) in enumerate(zip(a, b)):
-        assert ra == rb, k
-        assert np.array_equal(sa, sb, equal_nan=True), k
-        assert np.array_equal(ea, eb), k
-    assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events]
+    assert_bindings_agree(py, c, rows, 6)
     assert [e.as_dict() for e in c.ring_events()] == [e.as_dict() for e in py.events[-32:]]  # the C ring
-    assert len(py.events) >= 6, "the logic was not exercised"
     kinds = {(e.kind, e.role) for e in py.events}
     if kind == "emmae" and st.second_fault:  # second faults declared, first faults removed under them
         assert {("declared", "second"), ("removed", "first"), ("removed", "second")} <= kinds

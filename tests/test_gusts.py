@@ -13,7 +13,7 @@ from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import ScenarioFileError, SimulationError
 from emmae.sim.scenario import scenario_from_dict
 
-from test_jacobians import awkward_points, central_jacobian, extra_args
+from test_jacobians import check_F_and_G
 
 DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
@@ -36,16 +36,7 @@ def test_every_filter_carries_the_gusts_after_x_and_before_its_deflection(gusty,
 
 @pytest.mark.parametrize("hyp", HYPOTHESES, ids=lambda h: h.name)
 def test_F_and_G_with_gusts_equal_central_differences(gusty, hyp):
-    rng = np.random.default_rng(11 + HYPOTHESES.index(hyp))
-    f, F, G = (gusty.function(f"{hyp.name}_{q}") for q in ("f", "F", "G"))
-    nz = gusty.augmented(hyp).z.numel()
-    for z, u, V in awkward_points(rng, 20, nz):
-        ex = extra_args(hyp, rng)
-        Fa, Ga = np.asarray(F(z, u, V, *ex)), np.asarray(G(z, u, V, *ex))
-        Fn = central_jacobian(lambda zz: np.asarray(f(zz, u, V, *ex)).ravel(), z, 1e-6)
-        Gn = central_jacobian(lambda uu: np.asarray(f(z, uu, V, *ex)).ravel(), u, 1e-6)
-        assert np.max(np.abs(Fa - Fn)) <= 1e-6 * max(1.0, np.max(np.abs(Fa)))
-        assert np.max(np.abs(Ga - Gn)) <= 1e-6 * max(1.0, np.max(np.abs(Ga)))
+    check_F_and_G(gusty, hyp, np.random.default_rng(11 + HYPOTHESES.index(hyp)))
 
 
 def test_gusts_decay_with_the_dryden_time_constants(gusty, aircraft):
@@ -233,7 +224,7 @@ def test_the_two_bindings_agree_exactly_with_the_gust_states(gusty_compiled, met
     FDI on the same functions: a random log with gaps and bad samples, twitchy settings, random RMS,
     with and without the turbulence meter (a short time constant, so its level moves)."""
     from emmae.fdi import CompiledFdi, EmmaeFdi
-    from test_bindings import drive, random_log, twitchy_settings
+    from test_bindings import assert_bindings_agree, random_log, twitchy_settings
 
     rng = np.random.default_rng(77 + meter)
     st = dataclasses.replace(twitchy_settings(rng, "emmae"), gust_states=True,
@@ -241,10 +232,7 @@ def test_the_two_bindings_agree_exactly_with_the_gust_states(gusty_compiled, met
                              gust_meter_tau=float(rng.uniform(0.05, 2.0)))
     rows = random_log(rng, 1500)
     py, c = EmmaeFdi(gusty_compiled, st), CompiledFdi(gusty_compiled, st)
-    a, b = drive(py, rows), drive(c, rows)
-    for k, ((ra, sa, ea), (rb, sb, eb)) in enumerate(zip(a, b)):
-        assert ra == rb and np.array_equal(sa, sb, equal_nan=True) and np.array_equal(ea, eb), k
-    assert [e.as_dict() for e in py.events] == [e.as_dict() for e in c.events] and len(py.events) >= 4
+    assert_bindings_agree(py, c, rows, 4)
     for view in ("meter_gusts", "meter_mean_squares"):  # the meter's public views, a copy each
         va, vb = getattr(py, view), getattr(c, view)
         assert va.shape == (3,) and np.array_equal(va, vb, equal_nan=True)

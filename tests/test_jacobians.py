@@ -38,14 +38,13 @@ def central_jacobian(fun, x0, h):
     return np.column_stack(cols)
 
 
-@pytest.mark.parametrize("hyp", ALL_HYPOTHESES, ids=lambda h: h.name)
-def test_F_and_G_equal_central_differences(registry, hyp):
-    rng = np.random.default_rng(abs(hash(hyp.name)) % 2**32 if False else 7 + ALL_HYPOTHESES.index(hyp))
+def check_F_and_G(registry, hyp, rng, n: int = 20):
+    """F and G of ``hyp`` in ``registry`` against central differences of its f at ``n`` awkward points."""
     f, F, G = (registry.function(f"{hyp.name}_{q}") for q in ("f", "F", "G"))
     nz = registry.augmented(hyp).z.numel()
     # tolerance: central differences with h = 1e-6 have O(h^2) truncation and
     # O(eps/h) rounding error; relative 1e-6 of the Jacobian's scale bounds both.
-    for z, u, V in awkward_points(rng, 20, nz):
+    for z, u, V in awkward_points(rng, n, nz):
         ex = extra_args(hyp, rng)
         Fa = np.asarray(F(z, u, V, *ex))
         Ga = np.asarray(G(z, u, V, *ex))
@@ -53,6 +52,11 @@ def test_F_and_G_equal_central_differences(registry, hyp):
         Gn = central_jacobian(lambda uu: np.asarray(f(z, uu, V, *ex)).ravel(), u, 1e-6)
         assert np.max(np.abs(Fa - Fn)) <= 1e-6 * max(1.0, np.max(np.abs(Fa)))
         assert np.max(np.abs(Ga - Gn)) <= 1e-6 * max(1.0, np.max(np.abs(Ga)))
+
+
+@pytest.mark.parametrize("hyp", ALL_HYPOTHESES, ids=lambda h: h.name)
+def test_F_and_G_equal_central_differences(registry, hyp):
+    check_F_and_G(registry, hyp, np.random.default_rng(7 + ALL_HYPOTHESES.index(hyp)))
 
 
 def test_hand_derived_entries(registry, aircraft, rng):

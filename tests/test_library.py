@@ -292,8 +292,8 @@ def test_closed_loop_is_the_same_with_the_c_and_python_engines(compiled):
 
 def test_every_fdi_setting_reaches_the_c_library():
     """A setting the C struct does not carry would make CompiledFdi silently differ from EmmaeFdi.
-    The two structural fields, the measurement set and the gust states, choose the generated
-    functions themselves (and the bindings refuse settings the functions are not generated for)."""
+    The three structural fields, the measurement set, the gust states and the rate states, choose the
+    generated functions themselves (and the bindings refuse settings the functions are not generated for)."""
     st = FdiSettings()
     expected, structural = set(), []
     for f in dataclasses.fields(st):
@@ -305,11 +305,13 @@ def test_every_fdi_setting_reaches_the_c_library():
             expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
         else:
             expected.add(f.name)
-    assert structural == ["measurement", "gust_states"]
+    assert structural == ["measurement", "gust_states", "rate_states"]
     with pytest.raises(FdiSettingsError, match="generated for 'paper'"):
         EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings.vaneless())
     with pytest.raises(FdiSettingsError, match="generated without the gust states"):
         EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings(gust_states=True))
+    with pytest.raises(FdiSettingsError, match="generated without the deflection rate states"):
+        EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings(rate_states=True))
         if dataclasses.is_dataclass(v):
             expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
         else:

@@ -102,5 +102,11 @@ def test_scenario_fdi_keys_come_from_the_settings_schema():
     from emmae.codegen.fdi_settings import schema
     from emmae.sim.scenario import _FDI_KEYS
 
-    assert {f.key for f in schema() if "." not in f.key} | {"enabled", "kind", "second_stage", "preset", "measurement",
-                                                                                   "gust_states"} == set(_FDI_KEYS)
+    from dataclasses import fields
+
+    from emmae.fdi import FdiSettings
+
+    structural = {f.name for f in fields(FdiSettings) if f.metadata.get("structural")}  # measurement, gust_states ...
+    assert structural >= {"measurement", "gust_states", "rate_states"}
+    assert {f.key for f in schema() if "." not in f.key} | {"enabled", "kind", "second_stage", "preset"} | structural == set(
+        _FDI_KEYS)
