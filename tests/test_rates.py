@@ -93,7 +93,14 @@ def _flight(extra: dict, seed: int = 3, surface: str = "da2", kind: str = "float
     fault.update(amplitude_deg=5.0) if kind == "float_sine" else fault.update(low_deg=-5.0, high_deg=5.0)
     base["faults"] = [fault]
     base["fdi"].update(extra)
-    return run_scenario(scenario_from_dict(copy.deepcopy(base)), seed=seed)
+    rates = bool(extra.get("rate_states", False))
+    if rates not in _FUNCTIONS:
+        _FUNCTIONS[rates] = FunctionSet(rates=rates)
+    return run_scenario(scenario_from_dict(copy.deepcopy(base)), seed=seed, functions=_FUNCTIONS[rates])
+
+
+#: The functions the flights of this file fly, by rate states (built once).
+_FUNCTIONS: dict = {}
 
 
 @needs_cc
