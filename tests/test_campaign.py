@@ -105,6 +105,19 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
         c = load_campaign(here / f"{name}.toml")  # sine and square floats of periods 1 and 2 s, seed 7
         assert c.seeds == (7, 7) and c.n_runs == 3 * 2 * 3 * 5 * 3 * 2 * 2  # values, bases, ..., periods, kinds
         assert {v["values"][axis] for v in c.variants} == values
+    rates = load_campaign(here / "fast-floats-rates.toml")  # the rate states over five q_rate values
+    assert rates.seeds == (7, 7) and rates.n_runs == 5 * 2 * 3 * 5 * 3 * 2 * 2
+    assert {(v["values"]["fdi.rate_states"], v["values"]["fdi.q_rate"]) for v in rates.variants} == {
+        (True, q) for q in (0.1, 0.3, 1.0, 3.0, 10.0)}
+    rob = load_campaign("robustness")
+    per_seed = rob.n_runs // (rob.seeds[1] - rob.seeds[0] + 1)
+    tune, check = load_campaign(here / "rates-robustness.toml"), load_campaign(here / "rates-check-robustness.toml")
+    assert tune.seeds == (7, 7) and tune.n_runs == 3 * per_seed  # q_rate chosen on seed 7 ...
+    assert check.seeds == (1, 3) and check.n_runs == 3 * per_seed  # ... and checked on seeds 1-3
+    assert {v["values"]["fdi.rate_states"] for v in check.variants} == {True}
+    assert load_campaign(here / "rates-paper.toml").n_runs == 3 * 2 * 20
+    nofault = load_campaign(here / "rates-nofault.toml")
+    assert nofault.n_runs == 2 * 20 and nofault.duration == 300.0
 
 
 def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds_with_their_axes():
