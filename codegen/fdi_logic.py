@@ -324,7 +324,8 @@ class StepBuilder:
     bank : casadi.Function
         ``<model>_<kind>_bank`` (inlined into the step).
     sizes : list of int
-        State size of each filter.
+        State size of each filter: the shared states (x and the gusts, if any), then for a
+        fault filter its deflection and, with the registry's rate states, the deflection's rate.
     surface_of : list of int or None
         Surface index of each filter (None: the no-fault filter).
     n_surf : int
@@ -352,9 +353,8 @@ class StepBuilder:
     """
 
     def __init__(self, kind, bank: ca.Function, sizes, surface_of, n_surf: int, limits=None, n_y: int = 5,
-                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0, meter=None, rates: bool = False):
+                 state_from_measurement=None, probed=(), servo=None, n_gust: int = 0, meter=None):
         self.kind, self.bank, self.sizes, self.surface_of, self.N = kind, bank, list(sizes), list(surface_of), n_surf
-        self.rates = bool(rates)  # each deflection state followed by its rate state
         self.n_gust = int(n_gust)
         if meter is not None and not self.n_gust:
             raise ConfigurationError("a turbulence meter needs filters with gust states (n_gust > 0)")
@@ -388,7 +388,7 @@ class StepBuilder:
 
     def _init_Z(self, x0, u):
         """Filter states from a measurement's state ``x0``; deflection states at the commands [rad],
-        their rate states (with ``rates``) at 0."""
+        their rate states (a registry's ``rates``) at 0."""
         parts = []
         for k, n in enumerate(self.sizes):
             parts += [x0, ca.SX.zeros(self.n_gust)]
@@ -398,7 +398,7 @@ class StepBuilder:
 
     def _with_deflections(self, Z, u, cond):
         """Z with each surface filter's deflection state set to its command, and its rate state
-        (with ``rates``) to 0, where ``cond`` holds."""
+        (a registry's ``rates``) to 0, where ``cond`` holds."""
         parts, o = [], 0
         for k, n in enumerate(self.sizes):
             parts.append(Z[o:o + self.n_shared])
@@ -514,7 +514,7 @@ class StepBuilder:
         for k, n in enumerate(self.sizes[1:], start=1):
             cond = moved == self.surface_of[k]
             zs += [ca.if_else(cond, Z[j], Z[oz + j]) for j in range(nz)]
-            # the deflection at ``value``, its rate (with ``rates``) at 0
+            # the deflection at ``value``, its rate (a registry's ``rates``) at 0
             zs += [ca.if_else(cond, value if j == nz else 0, Z[oz + j]) for j in range(nz, n)]
             oz += n
         return ca.vertcat(*zs)

@@ -504,7 +504,7 @@ class Registry:
                         probed=[n in lone for n in self.surfaces.names],
                         servo=(self.aircraft.surface_tau, self.aircraft.surface_rate), n_gust=self.reduced.g.numel(),
                         meter=(self._ekf_entry(self.emmae[0], "emmae").function,
-                               self.gust_noise) if self.gusts else None, rates=self.rates)
+                               self.gust_noise) if self.gusts else None)
         self._steps[kind] = b
         K, unit = kind.upper(), f"{kind}_fdi"
         return [
