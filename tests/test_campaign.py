@@ -190,8 +190,10 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     diag = load_campaign("diagnosis")
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor + the defaults without the probe, with q_delta 1e-3 and
-    # with q_isolated 0, declared_deg 0, declared_hz 2, servo_model off, mixing_rate 0.1 and first_confirm 0)
-    assert len(diag.variants) == (80 + 10 + 10) * 13 and diag.n_runs == len(diag.variants)
+    # with q_isolated 0, declared_deg 0, declared_hz 2, servo_model off, mixing_rate 0.1, first_confirm 0
+    # and the rate states)
+    assert len(diag.variants) == (80 + 10 + 10) * 14 and diag.n_runs == len(diag.variants)
+    assert {v["values"].get("fdi.rate_states") for v in diag.variants} == {None, True}
     assert {v["values"].get("fdi.mixing_rate") for v in diag.variants} == {None, 0.1}
     assert {v["values"].get("fdi.first_confirm") for v in diag.variants} == {None, 0.0}
     assert {v["values"].get("fdi.declared_deg") for v in diag.variants} == {None, 0.0}
