@@ -418,7 +418,7 @@ def check_structure(s: FdiSettings, registry) -> None:
         raise FdiSettingsError(f"the settings' gust_states is {s.gust_states} but the functions are generated "
                                f"with{'' if registry.gusts else 'out'} the gust states: "
                                f"FunctionSet(..., gusts={s.gust_states})")
-    if s.rate_states != getattr(registry, "rates", False):
+    if s.rate_states != registry.rates:
         raise FdiSettingsError(f"the settings' rate_states is {s.rate_states} but the functions are generated "
                                f"with{'' if registry.rates else 'out'} the deflection rate states: "
                                f"FunctionSet(..., rates={s.rate_states})")

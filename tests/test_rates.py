@@ -173,7 +173,7 @@ def test_the_two_bindings_agree_exactly_with_the_rate_states(rated_compiled):
     assert_bindings_agree(py, c, rows, 4)
 
 
-def test_codegen_and_replay_take_the_rate_states(tmp_path):
+def test_codegen_takes_the_rate_states(tmp_path):
     from emmae.cli.main import main
 
     assert main(["codegen", "--rate-states", "--out", str(tmp_path / "gen"), "--no-compile"]) == 0
