@@ -662,13 +662,17 @@ class StepBuilder:
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": s["q_rate"] * dt}
+                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt)}
+
+    def _alone(self, X):
+        """Whether surface i is declared and estimated alone in its own filter i: the isolated
+        first fault, or any declared surface without second-fault handling (one per surface)."""
+        return [ca.logic_and(X["declared"][i], ca.logic_or(X["first"] < 0, X["first"] == i)) for i in range(self.N)]
 
     def _deflection_noise(self, X, dt):
         """Per-step process noise of each filter's deflection state [rad^2]: ``q_delta`` dt,
-        except in the own filter of a declared surface that estimates it alone (filter i of
-        the isolated first fault i, or of any declared surface without second-fault
-        handling), which has max(``q_isolated``, ``q_delta``) dt: the surface has failed,
+        except in the own filter of a declared surface that estimates it alone
+        (:meth:`_alone`), which has max(``q_isolated``, ``q_delta``) dt: the surface has failed,
         and a floating one moves faster than the hypothesis of a constant deflection allows
         (followed there, it is not explained away by a second fault at a stale estimate)."""
         s, nf = self.S, len(self.sizes)
@@ -676,7 +680,21 @@ class StepBuilder:
         if self.kind != "emmae":
             return ca.vertcat(*([base] * nf))
         iso = ca.fmax(s["q_isolated"], s["q_delta"]) * dt
-        alone = [ca.logic_and(X["declared"][i], ca.logic_or(X["first"] < 0, X["first"] == i)) for i in range(self.N)]
+        alone = self._alone(X)
+        return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
+
+    def _rate_noise(self, X, dt):
+        """Per-step process noise of each filter's deflection rate state [rad^2/s^2] (with
+        ``rate_states``): ``q_rate`` dt, except in the own filter of a declared surface that
+        estimates it alone (:meth:`_alone`), which has ``q_rate`` ``rate_isolated_factor`` dt: a
+        factor below 1 keeps a lock's estimate stiller and lets a recovered surface's motion
+        refute its filter sooner, and follows a floating surface less."""
+        s, nf = self.S, len(self.sizes)
+        base = s["q_rate"] * dt
+        if self.kind != "emmae":
+            return ca.vertcat(*([base] * nf))
+        iso = s["q_rate"] * s["rate_isolated_factor"] * dt
+        alone = self._alone(X)
         return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
 
     def _step_outputs(self, x, t, y, V, u_in, u, out, served):

@@ -304,6 +304,11 @@ class FdiSettings:
                             "with rate_states, process noise intensity of each estimated deflection's rate state "
                             "w (delta' = w, w' = noise): how fast the hypothesis lets a floating surface's "
                             "deflection turn; unused without rate_states", ge=0)
+    rate_isolated_factor: float = setting(1.0, "-", "beyond the paper",
+                                          "with rate_states, a declared fault's rate noise in its own filter (the one "
+                                          "that estimates it alone, as q_isolated) is q_rate times this factor; below 1 "
+                                          "a lock's estimate is stiller and a floating one is followed less (README, "
+                                          "Diagnosis beyond the paper); unused without rate_states", ge=0)
     P0_rate: float = setting(0.1, "rad^2/s^2", "not given",
                              "with rate_states, initial covariance of a deflection rate state", ge=0)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,

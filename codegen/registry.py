@@ -348,7 +348,7 @@ class Registry:
         also the gusts' RMS sigma [rad/s], whose per-step variance sigma^2 (1 - k^2), with the
         step's factor k = max(1 - Ts/tau, 0) (:func:`ekf_step_expressions`), keeps the
         discretized Gauss-Markov process at RMS sigma; with ``rates``, also qr, the per-step
-        process noise variance of every filter's deflection rate state.
+        process noise variance of the deflection rate state of each filter (like qd).
         """
         m, nu = len(self.output), len(self.surfaces)
         if kind == "emmae":
@@ -362,7 +362,7 @@ class Registry:
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
-        qr = _sym("qr", 1)
+        qr = _sym("qr", nf)
         per = 2 if self.rates else 1  # states per estimated deflection: delta, and its rate
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
@@ -378,7 +378,7 @@ class Registry:
             if lam is not None:
                 inputs.append(ca.SX(lam))
             n_est = (n - ns) // per
-            Q = ca.diag(ca.vertcat(Rw, q_gust, *([qd[k]] * n_est), *([qr] * (n - ns - n_est))))
+            Q = ca.diag(ca.vertcat(Rw, q_gust, *([qd[k]] * n_est), *([qr[k]] * (n - ns - n_est))))
             z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv),
                                                                 self.covariance_update)
             Ss.append(S)

@@ -118,6 +118,14 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert load_campaign(here / "rates-paper.toml").n_runs == 3 * 2 * 20
     nofault = load_campaign(here / "rates-nofault.toml")
     assert nofault.n_runs == 2 * 20 and nofault.duration == 300.0
+    iso = load_campaign(here / "rates-isolated-robustness.toml")  # a declared fault's rate noise, seed 7
+    assert iso.seeds == (7, 7) and iso.n_runs == 3 * per_seed
+    assert {v["values"]["fdi.rate_isolated_factor"] for v in iso.variants} == {0.0, 0.1, 1.0}
+    inj = load_campaign(here / "rates-injection-robustness.toml")  # with the paused injection, seeds 1-3
+    assert inj.seeds == (1, 3) and inj.n_runs == 3 * per_seed
+    assert {(v["values"]["fdi.rate_states"], v["values"]["injection.pause"]) for v in inj.variants} == {(True, True)}
+    assert load_campaign(here / "rates-injection-paper.toml").n_runs == 3 * 20
+    assert load_campaign(here / "rates-injection-nofault.toml").n_runs == 2 * 20
 
 
 def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds_with_their_axes():

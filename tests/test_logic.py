@@ -494,49 +494,63 @@ def test_the_no_fault_filter_flies_a_carried_second_fault_at_its_held_estimate(r
         np.testing.assert_array_equal(fdi.p, bank.res("p"))
 
 
-@pytest.mark.parametrize("case", ["first", "second", "no_second_fault", "paper", "below", "none"])
-def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_process_noise(registry, compiled, case):
+#: Declared surfaces, first fault and the filters whose surface is declared and estimated alone
+#: there, by case of :func:`declared_bank_step`.
+DECLARED_CASES = {"first": ([1, 0, 0, 0, 0], 0, [1]), "second": ([1, 0, 1, 0, 0], 0, [1]),
+                  "no_second_fault": ([1, 0, 1, 0, 0], -1, [1, 3]), "paper": ([1, 0, 0, 0, 0], 0, []),
+                  "below": ([1, 0, 0, 0, 0], 0, []), "none": ([0, 0, 0, 0, 0], -1, [])}
+
+
+def declared_bank_step(functions, st, case):
+    """One FDI step from a state with ``case``'s declarations (:data:`DECLARED_CASES`: da1 the
+    first fault at -0.06 rad, de1 a second one held at 0.07 rad), and the bank loaded with that
+    step's inputs but for the per-filter process noise (qd, qr: the caller's).  Returns the FDI,
+    the bank and the filters that estimate a declared surface alone."""
+    from emmae.fdi import EmmaeFdi
+
+    y = np.array([0.01, -0.02, 0.005, 0.08, 0.01])
+    u = np.array([0.01, 0.02, -0.03, 0.04, 0.05])
+    bank = functions.fast("emmae_bank")
+    fdi = EmmaeFdi(functions, st)
+    fdi.step(0.0, y, 30.0, np.zeros(5))
+    fdi.step(0.01, y, 30.0, u)
+    lay, x = fdi.layout, fdi._state
+    declared, first, alone = DECLARED_CASES[case]
+    x[lay.slice("declared")] = declared
+    x[lay.slice("first")] = first
+    x[lay.slice("frozen")] = np.nan if first < 0 else -0.06
+    x[lay.slice("held")] = [np.nan if not d else 0.07 for d in declared]
+    before = x.copy()
+    fdi.step(0.02, y, 30.0, u)
+    for name, arg in (("Z", "Z_prev"), ("P", "P_prev"), ("p", "p_prior")):
+        bank.arg(arg)[:] = before[lay.slice(name)]
+    U = np.tile(u, (6, 1))
+    if first == 0:
+        U[2:, 0] = -0.06
+        U[0, 2] = 0.07 if declared[2] else u[2]
+    bank.arg("y")[:], bank.arg("U")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, U.ravel(), 30.0, 0.01
+    bank.arg("Rw")[:], bank.arg("Rv")[:], bank.arg("floor")[:] = np.array(st.Rw) * 0.01, st.Rv, st.floor
+    return fdi, bank, alone
+
+
+@pytest.mark.parametrize("case", list(DECLARED_CASES))
+def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_process_noise(compiled, case):
     """The deflection state of filter i has Q = max(q_isolated, q_delta) dt when surface i is
     declared and estimated alone there (the isolated first fault; any declared surface without
     second-fault handling), q_delta dt otherwise (a second fault's filter holds the first one
     frozen; none declared); so q_isolated = 0 (the paper's) and any value below q_delta mean
     q_delta.  Checked on the step's covariance against the bank's with the per-filter process
     noise passed explicitly."""
-    from emmae.fdi import EmmaeFdi
-
     st = FdiSettings()
     st.q_isolated = 7e-3
     if case == "no_second_fault":
         st.second_fault = False
     if case in ("paper", "below"):
         st.q_isolated = 0.0 if case == "paper" else 0.5 * st.q_delta
-    y = np.array([0.01, -0.02, 0.005, 0.08, 0.01])
-    u = np.array([0.01, 0.02, -0.03, 0.04, 0.05])
-    bank = compiled.fast("emmae_bank")
-    fdi = EmmaeFdi(compiled, st)
-    fdi.step(0.0, y, 30.0, np.zeros(5))
-    fdi.step(0.01, y, 30.0, u)
-    lay, x = fdi.layout, fdi._state
-    declared = {"first": [1, 0, 0, 0, 0], "second": [1, 0, 1, 0, 0], "no_second_fault": [1, 0, 1, 0, 0],
-                "paper": [1, 0, 0, 0, 0], "below": [1, 0, 0, 0, 0], "none": [0, 0, 0, 0, 0]}[case]
-    x[lay.slice("declared")] = declared
-    x[lay.slice("first")] = -1 if case in ("no_second_fault", "none") else 0
-    x[lay.slice("frozen")] = np.nan if case in ("no_second_fault", "none") else -0.06
-    x[lay.slice("held")] = [np.nan if not d else 0.07 for d in declared]
-    before = x.copy()
-    fdi.step(0.02, y, 30.0, u)
-    want = {"first": [1], "second": [1], "no_second_fault": [1, 3], "paper": [], "below": [], "none": []}[case]
+    fdi, bank, want = declared_bank_step(compiled, st, case)
     qd = np.full(6, st.q_delta * 0.01)
     qd[want] = st.q_isolated * 0.01
-    for name, arg in (("Z", "Z_prev"), ("P", "P_prev"), ("p", "p_prior")):
-        bank.arg(arg)[:] = before[lay.slice(name)]
-    U = np.tile(u, (6, 1))
-    if case in ("first", "second", "paper", "below"):
-        U[2:, 0] = -0.06
-        U[0, 2] = 0.07 if case == "second" else u[2]
-    bank.arg("y")[:], bank.arg("U")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, U.ravel(), 30.0, 0.01
-    bank.arg("Rw")[:], bank.arg("qd")[:] = np.array(st.Rw) * 0.01, qd
-    bank.arg("Rv")[:], bank.arg("floor")[:] = st.Rv, st.floor
+    bank.arg("qd")[:] = qd
     bank.eval()
     np.testing.assert_array_equal(fdi._v_P, bank.res("P"))
     bank.arg("qd")[:] = st.q_delta * 0.01 if want else 3e-3 * 0.01

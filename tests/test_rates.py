@@ -14,6 +14,7 @@ from emmae.sim.runner import run_scenario
 from emmae.sim.scenario import scenario_from_dict
 
 from test_jacobians import check_F_and_G
+from test_logic import declared_bank_step
 
 DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
@@ -76,6 +77,26 @@ def test_one_bank_step_adds_the_integrated_random_walk(rated):
     Pn = np.asarray(out["P"]).ravel()[25:74].reshape(7, 7, order="F")  # filter da1
     np.testing.assert_allclose([Pn[5, 5], Pn[5, 6], Pn[6, 6]], [st.q_delta * Ts, 0.0, 2.0 * Ts], rtol=1e-12, atol=1e-18)
     assert np.asarray(out["Z"]).ravel()[5 + 5] == pytest.approx(0.02 + Ts * w, rel=1e-12)
+
+
+@pytest.mark.parametrize("case", ["first", "second", "no_second_fault", "none"])
+def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_rate_noise(rated_compiled, case):
+    """The rate state of filter i has Q = q_rate rate_isolated_factor dt when surface i is declared
+    and estimated alone there (as q_isolated: the isolated first fault; any declared surface without
+    second-fault handling), q_rate dt otherwise (a second fault's filter holds the first one frozen;
+    none declared).  Checked on the step's covariance against the bank's with the per-filter
+    process noise passed explicitly."""
+    st = FdiSettings(rate_states=True, q_rate=0.3, rate_isolated_factor=0.1, second_fault=case != "no_second_fault")
+    fdi, bank, want = declared_bank_step(rated_compiled, st, case)
+    qd, qr = np.full(6, st.q_delta * 0.01), np.full(6, st.q_rate * 0.01)
+    qd[want] = st.q_isolated * 0.01
+    qr[want] = st.q_rate * st.rate_isolated_factor * 0.01
+    bank.arg("qd")[:], bank.arg("qr")[:] = qd, qr
+    bank.eval()
+    np.testing.assert_array_equal(fdi._v_P, bank.res("P"))
+    bank.arg("qr")[:] = st.q_rate * 0.01 if want else 3.0 * 0.01
+    bank.eval()
+    assert not np.array_equal(fdi._v_P, bank.res("P"))
 
 
 def _flight(extra: dict, seed: int = 3, surface: str = "da2", kind: str = "float_square", start: float = 10.0,
