@@ -112,10 +112,13 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     rob = load_campaign("robustness")
     per_seed = rob.n_runs // (rob.seeds[1] - rob.seeds[0] + 1)
     tune, check = load_campaign(here / "rates-robustness.toml"), load_campaign(here / "rates-check-robustness.toml")
-    assert tune.seeds == (7, 7) and tune.n_runs == 3 * per_seed  # q_rate chosen on seed 7 ...
+    assert tune.seeds == (7, 7) and tune.n_runs == 5 * per_seed  # q_rate chosen on seed 7 ...
+    assert {v["values"]["fdi.q_rate"] for v in tune.variants} == {0.01, 0.03, 0.1, 0.3, 1.0}
     assert check.seeds == (1, 3) and check.n_runs == 3 * per_seed  # ... and checked on seeds 1-3
     assert {v["values"]["fdi.rate_states"] for v in check.variants} == {True}
     assert load_campaign(here / "rates-paper.toml").n_runs == 3 * 2 * 20
+    q_paper = load_campaign(here / "rates-q-paper.toml")  # q_rate on the paper scenarios, tuning seeds
+    assert q_paper.seeds == (21, 28) and q_paper.n_runs == 3 * 4 * 8
     nofault = load_campaign(here / "rates-nofault.toml")
     assert nofault.n_runs == 2 * 20 and nofault.duration == 300.0
     iso = load_campaign(here / "rates-isolated-robustness.toml")  # a declared fault's rate noise, seed 7
