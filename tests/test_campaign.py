@@ -117,6 +117,8 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert check.seeds == (1, 3) and check.n_runs == 3 * per_seed  # ... and checked on seeds 1-3
     assert {v["values"]["fdi.rate_states"] for v in check.variants} == {True}
     assert load_campaign(here / "rates-paper.toml").n_runs == 3 * 2 * 20
+    noise = load_campaign(here / "rates-deflection-noise-robustness.toml")  # q_delta x q_isolated, seed 7
+    assert noise.seeds == (7, 7) and noise.n_runs == 4 * per_seed
     q_paper = load_campaign(here / "rates-q-paper.toml")  # q_rate on the paper scenarios, tuning seeds
     assert q_paper.seeds == (21, 28) and q_paper.n_runs == 3 * 4 * 8
     nofault = load_campaign(here / "rates-nofault.toml")
