@@ -601,6 +601,17 @@ class StepBuilder:
     def init_function(self, name: str) -> ca.Function:
         return ca.Function(name, [self.settings], [ca.densify(self._initial_state())], ["settings"], ["state"])
 
+    def bank_start_function(self, name: str) -> ca.Function:
+        """``<model>_<kind>_bank_start``: a bank's states and covariances started from one
+        measurement y (at airspeed V [m/s], which the vane-less set needs) with each deflection
+        state at its command u [rad] (the step's start rule and P0, for a bank driven alone,
+        :class:`emmae.fdi.FilterBank`)."""
+        y, V, u = ca.SX.sym("y", self.n_y), ca.SX.sym("V"), ca.SX.sym("u", self.N)
+        Z = self._init_Z(self._start(y, V), u)
+        P = self._reinit_P(ca.SX(1), ca.SX.zeros(sum(n * n for n in self.sizes)))
+        return ca.Function(name, [y, V, u, self.settings], [ca.densify(Z), ca.densify(P)],
+                           ["y", "V", "u", "settings"], ["Z", "P"])
+
     def excitation_function(self, name: str) -> ca.Function:
         x, t = ca.SX.sym("state", len(self.layout)), ca.SX.sym("t")
         X = self.layout.split(x)

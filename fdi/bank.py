@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from emmae.codegen import fast_sum, FunctionSet
-from emmae.codegen.fdi_settings import check_structure
+from emmae.codegen.fdi_settings import check_structure, settings_vector
 from emmae.models import FILTER_STATE
 from emmae.models.errors import ConfigurationError
 
@@ -97,7 +97,7 @@ class FilterBank(BankViews):
         check_structure(self.settings, reg)
         self.surfaces = reg.surfaces
         self._shared = reg.shared_states
-        self._x0 = None if reg.measurement == "paper" else functions["state_from_measurement"]
+        self._vaneless = reg.measurement != "paper"
         self.sizes = reg.bank_sizes(kind)
         self.n_filters = len(self.sizes)
         self.names = reg.filter_names(kind)
@@ -108,6 +108,8 @@ class FilterBank(BankViews):
                 f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
                 f"(floor x filters must stay below 1)")
         f = self._f = functions.fast(f"{kind}_bank")
+        self._start = functions.fast(f"{kind}_bank_start")
+        self._start.arg("settings")[:] = settings_vector(self.settings)
         s = self.settings
         self._Rw = np.asarray(s.Rw, dtype=float)
         self._dt = None
@@ -137,27 +139,19 @@ class FilterBank(BankViews):
 
     def initialize(self, y, u, V: float | None = None) -> None:
         """Filter states from a measurement (at airspeed ``V`` [m/s], which the vane-less set needs);
-        deflection states at the commands [rad]."""
-        s = self.settings
-        if self._x0 is not None:
-            if V is None or not (math.isfinite(V) and V > 0):
-                raise MeasurementError(f"the vane-less measurement set starts its filters from y and a positive, "
-                                       f"finite airspeed V, got {V!r}")
-            y = np.asarray(self._x0(y, V)).ravel()
-        oz, op, ns = 0, 0, self._shared
-        for k, n in enumerate(self.sizes):
-            self._Z[oz:oz + 5] = y
-            self._Z[oz + 5:oz + ns] = 0.0
-            if n > ns:  # the deflection at its command, its rate (with rate states) at 0
-                self._Z[oz + ns] = u[self.surfaces.index(self.surface_of[k])]
-                self._Z[oz + ns + 1:oz + n] = 0.0
-            P = np.diag([s.P0_state] * 5 + [g * g for g in s.gust_rms[:ns - 5]]
-                        + ([s.P0_delta] + [s.P0_rate] * (n - ns - 1) if n > ns else []))
-            self._P[op:op + n * n] = P.ravel(order="F")
-            oz, op = oz + n, op + n * n
+        deflection states at the commands [rad] (``<model>_<kind>_bank_start``: the FDI step's
+        start rule and covariances)."""
+        if self._vaneless and (V is None or not (math.isfinite(V) and V > 0)):
+            raise MeasurementError(f"the vane-less measurement set starts its filters from y and a positive, "
+                                   f"finite airspeed V, got {V!r}")
+        f = self._start
+        f.arg("y")[:], f.arg("V")[:], f.arg("u")[:] = y, 0.0 if V is None else V, u
+        f.eval()
+        self._Z[:] = f.res("Z")
+        self._P[:] = f.res("P")
         self._out_Z[:] = self._Z
         self._out_p[:] = self._p
-        self._out_xhat[:] = y
+        self._out_xhat[:] = self._Z[:5]
         if self._out_dhat is not None:
             self._out_dhat[:] = u
         self._out_R[:] = 0.0

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from emmae.codegen import FunctionSet, Registry, find_compiler
-from emmae.fdi import FdiSettings, FdiSettingsError
+from emmae.fdi import FdiSettings, FdiSettingsError, FilterBank
 from emmae.models import NO_FAULT, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses
 from emmae.sim.errors import ScenarioFileError
 from emmae.sim.runner import run_scenario
@@ -97,6 +97,29 @@ def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_rate_noise(rated
     bank.arg("qr")[:] = st.q_rate * 0.01 if want else 3.0 * 0.01
     bank.eval()
     assert not np.array_equal(fdi._v_P, bank.res("P"))
+
+
+@pytest.mark.parametrize("rates", [False, True])
+@pytest.mark.parametrize("kind", ["emmae", "mmae"])
+def test_a_bank_driven_alone_starts_as_the_fdi_step_starts(compiled, rated_compiled, rates, kind):
+    """FilterBank.initialize (``<model>_<kind>_bank_start``, the step's start rule): every filter at
+    the measurement, each deflection state at its surface's command and its rate at 0; the
+    covariances diagonal, P0_state, P0_delta and P0_rate."""
+    fs = rated_compiled if rates else compiled
+    st = FdiSettings(rate_states=rates, P0_state=0.02, P0_delta=0.003, P0_rate=0.4)
+    bank = FilterBank(fs, st, kind=kind)
+    y, u = np.array([0.01, -0.02, 0.03, 0.08, -0.01]), np.array([0.05, -0.04, 0.03, -0.02, 0.01])
+    bank.initialize(y, u)
+    for k, n in enumerate(bank.sizes):
+        z, P = bank.filter_state(k), bank.covariance(k)
+        np.testing.assert_array_equal(z[:5], y)
+        d = [st.P0_state] * 5
+        if n > 5:
+            i = bank.surfaces.index(bank.surface_of[k])
+            assert z[5] == u[i] and np.all(z[6:] == 0) and n == (7 if rates else 6)
+            d += [st.P0_delta] + [st.P0_rate] * (n - 6)
+        np.testing.assert_array_equal(P, np.diag(d))
+    np.testing.assert_array_equal(bank.xhat, y)
 
 
 def _flight(extra: dict, seed: int = 3, surface: str = "da2", kind: str = "float_square", start: float = 10.0,

@@ -179,11 +179,13 @@
  *   paper_uav_emmae_bank: one step of the 6-filter EMMAE bank and the Bayes test, Eqs. (23)-(24)
  *   paper_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   paper_uav_emmae_init: initial EMMAE FDI state from the settings
+ *   paper_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
  *   paper_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   paper_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   paper_uav_mmae_bank: one step of the 16-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
  *   paper_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   paper_uav_mmae_init: initial MMAE FDI state from the settings
+ *   paper_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
  *   paper_uav_mmae_step: one MMAE FDI step: input checks, bank, Bayes test and logic
  *   paper_uav_mmae_excitation: MMAE supervisor excitation at time t (Sec. VII.A)
  */
@@ -316,6 +318,8 @@ extern "C" {
 #define casadi_f18 CASADI_PREFIX(f18)
 #define casadi_f180 CASADI_PREFIX(f180)
 #define casadi_f181 CASADI_PREFIX(f181)
+#define casadi_f182 CASADI_PREFIX(f182)
+#define casadi_f183 CASADI_PREFIX(f183)
 #define casadi_f19 CASADI_PREFIX(f19)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f20 CASADI_PREFIX(f20)
@@ -58609,8 +58613,346 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[57])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[57])->(Z[35],P[205]) */
 static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5;
+  a0=arg[0]? arg[0][0] : 0;
+  if (res[0]!=0) res[0][0]=a0;
+  a1=arg[0]? arg[0][1] : 0;
+  if (res[0]!=0) res[0][1]=a1;
+  a2=arg[0]? arg[0][2] : 0;
+  if (res[0]!=0) res[0][2]=a2;
+  a3=arg[0]? arg[0][3] : 0;
+  if (res[0]!=0) res[0][3]=a3;
+  a4=arg[0]? arg[0][4] : 0;
+  if (res[0]!=0) res[0][4]=a4;
+  if (res[0]!=0) res[0][5]=a0;
+  if (res[0]!=0) res[0][6]=a1;
+  if (res[0]!=0) res[0][7]=a2;
+  if (res[0]!=0) res[0][8]=a3;
+  if (res[0]!=0) res[0][9]=a4;
+  a5=arg[2]? arg[2][0] : 0;
+  if (res[0]!=0) res[0][10]=a5;
+  if (res[0]!=0) res[0][11]=a0;
+  if (res[0]!=0) res[0][12]=a1;
+  if (res[0]!=0) res[0][13]=a2;
+  if (res[0]!=0) res[0][14]=a3;
+  if (res[0]!=0) res[0][15]=a4;
+  a5=arg[2]? arg[2][1] : 0;
+  if (res[0]!=0) res[0][16]=a5;
+  if (res[0]!=0) res[0][17]=a0;
+  if (res[0]!=0) res[0][18]=a1;
+  if (res[0]!=0) res[0][19]=a2;
+  if (res[0]!=0) res[0][20]=a3;
+  if (res[0]!=0) res[0][21]=a4;
+  a5=arg[2]? arg[2][2] : 0;
+  if (res[0]!=0) res[0][22]=a5;
+  if (res[0]!=0) res[0][23]=a0;
+  if (res[0]!=0) res[0][24]=a1;
+  if (res[0]!=0) res[0][25]=a2;
+  if (res[0]!=0) res[0][26]=a3;
+  if (res[0]!=0) res[0][27]=a4;
+  a5=arg[2]? arg[2][3] : 0;
+  if (res[0]!=0) res[0][28]=a5;
+  if (res[0]!=0) res[0][29]=a0;
+  if (res[0]!=0) res[0][30]=a1;
+  if (res[0]!=0) res[0][31]=a2;
+  if (res[0]!=0) res[0][32]=a3;
+  if (res[0]!=0) res[0][33]=a4;
+  a4=arg[2]? arg[2][4] : 0;
+  if (res[0]!=0) res[0][34]=a4;
+  a4=arg[3]? arg[3][14] : 0;
+  if (res[1]!=0) res[1][0]=a4;
+  a3=0.;
+  if (res[1]!=0) res[1][1]=a3;
+  if (res[1]!=0) res[1][2]=a3;
+  if (res[1]!=0) res[1][3]=a3;
+  if (res[1]!=0) res[1][4]=a3;
+  if (res[1]!=0) res[1][5]=a3;
+  if (res[1]!=0) res[1][6]=a4;
+  if (res[1]!=0) res[1][7]=a3;
+  if (res[1]!=0) res[1][8]=a3;
+  if (res[1]!=0) res[1][9]=a3;
+  if (res[1]!=0) res[1][10]=a3;
+  if (res[1]!=0) res[1][11]=a3;
+  if (res[1]!=0) res[1][12]=a4;
+  if (res[1]!=0) res[1][13]=a3;
+  if (res[1]!=0) res[1][14]=a3;
+  if (res[1]!=0) res[1][15]=a3;
+  if (res[1]!=0) res[1][16]=a3;
+  if (res[1]!=0) res[1][17]=a3;
+  if (res[1]!=0) res[1][18]=a4;
+  if (res[1]!=0) res[1][19]=a3;
+  if (res[1]!=0) res[1][20]=a3;
+  if (res[1]!=0) res[1][21]=a3;
+  if (res[1]!=0) res[1][22]=a3;
+  if (res[1]!=0) res[1][23]=a3;
+  if (res[1]!=0) res[1][24]=a4;
+  if (res[1]!=0) res[1][25]=a4;
+  if (res[1]!=0) res[1][26]=a3;
+  if (res[1]!=0) res[1][27]=a3;
+  if (res[1]!=0) res[1][28]=a3;
+  if (res[1]!=0) res[1][29]=a3;
+  if (res[1]!=0) res[1][30]=a3;
+  if (res[1]!=0) res[1][31]=a3;
+  if (res[1]!=0) res[1][32]=a4;
+  if (res[1]!=0) res[1][33]=a3;
+  if (res[1]!=0) res[1][34]=a3;
+  if (res[1]!=0) res[1][35]=a3;
+  if (res[1]!=0) res[1][36]=a3;
+  if (res[1]!=0) res[1][37]=a3;
+  if (res[1]!=0) res[1][38]=a3;
+  if (res[1]!=0) res[1][39]=a4;
+  if (res[1]!=0) res[1][40]=a3;
+  if (res[1]!=0) res[1][41]=a3;
+  if (res[1]!=0) res[1][42]=a3;
+  if (res[1]!=0) res[1][43]=a3;
+  if (res[1]!=0) res[1][44]=a3;
+  if (res[1]!=0) res[1][45]=a3;
+  if (res[1]!=0) res[1][46]=a4;
+  if (res[1]!=0) res[1][47]=a3;
+  if (res[1]!=0) res[1][48]=a3;
+  if (res[1]!=0) res[1][49]=a3;
+  if (res[1]!=0) res[1][50]=a3;
+  if (res[1]!=0) res[1][51]=a3;
+  if (res[1]!=0) res[1][52]=a3;
+  if (res[1]!=0) res[1][53]=a4;
+  if (res[1]!=0) res[1][54]=a3;
+  if (res[1]!=0) res[1][55]=a3;
+  if (res[1]!=0) res[1][56]=a3;
+  if (res[1]!=0) res[1][57]=a3;
+  if (res[1]!=0) res[1][58]=a3;
+  if (res[1]!=0) res[1][59]=a3;
+  a2=arg[3]? arg[3][15] : 0;
+  if (res[1]!=0) res[1][60]=a2;
+  if (res[1]!=0) res[1][61]=a4;
+  if (res[1]!=0) res[1][62]=a3;
+  if (res[1]!=0) res[1][63]=a3;
+  if (res[1]!=0) res[1][64]=a3;
+  if (res[1]!=0) res[1][65]=a3;
+  if (res[1]!=0) res[1][66]=a3;
+  if (res[1]!=0) res[1][67]=a3;
+  if (res[1]!=0) res[1][68]=a4;
+  if (res[1]!=0) res[1][69]=a3;
+  if (res[1]!=0) res[1][70]=a3;
+  if (res[1]!=0) res[1][71]=a3;
+  if (res[1]!=0) res[1][72]=a3;
+  if (res[1]!=0) res[1][73]=a3;
+  if (res[1]!=0) res[1][74]=a3;
+  if (res[1]!=0) res[1][75]=a4;
+  if (res[1]!=0) res[1][76]=a3;
+  if (res[1]!=0) res[1][77]=a3;
+  if (res[1]!=0) res[1][78]=a3;
+  if (res[1]!=0) res[1][79]=a3;
+  if (res[1]!=0) res[1][80]=a3;
+  if (res[1]!=0) res[1][81]=a3;
+  if (res[1]!=0) res[1][82]=a4;
+  if (res[1]!=0) res[1][83]=a3;
+  if (res[1]!=0) res[1][84]=a3;
+  if (res[1]!=0) res[1][85]=a3;
+  if (res[1]!=0) res[1][86]=a3;
+  if (res[1]!=0) res[1][87]=a3;
+  if (res[1]!=0) res[1][88]=a3;
+  if (res[1]!=0) res[1][89]=a4;
+  if (res[1]!=0) res[1][90]=a3;
+  if (res[1]!=0) res[1][91]=a3;
+  if (res[1]!=0) res[1][92]=a3;
+  if (res[1]!=0) res[1][93]=a3;
+  if (res[1]!=0) res[1][94]=a3;
+  if (res[1]!=0) res[1][95]=a3;
+  if (res[1]!=0) res[1][96]=a2;
+  if (res[1]!=0) res[1][97]=a4;
+  if (res[1]!=0) res[1][98]=a3;
+  if (res[1]!=0) res[1][99]=a3;
+  if (res[1]!=0) res[1][100]=a3;
+  if (res[1]!=0) res[1][101]=a3;
+  if (res[1]!=0) res[1][102]=a3;
+  if (res[1]!=0) res[1][103]=a3;
+  if (res[1]!=0) res[1][104]=a4;
+  if (res[1]!=0) res[1][105]=a3;
+  if (res[1]!=0) res[1][106]=a3;
+  if (res[1]!=0) res[1][107]=a3;
+  if (res[1]!=0) res[1][108]=a3;
+  if (res[1]!=0) res[1][109]=a3;
+  if (res[1]!=0) res[1][110]=a3;
+  if (res[1]!=0) res[1][111]=a4;
+  if (res[1]!=0) res[1][112]=a3;
+  if (res[1]!=0) res[1][113]=a3;
+  if (res[1]!=0) res[1][114]=a3;
+  if (res[1]!=0) res[1][115]=a3;
+  if (res[1]!=0) res[1][116]=a3;
+  if (res[1]!=0) res[1][117]=a3;
+  if (res[1]!=0) res[1][118]=a4;
+  if (res[1]!=0) res[1][119]=a3;
+  if (res[1]!=0) res[1][120]=a3;
+  if (res[1]!=0) res[1][121]=a3;
+  if (res[1]!=0) res[1][122]=a3;
+  if (res[1]!=0) res[1][123]=a3;
+  if (res[1]!=0) res[1][124]=a3;
+  if (res[1]!=0) res[1][125]=a4;
+  if (res[1]!=0) res[1][126]=a3;
+  if (res[1]!=0) res[1][127]=a3;
+  if (res[1]!=0) res[1][128]=a3;
+  if (res[1]!=0) res[1][129]=a3;
+  if (res[1]!=0) res[1][130]=a3;
+  if (res[1]!=0) res[1][131]=a3;
+  if (res[1]!=0) res[1][132]=a2;
+  if (res[1]!=0) res[1][133]=a4;
+  if (res[1]!=0) res[1][134]=a3;
+  if (res[1]!=0) res[1][135]=a3;
+  if (res[1]!=0) res[1][136]=a3;
+  if (res[1]!=0) res[1][137]=a3;
+  if (res[1]!=0) res[1][138]=a3;
+  if (res[1]!=0) res[1][139]=a3;
+  if (res[1]!=0) res[1][140]=a4;
+  if (res[1]!=0) res[1][141]=a3;
+  if (res[1]!=0) res[1][142]=a3;
+  if (res[1]!=0) res[1][143]=a3;
+  if (res[1]!=0) res[1][144]=a3;
+  if (res[1]!=0) res[1][145]=a3;
+  if (res[1]!=0) res[1][146]=a3;
+  if (res[1]!=0) res[1][147]=a4;
+  if (res[1]!=0) res[1][148]=a3;
+  if (res[1]!=0) res[1][149]=a3;
+  if (res[1]!=0) res[1][150]=a3;
+  if (res[1]!=0) res[1][151]=a3;
+  if (res[1]!=0) res[1][152]=a3;
+  if (res[1]!=0) res[1][153]=a3;
+  if (res[1]!=0) res[1][154]=a4;
+  if (res[1]!=0) res[1][155]=a3;
+  if (res[1]!=0) res[1][156]=a3;
+  if (res[1]!=0) res[1][157]=a3;
+  if (res[1]!=0) res[1][158]=a3;
+  if (res[1]!=0) res[1][159]=a3;
+  if (res[1]!=0) res[1][160]=a3;
+  if (res[1]!=0) res[1][161]=a4;
+  if (res[1]!=0) res[1][162]=a3;
+  if (res[1]!=0) res[1][163]=a3;
+  if (res[1]!=0) res[1][164]=a3;
+  if (res[1]!=0) res[1][165]=a3;
+  if (res[1]!=0) res[1][166]=a3;
+  if (res[1]!=0) res[1][167]=a3;
+  if (res[1]!=0) res[1][168]=a2;
+  if (res[1]!=0) res[1][169]=a4;
+  if (res[1]!=0) res[1][170]=a3;
+  if (res[1]!=0) res[1][171]=a3;
+  if (res[1]!=0) res[1][172]=a3;
+  if (res[1]!=0) res[1][173]=a3;
+  if (res[1]!=0) res[1][174]=a3;
+  if (res[1]!=0) res[1][175]=a3;
+  if (res[1]!=0) res[1][176]=a4;
+  if (res[1]!=0) res[1][177]=a3;
+  if (res[1]!=0) res[1][178]=a3;
+  if (res[1]!=0) res[1][179]=a3;
+  if (res[1]!=0) res[1][180]=a3;
+  if (res[1]!=0) res[1][181]=a3;
+  if (res[1]!=0) res[1][182]=a3;
+  if (res[1]!=0) res[1][183]=a4;
+  if (res[1]!=0) res[1][184]=a3;
+  if (res[1]!=0) res[1][185]=a3;
+  if (res[1]!=0) res[1][186]=a3;
+  if (res[1]!=0) res[1][187]=a3;
+  if (res[1]!=0) res[1][188]=a3;
+  if (res[1]!=0) res[1][189]=a3;
+  if (res[1]!=0) res[1][190]=a4;
+  if (res[1]!=0) res[1][191]=a3;
+  if (res[1]!=0) res[1][192]=a3;
+  if (res[1]!=0) res[1][193]=a3;
+  if (res[1]!=0) res[1][194]=a3;
+  if (res[1]!=0) res[1][195]=a3;
+  if (res[1]!=0) res[1][196]=a3;
+  if (res[1]!=0) res[1][197]=a4;
+  if (res[1]!=0) res[1][198]=a3;
+  if (res[1]!=0) res[1][199]=a3;
+  if (res[1]!=0) res[1][200]=a3;
+  if (res[1]!=0) res[1][201]=a3;
+  if (res[1]!=0) res[1][202]=a3;
+  if (res[1]!=0) res[1][203]=a3;
+  if (res[1]!=0) res[1][204]=a2;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f175(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_start_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_start_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_start_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_emmae_bank_start_n_in(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_emmae_bank_start_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_uav_emmae_bank_start_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_emmae_bank_start_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "y";
+    case 1: return "V";
+    case 2: return "u";
+    case 3: return "settings";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_emmae_bank_start_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Z";
+    case 1: return "P";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_emmae_bank_start_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s0;
+    case 3: return casadi_s14;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_emmae_bank_start_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s10;
+    case 1: return casadi_s11;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[57])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -68842,7 +69184,7 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f175(arg, res, iw, w, mem);
+  return casadi_f176(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_checkout(void) {
@@ -68941,7 +69283,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_emmae_excitation:(state[325],t,settings[57])->(excitation[5]) */
-static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][28] : 0;
@@ -69122,7 +69464,7 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f176(arg, res, iw, w, mem);
+  return casadi_f177(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation_checkout(void) {
@@ -69197,7 +69539,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation_work_bytes(casadi_int *sz_ar
 }
 
 /* paper_uav_mmae_bank:(Z_prev[80],P_prev[400],p_prior[16],y[5],U[5x16],V,Ts,Rw[5],qd[16],Rv[5],floor)->(Z[80],P[400],p[16],xhat[5],R[5x16],loglik[16],S[5x80]) */
-static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -87469,7 +87811,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f177(arg, res, iw, w, mem);
+  return casadi_f178(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_checkout(void) {
@@ -87572,7 +87914,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[57])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
-static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -88286,7 +88628,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f178(arg, res, iw, w, mem);
+  return casadi_f179(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_checkout(void) {
@@ -88375,7 +88717,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_mmae_init:(settings[57])->(state[575]) */
-static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -88964,7 +89306,7 @@ static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f179(arg, res, iw, w, mem);
+  return casadi_f180(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_checkout(void) {
@@ -89034,8 +89376,580 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
+/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[57])->(Z[80],P[400]) */
+static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4;
+  a0=arg[0]? arg[0][0] : 0;
+  if (res[0]!=0) res[0][0]=a0;
+  a1=arg[0]? arg[0][1] : 0;
+  if (res[0]!=0) res[0][1]=a1;
+  a2=arg[0]? arg[0][2] : 0;
+  if (res[0]!=0) res[0][2]=a2;
+  a3=arg[0]? arg[0][3] : 0;
+  if (res[0]!=0) res[0][3]=a3;
+  a4=arg[0]? arg[0][4] : 0;
+  if (res[0]!=0) res[0][4]=a4;
+  if (res[0]!=0) res[0][5]=a0;
+  if (res[0]!=0) res[0][6]=a1;
+  if (res[0]!=0) res[0][7]=a2;
+  if (res[0]!=0) res[0][8]=a3;
+  if (res[0]!=0) res[0][9]=a4;
+  if (res[0]!=0) res[0][10]=a0;
+  if (res[0]!=0) res[0][11]=a1;
+  if (res[0]!=0) res[0][12]=a2;
+  if (res[0]!=0) res[0][13]=a3;
+  if (res[0]!=0) res[0][14]=a4;
+  if (res[0]!=0) res[0][15]=a0;
+  if (res[0]!=0) res[0][16]=a1;
+  if (res[0]!=0) res[0][17]=a2;
+  if (res[0]!=0) res[0][18]=a3;
+  if (res[0]!=0) res[0][19]=a4;
+  if (res[0]!=0) res[0][20]=a0;
+  if (res[0]!=0) res[0][21]=a1;
+  if (res[0]!=0) res[0][22]=a2;
+  if (res[0]!=0) res[0][23]=a3;
+  if (res[0]!=0) res[0][24]=a4;
+  if (res[0]!=0) res[0][25]=a0;
+  if (res[0]!=0) res[0][26]=a1;
+  if (res[0]!=0) res[0][27]=a2;
+  if (res[0]!=0) res[0][28]=a3;
+  if (res[0]!=0) res[0][29]=a4;
+  if (res[0]!=0) res[0][30]=a0;
+  if (res[0]!=0) res[0][31]=a1;
+  if (res[0]!=0) res[0][32]=a2;
+  if (res[0]!=0) res[0][33]=a3;
+  if (res[0]!=0) res[0][34]=a4;
+  if (res[0]!=0) res[0][35]=a0;
+  if (res[0]!=0) res[0][36]=a1;
+  if (res[0]!=0) res[0][37]=a2;
+  if (res[0]!=0) res[0][38]=a3;
+  if (res[0]!=0) res[0][39]=a4;
+  if (res[0]!=0) res[0][40]=a0;
+  if (res[0]!=0) res[0][41]=a1;
+  if (res[0]!=0) res[0][42]=a2;
+  if (res[0]!=0) res[0][43]=a3;
+  if (res[0]!=0) res[0][44]=a4;
+  if (res[0]!=0) res[0][45]=a0;
+  if (res[0]!=0) res[0][46]=a1;
+  if (res[0]!=0) res[0][47]=a2;
+  if (res[0]!=0) res[0][48]=a3;
+  if (res[0]!=0) res[0][49]=a4;
+  if (res[0]!=0) res[0][50]=a0;
+  if (res[0]!=0) res[0][51]=a1;
+  if (res[0]!=0) res[0][52]=a2;
+  if (res[0]!=0) res[0][53]=a3;
+  if (res[0]!=0) res[0][54]=a4;
+  if (res[0]!=0) res[0][55]=a0;
+  if (res[0]!=0) res[0][56]=a1;
+  if (res[0]!=0) res[0][57]=a2;
+  if (res[0]!=0) res[0][58]=a3;
+  if (res[0]!=0) res[0][59]=a4;
+  if (res[0]!=0) res[0][60]=a0;
+  if (res[0]!=0) res[0][61]=a1;
+  if (res[0]!=0) res[0][62]=a2;
+  if (res[0]!=0) res[0][63]=a3;
+  if (res[0]!=0) res[0][64]=a4;
+  if (res[0]!=0) res[0][65]=a0;
+  if (res[0]!=0) res[0][66]=a1;
+  if (res[0]!=0) res[0][67]=a2;
+  if (res[0]!=0) res[0][68]=a3;
+  if (res[0]!=0) res[0][69]=a4;
+  if (res[0]!=0) res[0][70]=a0;
+  if (res[0]!=0) res[0][71]=a1;
+  if (res[0]!=0) res[0][72]=a2;
+  if (res[0]!=0) res[0][73]=a3;
+  if (res[0]!=0) res[0][74]=a4;
+  if (res[0]!=0) res[0][75]=a0;
+  if (res[0]!=0) res[0][76]=a1;
+  if (res[0]!=0) res[0][77]=a2;
+  if (res[0]!=0) res[0][78]=a3;
+  if (res[0]!=0) res[0][79]=a4;
+  a4=arg[3]? arg[3][14] : 0;
+  if (res[1]!=0) res[1][0]=a4;
+  a3=0.;
+  if (res[1]!=0) res[1][1]=a3;
+  if (res[1]!=0) res[1][2]=a3;
+  if (res[1]!=0) res[1][3]=a3;
+  if (res[1]!=0) res[1][4]=a3;
+  if (res[1]!=0) res[1][5]=a3;
+  if (res[1]!=0) res[1][6]=a4;
+  if (res[1]!=0) res[1][7]=a3;
+  if (res[1]!=0) res[1][8]=a3;
+  if (res[1]!=0) res[1][9]=a3;
+  if (res[1]!=0) res[1][10]=a3;
+  if (res[1]!=0) res[1][11]=a3;
+  if (res[1]!=0) res[1][12]=a4;
+  if (res[1]!=0) res[1][13]=a3;
+  if (res[1]!=0) res[1][14]=a3;
+  if (res[1]!=0) res[1][15]=a3;
+  if (res[1]!=0) res[1][16]=a3;
+  if (res[1]!=0) res[1][17]=a3;
+  if (res[1]!=0) res[1][18]=a4;
+  if (res[1]!=0) res[1][19]=a3;
+  if (res[1]!=0) res[1][20]=a3;
+  if (res[1]!=0) res[1][21]=a3;
+  if (res[1]!=0) res[1][22]=a3;
+  if (res[1]!=0) res[1][23]=a3;
+  if (res[1]!=0) res[1][24]=a4;
+  if (res[1]!=0) res[1][25]=a4;
+  if (res[1]!=0) res[1][26]=a3;
+  if (res[1]!=0) res[1][27]=a3;
+  if (res[1]!=0) res[1][28]=a3;
+  if (res[1]!=0) res[1][29]=a3;
+  if (res[1]!=0) res[1][30]=a3;
+  if (res[1]!=0) res[1][31]=a4;
+  if (res[1]!=0) res[1][32]=a3;
+  if (res[1]!=0) res[1][33]=a3;
+  if (res[1]!=0) res[1][34]=a3;
+  if (res[1]!=0) res[1][35]=a3;
+  if (res[1]!=0) res[1][36]=a3;
+  if (res[1]!=0) res[1][37]=a4;
+  if (res[1]!=0) res[1][38]=a3;
+  if (res[1]!=0) res[1][39]=a3;
+  if (res[1]!=0) res[1][40]=a3;
+  if (res[1]!=0) res[1][41]=a3;
+  if (res[1]!=0) res[1][42]=a3;
+  if (res[1]!=0) res[1][43]=a4;
+  if (res[1]!=0) res[1][44]=a3;
+  if (res[1]!=0) res[1][45]=a3;
+  if (res[1]!=0) res[1][46]=a3;
+  if (res[1]!=0) res[1][47]=a3;
+  if (res[1]!=0) res[1][48]=a3;
+  if (res[1]!=0) res[1][49]=a4;
+  if (res[1]!=0) res[1][50]=a4;
+  if (res[1]!=0) res[1][51]=a3;
+  if (res[1]!=0) res[1][52]=a3;
+  if (res[1]!=0) res[1][53]=a3;
+  if (res[1]!=0) res[1][54]=a3;
+  if (res[1]!=0) res[1][55]=a3;
+  if (res[1]!=0) res[1][56]=a4;
+  if (res[1]!=0) res[1][57]=a3;
+  if (res[1]!=0) res[1][58]=a3;
+  if (res[1]!=0) res[1][59]=a3;
+  if (res[1]!=0) res[1][60]=a3;
+  if (res[1]!=0) res[1][61]=a3;
+  if (res[1]!=0) res[1][62]=a4;
+  if (res[1]!=0) res[1][63]=a3;
+  if (res[1]!=0) res[1][64]=a3;
+  if (res[1]!=0) res[1][65]=a3;
+  if (res[1]!=0) res[1][66]=a3;
+  if (res[1]!=0) res[1][67]=a3;
+  if (res[1]!=0) res[1][68]=a4;
+  if (res[1]!=0) res[1][69]=a3;
+  if (res[1]!=0) res[1][70]=a3;
+  if (res[1]!=0) res[1][71]=a3;
+  if (res[1]!=0) res[1][72]=a3;
+  if (res[1]!=0) res[1][73]=a3;
+  if (res[1]!=0) res[1][74]=a4;
+  if (res[1]!=0) res[1][75]=a4;
+  if (res[1]!=0) res[1][76]=a3;
+  if (res[1]!=0) res[1][77]=a3;
+  if (res[1]!=0) res[1][78]=a3;
+  if (res[1]!=0) res[1][79]=a3;
+  if (res[1]!=0) res[1][80]=a3;
+  if (res[1]!=0) res[1][81]=a4;
+  if (res[1]!=0) res[1][82]=a3;
+  if (res[1]!=0) res[1][83]=a3;
+  if (res[1]!=0) res[1][84]=a3;
+  if (res[1]!=0) res[1][85]=a3;
+  if (res[1]!=0) res[1][86]=a3;
+  if (res[1]!=0) res[1][87]=a4;
+  if (res[1]!=0) res[1][88]=a3;
+  if (res[1]!=0) res[1][89]=a3;
+  if (res[1]!=0) res[1][90]=a3;
+  if (res[1]!=0) res[1][91]=a3;
+  if (res[1]!=0) res[1][92]=a3;
+  if (res[1]!=0) res[1][93]=a4;
+  if (res[1]!=0) res[1][94]=a3;
+  if (res[1]!=0) res[1][95]=a3;
+  if (res[1]!=0) res[1][96]=a3;
+  if (res[1]!=0) res[1][97]=a3;
+  if (res[1]!=0) res[1][98]=a3;
+  if (res[1]!=0) res[1][99]=a4;
+  if (res[1]!=0) res[1][100]=a4;
+  if (res[1]!=0) res[1][101]=a3;
+  if (res[1]!=0) res[1][102]=a3;
+  if (res[1]!=0) res[1][103]=a3;
+  if (res[1]!=0) res[1][104]=a3;
+  if (res[1]!=0) res[1][105]=a3;
+  if (res[1]!=0) res[1][106]=a4;
+  if (res[1]!=0) res[1][107]=a3;
+  if (res[1]!=0) res[1][108]=a3;
+  if (res[1]!=0) res[1][109]=a3;
+  if (res[1]!=0) res[1][110]=a3;
+  if (res[1]!=0) res[1][111]=a3;
+  if (res[1]!=0) res[1][112]=a4;
+  if (res[1]!=0) res[1][113]=a3;
+  if (res[1]!=0) res[1][114]=a3;
+  if (res[1]!=0) res[1][115]=a3;
+  if (res[1]!=0) res[1][116]=a3;
+  if (res[1]!=0) res[1][117]=a3;
+  if (res[1]!=0) res[1][118]=a4;
+  if (res[1]!=0) res[1][119]=a3;
+  if (res[1]!=0) res[1][120]=a3;
+  if (res[1]!=0) res[1][121]=a3;
+  if (res[1]!=0) res[1][122]=a3;
+  if (res[1]!=0) res[1][123]=a3;
+  if (res[1]!=0) res[1][124]=a4;
+  if (res[1]!=0) res[1][125]=a4;
+  if (res[1]!=0) res[1][126]=a3;
+  if (res[1]!=0) res[1][127]=a3;
+  if (res[1]!=0) res[1][128]=a3;
+  if (res[1]!=0) res[1][129]=a3;
+  if (res[1]!=0) res[1][130]=a3;
+  if (res[1]!=0) res[1][131]=a4;
+  if (res[1]!=0) res[1][132]=a3;
+  if (res[1]!=0) res[1][133]=a3;
+  if (res[1]!=0) res[1][134]=a3;
+  if (res[1]!=0) res[1][135]=a3;
+  if (res[1]!=0) res[1][136]=a3;
+  if (res[1]!=0) res[1][137]=a4;
+  if (res[1]!=0) res[1][138]=a3;
+  if (res[1]!=0) res[1][139]=a3;
+  if (res[1]!=0) res[1][140]=a3;
+  if (res[1]!=0) res[1][141]=a3;
+  if (res[1]!=0) res[1][142]=a3;
+  if (res[1]!=0) res[1][143]=a4;
+  if (res[1]!=0) res[1][144]=a3;
+  if (res[1]!=0) res[1][145]=a3;
+  if (res[1]!=0) res[1][146]=a3;
+  if (res[1]!=0) res[1][147]=a3;
+  if (res[1]!=0) res[1][148]=a3;
+  if (res[1]!=0) res[1][149]=a4;
+  if (res[1]!=0) res[1][150]=a4;
+  if (res[1]!=0) res[1][151]=a3;
+  if (res[1]!=0) res[1][152]=a3;
+  if (res[1]!=0) res[1][153]=a3;
+  if (res[1]!=0) res[1][154]=a3;
+  if (res[1]!=0) res[1][155]=a3;
+  if (res[1]!=0) res[1][156]=a4;
+  if (res[1]!=0) res[1][157]=a3;
+  if (res[1]!=0) res[1][158]=a3;
+  if (res[1]!=0) res[1][159]=a3;
+  if (res[1]!=0) res[1][160]=a3;
+  if (res[1]!=0) res[1][161]=a3;
+  if (res[1]!=0) res[1][162]=a4;
+  if (res[1]!=0) res[1][163]=a3;
+  if (res[1]!=0) res[1][164]=a3;
+  if (res[1]!=0) res[1][165]=a3;
+  if (res[1]!=0) res[1][166]=a3;
+  if (res[1]!=0) res[1][167]=a3;
+  if (res[1]!=0) res[1][168]=a4;
+  if (res[1]!=0) res[1][169]=a3;
+  if (res[1]!=0) res[1][170]=a3;
+  if (res[1]!=0) res[1][171]=a3;
+  if (res[1]!=0) res[1][172]=a3;
+  if (res[1]!=0) res[1][173]=a3;
+  if (res[1]!=0) res[1][174]=a4;
+  if (res[1]!=0) res[1][175]=a4;
+  if (res[1]!=0) res[1][176]=a3;
+  if (res[1]!=0) res[1][177]=a3;
+  if (res[1]!=0) res[1][178]=a3;
+  if (res[1]!=0) res[1][179]=a3;
+  if (res[1]!=0) res[1][180]=a3;
+  if (res[1]!=0) res[1][181]=a4;
+  if (res[1]!=0) res[1][182]=a3;
+  if (res[1]!=0) res[1][183]=a3;
+  if (res[1]!=0) res[1][184]=a3;
+  if (res[1]!=0) res[1][185]=a3;
+  if (res[1]!=0) res[1][186]=a3;
+  if (res[1]!=0) res[1][187]=a4;
+  if (res[1]!=0) res[1][188]=a3;
+  if (res[1]!=0) res[1][189]=a3;
+  if (res[1]!=0) res[1][190]=a3;
+  if (res[1]!=0) res[1][191]=a3;
+  if (res[1]!=0) res[1][192]=a3;
+  if (res[1]!=0) res[1][193]=a4;
+  if (res[1]!=0) res[1][194]=a3;
+  if (res[1]!=0) res[1][195]=a3;
+  if (res[1]!=0) res[1][196]=a3;
+  if (res[1]!=0) res[1][197]=a3;
+  if (res[1]!=0) res[1][198]=a3;
+  if (res[1]!=0) res[1][199]=a4;
+  if (res[1]!=0) res[1][200]=a4;
+  if (res[1]!=0) res[1][201]=a3;
+  if (res[1]!=0) res[1][202]=a3;
+  if (res[1]!=0) res[1][203]=a3;
+  if (res[1]!=0) res[1][204]=a3;
+  if (res[1]!=0) res[1][205]=a3;
+  if (res[1]!=0) res[1][206]=a4;
+  if (res[1]!=0) res[1][207]=a3;
+  if (res[1]!=0) res[1][208]=a3;
+  if (res[1]!=0) res[1][209]=a3;
+  if (res[1]!=0) res[1][210]=a3;
+  if (res[1]!=0) res[1][211]=a3;
+  if (res[1]!=0) res[1][212]=a4;
+  if (res[1]!=0) res[1][213]=a3;
+  if (res[1]!=0) res[1][214]=a3;
+  if (res[1]!=0) res[1][215]=a3;
+  if (res[1]!=0) res[1][216]=a3;
+  if (res[1]!=0) res[1][217]=a3;
+  if (res[1]!=0) res[1][218]=a4;
+  if (res[1]!=0) res[1][219]=a3;
+  if (res[1]!=0) res[1][220]=a3;
+  if (res[1]!=0) res[1][221]=a3;
+  if (res[1]!=0) res[1][222]=a3;
+  if (res[1]!=0) res[1][223]=a3;
+  if (res[1]!=0) res[1][224]=a4;
+  if (res[1]!=0) res[1][225]=a4;
+  if (res[1]!=0) res[1][226]=a3;
+  if (res[1]!=0) res[1][227]=a3;
+  if (res[1]!=0) res[1][228]=a3;
+  if (res[1]!=0) res[1][229]=a3;
+  if (res[1]!=0) res[1][230]=a3;
+  if (res[1]!=0) res[1][231]=a4;
+  if (res[1]!=0) res[1][232]=a3;
+  if (res[1]!=0) res[1][233]=a3;
+  if (res[1]!=0) res[1][234]=a3;
+  if (res[1]!=0) res[1][235]=a3;
+  if (res[1]!=0) res[1][236]=a3;
+  if (res[1]!=0) res[1][237]=a4;
+  if (res[1]!=0) res[1][238]=a3;
+  if (res[1]!=0) res[1][239]=a3;
+  if (res[1]!=0) res[1][240]=a3;
+  if (res[1]!=0) res[1][241]=a3;
+  if (res[1]!=0) res[1][242]=a3;
+  if (res[1]!=0) res[1][243]=a4;
+  if (res[1]!=0) res[1][244]=a3;
+  if (res[1]!=0) res[1][245]=a3;
+  if (res[1]!=0) res[1][246]=a3;
+  if (res[1]!=0) res[1][247]=a3;
+  if (res[1]!=0) res[1][248]=a3;
+  if (res[1]!=0) res[1][249]=a4;
+  if (res[1]!=0) res[1][250]=a4;
+  if (res[1]!=0) res[1][251]=a3;
+  if (res[1]!=0) res[1][252]=a3;
+  if (res[1]!=0) res[1][253]=a3;
+  if (res[1]!=0) res[1][254]=a3;
+  if (res[1]!=0) res[1][255]=a3;
+  if (res[1]!=0) res[1][256]=a4;
+  if (res[1]!=0) res[1][257]=a3;
+  if (res[1]!=0) res[1][258]=a3;
+  if (res[1]!=0) res[1][259]=a3;
+  if (res[1]!=0) res[1][260]=a3;
+  if (res[1]!=0) res[1][261]=a3;
+  if (res[1]!=0) res[1][262]=a4;
+  if (res[1]!=0) res[1][263]=a3;
+  if (res[1]!=0) res[1][264]=a3;
+  if (res[1]!=0) res[1][265]=a3;
+  if (res[1]!=0) res[1][266]=a3;
+  if (res[1]!=0) res[1][267]=a3;
+  if (res[1]!=0) res[1][268]=a4;
+  if (res[1]!=0) res[1][269]=a3;
+  if (res[1]!=0) res[1][270]=a3;
+  if (res[1]!=0) res[1][271]=a3;
+  if (res[1]!=0) res[1][272]=a3;
+  if (res[1]!=0) res[1][273]=a3;
+  if (res[1]!=0) res[1][274]=a4;
+  if (res[1]!=0) res[1][275]=a4;
+  if (res[1]!=0) res[1][276]=a3;
+  if (res[1]!=0) res[1][277]=a3;
+  if (res[1]!=0) res[1][278]=a3;
+  if (res[1]!=0) res[1][279]=a3;
+  if (res[1]!=0) res[1][280]=a3;
+  if (res[1]!=0) res[1][281]=a4;
+  if (res[1]!=0) res[1][282]=a3;
+  if (res[1]!=0) res[1][283]=a3;
+  if (res[1]!=0) res[1][284]=a3;
+  if (res[1]!=0) res[1][285]=a3;
+  if (res[1]!=0) res[1][286]=a3;
+  if (res[1]!=0) res[1][287]=a4;
+  if (res[1]!=0) res[1][288]=a3;
+  if (res[1]!=0) res[1][289]=a3;
+  if (res[1]!=0) res[1][290]=a3;
+  if (res[1]!=0) res[1][291]=a3;
+  if (res[1]!=0) res[1][292]=a3;
+  if (res[1]!=0) res[1][293]=a4;
+  if (res[1]!=0) res[1][294]=a3;
+  if (res[1]!=0) res[1][295]=a3;
+  if (res[1]!=0) res[1][296]=a3;
+  if (res[1]!=0) res[1][297]=a3;
+  if (res[1]!=0) res[1][298]=a3;
+  if (res[1]!=0) res[1][299]=a4;
+  if (res[1]!=0) res[1][300]=a4;
+  if (res[1]!=0) res[1][301]=a3;
+  if (res[1]!=0) res[1][302]=a3;
+  if (res[1]!=0) res[1][303]=a3;
+  if (res[1]!=0) res[1][304]=a3;
+  if (res[1]!=0) res[1][305]=a3;
+  if (res[1]!=0) res[1][306]=a4;
+  if (res[1]!=0) res[1][307]=a3;
+  if (res[1]!=0) res[1][308]=a3;
+  if (res[1]!=0) res[1][309]=a3;
+  if (res[1]!=0) res[1][310]=a3;
+  if (res[1]!=0) res[1][311]=a3;
+  if (res[1]!=0) res[1][312]=a4;
+  if (res[1]!=0) res[1][313]=a3;
+  if (res[1]!=0) res[1][314]=a3;
+  if (res[1]!=0) res[1][315]=a3;
+  if (res[1]!=0) res[1][316]=a3;
+  if (res[1]!=0) res[1][317]=a3;
+  if (res[1]!=0) res[1][318]=a4;
+  if (res[1]!=0) res[1][319]=a3;
+  if (res[1]!=0) res[1][320]=a3;
+  if (res[1]!=0) res[1][321]=a3;
+  if (res[1]!=0) res[1][322]=a3;
+  if (res[1]!=0) res[1][323]=a3;
+  if (res[1]!=0) res[1][324]=a4;
+  if (res[1]!=0) res[1][325]=a4;
+  if (res[1]!=0) res[1][326]=a3;
+  if (res[1]!=0) res[1][327]=a3;
+  if (res[1]!=0) res[1][328]=a3;
+  if (res[1]!=0) res[1][329]=a3;
+  if (res[1]!=0) res[1][330]=a3;
+  if (res[1]!=0) res[1][331]=a4;
+  if (res[1]!=0) res[1][332]=a3;
+  if (res[1]!=0) res[1][333]=a3;
+  if (res[1]!=0) res[1][334]=a3;
+  if (res[1]!=0) res[1][335]=a3;
+  if (res[1]!=0) res[1][336]=a3;
+  if (res[1]!=0) res[1][337]=a4;
+  if (res[1]!=0) res[1][338]=a3;
+  if (res[1]!=0) res[1][339]=a3;
+  if (res[1]!=0) res[1][340]=a3;
+  if (res[1]!=0) res[1][341]=a3;
+  if (res[1]!=0) res[1][342]=a3;
+  if (res[1]!=0) res[1][343]=a4;
+  if (res[1]!=0) res[1][344]=a3;
+  if (res[1]!=0) res[1][345]=a3;
+  if (res[1]!=0) res[1][346]=a3;
+  if (res[1]!=0) res[1][347]=a3;
+  if (res[1]!=0) res[1][348]=a3;
+  if (res[1]!=0) res[1][349]=a4;
+  if (res[1]!=0) res[1][350]=a4;
+  if (res[1]!=0) res[1][351]=a3;
+  if (res[1]!=0) res[1][352]=a3;
+  if (res[1]!=0) res[1][353]=a3;
+  if (res[1]!=0) res[1][354]=a3;
+  if (res[1]!=0) res[1][355]=a3;
+  if (res[1]!=0) res[1][356]=a4;
+  if (res[1]!=0) res[1][357]=a3;
+  if (res[1]!=0) res[1][358]=a3;
+  if (res[1]!=0) res[1][359]=a3;
+  if (res[1]!=0) res[1][360]=a3;
+  if (res[1]!=0) res[1][361]=a3;
+  if (res[1]!=0) res[1][362]=a4;
+  if (res[1]!=0) res[1][363]=a3;
+  if (res[1]!=0) res[1][364]=a3;
+  if (res[1]!=0) res[1][365]=a3;
+  if (res[1]!=0) res[1][366]=a3;
+  if (res[1]!=0) res[1][367]=a3;
+  if (res[1]!=0) res[1][368]=a4;
+  if (res[1]!=0) res[1][369]=a3;
+  if (res[1]!=0) res[1][370]=a3;
+  if (res[1]!=0) res[1][371]=a3;
+  if (res[1]!=0) res[1][372]=a3;
+  if (res[1]!=0) res[1][373]=a3;
+  if (res[1]!=0) res[1][374]=a4;
+  if (res[1]!=0) res[1][375]=a4;
+  if (res[1]!=0) res[1][376]=a3;
+  if (res[1]!=0) res[1][377]=a3;
+  if (res[1]!=0) res[1][378]=a3;
+  if (res[1]!=0) res[1][379]=a3;
+  if (res[1]!=0) res[1][380]=a3;
+  if (res[1]!=0) res[1][381]=a4;
+  if (res[1]!=0) res[1][382]=a3;
+  if (res[1]!=0) res[1][383]=a3;
+  if (res[1]!=0) res[1][384]=a3;
+  if (res[1]!=0) res[1][385]=a3;
+  if (res[1]!=0) res[1][386]=a3;
+  if (res[1]!=0) res[1][387]=a4;
+  if (res[1]!=0) res[1][388]=a3;
+  if (res[1]!=0) res[1][389]=a3;
+  if (res[1]!=0) res[1][390]=a3;
+  if (res[1]!=0) res[1][391]=a3;
+  if (res[1]!=0) res[1][392]=a3;
+  if (res[1]!=0) res[1][393]=a4;
+  if (res[1]!=0) res[1][394]=a3;
+  if (res[1]!=0) res[1][395]=a3;
+  if (res[1]!=0) res[1][396]=a3;
+  if (res[1]!=0) res[1][397]=a3;
+  if (res[1]!=0) res[1][398]=a3;
+  if (res[1]!=0) res[1][399]=a4;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f181(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_start_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_start_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_start_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_mmae_bank_start_n_in(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_mmae_bank_start_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_uav_mmae_bank_start_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_mmae_bank_start_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "y";
+    case 1: return "V";
+    case 2: return "u";
+    case 3: return "settings";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_mmae_bank_start_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Z";
+    case 1: return "P";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_mmae_bank_start_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s0;
+    case 3: return casadi_s14;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_mmae_bank_start_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s16;
+    case 1: return casadi_s17;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
 /* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[57])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
-static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -110613,7 +111527,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f180(arg, res, iw, w, mem);
+  return casadi_f182(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_checkout(void) {
@@ -110712,7 +111626,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_excitation:(state[575],t,settings[57])->(excitation[5]) */
-static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][28] : 0;
@@ -110893,7 +111807,7 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f181(arg, res, iw, w, mem);
+  return casadi_f183(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_excitation_checkout(void) {
