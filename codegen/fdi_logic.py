@@ -604,8 +604,10 @@ class StepBuilder:
     def bank_start_function(self, name: str) -> ca.Function:
         """``<model>_<kind>_bank_start``: a bank's states and covariances started from one
         measurement y (at airspeed V [m/s], which the vane-less set needs) with each deflection
-        state at its command u [rad] (the step's start rule and P0, for a bank driven alone,
-        :class:`emmae.fdi.FilterBank`)."""
+        state at its command u [rad] at once and its rate at 0, and P0 with the gusts' at
+        ``gust_rms`` (the step's own :meth:`_start`, :meth:`_init_Z` and :meth:`_reinit_P`, for a
+        bank driven alone, :class:`emmae.fdi.FilterBank`; the step itself starts its deflection
+        states one sample later, at the first commands)."""
         y, V, u = ca.SX.sym("y", self.n_y), ca.SX.sym("V"), ca.SX.sym("u", self.N)
         Z = self._init_Z(self._start(y, V), u)
         P = self._reinit_P(ca.SX(1), ca.SX.zeros(sum(n * n for n in self.sizes)))

@@ -109,7 +109,6 @@ class FilterBank(BankViews):
                 f"(floor x filters must stay below 1)")
         f = self._f = functions.fast(f"{kind}_bank")
         self._start = functions.fast(f"{kind}_bank_start")
-        self._start.arg("settings")[:] = settings_vector(self.settings)
         s = self.settings
         self._Rw = np.asarray(s.Rw, dtype=float)
         self._dt = None
@@ -139,12 +138,13 @@ class FilterBank(BankViews):
 
     def initialize(self, y, u, V: float | None = None) -> None:
         """Filter states from a measurement (at airspeed ``V`` [m/s], which the vane-less set needs);
-        deflection states at the commands [rad] (``<model>_<kind>_bank_start``: the FDI step's
-        start rule and covariances)."""
+        deflection states at the commands [rad], rate states at 0; covariances P0 from the
+        settings (``<model>_<kind>_bank_start``, built from the FDI step's own start pieces)."""
         if self._vaneless and (V is None or not (math.isfinite(V) and V > 0)):
             raise MeasurementError(f"the vane-less measurement set starts its filters from y and a positive, "
                                    f"finite airspeed V, got {V!r}")
         f = self._start
+        f.arg("settings")[:] = settings_vector(self.settings)
         f.arg("y")[:], f.arg("V")[:], f.arg("u")[:] = y, 0.0 if V is None else V, u
         f.eval()
         self._Z[:] = f.res("Z")

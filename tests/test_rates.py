@@ -101,13 +101,14 @@ def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_rate_noise(rated
 
 @pytest.mark.parametrize("rates", [False, True])
 @pytest.mark.parametrize("kind", ["emmae", "mmae"])
-def test_a_bank_driven_alone_starts_as_the_fdi_step_starts(compiled, rated_compiled, rates, kind):
-    """FilterBank.initialize (``<model>_<kind>_bank_start``, the step's start rule): every filter at
-    the measurement, each deflection state at its surface's command and its rate at 0; the
-    covariances diagonal, P0_state, P0_delta and P0_rate."""
+def test_a_bank_driven_alone_starts_at_the_measurement_the_commands_and_P0(compiled, rated_compiled, rates, kind):
+    """FilterBank.initialize (``<model>_<kind>_bank_start``): every filter at the measurement, each
+    deflection state at its surface's command and its rate at 0; the covariances diagonal,
+    P0_state, P0_delta and P0_rate, read from the settings when it is called."""
     fs = rated_compiled if rates else compiled
     st = FdiSettings(rate_states=rates, P0_state=0.02, P0_delta=0.003, P0_rate=0.4)
-    bank = FilterBank(fs, st, kind=kind)
+    bank = FilterBank(fs, dataclasses.replace(st, P0_delta=0.5), kind=kind)
+    bank.settings.P0_delta = st.P0_delta
     y, u = np.array([0.01, -0.02, 0.03, 0.08, -0.01]), np.array([0.05, -0.04, 0.03, -0.02, 0.01])
     bank.initialize(y, u)
     for k, n in enumerate(bank.sizes):
@@ -120,6 +121,24 @@ def test_a_bank_driven_alone_starts_as_the_fdi_step_starts(compiled, rated_compi
             d += [st.P0_delta] + [st.P0_rate] * (n - 6)
         np.testing.assert_array_equal(P, np.diag(d))
     np.testing.assert_array_equal(bank.xhat, y)
+
+
+def test_a_vaneless_bank_starts_from_the_state_the_measurement_gives_at_its_airspeed():
+    """The vane-less set's filters start at state_from_measurement(y, V) (alpha and beta from the
+    accelerometers at airspeed V); without a positive, finite V there is no start: a typed error."""
+    from emmae.fdi import MeasurementError
+
+    fs = FunctionSet(measurement="vaneless")
+    bank = FilterBank(fs, FdiSettings.vaneless())
+    y, u = np.array([0.01, -0.02, 0.03, -0.4, -9.5]), np.array([0.05, -0.04, 0.03, -0.02, 0.01])
+    bank.initialize(y, u, 25.0)
+    x0 = np.asarray(fs["state_from_measurement"](y, 25.0)).ravel()
+    for k in range(bank.n_filters):
+        np.testing.assert_array_equal(bank.filter_state(k)[:5], x0)
+    assert abs(x0[3]) > 0.01  # alpha from a_z, not the measurement's fourth entry
+    for V in (None, 0.0, float("nan")):
+        with pytest.raises(MeasurementError, match="positive, finite airspeed"):
+            bank.initialize(y, u, V)
 
 
 def _flight(extra: dict, seed: int = 3, surface: str = "da2", kind: str = "float_square", start: float = 10.0,
