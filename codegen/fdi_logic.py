@@ -675,7 +675,7 @@ class StepBuilder:
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt)}
+                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt), "rd": ca.exp(-s["rate_decay"] * dt)}
 
     def _alone(self, X):
         """Whether surface i is declared and estimated alone in its own filter i: the isolated

@@ -309,6 +309,11 @@ class FdiSettings:
                                           "that estimates it alone, as q_isolated) is q_rate times this factor; below 1 "
                                           "a lock's estimate is stiller and a floating one is followed less (README, "
                                           "Diagnosis beyond the paper); unused without rate_states", ge=0)
+    rate_decay: float = setting(0.0, "1/s", "beyond the paper",
+                                "with rate_states, each rate state decays at this rate, w' = -rate_decay w + noise "
+                                "(a first-order Gauss-Markov rate: a surface's motion dies out unless the "
+                                "measurements keep it up); 0 keeps the integrated random walk; unused without "
+                                "rate_states", ge=0, le=100)
     P0_rate: float = setting(0.1, "rad^2/s^2", "not given",
                              "with rate_states, initial covariance of a deflection rate state", ge=0)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,

@@ -348,7 +348,11 @@ class Registry:
         also the gusts' RMS sigma [rad/s], whose per-step variance sigma^2 (1 - k^2), with the
         step's factor k = max(1 - Ts/tau, 0) (:func:`ekf_step_expressions`), keeps the
         discretized Gauss-Markov process at RMS sigma; with ``rates``, also qr, the per-step
-        process noise variance of the deflection rate state of each filter (like qd).
+        process noise variance of the deflection rate state of each filter (like qd), and rd, the
+        factor exp(-rate_decay Ts) by which every rate state (mean, and covariance rows and
+        columns) decays before the prediction: a first-order Gauss-Markov rate, w' = -w / tau +
+        noise, split from the rest of the step (rd = 1: the integrated random walk, the same
+        numbers bit for bit).
         """
         m, nu = len(self.output), len(self.surfaces)
         if kind == "emmae":
@@ -362,7 +366,7 @@ class Registry:
         p_prior = _sym("p", nf)
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
-        qr = _sym("qr", nf)
+        qr, rd = _sym("qr", nf), _sym("rd", 1)
         per = 2 if self.rates else 1  # states per estimated deflection: delta, and its rate
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
@@ -378,6 +382,9 @@ class Registry:
             if lam is not None:
                 inputs.append(ca.SX(lam))
             n_est = (n - ns) // per
+            if n - ns - n_est > 0:  # each rate decays over the step by rd first (1: a random walk)
+                d = ca.vertcat(ca.DM.ones(ns + n_est), *([rd] * (n - ns - n_est)))
+                z, P = d * z, (d @ d.T) * P
             Q = ca.diag(ca.vertcat(Rw, q_gust, *([qd[k]] * n_est), *([qr[k]] * (n - ns - n_est))))
             z_post, P_post, _, r, S, ll = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, ca.diag(Rv),
                                                                 self.covariance_update)
@@ -400,9 +407,9 @@ class Registry:
         out_names.append("S")
         fname = self.name(kind, "bank")
         ins = [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor] + ([sigma] if self.gusts else []) + (
-            [qr] if self.rates else [])
+            [qr, rd] if self.rates else [])
         names = (["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"]
-                 + (["gust_rms"] if self.gusts else []) + (["qr"] if self.rates else []))
+                 + (["gust_rms"] if self.gusts else []) + (["qr", "rd"] if self.rates else []))
         fun = _dense_function(fname, ins, outs, names, out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
         return Entry(fname, fun, doc, "bank", unit=f"{kind}_bank")

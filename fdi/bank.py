@@ -199,6 +199,7 @@ class FilterBank(BankViews):
             f.arg("qd")[:] = self.settings.q_delta * dt
             if self._rates:
                 f.arg("qr")[:] = self.settings.q_rate * dt
+                f.arg("rd")[:] = math.exp(-self.settings.rate_decay * dt)
             self._dt = dt
 
     @property

@@ -119,6 +119,10 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert load_campaign(here / "rates-paper.toml").n_runs == 3 * 2 * 20
     noise = load_campaign(here / "rates-deflection-noise-robustness.toml")  # q_delta x q_isolated, seed 7
     assert noise.seeds == (7, 7) and noise.n_runs == 4 * per_seed
+    decay = load_campaign(here / "rates-decay-robustness.toml")  # a decaying rate, seed 7
+    assert decay.seeds == (7, 7) and decay.n_runs == 4 * per_seed
+    assert {v["values"]["fdi.rate_decay"] for v in decay.variants} == {1.0, 3.0, 10.0, 30.0}
+    assert load_campaign(here / "rates-decay-paper.toml").n_runs == 3 * 5 * 8
     q_paper = load_campaign(here / "rates-q-paper.toml")  # q_rate on the paper scenarios, tuning seeds
     assert q_paper.seeds == (21, 28) and q_paper.n_runs == 3 * 4 * 8
     nofault = load_campaign(here / "rates-nofault.toml")

@@ -530,6 +530,8 @@ def declared_bank_step(functions, st, case):
         U[0, 2] = 0.07 if declared[2] else u[2]
     bank.arg("y")[:], bank.arg("U")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, U.ravel(), 30.0, 0.01
     bank.arg("Rw")[:], bank.arg("Rv")[:], bank.arg("floor")[:] = np.array(st.Rw) * 0.01, st.Rv, st.floor
+    if "rd" in bank.name_in:
+        bank.arg("rd")[:] = np.exp(-st.rate_decay * 0.01)
     return fdi, bank, alone
 
 

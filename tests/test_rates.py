@@ -61,10 +61,12 @@ def test_the_deflection_moves_at_its_rate_and_the_rate_is_a_random_walk(rated, r
         assert Fz[5, 6] == 1 and np.all(Fz[6] == 0) and np.all(Fz[:5, 6] == 0)
 
 
-def test_one_bank_step_adds_the_integrated_random_walk(rated):
+@pytest.mark.parametrize("rd", [1.0, 0.9])
+def test_one_bank_step_adds_the_integrated_random_walk(rated, rd):
     """From a deflection and rate known exactly, the first prediction's covariance is, in closed
     form, P_dd = q_delta Ts, P_dw = 0, P_ww = q_rate Ts, before the measurement (which sees delta
-    only through the rates' derivatives) informs them; the deflection moves by Ts w."""
+    only through the rates' derivatives) informs them; the rate first decays by rd (1: the random
+    walk; exp(-rate_decay Ts) with rate_decay) and the deflection then moves by Ts rd w."""
     bank = rated.function("emmae_bank")
     sizes = rated.bank_sizes()
     st = FdiSettings()
@@ -73,10 +75,35 @@ def test_one_bank_step_adds_the_integrated_random_walk(rated):
                         for n in sizes])
     P = np.concatenate([np.diag([0.0] * n).ravel(order="F") for n in sizes])
     out = bank(Z_prev=Z, P_prev=P, p_prior=np.full(6, 1 / 6), y=Z[:5], U=np.zeros((5, 6)), V=30.0, Ts=Ts,
-               Rw=np.zeros(5), qd=np.full(6, st.q_delta * Ts), Rv=np.array(st.Rv), floor=st.floor, qr=2.0 * Ts)
+               Rw=np.zeros(5), qd=np.full(6, st.q_delta * Ts), Rv=np.array(st.Rv), floor=st.floor, qr=2.0 * Ts,
+               rd=rd)
     Pn = np.asarray(out["P"]).ravel()[25:74].reshape(7, 7, order="F")  # filter da1
     np.testing.assert_allclose([Pn[5, 5], Pn[5, 6], Pn[6, 6]], [st.q_delta * Ts, 0.0, 2.0 * Ts], rtol=1e-12, atol=1e-18)
-    assert np.asarray(out["Z"]).ravel()[5 + 5] == pytest.approx(0.02 + Ts * w, rel=1e-12)
+    z = np.asarray(out["Z"]).ravel()
+    assert z[5 + 5] == pytest.approx(0.02 + Ts * rd * w, rel=1e-12) and z[5 + 6] == pytest.approx(rd * w, rel=1e-12)
+
+
+def test_a_decaying_rate_scales_its_covariance_rows_and_columns(rated):
+    """With rd, P_ww becomes rd^2 P_ww and P_dw rd P_dw before the prediction (then P_dd gains
+    2 Ts P_dw + Ts^2 P_ww of it, the Euler step's): checked with the measurement made
+    uninformative (Rv huge)."""
+    bank = rated.function("emmae_bank")
+    sizes = rated.bank_sizes()
+    Ts, rd = 0.01, 0.8
+    Z = np.concatenate([np.r_[0.01, 0.0, 0.0, 0.05, 0.0, *([0.02, 0.1] if n > 5 else [])] for n in sizes])
+    blocks = []
+    for n in sizes:
+        M = np.zeros((n, n))
+        if n > 5:
+            M[5, 5], M[6, 6], M[5, 6] = 0.01, 0.3, 0.02
+            M[6, 5] = M[5, 6]
+        blocks.append(M.ravel(order="F"))
+    out = bank(Z_prev=Z, P_prev=np.concatenate(blocks), p_prior=np.full(6, 1 / 6), y=Z[:5], U=np.zeros((5, 6)),
+               V=30.0, Ts=Ts, Rw=np.zeros(5), qd=np.zeros(6), Rv=np.full(5, 1e12), floor=1e-3, qr=np.zeros(6), rd=rd)
+    Pn = np.asarray(out["P"]).ravel()[25:74].reshape(7, 7, order="F")  # filter da1
+    pdw, pww = rd * 0.02, rd * rd * 0.3
+    np.testing.assert_allclose([Pn[6, 6], Pn[5, 6], Pn[5, 5]], [pww, pdw + Ts * pww, 0.01 + 2 * Ts * pdw + Ts * Ts * pww],
+                               rtol=1e-9)
 
 
 @pytest.mark.parametrize("case", ["first", "second", "no_second_fault", "none"])
@@ -85,8 +112,9 @@ def test_a_declared_fault_alone_in_its_filter_gets_the_isolated_rate_noise(rated
     and estimated alone there (as q_isolated: the isolated first fault; any declared surface without
     second-fault handling), q_rate dt otherwise (a second fault's filter holds the first one frozen;
     none declared).  Checked on the step's covariance against the bank's with the per-filter
-    process noise passed explicitly."""
-    st = FdiSettings(rate_states=True, q_rate=0.3, rate_isolated_factor=0.1, second_fault=case != "no_second_fault")
+    process noise passed explicitly (and the step's rate decay, exp(-rate_decay dt))."""
+    st = FdiSettings(rate_states=True, q_rate=0.3, rate_isolated_factor=0.1, rate_decay=2.0,
+                     second_fault=case != "no_second_fault")
     fdi, bank, want = declared_bank_step(rated_compiled, st, case)
     qd, qr = np.full(6, st.q_delta * 0.01), np.full(6, st.q_rate * 0.01)
     qd[want] = st.q_isolated * 0.01
