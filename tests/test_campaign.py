@@ -123,6 +123,8 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert decay.seeds == (7, 7) and decay.n_runs == 4 * per_seed
     assert {v["values"]["fdi.rate_decay"] for v in decay.variants} == {1.0, 3.0, 10.0, 30.0}
     assert load_campaign(here / "rates-decay-paper.toml").n_runs == 3 * 5 * 8
+    decay_q = load_campaign(here / "rates-decay-q-robustness.toml")  # with more rate noise, seed 7
+    assert decay_q.seeds == (7, 7) and decay_q.n_runs == 4 * per_seed
     q_paper = load_campaign(here / "rates-q-paper.toml")  # q_rate on the paper scenarios, tuning seeds
     assert q_paper.seeds == (21, 28) and q_paper.n_runs == 3 * 4 * 8
     nofault = load_campaign(here / "rates-nofault.toml")
