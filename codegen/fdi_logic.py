@@ -675,7 +675,8 @@ class StepBuilder:
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
                 "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
                 "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt), "rd": ca.exp(-s["rate_decay"] * dt)}
+                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt),
+                "rd": ca.exp(-s["rate_decay"] * dt)}
 
     def _alone(self, X):
         """Whether surface i is declared and estimated alone in its own filter i: the isolated
@@ -688,13 +689,8 @@ class StepBuilder:
         (:meth:`_alone`), which has max(``q_isolated``, ``q_delta``) dt: the surface has failed,
         and a floating one moves faster than the hypothesis of a constant deflection allows
         (followed there, it is not explained away by a second fault at a stale estimate)."""
-        s, nf = self.S, len(self.sizes)
-        base = s["q_delta"] * dt
-        if self.kind != "emmae":
-            return ca.vertcat(*([base] * nf))
-        iso = ca.fmax(s["q_isolated"], s["q_delta"]) * dt
-        alone = self._alone(X)
-        return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
+        s = self.S
+        return self._isolated_noise(X, s["q_delta"] * dt, ca.fmax(s["q_isolated"], s["q_delta"]) * dt)
 
     def _rate_noise(self, X, dt):
         """Per-step process noise of each filter's deflection rate state [rad^2/s^2] (with
@@ -702,11 +698,15 @@ class StepBuilder:
         estimates it alone (:meth:`_alone`), which has ``q_rate`` ``rate_isolated_factor`` dt: a
         factor below 1 keeps a lock's estimate stiller and lets a recovered surface's motion
         refute its filter sooner, and follows a floating surface less."""
-        s, nf = self.S, len(self.sizes)
-        base = s["q_rate"] * dt
+        s = self.S
+        return self._isolated_noise(X, s["q_rate"] * dt, s["q_rate"] * s["rate_isolated_factor"] * dt)
+
+    def _isolated_noise(self, X, base, iso):
+        """One noise per filter: ``iso`` in the own filter of a surface declared and estimated
+        alone (:meth:`_alone`; EMMAE only), ``base`` in every other."""
+        nf = len(self.sizes)
         if self.kind != "emmae":
             return ca.vertcat(*([base] * nf))
-        iso = s["q_rate"] * s["rate_isolated_factor"] * dt
         alone = self._alone(X)
         return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
 

@@ -140,6 +140,10 @@ class FilterBank(BankViews):
         """Filter states from a measurement (at airspeed ``V`` [m/s], which the vane-less set needs);
         deflection states at the commands [rad], rate states at 0; covariances P0 from the
         settings (``<model>_<kind>_bank_start``, built from the FDI step's own start pieces)."""
+        y, u = np.asarray(y, dtype=float), np.asarray(u, dtype=float)
+        if y.shape != (self._f.arg("y").size,) or u.shape != (len(self.surfaces),):
+            raise MeasurementError(f"initialize needs y of shape ({self._f.arg('y').size},) and u of shape "
+                                   f"({len(self.surfaces)},), got {y.shape} and {u.shape}")
         if self._vaneless and (V is None or not (math.isfinite(V) and V > 0)):
             raise MeasurementError(f"the vane-less measurement set starts its filters from y and a positive, "
                                    f"finite airspeed V, got {V!r}")

@@ -8,16 +8,15 @@ import pytest
 from emmae.codegen import FunctionSet, Registry, find_compiler
 from emmae.fdi import FdiSettings, FdiSettingsError
 from emmae.fdi.replay import read_log, replay
-from emmae.models import GUST_STATE, NO_FAULT, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses
+from emmae.models import GUST_STATE, emmae_hypotheses
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import ScenarioFileError, SimulationError
 from emmae.sim.scenario import scenario_from_dict
 
-from test_jacobians import check_F_and_G
+from test_jacobians import KIND_HYPOTHESES as HYPOTHESES, check_F_and_G
 
 DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
-HYPOTHESES = (NO_FAULT, emmae_hypotheses()[3], second_fault_hypotheses()[7], mmae_hypotheses()[4])
 
 
 @pytest.fixture(scope="module")

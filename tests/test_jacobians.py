@@ -4,10 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from emmae.models import SURFACES, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses
+from emmae.models import NO_FAULT, SURFACES, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses
 
 DEG = math.pi / 180
 ALL_HYPOTHESES = emmae_hypotheses() + second_fault_hypotheses() + mmae_hypotheses()
+#: One hypothesis of each kind (no fault, a single fault, a second fault, an MMAE level), for the
+#: Jacobian checks of a registry's structural options (gust states, rate states).
+KIND_HYPOTHESES = (NO_FAULT, emmae_hypotheses()[3], second_fault_hypotheses()[7], mmae_hypotheses()[4])
 
 
 def awkward_points(rng, n, nz):

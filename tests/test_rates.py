@@ -8,17 +8,16 @@ import pytest
 
 from emmae.codegen import FunctionSet, Registry, find_compiler
 from emmae.fdi import FdiSettings, FdiSettingsError, FilterBank
-from emmae.models import NO_FAULT, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses
+from emmae.models import emmae_hypotheses, second_fault_hypotheses
 from emmae.sim.errors import ScenarioFileError
 from emmae.sim.runner import run_scenario
 from emmae.sim.scenario import scenario_from_dict
 
-from test_jacobians import check_F_and_G
+from test_jacobians import KIND_HYPOTHESES as HYPOTHESES, check_F_and_G
 from test_logic import declared_bank_step
 
 DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
-HYPOTHESES = (NO_FAULT, emmae_hypotheses()[3], second_fault_hypotheses()[7], mmae_hypotheses()[4])
 
 
 @pytest.fixture(scope="module")
@@ -167,6 +166,9 @@ def test_a_vaneless_bank_starts_from_the_state_the_measurement_gives_at_its_airs
     for V in (None, 0.0, float("nan")):
         with pytest.raises(MeasurementError, match="positive, finite airspeed"):
             bank.initialize(y, u, V)
+    for bad_y, bad_u in ((y[:4], u), (y, u[:4])):
+        with pytest.raises(MeasurementError, match="initialize needs y of shape"):
+            bank.initialize(bad_y, bad_u, 25.0)
 
 
 def _flight(extra: dict, seed: int = 3, surface: str = "da2", kind: str = "float_square", start: float = 10.0,
