@@ -65,7 +65,8 @@ def _cmd_codegen(args) -> int:
 
     _out_dir(args.out)
     ac = load_aircraft(args.aircraft)
-    reg = Registry(ac, measurement=args.measurement, gusts=args.gust_states, rates=args.rate_states)
+    reg = Registry(ac, measurement=args.measurement, gusts=args.gust_states, rates=args.rate_states,
+                   floats=args.float_filters)
     if args.library:
         from emmae.codegen.library import generate_library
 
@@ -108,10 +109,10 @@ def _cmd_trim(args) -> int:
     return 0
 
 
-def _functions(aircraft, measurement: str = "paper", gusts: bool = False, rates: bool = False):
+def _functions(aircraft, **structure):
     from emmae.codegen import FunctionSet
 
-    return FunctionSet(aircraft, measurement=measurement, gusts=gusts, rates=rates)
+    return FunctionSet(aircraft, **structure)
 
 
 def _fmt(v) -> str:
@@ -216,7 +217,7 @@ def _cmd_log_convert(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from emmae.codegen.fdi_settings import FDI_PRESETS
+    from emmae.codegen.fdi_settings import FDI_PRESETS, structure
     from emmae.fdi.replay import blocks_of, read_log_blocks, replay_log
 
     _out_dir(args.out, inputs=[args.log])
@@ -241,8 +242,10 @@ def _cmd_replay(args) -> int:
         st.gust_states = st.gust_meter = True
     if args.rate_states:
         st.rate_states = True
+    if args.float_filters:
+        st.float_filters = True
     st.validate()
-    fs = _functions(args.aircraft, st.measurement, st.gust_states, st.rate_states)
+    fs = _functions(args.aircraft, **structure(st))
     if _is_flight_log(args):  # a reader of a whole rows array (LOG_COLUMNS) feeds the same blocks
         rows, time_unit = _log_rows(args, st.Ts, fs.registry.surfaces, fs.registry.output)
         blocks = blocks_of(rows, args.block_rows)
@@ -404,6 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--rate-states", action="store_true",
                    help="a rate state for each estimated deflection (model <aircraft>[_<set>][_gusts]_rates; its "
                         "process noise is the q_rate setting)")
+    c.add_argument("--float-filters", action="store_true",
+                   help="a float filter (with a rate state) beside each surface's lock filter, 2N + 1 filters (model "
+                        "<aircraft>[_<set>][_gusts]_floats; not with --rate-states)")
     c.set_defaults(func=_cmd_codegen)
 
     s = sub.add_parser("export", help="write an aircraft in another tool's format (emmae export jsbsim)")
@@ -481,6 +487,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rate-states", action="store_true",
                    help="a rate state for each estimated deflection, at the preset's q_rate (README, Diagnosis "
                         "beyond the paper)")
+    s.add_argument("--float-filters", action="store_true",
+                   help="a float filter beside each surface's lock filter, at the preset's q_rate (README, Diagnosis "
+                        "beyond the paper; not with --rate-states)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

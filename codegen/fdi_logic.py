@@ -150,11 +150,19 @@ class LogicExpressions:
     def __init__(self, kind: str, surface_of, settings: dict):
         self.kind, self.surface_of, self.s = kind, list(surface_of), settings
         self.N = max(i for i in surface_of if i is not None) + 1
+        #: The filters of each surface, in bank order (EMMAE: its own filter, then with a
+        #: registry's ``floats`` its float filter).
+        self.filters_of = [[k for k, j in enumerate(self.surface_of) if j == i] for i in range(self.N)]
+
+    def own_probabilities(self, p):
+        """P(surface i failed) as its own filters say: the sum of their probabilities (EMMAE: p_i,
+        or with float filters p_i + p_i,float)."""
+        return [sum((p[k] for k in ks[1:]), p[ks[0]]) for ks in self.filters_of]
 
     def surface_probabilities(self, p):
-        """P(surface i failed): the EMMAE filter's p_i, or the MMAE levels of surface i summed."""
+        """P(surface i failed): the EMMAE filters' of surface i, or the MMAE levels of surface i summed."""
         if self.kind == "emmae":
-            return [p[k] for k in range(1, self.N + 1)]
+            return self.own_probabilities(p)
         sp = [ca.SX(0)] * self.N
         for k, i in enumerate(self.surface_of):
             if i is not None:
@@ -174,6 +182,7 @@ class LogicExpressions:
         thr, rthr = s["declare_threshold"], s["remove_threshold"]
         p0 = p[0]
         sp = self.surface_probabilities(p)
+        own = self.own_probabilities(p)
         first, frozen = L["first"], L["frozen"]
         dh = [dhat[i] for i in range(N)]
         held = [L["held"][i] for i in range(N)]
@@ -183,7 +192,7 @@ class LogicExpressions:
             has_first = first >= 0
             carry = carried(s, first, L["declared"], N)
             sp = [ca.if_else(first == i, 1.0 - p0, ca.if_else(carry[i], sp[i] + p0, sp[i])) for i in range(N)]
-            p_first = _pick(first, [p[i + 1] for i in range(N)], ca.SX(0))
+            p_first = _pick(first, own, ca.SX(0))
             # "i alone" still dominant: keep tracking the estimate that is frozen
             frozen = ca.if_else(ca.logic_and(has_first, p_first > thr), _pick(first, dh, frozen), frozen)
 
@@ -218,7 +227,7 @@ class LogicExpressions:
             ev_dhat.append(ca.if_else(do_decl, dh[i], ed_rem))
             if self.kind == "emmae":
                 # held: the estimate at declaration, tracked while the surface's own filter dominates
-                track = ca.logic_or(do_decl, ca.logic_and(dec[i], p[i + 1] > thr))
+                track = ca.logic_or(do_decl, ca.logic_and(dec[i], own[i] > thr))
                 held[i] = ca.if_else(track, dh[i], held[i])
             dec[i] = ca.logic_or(do_decl, ca.logic_and(dec[i], ca.logic_not(do_rem)))
             held[i] = ca.if_else(dec[i], held[i], np.nan)
@@ -243,11 +252,15 @@ class LogicExpressions:
         first = ca.if_else(hand, lo, first)
         frozen = ca.if_else(hand, lo_d, frozen)
         # with release, the no-fault filter meant "the first fault cleared, lo persists": that is
-        # what filter lo means from now on, so the two swap their probabilities
+        # what filter lo means from now on, so the two swap their probabilities (lo's own filters
+        # share the no-fault filter's in the proportion they had)
         swap = ca.logic_and(hand, release) if self.kind == "emmae" else ca.SX(0)
-        p_next = [ca.if_else(swap, _pick(lo, [p[j + 1] for j in range(N)], p0), p0)]
-        p_next += [ca.if_else(ca.logic_and(swap, lo == j), p0, p[j + 1]) for j in range(N)]
-        p_next += [p[k] for k in range(N + 1, p.numel())]
+        p_next = [p[k] for k in range(p.numel())]
+        if self.kind == "emmae":
+            p_next[0] = ca.if_else(swap, _pick(lo, own, p0), p0)
+            for j, ks in enumerate(self.filters_of):
+                for k in ks:
+                    p_next[k] = ca.if_else(ca.logic_and(swap, lo == j), p0 if len(ks) == 1 else p0 * p[k] / own[j], p[k])
         moved = ca.if_else(swap, lo, -1)
 
         # active supervisor, Sec. VII.A
@@ -380,6 +393,8 @@ class StepBuilder:
         self.settings = ca.SX.sym("settings", len(self.names))
         self.S = {n: self.settings[i] for i, n in enumerate(self.names)}
         self.logic = LogicExpressions(kind, self.surface_of, self.S)
+        #: Whether the bank has float filters (a second filter for some surface, EMMAE).
+        self.floats = kind == "emmae" and any(len(ks) > 1 for ks in self.logic.filters_of)
 
     # -------------------------------------------------------------- pieces
     def _start(self, y, V):
@@ -583,7 +598,7 @@ class StepBuilder:
                 elif k == 0:
                     col.append(nf_in[i])
                 else:
-                    col.append(frozen_in[i] if k != i + 1 else u_prev[i])
+                    col.append(frozen_in[i] if self.surface_of[k] != i else u_prev[i])
             cols.append(ca.vertcat(*col))
         return ca.horzcat(*cols)
 
@@ -678,6 +693,17 @@ class StepBuilder:
                 "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt),
                 "rd": ca.exp(-s["rate_decay"] * dt)}
 
+    def _surface_deflections(self, out):
+        """Each surface's deflection estimate [rad] from the bank's outputs: its own filter's, or with
+        float filters the mean of its two filters' estimates weighted by their probabilities
+        (a lock's when the lock filter dominates, a float's when the float filter does)."""
+        fk = self.logic.filters_of
+        if all(len(ks) == 1 for ks in fk):
+            return out["dhat"]
+        d, p = out["dhat"], out["p"]
+        own = self.logic.own_probabilities(p)
+        return ca.vertcat(*[sum(p[k] * d[k - 1] for k in ks) / own[i] for i, ks in enumerate(fk)])
+
     def _alone(self, X):
         """Whether surface i is declared and estimated alone in its own filter i: the isolated
         first fault, or any declared surface without second-fault handling (one per surface)."""
@@ -694,12 +720,14 @@ class StepBuilder:
 
     def _rate_noise(self, X, dt):
         """Per-step process noise of each filter's deflection rate state [rad^2/s^2] (with
-        ``rate_states``): ``q_rate`` dt, except in the own filter of a declared surface that
-        estimates it alone (:meth:`_alone`), which has ``q_rate`` ``rate_isolated_factor`` dt: a
-        factor below 1 keeps a lock's estimate stiller and lets a recovered surface's motion
-        refute its filter sooner, and follows a floating surface less."""
+        ``rate_states``, or the float filters' with ``float_filters``): q dt, q = ``q_rate`` (with
+        float filters ``q_float``), except in the own filter of a declared surface that estimates
+        it alone (:meth:`_alone`), which has q ``rate_isolated_factor`` dt: a factor below 1 keeps
+        a lock's estimate stiller and lets a recovered surface's motion refute its filter sooner,
+        and follows a floating surface less.  (Filters without rate states ignore theirs.)"""
         s = self.S
-        return self._isolated_noise(X, s["q_rate"] * dt, s["q_rate"] * s["rate_isolated_factor"] * dt)
+        q = s["q_float"] if self.floats else s["q_rate"]
+        return self._isolated_noise(X, q * dt, q * s["rate_isolated_factor"] * dt)
 
     def _isolated_noise(self, X, base, iso):
         """One noise per filter: ``iso`` in the own filter of a surface declared and estimated
@@ -708,7 +736,7 @@ class StepBuilder:
         if self.kind != "emmae":
             return ca.vertcat(*([base] * nf))
         alone = self._alone(X)
-        return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in range(self.N)])
+        return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in self.surface_of[1:]])
 
     def _step_outputs(self, x, t, y, V, u_in, u, out, served):
         """The step's outputs from its inputs, the clipped commands ``u``, the bank's outputs ``out``
@@ -743,7 +771,7 @@ class StepBuilder:
         new["P"] = self._reinit_P(m_reinit, out["P"], gust_sd=[sd[i] for i in range(self.n_gust)])
         new["p"] = ca.if_else(m_reinit, X["p"], out["p"])
         new["xhat"] = ca.if_else(m_reinit, x0, out["xhat"])
-        dhat_bank = out["dhat"] if "dhat" in out else ca.SX(np.full(N, np.nan))
+        dhat_bank = self._surface_deflections(out) if "dhat" in out else ca.SX(np.full(N, np.nan))
         new["dhat"] = ca.if_else(m_first, X["dhat"], ca.if_else(m_gap, u, dhat_bank))
         # a gap restarts the servo model at the commands, as it restarts the filters
         new["servo"] = ca.if_else(m_reinit, u_init, served)

@@ -304,18 +304,23 @@ class FdiSettings:
                             "with rate_states, process noise intensity of each estimated deflection's rate state "
                             "w (delta' = w, w' = noise): how fast the hypothesis lets a floating surface's "
                             "deflection turn; unused without rate_states", ge=0)
+    q_float: float = setting(3.0, "rad^2/s^3", "beyond the paper",
+                             "with float_filters, process noise intensity of the float filters' rate states (the "
+                             "lock filters hold their deflection constant, so the float filters can follow fast "
+                             "floats without costing the locks; chosen on robustness seed 7, README, Diagnosis "
+                             "beyond the paper); unused without float_filters", ge=0)
     rate_isolated_factor: float = setting(1.0, "-", "beyond the paper",
-                                          "with rate_states, a declared fault's rate noise in its own filter (the one "
-                                          "that estimates it alone, as q_isolated) is q_rate times this factor; below 1 "
+                                          "with rate_states or float_filters, a declared fault's rate noise in its own filter (the one "
+                                          "that estimates it alone, as q_isolated) is q_rate (q_float) times this factor; below 1 "
                                           "a lock's estimate is stiller and a floating one is followed less (README, "
-                                          "Diagnosis beyond the paper); unused without rate_states", ge=0)
+                                          "Diagnosis beyond the paper); unused without either", ge=0)
     rate_decay: float = setting(0.0, "1/s", "beyond the paper",
-                                "with rate_states, each rate state decays at this rate, w' = -rate_decay w + noise "
+                                "with rate_states or float_filters, each rate state decays at this rate, w' = -rate_decay w + noise "
                                 "(a first-order Gauss-Markov rate: a surface's motion dies out unless the "
                                 "measurements keep it up); 0 keeps the integrated random walk; unused without "
-                                "rate_states", ge=0, le=100)
+                                "either", ge=0, le=100)
     P0_rate: float = setting(0.1, "rad^2/s^2", "not given",
-                             "with rate_states, initial covariance of a deflection rate state", ge=0)
+                             "with rate_states or float_filters, initial covariance of a deflection rate state", ge=0)
     #: The filters' measurement set (:data:`emmae.models.MEASUREMENT_SETS`): "paper" (rates and vanes,
     #: Sec. IV.B) or "vaneless" (rates and accelerometers).  It chooses the generated functions
     #: (``FunctionSet(..., measurement=...)``), so it is not a number of the C settings.
@@ -328,6 +333,11 @@ class FdiSettings:
     #: paper; README, "Diagnosis beyond the paper").  It chooses the generated functions
     #: (``FunctionSet(..., rates=...)``), so it is not a number of the C settings.
     rate_states: bool = field(default=False, metadata={"structural": True})
+    #: Whether each surface has a float filter beside its lock filter: a second EMMAE filter whose
+    #: deflection has a rate state (``Registry(..., floats=True)``, 2N + 1 filters; not in the
+    #: paper; README, "Diagnosis beyond the paper"; not with ``rate_states``).  It chooses the
+    #: generated functions (``FunctionSet(..., floats=...)``), so it is not a number of the C settings.
+    float_filters: bool = field(default=False, metadata={"structural": True})
 
     def validate(self) -> None:
         """Check every field against its declared range.
@@ -346,6 +356,10 @@ class FdiSettings:
             raise FdiSettingsError(f"FDI setting Rv is a vane set's ({'the paper' if tuple(self.Rv) == PAPER_RV else 'the default'}"
                                    f" rates and vanes) with the {self.measurement} measurement set: give your sensors' "
                                    "variances (FdiSettings.vaneless() has the simulated ones)")
+        if self.rate_states and self.float_filters:
+            raise FdiSettingsError("FDI settings rate_states and float_filters exclude each other: float_filters adds a "
+                                   "filter with rate states beside each plain fault filter, rate_states gives every "
+                                   "fault filter one")
         if self.gust_meter and not self.gust_states:
             raise FdiSettingsError("FDI setting gust_meter needs gust_states: the meter sets the RMS of the filters' "
                                    "gust states (set gust_states = true)")
@@ -412,8 +426,17 @@ class FdiSettings:
 FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper, "vaneless": FdiSettings.vaneless}
 
 
+def structure(s: FdiSettings | None) -> dict:
+    """The ``FunctionSet`` / ``Registry`` arguments the settings' structural fields choose
+    (``measurement``, ``gusts``, ``rates``, ``floats``; the defaults' for None)."""
+    s = FdiSettings() if s is None else s
+    return dict(measurement=s.measurement, gusts=bool(s.gust_states), rates=bool(s.rate_states),
+                floats=bool(s.float_filters))
+
+
 def check_structure(s: FdiSettings, registry) -> None:
-    """Check that the settings' structural fields (``measurement``, ``gust_states``, ``rate_states``) are what
+    """Check that the settings' structural fields (``measurement``, ``gust_states``, ``rate_states``,
+    ``float_filters``) are what
     ``registry``'s functions are generated for.
 
     Raises
@@ -432,6 +455,10 @@ def check_structure(s: FdiSettings, registry) -> None:
         raise FdiSettingsError(f"the settings' rate_states is {s.rate_states} but the functions are generated "
                                f"with{'' if registry.rates else 'out'} the deflection rate states: "
                                f"FunctionSet(..., rates={s.rate_states})")
+    if s.float_filters != registry.floats:
+        raise FdiSettingsError(f"the settings' float_filters is {s.float_filters} but the functions are generated "
+                               f"with{'' if registry.floats else 'out'} the float filters: "
+                               f"FunctionSet(..., floats={s.float_filters})")
 
 
 def get_path(obj, path: str):

@@ -123,15 +123,18 @@ class FunctionSet:
         Whether the filters estimate the rotational gusts (:class:`Registry`); ignored with ``registry``.
     rates : bool
         Whether each estimated deflection has a rate state (:class:`Registry`); ignored with ``registry``.
+    floats : bool
+        Whether each surface has a float filter beside its lock filter (:class:`Registry`); ignored
+        with ``registry``.
     """
 
     def __init__(self, aircraft: Aircraft | str | Path | None = None, backend: str = "auto", registry: Registry | None = None,
-                 measurement: str = "paper", gusts: bool = False, rates: bool = False):
+                 measurement: str = "paper", gusts: bool = False, rates: bool = False, floats: bool = False):
         if backend not in BACKENDS:
             raise ConfigurationError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if registry is None:
             ac = aircraft if isinstance(aircraft, Aircraft) else load_aircraft(aircraft)
-            registry = Registry(ac, measurement=measurement, gusts=gusts, rates=rates)
+            registry = Registry(ac, measurement=measurement, gusts=gusts, rates=rates, floats=floats)
         self.registry = registry
         self.aircraft = registry.aircraft
         self._cache: dict[str, ca.Function] = {}

@@ -245,10 +245,15 @@ class Registry:
         Whether each estimated deflection has a rate state (:func:`~emmae.models.hypotheses.augment`;
         not in the paper), its process noise a setting (``q_rate``).  The model is then
         ``<aircraft>[_<set>][_gusts]_rates``.
+    floats : bool
+        Whether the EMMAE bank has a second filter for each surface, its deflection with a rate
+        state (a float hypothesis) beside the plain one that holds it constant (a lock
+        hypothesis): 2N + 1 filters, a surface's probability the sum of its two (not in the
+        paper).  Not with ``rates``.  The model is then ``<aircraft>[_<set>][_gusts]_floats``.
     """
 
     def __init__(self, aircraft: Aircraft, mmae_levels=DEFAULT_MMAE_LEVELS, covariance_update="standard",
-                 measurement: str = "paper", gusts: bool = False, rates: bool = False):
+                 measurement: str = "paper", gusts: bool = False, rates: bool = False, floats: bool = False):
         _check_covariance_update(covariance_update)
         if measurement not in MEASUREMENT_SETS:
             raise ConfigurationError(f"measurement must be one of {', '.join(MEASUREMENT_SETS)}, got {measurement!r}")
@@ -258,8 +263,13 @@ class Registry:
         self.output = MEASUREMENT_SETS[measurement]
         self.gusts = bool(gusts)
         self.rates = bool(rates)
+        self.floats = bool(floats)
+        if self.rates and self.floats:
+            raise ConfigurationError("rates and floats exclude each other: floats adds a filter with rate states "
+                                     "beside each plain fault filter, rates gives every fault filter one")
         self.model_name = (aircraft.name + ("" if measurement == "paper" else f"_{measurement}")
-                           + ("_gusts" if self.gusts else "") + ("_rates" if self.rates else ""))
+                           + ("_gusts" if self.gusts else "") + ("_rates" if self.rates else "")
+                           + ("_floats" if self.floats else ""))
         self.mmae_levels = tuple(float(v) for v in mmae_levels)
         self.surfaces = aircraft.surface_layout
         self.reduced = ReducedModel(aircraft, measurement, self.gusts)
@@ -278,56 +288,82 @@ class Registry:
         return row_layout(self.surfaces, self.output)
 
     # ------------------------------------------------------------------ models
-    def augmented(self, hyp: Hypothesis) -> AugmentedModel:
-        if hyp.name not in self._augmented:
-            self._augmented[hyp.name] = augment(self.reduced, hyp, self.rates)
-        return self._augmented[hyp.name]
+    @property
+    def has_rates(self) -> bool:
+        """Whether some filter of the EMMAE bank has deflection rate states (``rates`` or ``floats``)."""
+        return self.rates or self.floats
+
+    def augmented(self, hyp: Hypothesis, rates: bool | None = None) -> AugmentedModel:
+        """The augmented model of ``hyp``, with deflection rate states if ``rates`` (default: the
+        registry's ``rates``)."""
+        rates = self.rates if rates is None else bool(rates)
+        key = (hyp.name, rates)
+        if key not in self._augmented:
+            self._augmented[key] = augment(self.reduced, hyp, rates)
+        return self._augmented[key]
+
+    def bank_filters(self, kind: str = "emmae") -> list:
+        """The filters of a bank, in bank order: (hypothesis, MMAE level or None, with rate states).
+
+        EMMAE: the no-fault filter and one per surface (Sec. VI), then with ``floats`` a second
+        one per surface with rate states (its float filter).  MMAE: the no-fault filter and
+        each surface at each level (Eq. 2)."""
+        if kind == "emmae":
+            out = [(h, None, self.rates) for h in self.emmae]
+            if self.floats:
+                out += [(h, None, True) for h in self.emmae[1:]]
+            return out
+        return [(self.emmae[0], None, self.rates)] + [(h, lam, self.rates) for h in self.mmae for lam in self.mmae_levels]
 
     def name(self, *parts: str) -> str:
         return "_".join((self.model_name,) + parts)
 
     # --------------------------------------------------------------- entries
-    def _hypothesis_entries(self, hyp: Hypothesis, group: str, with_ekf: bool) -> list[Entry]:
-        am = self.augmented(hyp)
+    def _hypothesis_entries(self, hyp: Hypothesis, group: str, with_ekf: bool, rates: bool | None = None,
+                            label: str = "") -> list[Entry]:
+        """The functions of one hypothesis (with rate states if ``rates``, default the registry's),
+        named ``<model>_<hypothesis><label>_<quantity>``."""
+        am = self.augmented(hyp, rates)
+        hname = hyp.name + label
         ins = [am.z] + am.input_symbols
         in_names = ["z"] + am.input_names
         out = []
         h_args = am.h_depends_on_inputs
 
         def add(qty, exprs, out_names, doc):
-            fname = self.name(hyp.name, qty)
+            fname = self.name(hname, qty)
             z_only = qty == "H" and not h_args
             out.append(Entry(fname, _dense_function(fname, [am.z] if z_only else ins, exprs,
                                                 ["z"] if z_only else in_names, out_names), doc, group))
-        add("f", [am.f], ["zdot"], f"z' = f_z(z, ...), Eq. (15), hypothesis {hyp.name}")
-        add("F", [am.F], ["F"], f"df_z/dz, Eq. (16), hypothesis {hyp.name}")
-        add("G", [am.G], ["G"], f"df_z/du, Eq. (17), hypothesis {hyp.name}")
-        add("H", [am.H], ["H"], f"dh/dz, Eqs. (18)-(19), hypothesis {hyp.name}")
+        add("f", [am.f], ["zdot"], f"z' = f_z(z, ...), Eq. (15), hypothesis {hname}")
+        add("F", [am.F], ["F"], f"df_z/dz, Eq. (16), hypothesis {hname}")
+        add("G", [am.G], ["G"], f"df_z/du, Eq. (17), hypothesis {hname}")
+        add("H", [am.H], ["H"], f"dh/dz, Eqs. (18)-(19), hypothesis {hname}")
         if h_args:
-            add("h", [am.h], ["y"], f"y = h(z, ...), the {self.measurement} measurement set, hypothesis {hyp.name}")
+            add("h", [am.h], ["y"], f"y = h(z, ...), the {self.measurement} measurement set, hypothesis {hname}")
         Ts = ca.SX.sym("Ts")
-        fname = self.name(hyp.name, "disc")
+        fname = self.name(hname, "disc")
         n = am.z.numel()
         out.append(Entry(fname, _dense_function(fname, ins + [Ts],
                                             [ca.SX.eye(n) + am.F * Ts, am.G * Ts],
                                             in_names + ["Ts"], ["Phi", "Gd"]),
-                         f"Phi = I + F Ts and G Ts (Sec. IV.C), hypothesis {hyp.name}", group))
+                         f"Phi = I + F Ts and G Ts (Sec. IV.C), hypothesis {hname}", group))
         if with_ekf:
-            out.append(self._ekf_entry(hyp, group))
+            out.append(self._ekf_entry(hyp, group, rates, label))
         return out
 
-    def _ekf_entry(self, hyp: Hypothesis, group: str) -> Entry:
-        am = self.augmented(hyp)
+    def _ekf_entry(self, hyp: Hypothesis, group: str, rates: bool | None = None, label: str = "") -> Entry:
+        am = self.augmented(hyp, rates)
         n, m = am.z.numel(), len(self.output)
         z, P, y = _sym("z", n), _sym("P", n, n), _sym("y", m)
         inputs = [_sym(nm, sym.numel()) for nm, sym, _ in am.inputs]
         Ts, Q, Rv = _sym("Ts", 1), _sym("Q", n, n), _sym("Rv", m, m)
         outs = ekf_step_expressions(am, z, P, y, inputs, Ts, Q, Rv, self.covariance_update)
-        fname = self.name(hyp.name, "ekf")
+        fname = self.name(hyp.name + label, "ekf")
         fun = _dense_function(fname, [z, P, y] + inputs + [Ts, Q, Rv], list(outs),
                           ["z", "P", "y"] + am.input_names + ["Ts", "Q", "Rv"],
                           ["z_post", "P_post", "z_pred", "r", "S", "loglik"])
-        return Entry(fname, fun, f"one EKF cycle (Sec. IV.C steps 1-5), hypothesis {hyp.name}", group)
+        return Entry(fname, fun, f"one EKF cycle (Sec. IV.C steps 1-5), hypothesis {hyp.name}{label}", group)
 
     def gust_noise(self, sigma, Ts, V):
         """Per-step process noise of the gust states [rad^2/s^2]: sigma^2 (1 - k^2) with
@@ -355,11 +391,8 @@ class Registry:
         numbers bit for bit).
         """
         m, nu = len(self.output), len(self.surfaces)
-        if kind == "emmae":
-            filters = [(h, None) for h in self.emmae]
-        else:
-            filters = [(self.emmae[0], None)] + [(h, lam) for h in self.mmae for lam in self.mmae_levels]
-        sizes = [self.augmented(h).z.numel() for h, _ in filters]
+        filters = self.bank_filters(kind)
+        sizes = [self.augmented(h, r).z.numel() for h, _, r in filters]
         nf = len(filters)
         Z = _sym("Z", sum(sizes))
         Pv = _sym("P", sum(s * s for s in sizes))
@@ -367,21 +400,20 @@ class Registry:
         y, U, V, Ts = _sym("y", m), _sym("U", nu, nf), _sym("V", 1), _sym("Ts", 1)
         Rw, qd, Rv, floor = _sym("Rw", 5), _sym("qd", nf), _sym("Rv", m), _sym("floor", 1)
         qr, rd = _sym("qr", nf), _sym("rd", 1)
-        per = 2 if self.rates else 1  # states per estimated deflection: delta, and its rate
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
         q_gust = self.gust_noise(sigma, Ts, V) if self.gusts else ca.SX(0, 1)
         zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
         oz = op = 0
-        for k, ((hyp, lam), n) in enumerate(zip(filters, sizes)):
-            am = self.augmented(hyp)
+        for k, ((hyp, lam, rates), n) in enumerate(zip(filters, sizes)):
+            am = self.augmented(hyp, rates)
             z = Z[oz:oz + n]
             P = ca.reshape(Pv[op:op + n * n], n, n)
             oz, op = oz + n, op + n * n
             inputs = [U[:, k], V]
             if lam is not None:
                 inputs.append(ca.SX(lam))
-            n_est = (n - ns) // per
+            n_est = len(hyp.estimated)
             if n - ns - n_est > 0:  # each rate decays over the step by rd first (1: a random walk)
                 d = ca.vertcat(ca.DM.ones(ns + n_est), *([rd] * (n - ns - n_est)))
                 z, P = d * z, (d @ d.T) * P
@@ -407,9 +439,9 @@ class Registry:
         out_names.append("S")
         fname = self.name(kind, "bank")
         ins = [Z, Pv, p_prior, y, U, V, Ts, Rw, qd, Rv, floor] + ([sigma] if self.gusts else []) + (
-            [qr, rd] if self.rates else [])
+            [qr, rd] if self.has_rates else [])
         names = (["Z_prev", "P_prev", "p_prior", "y", "U", "V", "Ts", "Rw", "qd", "Rv", "floor"]
-                 + (["gust_rms"] if self.gusts else []) + (["qr", "rd"] if self.rates else []))
+                 + (["gust_rms"] if self.gusts else []) + (["qr", "rd"] if self.has_rates else []))
         fun = _dense_function(fname, ins, outs, names, out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
         return Entry(fname, fun, doc, "bank", unit=f"{kind}_bank")
@@ -462,6 +494,9 @@ class Registry:
         out: list[Entry] = self._model_entries()
         for h in self.emmae:
             out += self._hypothesis_entries(h, "emmae", with_ekf=True)
+        if self.floats:  # the float filters' hypotheses: the same substitutions, with rate states
+            for h in self.emmae[1:]:
+                out += self._hypothesis_entries(h, "emmae", with_ekf=True, rates=True, label="_float")
         for h in self.second:
             out += self._hypothesis_entries(h, "second_fault", with_ekf=False)
         for h in self.mmae:
@@ -485,15 +520,16 @@ class Registry:
         return out
 
     def filter_names(self, kind: str = "emmae") -> list[str]:
-        """One label per filter of a bank: ``nf``, the surface names (EMMAE) or ``<surface>@<lambda>`` (MMAE)."""
+        """One label per filter of a bank: ``nf``, the surface names (EMMAE; with ``floats`` then
+        ``<surface>_float``) or ``<surface>@<lambda>`` (MMAE)."""
         if kind == "emmae":
-            return ["nf"] + list(self.surfaces.names)
+            return ["nf"] + list(self.surfaces.names) + ([f"{s}_float" for s in self.surfaces.names] if self.floats else [])
         return ["nf"] + [f"{s}@{lam:.3g}" for s in self.surfaces for lam in self.mmae_levels]
 
     def surface_of(self, kind: str = "emmae") -> list:
         """Surface index of each filter of a bank (None for the no-fault filter)."""
         if kind == "emmae":
-            return [None] + list(range(len(self.surfaces)))
+            return [None] + list(range(len(self.surfaces))) * (2 if self.floats else 1)
         return [None] + [i for i in range(len(self.surfaces)) for _ in self.mmae_levels]
 
     def step_builder(self, kind: str = "emmae") -> StepBuilder:
@@ -538,6 +574,4 @@ class Registry:
 
     def bank_sizes(self, kind: str = "emmae") -> list[int]:
         """State dimension of each filter of a bank, in bank order."""
-        if kind == "emmae":
-            return [self.augmented(h).z.numel() for h in self.emmae]
-        return [self.augmented(h).z.numel() for h in (self.emmae[0],) + tuple(h for h in self.mmae for _ in self.mmae_levels)]
+        return [self.augmented(h, r).z.numel() for h, _, r in self.bank_filters(kind)]

@@ -67,20 +67,20 @@ class FilterBank(BankViews):
         Generated functions of the aircraft.
     settings : FdiSettings
     kind : {"emmae", "mmae"}
-        N+1 EMMAE filters (deflection estimated) or the classical bank with
-        k fixed loss-of-effectiveness levels per surface (Eq. 2).
+        N+1 EMMAE filters (deflection estimated; 2N + 1 with the registry's float filters) or
+        the classical bank with k fixed loss-of-effectiveness levels per surface (Eq. 2).
 
     Attributes
     ----------
     names : list of str
-        One label per filter: ``nf``, the surface names (EMMAE) or
-        ``<surface>@<lambda>`` (MMAE).
+        One label per filter: ``nf``, the surface names (EMMAE; then ``<surface>_float`` with
+        float filters) or ``<surface>@<lambda>`` (MMAE).
     p : ndarray
         Current probabilities, one per filter.
     xhat : ndarray (5,)
         Probability-weighted state estimate [p q r alpha beta].
-    dhat : ndarray (N,)
-        Deflection estimates [rad] of the surface filters (EMMAE; NaN for MMAE).
+    dhat : ndarray (N,) or (2N,)
+        Deflection estimates [rad] of the surface filters, in bank order (EMMAE; NaN for MMAE).
     residuals : ndarray (n_filters, 5)
         Residuals y_k - h(z(k|k-1)).
     residual_covariances : ndarray (n_filters, 5, 5)
@@ -101,8 +101,8 @@ class FilterBank(BankViews):
         self.sizes = reg.bank_sizes(kind)
         self.n_filters = len(self.sizes)
         self.names = reg.filter_names(kind)
-        self.surface_of = [None] + ([s for s in self.surfaces] if kind == "emmae"
-                                    else [s for s in self.surfaces for _ in reg.mmae_levels])
+        self.surface_of = [None if i is None else self.surfaces.names[i] for i in reg.surface_of(kind)]
+        self._fault_surface = [i for i in reg.surface_of(kind) if i is not None]
         if not self.settings.floor * self.n_filters < 1:
             raise FdiSettingsError(
                 f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
@@ -112,7 +112,7 @@ class FilterBank(BankViews):
         s = self.settings
         self._Rw = np.asarray(s.Rw, dtype=float)
         self._dt = None
-        self._rates = reg.rates
+        self._rates, self._floats = reg.has_rates, reg.floats
         self._set_period(s.Ts)
         f.arg("Rv")[:] = s.Rv
         f.arg("floor")[:] = s.floor
@@ -157,7 +157,7 @@ class FilterBank(BankViews):
         self._out_p[:] = self._p
         self._out_xhat[:] = self._Z[:5]
         if self._out_dhat is not None:
-            self._out_dhat[:] = u
+            self._out_dhat[:] = u[self._fault_surface]
         self._out_R[:] = 0.0
         self._out_ll[:] = 0.0
         self.initialized = True
@@ -202,7 +202,7 @@ class FilterBank(BankViews):
             f.arg("Rw")[:] = self._Rw * dt
             f.arg("qd")[:] = self.settings.q_delta * dt
             if self._rates:
-                f.arg("qr")[:] = self.settings.q_rate * dt
+                f.arg("qr")[:] = (self.settings.q_float if self._floats else self.settings.q_rate) * dt
                 f.arg("rd")[:] = math.exp(-self.settings.rate_decay * dt)
             self._dt = dt
 

@@ -84,6 +84,7 @@ class FdiBinding(BankViews):
         self.sizes = list(builder.sizes)
         self.n_filters = len(self.sizes)
         self.names = reg.filter_names(kind)
+        self._filter_surface = reg.surface_of(kind)
         if not self.settings.floor * self.n_filters < 1:
             raise FdiSettingsError(
                 f"probability floor {self.settings.floor} is too large for {self.n_filters} filters "
@@ -176,7 +177,8 @@ class FdiBinding(BankViews):
 
     @property
     def dhat(self) -> np.ndarray:
-        """The surface filters' deflection estimates [rad] (NaN before the first commands)."""
+        """The surface filters' deflection estimates [rad] (NaN before the first commands): with float
+        filters, each surface's two estimates weighted by their filters' probabilities."""
         return self._v_dhat.copy()
 
     @property
@@ -254,8 +256,8 @@ class FdiBinding(BankViews):
             return {("none" if n == "nf" else n): float(self.p[k]) for k, n in enumerate(names)}
         f = self.surfaces.names[first]
         out = {"none": float(self.p[0])}
-        for k, n in enumerate(names[1:], start=1):
-            out[f if n == f else f"{f}+{n}"] = float(self.p[k])
+        for k, n in enumerate(names[1:], start=1):  # the first fault's own filters assume it alone
+            out[n if self._filter_surface[k] == first else f"{f}+{n}"] = float(self.p[k])
         return out
 
 

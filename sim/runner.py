@@ -9,7 +9,7 @@ from emmae.codegen import FunctionSet
 from emmae.models import load_aircraft
 
 from .metrics import metrics
-from .scenario import Scenario, check_aircraft, gusts_of, load_scenario, measurement_of, rates_of, with_seed
+from .scenario import Scenario, check_aircraft, load_scenario, structure_of, with_seed
 from .simulation import SimResult, Simulation
 
 
@@ -48,8 +48,7 @@ def run_scenario(spec, seed: int | None = None, progress: bool = False, aircraft
     sc.config.fdi_engine = fdi_engine
     if engine is not None:
         sc.config.engine = engine
-    fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft, measurement=measurement_of(sc),
-                                                                   gusts=gusts_of(sc), rates=rates_of(sc))
+    fs = functions if functions is not None else FunctionSet(aircraft or sc.aircraft, **structure_of(sc))
     check_aircraft(sc, fs.registry.surfaces)
     result = Simulation(sc.config, fs).run()
     return sc, result, metrics(result, sc.name)

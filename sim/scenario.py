@@ -17,7 +17,7 @@ from pathlib import Path
 
 from emmae.allocation import InjectionSettings
 from emmae.codegen import DEFAULT_MMAE_LEVELS
-from emmae.codegen.fdi_settings import FDI_PRESETS, schema, set_path
+from emmae.codegen.fdi_settings import FDI_PRESETS, schema, set_path, structure
 from emmae.models import BUILTIN_AIRCRAFT, MEASUREMENT_SETS, Layout, load_aircraft
 from emmae.models.units import DEG
 
@@ -42,7 +42,7 @@ _SIM_KEYS = {
 #: Keys of a scenario's [fdi] table that are not FDI settings; the settings' keys come from
 #: the settings schema (emmae.codegen.fdi_settings), one per field.
 _FDI_RUN_KEYS = {"enabled": bool, "kind": str, "second_stage": bool, "preset": str, "measurement": str,
-                 "gust_states": bool, "rate_states": bool}
+                 "gust_states": bool, "rate_states": bool, "float_filters": bool}
 _FDI_SETTING_FIELDS = {f.key: f for f in schema() if "." not in f.key}
 _FDI_KEYS = {**_FDI_RUN_KEYS, **{k: (bool if f.kind == "bool" else (list if f.size > 1 else float))
                                  for k, f in _FDI_SETTING_FIELDS.items()}}
@@ -165,6 +165,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout 
             st.use_measurement(fdi["measurement"])  # before Rv, which a file may set for its sensors
         st.gust_states = fdi.get("gust_states", st.gust_states)
         st.rate_states = fdi.get("rate_states", st.rate_states)
+        st.float_filters = fdi.get("float_filters", st.float_filters)
         for k, v in fdi.items():
             if k in _FDI_RUN_KEYS:
                 continue
@@ -250,19 +251,10 @@ def _builtin_surfaces(name: str) -> Layout:
     return load_aircraft(name).surface_layout
 
 
-def measurement_of(sc: Scenario) -> str:
-    """The measurement set the scenario's FDI reads (its functions are generated for it)."""
-    return sc.config.fdi.measurement if sc.config.fdi is not None else "paper"
-
-
-def gusts_of(sc: Scenario) -> bool:
-    """Whether the scenario's FDI estimates the rotational gusts (its functions are generated so)."""
-    return sc.config.fdi.gust_states if sc.config.fdi is not None else False
-
-
-def rates_of(sc: Scenario) -> bool:
-    """Whether the scenario's FDI gives each estimated deflection a rate state (its functions are generated so)."""
-    return sc.config.fdi.rate_states if sc.config.fdi is not None else False
+def structure_of(sc: Scenario) -> dict:
+    """The ``FunctionSet`` arguments the scenario's FDI settings choose (measurement set, gust
+    and rate states, float filters: :func:`emmae.codegen.fdi_settings.structure`)."""
+    return structure(sc.config.fdi)
 
 
 def check_aircraft(sc: Scenario, surfaces: Layout) -> None:

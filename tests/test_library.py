@@ -305,7 +305,7 @@ def test_every_fdi_setting_reaches_the_c_library():
             expected |= {f"{f.name}.{g.name}" for g in dataclasses.fields(v)}
         else:
             expected.add(f.name)
-    assert structural == ["measurement", "gust_states", "rate_states"]
+    assert structural == ["measurement", "gust_states", "rate_states", "float_filters"]
     with pytest.raises(FdiSettingsError, match="generated for 'paper'"):
         EmmaeFdi(FunctionSet(backend="casadi"), FdiSettings.vaneless())
     with pytest.raises(FdiSettingsError, match="generated without the gust states"):

@@ -63,7 +63,7 @@ from emmae.models import FILTER_STATE
 
 from ..errors import CampaignError, CampaignFileError, ScenarioFileError
 from ..metrics import DISTURBANCE
-from ..scenario import builtin_scenarios, gusts_of, load_scenario, measurement_of, rates_of, scenario_from_dict
+from ..scenario import builtin_scenarios, load_scenario, scenario_from_dict, structure_of
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -480,19 +480,20 @@ def load_campaign(spec: str | Path) -> Campaign:
 _FUNCTIONS: dict = {}
 
 
-def _functions(aircraft, measurement: str = "paper", gusts: bool = False, rates: bool = False):
-    """The generated functions of an aircraft, measurement set, gust and rate states, built once per worker process."""
-    key = (aircraft, measurement, gusts, rates)
+def _functions(aircraft, **structure):
+    """The generated functions of an aircraft and FDI structure (``FunctionSet``'s measurement set,
+    gust and rate states, float filters), built once per worker process."""
+    key = (aircraft, tuple(sorted(structure.items())))
     if key not in _FUNCTIONS:
         from emmae.codegen import FunctionSet
 
-        _FUNCTIONS[key] = FunctionSet(aircraft, measurement=measurement, gusts=gusts, rates=rates)
+        _FUNCTIONS[key] = FunctionSet(aircraft, **structure)
     return _FUNCTIONS[key]
 
 
-def warm(aircraft=None, measurement: str = "paper", gusts: bool = False, rates: bool = False) -> bool:
+def warm(aircraft=None, **structure) -> bool:
     """Build an aircraft's functions in this process now (``client.run(warm)`` on every worker)."""
-    _functions(aircraft, measurement, gusts, rates)
+    _functions(aircraft, **structure)
     return True
 
 
@@ -530,7 +531,7 @@ def run_batch(runs: list[Run], campaign: str, column_types: dict, logs_dir: str 
         t0 = time.perf_counter()
         try:
             sc = scenario_from_dict(copy.deepcopy(run.raw), run.source)
-            fs = _functions(sc.aircraft, measurement_of(sc), gusts_of(sc), rates_of(sc))
+            fs = _functions(sc.aircraft, **structure_of(sc))
             t1 = time.perf_counter()
             sc, result, m = run_scenario(sc, run.seed, functions=fs, engine=engine)
             sim = time.perf_counter() - t1
