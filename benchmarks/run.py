@@ -161,7 +161,7 @@ def c_loop(lib, logf, arch, p_py):
     ok = ~np.isnan(p_py[:, 0])
     if ok.sum() != len(printed):
         return ns, float("inf")
-    return ns, float(np.max(np.abs(printed[:, 1:7] - p_py[ok])))
+    return ns, float(np.max(np.abs(printed[:, 1:1 + p_py.shape[1]] - p_py[ok])))
 
 
 MEASURE = """import resource, subprocess, sys, time
@@ -493,6 +493,16 @@ def main(argv=None):
                 if ns is not None:
                     row(f"C library in a C loop, {label}, portable", f"{ns / 1000:.2f}", "us/step",
                         f"{note}; max |dp| vs EmmaeFdi without them {dp:.1e} (12 digits printed)")
+            # the float filters (2N + 1 filters) at their defaults, against EmmaeFdi on their functions
+            fl_fs, fl_st = FunctionSet(floats=True), FdiSettings(float_filters=True)
+            p_fl = fdi_history(EmmaeFdi(fl_fs, fl_st), rows)
+            olib = Path(tmp) / "lib_float_filters"
+            generate_library(fl_fs.registry, olib, fl_st)
+            shutil.copy(logf, olib / "log.csv")
+            ns, dp = c_loop(olib, olib / "log.csv", "", p_fl)
+            if ns is not None:
+                row("C library in a C loop, float filters (11), portable", f"{ns / 1000:.2f}", "us/step",
+                    f"float_filters; max |dp| vs EmmaeFdi on their functions {dp:.1e} (12 digits printed)")
 
     sys.path.insert(0, str(Path(__file__).parent))
     from allocation import cases, compiled_row

@@ -719,15 +719,19 @@ class StepBuilder:
         return self._isolated_noise(X, s["q_delta"] * dt, ca.fmax(s["q_isolated"], s["q_delta"]) * dt)
 
     def _rate_noise(self, X, dt):
-        """Per-step process noise of each filter's deflection rate state [rad^2/s^2] (with
-        ``rate_states``, or the float filters' with ``float_filters``): q dt, q = ``q_rate`` (with
-        float filters ``q_float``), except in the own filter of a declared surface that estimates
-        it alone (:meth:`_alone`), which has q ``rate_isolated_factor`` dt: a factor below 1 keeps
-        a lock's estimate stiller and lets a recovered surface's motion refute its filter sooner,
-        and follows a floating surface less.  (Filters without rate states ignore theirs.)"""
+        """Per-step process noise of each filter's deflection rate state [rad^2/s^2].
+
+        With ``rate_states``: ``q_rate`` dt, except in the own filter of a declared surface that
+        estimates it alone (:meth:`_alone`), which has ``q_rate`` ``rate_isolated_factor`` dt (a
+        factor below 1 keeps a lock's estimate stiller and lets a recovered surface's motion
+        refute its filter sooner, and follows a floating surface less).  With ``float_filters``,
+        the float filters': ``q_float`` dt, and ``q_float_isolated`` dt in the float filter of a
+        declared surface estimated alone (its lock filter holds a lock meanwhile).  Filters
+        without rate states ignore theirs."""
         s = self.S
-        q = s["q_float"] if self.floats else s["q_rate"]
-        return self._isolated_noise(X, q * dt, q * s["rate_isolated_factor"] * dt)
+        if self.floats:
+            return self._isolated_noise(X, s["q_float"] * dt, s["q_float_isolated"] * dt)
+        return self._isolated_noise(X, s["q_rate"] * dt, s["q_rate"] * s["rate_isolated_factor"] * dt)
 
     def _isolated_noise(self, X, base, iso):
         """One noise per filter: ``iso`` in the own filter of a surface declared and estimated

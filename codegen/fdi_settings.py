@@ -309,11 +309,16 @@ class FdiSettings:
                              "lock filters hold their deflection constant, so the float filters can follow fast "
                              "floats without costing the locks; chosen on robustness seed 7, README, Diagnosis "
                              "beyond the paper); unused without float_filters", ge=0)
+    q_float_isolated: float = setting(0.9, "rad^2/s^3", "beyond the paper",
+                                      "with float_filters, the rate noise intensity of a declared fault's float filter "
+                                      "where it estimates it alone (as q_isolated): lower than q_float, a recovered "
+                                      "surface's motion refutes it sooner (its lock filter holds a lock meanwhile); "
+                                      "unused without float_filters", ge=0)
     rate_isolated_factor: float = setting(1.0, "-", "beyond the paper",
-                                          "with rate_states or float_filters, a declared fault's rate noise in its own filter (the one "
-                                          "that estimates it alone, as q_isolated) is q_rate (q_float) times this factor; below 1 "
+                                          "with rate_states, a declared fault's rate noise in its own filter (the one "
+                                          "that estimates it alone, as q_isolated) is q_rate times this factor; below 1 "
                                           "a lock's estimate is stiller and a floating one is followed less (README, "
-                                          "Diagnosis beyond the paper); unused without either", ge=0)
+                                          "Diagnosis beyond the paper); unused without rate_states (float_filters: q_float_isolated)", ge=0)
     rate_decay: float = setting(0.0, "1/s", "beyond the paper",
                                 "with rate_states or float_filters, each rate state decays at this rate, w' = -rate_decay w + noise "
                                 "(a first-order Gauss-Markov rate: a surface's motion dies out unless the "

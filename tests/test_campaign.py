@@ -139,6 +139,34 @@ def test_the_declared_excitation_tuning_campaigns_load_apart_from_their_checks()
     assert load_campaign(here / "rates-injection-nofault.toml").n_runs == 2 * 20
 
 
+def test_the_float_filters_tuning_campaigns_load_apart_from_their_checks():
+    """q_float and q_float_isolated chosen on robustness seed 7 (and the paper scenarios' tuning seeds
+    21-28), checked on robustness seeds 1-3 (4-6 with --seeds), the paper seeds 1-20, nofault's
+    circuit and the out-of-order clearing, alone and with the paused injection (README)."""
+    from importlib import resources
+
+    here = resources.files("emmae.sim").joinpath("campaigns", "tuning")
+    rob = load_campaign("robustness")
+    per_seed = rob.n_runs // (rob.seeds[1] - rob.seeds[0] + 1)
+    q = load_campaign(here / "floats-robustness.toml")
+    assert q.seeds == (7, 7) and q.n_runs == 4 * per_seed
+    assert {(v["values"]["fdi.float_filters"], v["values"]["fdi.q_float"]) for v in q.variants} == {
+        (True, x) for x in (0.3, 1.0, 3.0, 10.0)}
+    iso = load_campaign(here / "floats-isolated-robustness.toml")
+    assert iso.seeds == (7, 7) and iso.n_runs == 5 * per_seed
+    assert {v["values"]["fdi.q_float_isolated"] for v in iso.variants} == {0.0, 0.09, 0.3, 0.9, 3.0}
+    assert load_campaign(here / "floats-q-paper.toml").seeds == (21, 28)
+    assert load_campaign(here / "floats-q-paper.toml").n_runs == 3 * 4 * 8
+    for name, seeds, n in (("floats-check-robustness", (1, 3), 3 * per_seed),
+                           ("floats-injection-robustness", (1, 3), 3 * per_seed),
+                           ("floats-paper", (1, 20), 3 * 2 * 20), ("floats-injection-paper", (1, 20), 3 * 20),
+                           ("floats-vi", (1, 20), 2 * 20), ("floats-nofault", (1, 20), 2 * 20),
+                           ("floats-injection-nofault", (1, 20), 2 * 20), ("floats-out-of-order", (1, 20), 2 * 20)):
+        c = load_campaign(here / f"{name}.toml")
+        assert c.seeds == seeds and c.n_runs == n, name
+        assert {v["values"].get("fdi.float_filters") for v in c.variants} >= {True}, name
+
+
 def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds_with_their_axes():
     from importlib import resources
 
@@ -210,9 +238,10 @@ def test_builtin_campaigns_load_with_the_issues_run_counts():
     # (locks 5 x 4 values x 2 speeds x 2 turbulences + floats 5 x 2 + hardovers 5 x 2) x (2 presets x 2
     # injections + the decorrelated supervisor + the defaults without the probe, with q_delta 1e-3 and
     # with q_isolated 0, declared_deg 0, declared_hz 2, servo_model off, mixing_rate 0.1, first_confirm 0
-    # and the rate states)
-    assert len(diag.variants) == (80 + 10 + 10) * 14 and diag.n_runs == len(diag.variants)
+    # the rate states and the float filters)
+    assert len(diag.variants) == (80 + 10 + 10) * 15 and diag.n_runs == len(diag.variants)
     assert {v["values"].get("fdi.rate_states") for v in diag.variants} == {None, True}
+    assert {v["values"].get("fdi.float_filters") for v in diag.variants} == {None, True}
     assert {v["values"].get("fdi.mixing_rate") for v in diag.variants} == {None, 0.1}
     assert {v["values"].get("fdi.first_confirm") for v in diag.variants} == {None, 0.0}
     assert {v["values"].get("fdi.declared_deg") for v in diag.variants} == {None, 0.0}

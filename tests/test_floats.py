@@ -250,9 +250,10 @@ def test_float_filters_declare_fast_floats_and_hold_locks_still(floats_compiled,
     """A small campaign, moderate turbulence, seeds 1-2: every surface floating +-5 deg (a 1 s
     square wave, the supervisor's period: the plain filters' hardest case) and locked at 8 deg.
     Measured: the floats declared within 3 s 10 of 10 times with the float filters, 4 of 10 with
-    the plain filters (8 with the rate states); the locks' estimate 2 s after isolation 0.03-0.58
-    deg off, median 0.10 deg, with the float filters (plain filters: median 0.32 deg; rate states:
-    0.26 deg, up to 1.14); no surface that did not fail declared by any."""
+    the plain filters (8 with the rate states); the locks' estimate 2 s after isolation 0.06-0.44
+    deg off, median 0.20 deg, with the float filters (0.10 deg, up to 0.58, at q_float_isolated =
+    q_float; plain filters: median 0.32 deg; rate states: 0.26 deg, up to 1.14); no surface that
+    did not fail declared by any."""
     float_fault = dict(kind="float_square", low_deg=-5.0, high_deg=5.0, period=1.0)
     within, errors = {True: 0, False: 0}, []
     for fl in (True, False):
@@ -268,7 +269,7 @@ def test_float_filters_declare_fast_floats_and_hold_locks_still(floats_compiled,
                     assert {e.surface for e in r.events} <= {surface}, (seed, surface, r.events)
                     errors.append(m["faults"][0]["dhat_error_deg"])
     assert within[True] >= 9 and within[False] <= 6, within
-    assert np.median(errors) <= 0.2 and max(errors) <= 0.8, errors
+    assert np.median(errors) <= 0.25 and max(errors) <= 0.6, errors
 
 
 def test_codegen_takes_the_float_filters(tmp_path):
@@ -278,3 +279,51 @@ def test_codegen_takes_the_float_filters(tmp_path):
     text = (tmp_path / "gen" / "paper_uav_floats.c").read_text()
     assert "paper_uav_floats_da1_float_F" in text and "paper_uav_floats_emmae_step" in text
     assert main(["codegen", "--float-filters", "--rate-states", "--out", str(tmp_path / "x"), "--no-compile"]) != 0
+
+
+@needs_cc
+def test_replay_with_float_filters(floats_compiled, tmp_path):
+    """``emmae replay --float-filters`` replays on the float bank: one probability column per filter
+    (the float filters' after the lock filters'), the Python FDI's numbers on the same functions."""
+    from emmae.fdi.replay import read_log, replay
+    from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
+    from test_cli import emmae
+
+    faults = FaultSchedule([Fault("da1", "float_square", 4.0, 14.0, low=-5 * DEG, high=5 * DEG, period=1.0)])
+    r = Simulation(SimConfig(duration=20.0, faults=faults, fdi=FdiSettings(), seed=3, reconfigure=False),
+                   FunctionSet()).run()
+    log = tmp_path / "log.csv"
+    r.write_log(log)
+    out = emmae("replay", log, "--out", tmp_path / "f", "--float-filters")
+    assert out.returncode == 0, out.stderr
+    header = (tmp_path / "f" / "fdi.csv").read_text().splitlines()[0].split(",")
+    assert [h for h in header if h.startswith("P_")] == [f"P_{n}" for n in floats_compiled.registry.filter_names()]
+    _, table = replay(read_log(log), floats_compiled, dataclasses.replace(FdiSettings(), float_filters=True))
+    written = np.loadtxt(tmp_path / "f" / "fdi.csv", delimiter=",", skiprows=1, ndmin=2)
+    np.testing.assert_allclose(written[:, 1:12], table[:, 1:12], rtol=0, atol=1e-9)
+
+
+@needs_cc
+@pytest.mark.parametrize("case", ["first", "second", "no_second_fault", "none"])
+def test_a_declared_fault_alone_gets_the_isolated_noise_in_both_its_filters(floats_compiled, case):
+    """A surface declared and estimated alone (the isolated first fault; any declared surface without
+    second-fault handling) has q_isolated on the deflection of both its filters and
+    q_float_isolated on its float filter's rate; every other filter q_delta and q_float.  Checked
+    on the step's covariance against the bank's with the per-filter process noise passed explicitly."""
+    from test_logic import declared_bank_step
+
+    st = FdiSettings(float_filters=True, q_float=3.0, q_float_isolated=0.2, rate_decay=2.0,
+                     second_fault=case != "no_second_fault")
+    fdi, bank, want = declared_bank_step(floats_compiled, st, case)
+    assert len(want) == {"first": 2, "second": 2, "no_second_fault": 4, "none": 0}[case]
+    nf = len(fdi.sizes)
+    qd, qr = np.full(nf, st.q_delta * 0.01), np.full(nf, st.q_float * 0.01)
+    qd[want] = st.q_isolated * 0.01
+    qr[want] = st.q_float_isolated * 0.01
+    bank.arg("qd")[:], bank.arg("qr")[:] = qd, qr
+    bank.eval()
+    np.testing.assert_array_equal(fdi._v_P, bank.res("P"))
+    if want:
+        bank.arg("qr")[:] = st.q_float * 0.01
+        bank.eval()
+        assert not np.array_equal(fdi._v_P, bank.res("P"))

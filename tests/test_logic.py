@@ -524,15 +524,17 @@ def declared_bank_step(functions, st, case):
     fdi.step(0.02, y, 30.0, u)
     for name, arg in (("Z", "Z_prev"), ("P", "P_prev"), ("p", "p_prior")):
         bank.arg(arg)[:] = before[lay.slice(name)]
-    U = np.tile(u, (6, 1))
+    sof = functions.registry.surface_of()
+    U = np.tile(u, (len(sof), 1))
     if first == 0:
-        U[2:, 0] = -0.06
+        U[[k for k in range(1, len(sof)) if sof[k] != 0], 0] = -0.06
         U[0, 2] = 0.07 if declared[2] else u[2]
     bank.arg("y")[:], bank.arg("U")[:], bank.arg("V")[:], bank.arg("Ts")[:] = y, U.ravel(), 30.0, 0.01
     bank.arg("Rw")[:], bank.arg("Rv")[:], bank.arg("floor")[:] = np.array(st.Rw) * 0.01, st.Rv, st.floor
     if "rd" in bank.name_in:
         bank.arg("rd")[:] = np.exp(-st.rate_decay * 0.01)
-    return fdi, bank, alone
+    # every filter of a surface alone (its own filter; with float filters, its lock and float filters)
+    return fdi, bank, [k for k in range(1, len(sof)) if sof[k] is not None and sof[k] + 1 in alone]
 
 
 @pytest.mark.parametrize("case", list(DECLARED_CASES))

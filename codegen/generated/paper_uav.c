@@ -507,7 +507,7 @@ static const casadi_int casadi_s10[3] = {35, 1, 1};
 static const casadi_int casadi_s11[3] = {205, 1, 1};
 static const casadi_int casadi_s12[3] = {5, 30, 1};
 static const casadi_int casadi_s13[3] = {54, 1, 1};
-static const casadi_int casadi_s14[3] = {59, 1, 1};
+static const casadi_int casadi_s14[3] = {60, 1, 1};
 static const casadi_int casadi_s15[3] = {325, 1, 1};
 static const casadi_int casadi_s16[3] = {80, 1, 1};
 static const casadi_int casadi_s17[3] = {400, 1, 1};
@@ -56977,7 +56977,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[59])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[60])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
 static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -58203,7 +58203,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* paper_uav_emmae_init:(settings[59])->(state[325]) */
+/* paper_uav_emmae_init:(settings[60])->(state[325]) */
 static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -58613,7 +58613,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[59])->(Z[35],P[205]) */
+/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[60])->(Z[35],P[205]) */
 static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
@@ -58951,7 +58951,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[59])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[60])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
 static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -69282,7 +69282,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_excitation:(state[325],t,settings[59])->(excitation[5]) */
+/* paper_uav_emmae_excitation:(state[325],t,settings[60])->(excitation[5]) */
 static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
@@ -87913,7 +87913,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[59])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
+/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[60])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
 static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -88716,7 +88716,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_mmae_init:(settings[59])->(state[575]) */
+/* paper_uav_mmae_init:(settings[60])->(state[575]) */
 static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -89376,7 +89376,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[59])->(Z[80],P[400]) */
+/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[60])->(Z[80],P[400]) */
 static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
@@ -89948,7 +89948,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[59])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
+/* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[60])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
 static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -111625,7 +111625,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_excitation:(state[575],t,settings[59])->(excitation[5]) */
+/* paper_uav_mmae_excitation:(state[575],t,settings[60])->(excitation[5]) */
 static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;

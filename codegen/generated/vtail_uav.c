@@ -410,7 +410,7 @@ static const casadi_int casadi_s13[3] = {169, 1, 1};
 static const casadi_int casadi_s14[3] = {4, 5, 1};
 static const casadi_int casadi_s15[3] = {5, 25, 1};
 static const casadi_int casadi_s16[3] = {44, 1, 1};
-static const casadi_int casadi_s17[3] = {59, 1, 1};
+static const casadi_int casadi_s17[3] = {60, 1, 1};
 static const casadi_int casadi_s18[3] = {269, 1, 1};
 static const casadi_int casadi_s19[3] = {65, 1, 1};
 static const casadi_int casadi_s20[3] = {325, 1, 1};
@@ -42725,7 +42725,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[59])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[60])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
 static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -43723,7 +43723,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* vtail_uav_emmae_init:(settings[59])->(state[269]) */
+/* vtail_uav_emmae_init:(settings[60])->(state[269]) */
 static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -44077,7 +44077,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[59])->(Z[29],P[169]) */
+/* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[60])->(Z[29],P[169]) */
 static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
@@ -44372,7 +44372,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[59])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[60])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
 static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -52918,7 +52918,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_excitation:(state[269],t,settings[59])->(excitation[4]) */
+/* vtail_uav_emmae_excitation:(state[269],t,settings[60])->(excitation[4]) */
 static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
@@ -67680,7 +67680,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[59])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
+/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[60])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
 static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -68335,7 +68335,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_mmae_init:(settings[59])->(state[469]) */
+/* vtail_uav_mmae_init:(settings[60])->(state[469]) */
 static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -68889,7 +68889,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[59])->(Z[65],P[325]) */
+/* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[60])->(Z[65],P[325]) */
 static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
@@ -69371,7 +69371,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[59])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
+/* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[60])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
 static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -86617,7 +86617,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_excitation:(state[469],t,settings[59])->(excitation[4]) */
+/* vtail_uav_mmae_excitation:(state[469],t,settings[60])->(excitation[4]) */
 static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
