@@ -20,7 +20,8 @@ Rows (each says what it measures):
   are compared with the Python FDI's; and the library of the filters with
   the rotational-gust states (``gust_states``) at ``gust_rms`` = 0 and of
   the deflection rate states (``rate_states``) at ``q_rate`` = ``P0_rate`` = 0,
-  whose probabilities are the same;
+  whose probabilities are the same, and of the float filters
+  (``float_filters``), compared with the Python FDI on their own functions;
 * allocator: persistent OSQP solve (median over random cases), and the QP
   path of the compiled closed loop (OSQP's embedded code and the KKT
   certificate in C, ``benchmarks/allocation.py``'s cases in one call: the
