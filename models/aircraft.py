@@ -31,8 +31,10 @@ MIN_SURFACES, MAX_SURFACES = 2, 12
 SURFACE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*")
 
 #: Names a surface may not take: the no-fault hypothesis, the generated functions' other
-#: prefixes (``<model>_mmae_...``, ``<model>_sixdof_...``) and the log rows' other columns.
-RESERVED_SURFACE_NAMES = ("nf", "mmae", "emmae", "sixdof", "coefficients", "effectiveness", "state",
+#: prefixes (``<model>_mmae_...``, ``<model>_sixdof_...``), the float filters' label
+#: (``<model>_<surface>_float_...``, which a second-fault hypothesis ``<surface>_float`` would
+#: collide with) and the log rows' other columns.
+RESERVED_SURFACE_NAMES = ("nf", "mmae", "emmae", "sixdof", "coefficients", "effectiveness", "state", "float",
                           "t", "V", "p", "q", "r", "alpha", "beta", "ay", "az")
 
 

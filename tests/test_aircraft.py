@@ -80,7 +80,7 @@ def test_surface_limits_validated(tmp_path):
     with pytest.raises(AircraftFileError, match=r"surfaces\.de2\.min_deg: must be below max_deg"):
         load_aircraft(write(tmp_path, text))
     # surface names: a letter, then letters and digits, none the functions or log rows already use
-    for bad in ("d_r", "1dr", "nf", "d-r", "mmae", "sixdof", "r", "alpha", "az", "t", "V"):
+    for bad in ("d_r", "1dr", "nf", "d-r", "mmae", "sixdof", "float", "r", "alpha", "az", "t", "V"):
         text = DEFAULT_TEXT.replace("[surfaces.dr]", f'[surfaces."{bad}"]')
         with pytest.raises(AircraftFileError, match="a surface name is a letter followed by letters and digits"):
             load_aircraft(write(tmp_path, text))
