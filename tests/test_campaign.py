@@ -161,7 +161,8 @@ def test_the_float_filters_tuning_campaigns_load_apart_from_their_checks():
                            ("floats-injection-robustness", (1, 3), 3 * per_seed),
                            ("floats-paper", (1, 20), 3 * 2 * 20), ("floats-injection-paper", (1, 20), 3 * 20),
                            ("floats-vi", (1, 20), 2 * 20), ("floats-nofault", (1, 20), 2 * 20),
-                           ("floats-injection-nofault", (1, 20), 2 * 20), ("floats-out-of-order", (1, 20), 2 * 20)):
+                           ("floats-injection-nofault", (1, 20), 2 * 20), ("floats-out-of-order", (1, 20), 2 * 20),
+                           ("floats-vtail", (1, 1), 2 * load_campaign("robustness-vtail").n_runs // 3)):
         c = load_campaign(here / f"{name}.toml")
         assert c.seeds == seeds and c.n_runs == n, name
         assert {v["values"].get("fdi.float_filters") for v in c.variants} >= {True}, name
