@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from emmae.codegen import FunctionSet, Registry, find_compiler
-from emmae.codegen.fdi_settings import settings_vector
 from emmae.fdi import FdiSettings, FdiSettingsError, FilterBank
 from emmae.models import SURFACES, emmae_hypotheses
 from emmae.models.errors import ConfigurationError
@@ -68,7 +67,7 @@ def test_a_float_hypothesis_is_the_rate_registrys_and_a_lock_the_plain_one(float
                     assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
-def _bank_args(sizes, rng, nf):
+def _bank_args(sizes, rng):
     Z = np.concatenate([np.r_[rng.normal(0, 0.05, 5), rng.normal(0, 0.05, n - 5)] for n in sizes])
     P = np.concatenate([(np.eye(n) * rng.uniform(1e-4, 1e-2, n)).ravel(order="F") for n in sizes])
     return Z, P
@@ -79,7 +78,7 @@ def test_the_bank_runs_the_plain_and_the_rate_filters_side_by_side(floats, regis
     filters, bit for bit (state, covariance, likelihood), and its Bayes test weighs all 2N + 1."""
     sizes = floats.bank_sizes()
     nf = len(sizes)
-    Z, P = _bank_args(sizes, rng, nf)
+    Z, P = _bank_args(sizes, rng)
     st = FdiSettings()
     y, U, V, Ts = rng.normal(0, 0.05, 5), rng.normal(0, 0.05, (5, nf)), 27.0, 0.01
     qd, qr = rng.uniform(1e-6, 1e-4, nf), rng.uniform(1e-3, 1e-2, nf)
