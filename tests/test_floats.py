@@ -10,7 +10,6 @@ from emmae.codegen import FunctionSet, Registry, find_compiler
 from emmae.fdi import FdiSettings, FdiSettingsError, FilterBank
 from emmae.models import SURFACES, emmae_hypotheses
 from emmae.models.errors import ConfigurationError
-from emmae.models.units import DEG
 from emmae.sim.errors import ScenarioFileError
 from emmae.sim.runner import run_scenario
 from emmae.sim.scenario import scenario_from_dict
@@ -285,14 +284,10 @@ def test_replay_with_float_filters(floats_compiled, tmp_path):
     """``emmae replay --float-filters`` replays on the float bank: one probability column per filter
     (the float filters' after the lock filters'), the Python FDI's numbers on the same functions."""
     from emmae.fdi.replay import read_log, replay
-    from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
     from test_cli import emmae
+    from test_rates import float_log
 
-    faults = FaultSchedule([Fault("da1", "float_square", 4.0, 14.0, low=-5 * DEG, high=5 * DEG, period=1.0)])
-    r = Simulation(SimConfig(duration=20.0, faults=faults, fdi=FdiSettings(), seed=3, reconfigure=False),
-                   FunctionSet()).run()
-    log = tmp_path / "log.csv"
-    r.write_log(log)
+    log = float_log(tmp_path)
     out = emmae("replay", log, "--out", tmp_path / "f", "--float-filters")
     assert out.returncode == 0, out.stderr
     header = (tmp_path / "f" / "fdi.csv").read_text().splitlines()[0].split(",")

@@ -274,19 +274,27 @@ def test_codegen_takes_the_rate_states(tmp_path):
     assert "paper_uav_rates_da1_F" in text and "paper_uav_rates_emmae_step" in text
 
 
-@needs_cc
-def test_replay_with_rate_states(rated_compiled, tmp_path):
-    """``emmae replay --rate-states`` replays on the rate filters: other numbers than the defaults',
-    the same as the Python FDI on the same functions."""
-    from emmae.fdi.replay import read_log, replay
+def float_log(tmp_path):
+    """A 20 s closed-loop log (emmae's defaults, seed 3) with da1 floating +-5 deg, 1 s square wave,
+    from 4 s to 14 s, written to ``tmp_path / "log.csv"``."""
     from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
-    from test_cli import emmae
 
     faults = FaultSchedule([Fault("da1", "float_square", 4.0, 14.0, low=-5 * DEG, high=5 * DEG, period=1.0)])
     r = Simulation(SimConfig(duration=20.0, faults=faults, fdi=FdiSettings(), seed=3, reconfigure=False),
                    FunctionSet()).run()
     log = tmp_path / "log.csv"
     r.write_log(log)
+    return log
+
+
+@needs_cc
+def test_replay_with_rate_states(rated_compiled, tmp_path):
+    """``emmae replay --rate-states`` replays on the rate filters: other numbers than the defaults',
+    the same as the Python FDI on the same functions."""
+    from emmae.fdi.replay import read_log, replay
+    from test_cli import emmae
+
+    log = float_log(tmp_path)
     rates = emmae("replay", log, "--out", tmp_path / "r", "--rate-states")
     plain = emmae("replay", log, "--out", tmp_path / "p")
     assert rates.returncode == plain.returncode == 0, rates.stderr
