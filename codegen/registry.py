@@ -27,6 +27,10 @@ from emmae.models.errors import ConfigurationError
 from .fdi_logic import StepBuilder
 from .tables import RowLayout, row_layout
 
+#: What a float filter's hypothesis and filter names append to its surface's
+#: (``<model>_da1_float_F``; filter ``da1_float``).
+FLOAT_LABEL = "_float"
+
 #: Default fault levels lambda of the classical MMAE bank (k = 3 per surface, Sec. IV.G).
 DEFAULT_MMAE_LEVELS = (0.0, 1.0 / 3.0, 2.0 / 3.0)
 
@@ -496,7 +500,7 @@ class Registry:
             out += self._hypothesis_entries(h, "emmae", with_ekf=True)
         if self.floats:  # the float filters' hypotheses: the same substitutions, with rate states
             for h in self.emmae[1:]:
-                out += self._hypothesis_entries(h, "emmae", with_ekf=True, rates=True, label="_float")
+                out += self._hypothesis_entries(h, "emmae", with_ekf=True, rates=True, label=FLOAT_LABEL)
         for h in self.second:
             out += self._hypothesis_entries(h, "second_fault", with_ekf=False)
         for h in self.mmae:
@@ -523,7 +527,7 @@ class Registry:
         """One label per filter of a bank: ``nf``, the surface names (EMMAE; with ``floats`` then
         ``<surface>_float``) or ``<surface>@<lambda>`` (MMAE)."""
         if kind == "emmae":
-            return ["nf"] + list(self.surfaces.names) + ([f"{s}_float" for s in self.surfaces.names] if self.floats else [])
+            return ["nf"] + list(self.surfaces.names) + ([s + FLOAT_LABEL for s in self.surfaces.names] if self.floats else [])
         return ["nf"] + [f"{s}@{lam:.3g}" for s in self.surfaces for lam in self.mmae_levels]
 
     def surface_of(self, kind: str = "emmae") -> list:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emmae.codegen.registry import FLOAT_LABEL
 from emmae.models.errors import ConfigurationError
 from emmae.models.units import RAD
 
@@ -124,9 +125,10 @@ def probabilities(r: SimResult, filtered: bool = False):
         if not filtered:
             _thresholds(ax, r)
             if n != "nf":
-                for (f, j), text in labels.items():  # filter j assumes both faults while f is the first
-                    if j == k - 1:
-                        both = np.where(r.fdi_first == f, r.fdi_p[:, k], np.nan)
+                for (f, j), text in labels.items():
+                    if j == k - 1:  # surface j's filters (two with float filters) assume both faults while f is first
+                        own = [c for c, fn in enumerate(r.fdi_names) if fn in (n, n + FLOAT_LABEL)]
+                        both = np.where(r.fdi_first == f, r.fdi_p[:, own].sum(axis=1), np.nan)
                         ax.plot(r.t, both, lw=0.6, color="tab:orange", label=f"P({text})")
         if n != "nf":
             _events(ax, r, n)

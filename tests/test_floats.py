@@ -321,3 +321,30 @@ def test_a_declared_fault_alone_gets_the_isolated_noise_in_both_its_filters(floa
         bank.arg("qr")[:] = st.q_float * 0.01
         bank.eval()
         assert not np.array_equal(fdi._v_P, bank.res("P"))
+
+
+@needs_cc
+def test_the_probabilities_figure_draws_a_second_faults_two_filters_summed(floats_compiled):
+    """While da1 is the first fault, Fig. 18's P(da1+de1) is the sum of de1's lock and float filters."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from importlib import resources
+
+    import tomllib
+
+    from emmae.sim.figures import probabilities
+
+    base = tomllib.loads(resources.files("emmae.sim").joinpath("campaigns", "bases", "robustness-straight.toml")
+                         .read_text())
+    base["simulation"].update(duration=30.0, turbulence="none")
+    base["faults"] = [dict(surface="da1", kind="lock", start=5.0, end=25.0, value_deg=4.0),
+                      dict(surface="de1", kind="lock", start=12.0, end=22.0, value_deg=3.0)]
+    base["fdi"].update(float_filters=True)
+    _, r, _ = run_scenario(scenario_from_dict(base), seed=1, functions=floats_compiled)
+    assert (r.fdi_first == 0).any()
+    fig = probabilities(r)
+    line = [ln for ln in fig.axes[3].get_lines() if ln.get_label() == "P(da1+de1)"][0]
+    want = np.where(r.fdi_first == 0, r.fdi_p[:, 3] + r.fdi_p[:, 3 + N], np.nan)
+    np.testing.assert_array_equal(line.get_ydata(), want)
+    assert np.nanmax(np.abs(want - r.fdi_p[:, 3])) > 1e-6  # the float filter's share shows
