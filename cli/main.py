@@ -488,8 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a rate state for each estimated deflection, at the preset's q_rate (README, Diagnosis "
                         "beyond the paper)")
     s.add_argument("--float-filters", action="store_true",
-                   help="a float filter beside each surface's lock filter, at the preset's q_rate (README, Diagnosis "
-                        "beyond the paper; not with --rate-states)")
+                   help="a float filter beside each surface's lock filter, at the preset's q_float and "
+                        "q_float_isolated (README, Diagnosis beyond the paper; not with --rate-states)")
     s.add_argument("--map", default=None, metavar="MAP",
                    help="log map of a PX4 .ulg or ArduPilot .bin log: px4, ardupilot or a map file (TOML)")
     s.add_argument("--block-rows", type=_positive_int, default=16384,

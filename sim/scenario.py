@@ -272,7 +272,8 @@ def check_aircraft(sc: Scenario, surfaces: Layout) -> None:
                                     f"{', '.join(surfaces.names)}", sc.source)
     cfg = sc.config
     if cfg.fdi is not None:
-        n_filters = 1 + len(surfaces) * (1 if cfg.fdi_kind == "emmae" else len(DEFAULT_MMAE_LEVELS))
+        per = (2 if cfg.fdi.float_filters else 1) if cfg.fdi_kind == "emmae" else len(DEFAULT_MMAE_LEVELS)
+        n_filters = 1 + len(surfaces) * per
         if not cfg.fdi.floor * n_filters < 1:
             raise ScenarioFileError("fdi.floor", f"{cfg.fdi.floor} x {n_filters} filters must stay below 1", sc.source)
 

@@ -703,3 +703,21 @@ def test_envelope_table_counts_controlled_faults_and_names_the_worst():
     off, on = text.split("Reconfiguration on:")
     assert "| da1 | 2/2 | 1/2 (worst: da1 +10 deg, none, bank 75 deg, loss 3 m) |" in off
     assert "| da1 | 2/2 | 2/2 |" in on
+
+
+def test_warm_builds_the_functions_a_default_run_flies():
+    """``client.run(warm)`` (no arguments) caches the functions under the key a run of the default
+    FDI structure asks for, so the warm-up serves the runs."""
+    from emmae.sim.campaign import engine
+    from emmae.sim.scenario import scenario_from_dict, structure_of
+
+    saved = dict(engine._FUNCTIONS)
+    engine._FUNCTIONS.clear()
+    try:
+        engine.warm()
+        fs = next(iter(engine._FUNCTIONS.values()))
+        sc = scenario_from_dict({"name": "s", "fdi": {"enabled": True}})
+        assert engine._functions(sc.aircraft, **structure_of(sc)) is fs and len(engine._FUNCTIONS) == 1
+    finally:
+        engine._FUNCTIONS.clear()
+        engine._FUNCTIONS.update(saved)

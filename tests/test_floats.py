@@ -193,6 +193,11 @@ def test_settings_functions_and_scenario_keys_of_the_float_filters(floats, regis
     assert sc.config.fdi.float_filters is True and sc.config.fdi.q_float == 2.0
     with pytest.raises(ScenarioFileError, match="fdi.float_filters"):
         scenario_from_dict({"name": "s", "fdi": {"float_filters": "yes"}})
+    from emmae.sim.scenario import check_aircraft
+
+    check_aircraft(scenario_from_dict({"name": "s", "fdi": {"floor": 0.1}}), SURFACES)  # 6 filters
+    with pytest.raises(ScenarioFileError, match=r"0.1 x 11 filters"):
+        check_aircraft(scenario_from_dict({"name": "s", "fdi": {"float_filters": True, "floor": 0.1}}), SURFACES)
 
 
 @needs_cc
@@ -317,6 +322,9 @@ def test_a_declared_fault_alone_gets_the_isolated_noise_in_both_its_filters(floa
     bank.arg("qd")[:], bank.arg("qr")[:] = qd, qr
     bank.eval()
     np.testing.assert_array_equal(fdi._v_P, bank.res("P"))
+    # the states too: with da1 the first fault every float filter but da1's flies it at its frozen
+    # estimate (Sec. X), the no-fault filter a carried de1 at its held one (declared_bank_step's U)
+    np.testing.assert_array_equal(fdi._v_Z, bank.res("Z"))
     if want:
         bank.arg("qr")[:] = st.q_float * 0.01
         bank.eval()

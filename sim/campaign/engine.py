@@ -482,7 +482,10 @@ _FUNCTIONS: dict = {}
 
 def _functions(aircraft, **structure):
     """The generated functions of an aircraft and FDI structure (``FunctionSet``'s measurement set,
-    gust and rate states, float filters), built once per worker process."""
+    gust and rate states, float filters; the defaults' where not given), built once per worker process."""
+    from emmae.codegen.fdi_settings import structure as default_structure
+
+    structure = {**default_structure(None), **structure}
     key = (aircraft, tuple(sorted(structure.items())))
     if key not in _FUNCTIONS:
         from emmae.codegen import FunctionSet
