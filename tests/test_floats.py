@@ -83,6 +83,8 @@ def test_the_bank_runs_the_plain_and_the_rate_filters_side_by_side(floats, regis
     qd, qr = rng.uniform(1e-6, 1e-4, nf), rng.uniform(1e-3, 1e-2, nf)
     common = dict(y=y, V=V, Ts=Ts, Rw=np.array(st.Rw) * Ts, Rv=np.array(st.Rv), floor=st.floor)
     p = rng.dirichlet(np.ones(nf))
+    p[[2, 7]] = 1e-6  # two hypotheses far below the floor, so that it acts
+    p /= p.sum()
     out = floats.function("emmae_bank")(Z_prev=Z, P_prev=P, p_prior=p, U=U, qd=qd, qr=qr, rd=0.95, **common)
     nz = [0] + list(np.cumsum(sizes))
     npp = [0] + list(np.cumsum([n * n for n in sizes]))
@@ -97,10 +99,14 @@ def test_the_bank_runs_the_plain_and_the_rate_filters_side_by_side(floats, regis
         assert np.array_equal(np.concatenate([Pf[npp[k]:npp[k + 1]] for k in ks]), Pr)
         assert np.array_equal(llf[ks], llr)
     ll = np.asarray(out["loglik"]).ravel()
-    post = np.log(p) + ll
-    post = np.exp(post - post.max())
-    post = np.maximum(post / post.sum(), st.floor)
-    np.testing.assert_allclose(np.asarray(out["p"]).ravel(), post / post.sum(), rtol=1e-12)
+    e = np.exp(np.log(p) + ll - np.max(np.log(p) + ll))
+    q = e / e.sum()
+    low, want = q < st.floor, q
+    for _ in range(nf):  # the floor of Sec. VI.A: raised to it, the rest rescaled, until none falls below
+        want = np.where(low, st.floor, q * (1 - st.floor * low.sum()) / q[~low].sum())
+        low = low | (want < st.floor)
+    assert low.any() and not low.all()  # the floor is exercised
+    np.testing.assert_allclose(np.asarray(out["p"]).ravel(), want, rtol=1e-12)
     assert np.asarray(out["dhat"]).size == 2 * N
 
 
