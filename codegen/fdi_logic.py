@@ -181,8 +181,8 @@ class LogicExpressions:
         second_fault = s["second_fault"] if self.kind == "emmae" else ca.SX(0)
         thr, rthr = s["declare_threshold"], s["remove_threshold"]
         p0 = p[0]
-        sp = self.surface_probabilities(p)
         own = self.own_probabilities(p)
+        sp = list(own) if self.kind == "emmae" else self.surface_probabilities(p)
         first, frozen = L["first"], L["frozen"]
         dh = [dhat[i] for i in range(N)]
         held = [L["held"][i] for i in range(N)]
@@ -697,12 +697,11 @@ class StepBuilder:
         """Each surface's deflection estimate [rad] from the bank's outputs: its own filter's, or with
         float filters the mean of its two filters' estimates weighted by their probabilities
         (a lock's when the lock filter dominates, a float's when the float filter does)."""
-        fk = self.logic.filters_of
-        if all(len(ks) == 1 for ks in fk):
+        if not self.floats:
             return out["dhat"]
         d, p = out["dhat"], out["p"]
         own = self.logic.own_probabilities(p)
-        return ca.vertcat(*[sum(p[k] * d[k - 1] for k in ks) / own[i] for i, ks in enumerate(fk)])
+        return ca.vertcat(*[sum(p[k] * d[k - 1] for k in ks) / own[i] for i, ks in enumerate(self.logic.filters_of)])
 
     def _alone(self, X):
         """Whether surface i is declared and estimated alone in its own filter i: the isolated
