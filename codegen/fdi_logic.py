@@ -629,6 +629,15 @@ class StepBuilder:
         return ca.Function(name, [y, V, u, self.settings], [ca.densify(Z), ca.densify(P)],
                            ["y", "V", "u", "settings"], ["Z", "P"])
 
+    def bank_noise_function(self, name: str) -> ca.Function:
+        """``<model>_<kind>_bank_noise``: the bank's process-noise inputs over a step of ``dt`` [s]
+        with no surface declared (the step's own :meth:`_noise`), for a bank driven alone,
+        :class:`emmae.fdi.FilterBank`; only those the bank takes."""
+        dt = ca.SX.sym("dt")
+        noise = self._noise(None, dt)
+        names = [n for n in self.bank.name_in() if n in noise]
+        return ca.Function(name, [dt, self.settings], [ca.densify(noise[n]) for n in names], ["dt", "settings"], names)
+
     def excitation_function(self, name: str) -> ca.Function:
         x, t = ca.SX.sym("state", len(self.layout)), ca.SX.sym("t")
         X = self.layout.split(x)
@@ -688,10 +697,17 @@ class StepBuilder:
         # the first commands start the deflection states (their covariance is already P0)
         return {"Z_prev": self._with_deflections(X["Z"], u, pending), "P_prev": X["P"], "p_prior": X["p"], "y": y,
                 "U": self._bank_inputs_U(served, X), "V": X["V_last"], "Ts": dt,
-                "Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]),  # Q = intensity x dt
-                "qd": self._deflection_noise(X, dt), "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
-                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), "qr": self._rate_noise(X, dt),
-                "rd": ca.exp(-s["rate_decay"] * dt)}
+                "Rv": ca.vertcat(*[s[f"Rv_{i}"] for i in range(self.n_y)]),
+                "floor": s["floor_value"], "gust_rms": self.gust_sigma(X), **self._noise(X, dt)}
+
+    def _noise(self, X, dt):
+        """The bank's process-noise inputs over a step of ``dt`` [s], Q = intensity x dt (Sec. VI.A):
+        ``Rw`` of p q r alpha beta, per filter ``qd`` (:meth:`_deflection_noise`) and ``qr``
+        (:meth:`_rate_noise`), and the rate states' decay ``rd`` = exp(-``rate_decay`` dt); with
+        ``X`` None (no FDI state: a bank driven alone), every filter's as if none were declared."""
+        s = self.S
+        return {"Rw": ca.vertcat(*[s[f"Rw_{i}"] * dt for i in range(5)]), "qd": self._deflection_noise(X, dt),
+                "qr": self._rate_noise(X, dt), "rd": ca.exp(-s["rate_decay"] * dt)}
 
     def _surface_deflections(self, out):
         """Each surface's deflection estimate [rad] from the bank's outputs: its own filter's, or with
@@ -734,9 +750,9 @@ class StepBuilder:
 
     def _isolated_noise(self, X, base, iso):
         """One noise per filter: ``iso`` in the own filter of a surface declared and estimated
-        alone (:meth:`_alone`; EMMAE only), ``base`` in every other."""
+        alone (:meth:`_alone`; EMMAE only), ``base`` in every other (in all with ``X`` None)."""
         nf = len(self.sizes)
-        if self.kind != "emmae":
+        if self.kind != "emmae" or X is None:
             return ca.vertcat(*([base] * nf))
         alone = self._alone(X)
         return ca.vertcat(base, *[ca.if_else(alone[i], iso, base) for i in self.surface_of[1:]])

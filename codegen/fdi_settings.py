@@ -431,39 +431,39 @@ class FdiSettings:
 FDI_PRESETS = {"default": FdiSettings, "paper": FdiSettings.paper, "vaneless": FdiSettings.vaneless}
 
 
+#: The settings' structural fields, which choose the generated functions: (field, the
+#: ``FunctionSet`` / ``Registry`` argument and attribute, what the functions have with it on).
+STRUCTURE = (("measurement", "measurement", None),
+             ("gust_states", "gusts", "the gust states"),
+             ("rate_states", "rates", "the deflection rate states"),
+             ("float_filters", "floats", "the float filters"))
+
+
 def structure(s: FdiSettings | None) -> dict:
     """The ``FunctionSet`` / ``Registry`` arguments the settings' structural fields choose
-    (``measurement``, ``gusts``, ``rates``, ``floats``; the defaults' for None)."""
+    (:data:`STRUCTURE`: ``measurement``, ``gusts``, ``rates``, ``floats``; the defaults' for None)."""
     s = FdiSettings() if s is None else s
-    return dict(measurement=s.measurement, gusts=bool(s.gust_states), rates=bool(s.rate_states),
-                floats=bool(s.float_filters))
+    return {arg: getattr(s, field) if what is None else bool(getattr(s, field)) for field, arg, what in STRUCTURE}
 
 
 def check_structure(s: FdiSettings, registry) -> None:
-    """Check that the settings' structural fields (``measurement``, ``gust_states``, ``rate_states``,
-    ``float_filters``) are what
-    ``registry``'s functions are generated for.
+    """Check that the settings' structural fields (:data:`STRUCTURE`) are what ``registry``'s
+    functions are generated for.
 
     Raises
     ------
     FdiSettingsError
         Naming the field and the ``FunctionSet`` argument that would match.
     """
-    if s.measurement != registry.measurement:
-        raise FdiSettingsError(f"the settings' measurement set is {s.measurement!r} but the functions are generated "
-                               f"for {registry.measurement!r}: FunctionSet(..., measurement={s.measurement!r})")
-    if s.gust_states != registry.gusts:
-        raise FdiSettingsError(f"the settings' gust_states is {s.gust_states} but the functions are generated "
-                               f"with{'' if registry.gusts else 'out'} the gust states: "
-                               f"FunctionSet(..., gusts={s.gust_states})")
-    if s.rate_states != registry.rates:
-        raise FdiSettingsError(f"the settings' rate_states is {s.rate_states} but the functions are generated "
-                               f"with{'' if registry.rates else 'out'} the deflection rate states: "
-                               f"FunctionSet(..., rates={s.rate_states})")
-    if s.float_filters != registry.floats:
-        raise FdiSettingsError(f"the settings' float_filters is {s.float_filters} but the functions are generated "
-                               f"with{'' if registry.floats else 'out'} the float filters: "
-                               f"FunctionSet(..., floats={s.float_filters})")
+    for (field, arg, what), (_, value) in zip(STRUCTURE, structure(s).items()):
+        have = getattr(registry, arg)
+        if value == have:
+            continue
+        if what is None:
+            raise FdiSettingsError(f"the settings' measurement set is {value!r} but the functions are generated "
+                                   f"for {have!r}: FunctionSet(..., {arg}={value!r})")
+        raise FdiSettingsError(f"the settings' {field} is {getattr(s, field)} but the functions are generated "
+                               f"with{'' if have else 'out'} {what}: FunctionSet(..., {arg}={value})")
 
 
 def get_path(obj, path: str):

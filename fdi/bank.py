@@ -110,9 +110,9 @@ class FilterBank(BankViews):
         f = self._f = functions.fast(f"{kind}_bank")
         self._start = functions.fast(f"{kind}_bank_start")
         s = self.settings
-        self._Rw = np.asarray(s.Rw, dtype=float)
+        self._noise = functions.fast(f"{kind}_bank_noise")
+        self._noise.arg("settings")[:] = settings_vector(s)
         self._dt = None
-        self._rates, self._floats = reg.has_rates, reg.floats
         self._set_period(s.Ts)
         f.arg("Rv")[:] = s.Rv
         f.arg("floor")[:] = s.floor
@@ -195,15 +195,14 @@ class FilterBank(BankViews):
         return True
 
     def _set_period(self, dt: float) -> None:
-        """Prediction period and the process noise it accumulates (Q = intensity x dt)."""
+        """Prediction period and the process noise it accumulates (``<model>_<kind>_bank_noise``,
+        the FDI step's own noise with no surface declared: Q = intensity x dt)."""
         if dt != self._dt:
-            f = self._f
-            f.arg("Ts")[0] = dt
-            f.arg("Rw")[:] = self._Rw * dt
-            f.arg("qd")[:] = self.settings.q_delta * dt
-            if self._rates:
-                f.arg("qr")[:] = (self.settings.q_float if self._floats else self.settings.q_rate) * dt
-                f.arg("rd")[:] = math.exp(-self.settings.rate_decay * dt)
+            self._f.arg("Ts")[0] = dt
+            self._noise.arg("dt")[0] = dt
+            self._noise.eval()
+            for n in self._noise.name_out:
+                self._f.arg(n)[:] = self._noise.res(n)
             self._dt = dt
 
     @property

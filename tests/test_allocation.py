@@ -10,8 +10,8 @@ from emmae.allocation import AllocationError, AllocatorSettings, ControlAllocato
 from emmae.models import SURFACES
 
 from qp_reference import enumerate_qp, kkt_violation, qp_terms
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 BACKENDS = ["osqp"] + [s for s in ("daqp", "quadprog", "clarabel") if s in qpsolvers.available_solvers]
 
 

@@ -7,9 +7,9 @@ import pytest
 
 from emmae.codegen import find_compiler
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, MeasurementError, TimeOrderError
+from emmae.models.units import DEG
 
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
-DEG = math.pi / 180
 
 
 def twitchy_settings(rng, kind):

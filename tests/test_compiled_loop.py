@@ -17,8 +17,7 @@ from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import SimulationError
 from emmae.sim.metrics import metrics
 from emmae.sim.scenario import load_scenario
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 def _fly(cfg, fs, engine):

@@ -21,8 +21,7 @@ from emmae.sim.metrics import (
 from emmae.sim.plant import Plant
 from emmae.sim.scenario import load_scenario
 from emmae.sim.simulation import COLUMN_INDEX, COLUMNS, SimResult
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 def law_call(f, x, short, z, V=30.0):

@@ -1,5 +1,4 @@
 """The generated EKF cycle against an independent numpy EKF, for both covariance updates."""
-import math
 
 import casadi as ca
 import numpy as np
@@ -8,8 +7,7 @@ from scipy.stats import multivariate_normal
 
 from emmae.codegen import COVARIANCE_UPDATES, Registry, ekf_step_expressions
 from emmae.models import emmae_hypotheses
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 def ekf_function(registry, hyp, form):

@@ -11,8 +11,7 @@ from emmae.fdi import EmmaeFdi, FdiSettings, FdiSettingsError, FilterBank, LogFo
 from emmae.fdi.replay import read_log, replay, write_outputs
 from emmae.models import SURFACES, trim_straight_level
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 def bayes_function(n):

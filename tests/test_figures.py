@@ -1,7 +1,6 @@
 """Figures: paper figure numbers in the file names, formats and resolution, thresholds and
 declarations marked, deflection estimates only where their hypothesis holds, Sec. X labels."""
 import copy
-import math
 
 import numpy as np
 import pytest
@@ -9,8 +8,7 @@ import pytest
 from emmae.sim import Fault, FaultSchedule, Simulation
 from emmae.sim import figures
 from emmae.sim.scenario import load_scenario
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 @pytest.fixture(scope="module")

@@ -12,10 +12,10 @@ from emmae.models import GUST_STATE, emmae_hypotheses
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import ScenarioFileError, SimulationError
 from emmae.sim.scenario import scenario_from_dict
+from emmae.models.units import DEG
 
 from test_jacobians import KIND_HYPOTHESES as HYPOTHESES, check_F_and_G
 
-DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 
 

@@ -1,5 +1,4 @@
 """Structure of the augmented models, Eqs. (16)-(19), and the substitutions of Sec. X and Eq. (2)."""
-import math
 
 import numpy as np
 import pytest
@@ -8,8 +7,7 @@ from emmae.models import (
     SURFACES, Hypothesis, HypothesisError, ReducedModel, augment, emmae_hypotheses, load_aircraft,
     loss_of_effectiveness, second_fault, second_fault_hypotheses, single_fault,
 )
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 def point(rng, nz=5):

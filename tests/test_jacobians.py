@@ -1,12 +1,11 @@
 """Generated Jacobians against central finite differences and hand derivations."""
-import math
 
 import numpy as np
 import pytest
 
 from emmae.models import NO_FAULT, SURFACES, emmae_hypotheses, mmae_hypotheses, second_fault_hypotheses
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 ALL_HYPOTHESES = emmae_hypotheses() + second_fault_hypotheses() + mmae_hypotheses()
 #: One hypothesis of each kind (no fault, a single fault, a second fault, an MMAE level), for the
 #: Jacobian checks of a registry's structural options (gust states, rate states).

@@ -1,6 +1,5 @@
 """The embeddable C FDI library: strict build, equality with the Python FDI, sanitizers."""
 import dataclasses
-import math
 import shutil
 import subprocess
 
@@ -15,8 +14,8 @@ from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings, FdiSettingsError, Meas
 from emmae.fdi.replay import read_log, read_log_blocks, replay_log
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from pathlib import Path
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 FUZZ = Path(__file__).parent / "c" / "fuzz_fdi.c"
 #: The single-precision build (the Makefile's REAL='...'): every constant a float, no promotion to double.

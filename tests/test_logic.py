@@ -13,8 +13,8 @@ import pytest
 
 from emmae.codegen.fdi_settings import FdiSettings, settings_vector
 from emmae.models import SURFACES
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 N = len(SURFACES)
 DT = 0.125  # exact in binary: a 0.5 s dwell is exactly four steps
 
@@ -693,6 +693,37 @@ def test_process_noise_is_the_intensity_times_the_period(registry, compiled):
         bank.arg("Rw")[:] = np.array(st.Rw)  # the per-step reading gives another covariance
         bank.eval()
         assert not np.allclose(fdi._v_P, bank.res("P"))
+
+
+@pytest.mark.parametrize("structure", [{}, {"rates": True}, {"floats": True}])
+def test_a_bank_driven_alone_gets_the_steps_noise_with_no_surface_declared(aircraft, structure):
+    """``<model>_<kind>_bank_noise`` (what FilterBank feeds its bank, the step's own noise rule):
+    Q = intensity x dt for p q r alpha beta and for every filter's deflection, the rate noise of
+    the rate states or float filters (q_rate, or q_float, not their isolated values), the decay
+    exp(-rate_decay dt); and FilterBank passes them on, again when the period changes."""
+    from emmae.codegen import FunctionSet, Registry
+    from emmae.fdi import FilterBank
+
+    fs = FunctionSet(registry=Registry(aircraft, **structure))
+    st = FdiSettings(Rw=(1e-3, 2e-3, 3e-3, 4e-3, 5e-3), q_delta=2e-4, q_isolated=9e-3, q_rate=0.7, q_float=2.5,
+                     q_float_isolated=0.1, rate_isolated_factor=0.2, rate_decay=1.5,
+                     rate_states="rates" in structure, float_filters="floats" in structure)
+    nf = len(fs.registry.bank_sizes())
+    q = st.q_float if "floats" in structure else st.q_rate
+    bank = FilterBank(fs, st)
+    y, u = np.array([0.01, -0.02, 0.005, 0.08, 0.01]), np.full(5, 0.01)
+    bank.initialize(y, u)
+    for dt in (0.01, 0.037):
+        noise = fs.fast("emmae_bank_noise")
+        want = {"Rw": np.array(st.Rw) * dt, "qd": np.full(nf, st.q_delta * dt)}
+        if structure:
+            want.update(qr=np.full(nf, q * dt), rd=np.array([math.exp(-st.rate_decay * dt)]))
+        out = dict(zip(noise.name_out, noise(dt, settings_vector(st))))
+        assert sorted(out) == sorted(want)
+        bank.step(y, u, 30.0, Ts=dt)
+        for name, value in want.items():
+            np.testing.assert_allclose(np.ravel(out[name]), value, rtol=1e-15, err_msg=name)
+            np.testing.assert_array_equal(bank._f.arg(name), np.ravel(out[name]), err_msg=name)
 
 
 def test_the_filters_take_the_servo_models_deflections_for_the_healthy_surfaces(registry, compiled):

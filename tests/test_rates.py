@@ -1,7 +1,6 @@
 """The deflection rate states (``Registry(..., rates=True)``, ``rate_states``, ``q_rate``, ``P0_rate``)."""
 import copy
 import dataclasses
-import math
 
 import numpy as np
 import pytest
@@ -12,11 +11,11 @@ from emmae.models import emmae_hypotheses, second_fault_hypotheses
 from emmae.sim.errors import ScenarioFileError
 from emmae.sim.runner import run_scenario
 from emmae.sim.scenario import scenario_from_dict
+from emmae.models.units import DEG
 
 from test_jacobians import KIND_HYPOTHESES as HYPOTHESES, check_F_and_G
 from test_logic import declared_bank_step
 
-DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 
 

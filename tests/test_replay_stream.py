@@ -10,10 +10,10 @@ from emmae.fdi import FdiSettings, LogFormatError
 from emmae.fdi.replay import (BLOCK_ROWS, LOG_COLUMNS, ROW_T, ROW_V, ROW_Y, LogChecker, blocks_of, check_log,
                               format_rows, read_log, read_log_blocks, replay, replay_log, write_outputs)
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
+from emmae.models.units import DEG
 
 from test_bindings import random_log, twitchy_settings
 
-DEG = math.pi / 180
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 ENGINES = [pytest.param("c", marks=needs_cc), "python"]
 

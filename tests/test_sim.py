@@ -1,5 +1,4 @@
 """Closed-loop simulation: trim hold, locked surfaces, sensors, integrators, bad input (Dryden wind: test_wind.py)."""
-import math
 
 import numpy as np
 import pytest
@@ -13,8 +12,7 @@ from emmae.sim import (
 )
 from emmae.sim.errors import SimulationError
 from emmae.sim.simulation import make_fdi
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 def test_trim_holds_for_60_s(compiled):

@@ -47,7 +47,7 @@ def test_imports_flow_one_way(package):
 
 def test_one_units_module():
     offenders = []
-    for package in RANK:
+    for package in (*RANK, "tests", "benchmarks"):
         for path in (ROOT / package).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id in ("DEG", "RAD")

@@ -21,8 +21,8 @@ from emmae.sim.runner import run_scenario
 from emmae.sim.scenario import load_scenario, scenario_from_dict
 
 from made_up_aircraft import made_up, made_up_raw
+from emmae.models.units import DEG
 
-DEG = math.pi / 180
 COUNTS = (3, 8)
 
 

@@ -16,8 +16,7 @@ from emmae.models import MEASUREMENT_SETS, VANELESS_MEASUREMENT, load_aircraft, 
 from emmae.sim import Fault, FaultSchedule, SimConfig, Simulation
 from emmae.sim.errors import ScenarioFileError, SimulationError
 from emmae.sim.scenario import scenario_from_dict
-
-DEG = math.pi / 180
+from emmae.models.units import DEG
 
 
 @pytest.fixture(scope="module")

@@ -180,12 +180,14 @@
  *   paper_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   paper_uav_emmae_init: initial EMMAE FDI state from the settings
  *   paper_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
+ *   paper_uav_emmae_bank_noise: EMMAE bank process noise over a step, no surface declared (Q = intensity x dt)
  *   paper_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   paper_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   paper_uav_mmae_bank: one step of the 16-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
  *   paper_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   paper_uav_mmae_init: initial MMAE FDI state from the settings
  *   paper_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
+ *   paper_uav_mmae_bank_noise: MMAE bank process noise over a step, no surface declared (Q = intensity x dt)
  *   paper_uav_mmae_step: one MMAE FDI step: input checks, bank, Bayes test and logic
  *   paper_uav_mmae_excitation: MMAE supervisor excitation at time t (Sec. VII.A)
  */
@@ -320,6 +322,8 @@ extern "C" {
 #define casadi_f181 CASADI_PREFIX(f181)
 #define casadi_f182 CASADI_PREFIX(f182)
 #define casadi_f183 CASADI_PREFIX(f183)
+#define casadi_f184 CASADI_PREFIX(f184)
+#define casadi_f185 CASADI_PREFIX(f185)
 #define casadi_f19 CASADI_PREFIX(f19)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f20 CASADI_PREFIX(f20)
@@ -58951,8 +58955,113 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[60])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_bank_noise:(dt,settings[60])->(Rw[5],qd[6]) */
 static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[1]? arg[1][1] : 0;
+  a1=arg[0]? arg[0][0] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[1]? arg[1][2] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][1]=a0;
+  a0=arg[1]? arg[1][3] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[1]? arg[1][4] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][3]=a0;
+  a0=arg[1]? arg[1][5] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[1]? arg[1][6] : 0;
+  a0=(a0*a1);
+  if (res[1]!=0) res[1][0]=a0;
+  if (res[1]!=0) res[1][1]=a0;
+  if (res[1]!=0) res[1][2]=a0;
+  if (res[1]!=0) res[1][3]=a0;
+  if (res[1]!=0) res[1][4]=a0;
+  if (res[1]!=0) res[1][5]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f176(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_noise_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_noise_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_noise_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_emmae_bank_noise_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_emmae_bank_noise_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_uav_emmae_bank_noise_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_emmae_bank_noise_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "dt";
+    case 1: return "settings";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_emmae_bank_noise_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Rw";
+    case 1: return "qd";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_emmae_bank_noise_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s14;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_emmae_bank_noise_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s6;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[60])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -69184,7 +69293,7 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f176(arg, res, iw, w, mem);
+  return casadi_f177(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_checkout(void) {
@@ -69283,7 +69392,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_emmae_excitation:(state[325],t,settings[60])->(excitation[5]) */
-static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][28] : 0;
@@ -69464,7 +69573,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f177(arg, res, iw, w, mem);
+  return casadi_f178(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation_checkout(void) {
@@ -69539,7 +69648,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation_work_bytes(casadi_int *sz_ar
 }
 
 /* paper_uav_mmae_bank:(Z_prev[80],P_prev[400],p_prior[16],y[5],U[5x16],V,Ts,Rw[5],qd[16],Rv[5],floor)->(Z[80],P[400],p[16],xhat[5],R[5x16],loglik[16],S[5x80]) */
-static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -87811,7 +87920,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f178(arg, res, iw, w, mem);
+  return casadi_f179(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_checkout(void) {
@@ -87914,7 +88023,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[60])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
-static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -88628,7 +88737,7 @@ static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f179(arg, res, iw, w, mem);
+  return casadi_f180(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_checkout(void) {
@@ -88717,7 +88826,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_mmae_init:(settings[60])->(state[575]) */
-static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -89306,7 +89415,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f180(arg, res, iw, w, mem);
+  return casadi_f181(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_checkout(void) {
@@ -89377,7 +89486,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[60])->(Z[80],P[400]) */
-static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -89870,7 +89979,7 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f181(arg, res, iw, w, mem);
+  return casadi_f182(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_checkout(void) {
@@ -89948,8 +90057,123 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
+/* paper_uav_mmae_bank_noise:(dt,settings[60])->(Rw[5],qd[16]) */
+static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[1]? arg[1][1] : 0;
+  a1=arg[0]? arg[0][0] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[1]? arg[1][2] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][1]=a0;
+  a0=arg[1]? arg[1][3] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[1]? arg[1][4] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][3]=a0;
+  a0=arg[1]? arg[1][5] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[1]? arg[1][6] : 0;
+  a0=(a0*a1);
+  if (res[1]!=0) res[1][0]=a0;
+  if (res[1]!=0) res[1][1]=a0;
+  if (res[1]!=0) res[1][2]=a0;
+  if (res[1]!=0) res[1][3]=a0;
+  if (res[1]!=0) res[1][4]=a0;
+  if (res[1]!=0) res[1][5]=a0;
+  if (res[1]!=0) res[1][6]=a0;
+  if (res[1]!=0) res[1][7]=a0;
+  if (res[1]!=0) res[1][8]=a0;
+  if (res[1]!=0) res[1][9]=a0;
+  if (res[1]!=0) res[1][10]=a0;
+  if (res[1]!=0) res[1][11]=a0;
+  if (res[1]!=0) res[1][12]=a0;
+  if (res[1]!=0) res[1][13]=a0;
+  if (res[1]!=0) res[1][14]=a0;
+  if (res[1]!=0) res[1][15]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f183(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_noise_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_noise_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_noise_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_mmae_bank_noise_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_mmae_bank_noise_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_uav_mmae_bank_noise_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_mmae_bank_noise_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "dt";
+    case 1: return "settings";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_mmae_bank_noise_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Rw";
+    case 1: return "qd";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_mmae_bank_noise_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s14;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_mmae_bank_noise_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s18;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
 /* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[60])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
-static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -111527,7 +111751,7 @@ static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f182(arg, res, iw, w, mem);
+  return casadi_f184(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_checkout(void) {
@@ -111626,7 +111850,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_excitation:(state[575],t,settings[60])->(excitation[5]) */
-static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][28] : 0;
@@ -111807,7 +112031,7 @@ static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f183(arg, res, iw, w, mem);
+  return casadi_f185(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_excitation_checkout(void) {

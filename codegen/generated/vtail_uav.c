@@ -128,12 +128,14 @@
  *   vtail_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_emmae_init: initial EMMAE FDI state from the settings
  *   vtail_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
+ *   vtail_uav_emmae_bank_noise: EMMAE bank process noise over a step, no surface declared (Q = intensity x dt)
  *   vtail_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   vtail_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   vtail_uav_mmae_bank: one step of the 13-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
  *   vtail_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_mmae_init: initial MMAE FDI state from the settings
  *   vtail_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
+ *   vtail_uav_mmae_bank_noise: MMAE bank process noise over a step, no surface declared (Q = intensity x dt)
  *   vtail_uav_mmae_step: one MMAE FDI step: input checks, bank, Bayes test and logic
  *   vtail_uav_mmae_excitation: MMAE supervisor excitation at time t (Sec. VII.A)
  */
@@ -211,6 +213,8 @@ extern "C" {
 #define casadi_f13 CASADI_PREFIX(f13)
 #define casadi_f130 CASADI_PREFIX(f130)
 #define casadi_f131 CASADI_PREFIX(f131)
+#define casadi_f132 CASADI_PREFIX(f132)
+#define casadi_f133 CASADI_PREFIX(f133)
 #define casadi_f14 CASADI_PREFIX(f14)
 #define casadi_f15 CASADI_PREFIX(f15)
 #define casadi_f16 CASADI_PREFIX(f16)
@@ -44372,8 +44376,112 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[60])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+/* vtail_uav_emmae_bank_noise:(dt,settings[60])->(Rw[5],qd[5]) */
 static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[1]? arg[1][1] : 0;
+  a1=arg[0]? arg[0][0] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[1]? arg[1][2] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][1]=a0;
+  a0=arg[1]? arg[1][3] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[1]? arg[1][4] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][3]=a0;
+  a0=arg[1]? arg[1][5] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[1]? arg[1][6] : 0;
+  a0=(a0*a1);
+  if (res[1]!=0) res[1][0]=a0;
+  if (res[1]!=0) res[1][1]=a0;
+  if (res[1]!=0) res[1][2]=a0;
+  if (res[1]!=0) res[1][3]=a0;
+  if (res[1]!=0) res[1][4]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f124(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_emmae_bank_noise_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_emmae_bank_noise_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_emmae_bank_noise_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_emmae_bank_noise_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_emmae_bank_noise_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real vtail_uav_emmae_bank_noise_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_emmae_bank_noise_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "dt";
+    case 1: return "settings";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_emmae_bank_noise_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Rw";
+    case 1: return "qd";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_emmae_bank_noise_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s2;
+    case 1: return casadi_s17;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_emmae_bank_noise_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[60])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -52820,7 +52928,7 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f124(arg, res, iw, w, mem);
+  return casadi_f125(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_checkout(void) {
@@ -52919,7 +53027,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* vtail_uav_emmae_excitation:(state[269],t,settings[60])->(excitation[4]) */
-static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][28] : 0;
@@ -53060,7 +53168,7 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f125(arg, res, iw, w, mem);
+  return casadi_f126(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation_checkout(void) {
@@ -53135,7 +53243,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation_work_bytes(casadi_int *sz_ar
 }
 
 /* vtail_uav_mmae_bank:(Z_prev[65],P_prev[325],p_prior[13],y[5],U[4x13],V,Ts,Rw[5],qd[13],Rv[5],floor)->(Z[65],P[325],p[13],xhat[5],R[5x13],loglik[13],S[5x65]) */
-static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -67578,7 +67686,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f126(arg, res, iw, w, mem);
+  return casadi_f127(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_checkout(void) {
@@ -67681,7 +67789,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[60])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
-static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -68247,7 +68355,7 @@ static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f127(arg, res, iw, w, mem);
+  return casadi_f128(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_checkout(void) {
@@ -68336,7 +68444,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* vtail_uav_mmae_init:(settings[60])->(state[469]) */
-static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -68819,7 +68927,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f128(arg, res, iw, w, mem);
+  return casadi_f129(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_checkout(void) {
@@ -68890,7 +68998,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[60])->(Z[65],P[325]) */
-static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -69293,7 +69401,7 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f129(arg, res, iw, w, mem);
+  return casadi_f130(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_checkout(void) {
@@ -69371,8 +69479,120 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
+/* vtail_uav_mmae_bank_noise:(dt,settings[60])->(Rw[5],qd[13]) */
+static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[1]? arg[1][1] : 0;
+  a1=arg[0]? arg[0][0] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[1]? arg[1][2] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][1]=a0;
+  a0=arg[1]? arg[1][3] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[1]? arg[1][4] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][3]=a0;
+  a0=arg[1]? arg[1][5] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[1]? arg[1][6] : 0;
+  a0=(a0*a1);
+  if (res[1]!=0) res[1][0]=a0;
+  if (res[1]!=0) res[1][1]=a0;
+  if (res[1]!=0) res[1][2]=a0;
+  if (res[1]!=0) res[1][3]=a0;
+  if (res[1]!=0) res[1][4]=a0;
+  if (res[1]!=0) res[1][5]=a0;
+  if (res[1]!=0) res[1][6]=a0;
+  if (res[1]!=0) res[1][7]=a0;
+  if (res[1]!=0) res[1][8]=a0;
+  if (res[1]!=0) res[1][9]=a0;
+  if (res[1]!=0) res[1][10]=a0;
+  if (res[1]!=0) res[1][11]=a0;
+  if (res[1]!=0) res[1][12]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f131(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_mmae_bank_noise_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_mmae_bank_noise_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_mmae_bank_noise_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_mmae_bank_noise_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_mmae_bank_noise_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real vtail_uav_mmae_bank_noise_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_mmae_bank_noise_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "dt";
+    case 1: return "settings";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_mmae_bank_noise_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Rw";
+    case 1: return "qd";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_mmae_bank_noise_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s2;
+    case 1: return casadi_s17;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_mmae_bank_noise_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s21;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
 /* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[60])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
-static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -86519,7 +86739,7 @@ static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f130(arg, res, iw, w, mem);
+  return casadi_f132(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_checkout(void) {
@@ -86618,7 +86838,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* vtail_uav_mmae_excitation:(state[469],t,settings[60])->(excitation[4]) */
-static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][28] : 0;
@@ -86759,7 +86979,7 @@ static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f131(arg, res, iw, w, mem);
+  return casadi_f133(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_excitation_checkout(void) {

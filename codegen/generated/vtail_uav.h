@@ -128,12 +128,14 @@
  *   vtail_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_emmae_init: initial EMMAE FDI state from the settings
  *   vtail_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
+ *   vtail_uav_emmae_bank_noise: EMMAE bank process noise over a step, no surface declared (Q = intensity x dt)
  *   vtail_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   vtail_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   vtail_uav_mmae_bank: one step of the 13-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
  *   vtail_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_mmae_init: initial MMAE FDI state from the settings
  *   vtail_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
+ *   vtail_uav_mmae_bank_noise: MMAE bank process noise over a step, no surface declared (Q = intensity x dt)
  *   vtail_uav_mmae_step: one MMAE FDI step: input checks, bank, Bayes test and logic
  *   vtail_uav_mmae_excitation: MMAE supervisor excitation at time t (Sec. VII.A)
  */
@@ -2388,6 +2390,24 @@ int vtail_uav_emmae_bank_start_work_bytes(casadi_int *sz_arg, casadi_int* sz_res
 #define vtail_uav_emmae_bank_start_SZ_RES 2
 #define vtail_uav_emmae_bank_start_SZ_IW 0
 #define vtail_uav_emmae_bank_start_SZ_W 0
+int vtail_uav_emmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int vtail_uav_emmae_bank_noise_checkout(void);
+void vtail_uav_emmae_bank_noise_release(int mem);
+void vtail_uav_emmae_bank_noise_incref(void);
+void vtail_uav_emmae_bank_noise_decref(void);
+casadi_int vtail_uav_emmae_bank_noise_n_in(void);
+casadi_int vtail_uav_emmae_bank_noise_n_out(void);
+casadi_real vtail_uav_emmae_bank_noise_default_in(casadi_int i);
+const char* vtail_uav_emmae_bank_noise_name_in(casadi_int i);
+const char* vtail_uav_emmae_bank_noise_name_out(casadi_int i);
+const casadi_int* vtail_uav_emmae_bank_noise_sparsity_in(casadi_int i);
+const casadi_int* vtail_uav_emmae_bank_noise_sparsity_out(casadi_int i);
+int vtail_uav_emmae_bank_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int vtail_uav_emmae_bank_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define vtail_uav_emmae_bank_noise_SZ_ARG 2
+#define vtail_uav_emmae_bank_noise_SZ_RES 2
+#define vtail_uav_emmae_bank_noise_SZ_IW 0
+#define vtail_uav_emmae_bank_noise_SZ_W 0
 int vtail_uav_emmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int vtail_uav_emmae_step_checkout(void);
 void vtail_uav_emmae_step_release(int mem);
@@ -2496,6 +2516,24 @@ int vtail_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg, casadi_int* sz_res,
 #define vtail_uav_mmae_bank_start_SZ_RES 2
 #define vtail_uav_mmae_bank_start_SZ_IW 0
 #define vtail_uav_mmae_bank_start_SZ_W 0
+int vtail_uav_mmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int vtail_uav_mmae_bank_noise_checkout(void);
+void vtail_uav_mmae_bank_noise_release(int mem);
+void vtail_uav_mmae_bank_noise_incref(void);
+void vtail_uav_mmae_bank_noise_decref(void);
+casadi_int vtail_uav_mmae_bank_noise_n_in(void);
+casadi_int vtail_uav_mmae_bank_noise_n_out(void);
+casadi_real vtail_uav_mmae_bank_noise_default_in(casadi_int i);
+const char* vtail_uav_mmae_bank_noise_name_in(casadi_int i);
+const char* vtail_uav_mmae_bank_noise_name_out(casadi_int i);
+const casadi_int* vtail_uav_mmae_bank_noise_sparsity_in(casadi_int i);
+const casadi_int* vtail_uav_mmae_bank_noise_sparsity_out(casadi_int i);
+int vtail_uav_mmae_bank_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int vtail_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define vtail_uav_mmae_bank_noise_SZ_ARG 2
+#define vtail_uav_mmae_bank_noise_SZ_RES 2
+#define vtail_uav_mmae_bank_noise_SZ_IW 0
+#define vtail_uav_mmae_bank_noise_SZ_W 0
 int vtail_uav_mmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int vtail_uav_mmae_step_checkout(void);
 void vtail_uav_mmae_step_release(int mem);
