@@ -175,10 +175,17 @@ class AllocationResult:
         return self.delta >= self.upper - self.active_tol
 
 
-def _vec(x, n, what) -> np.ndarray:
-    a = np.asarray(x, dtype=float).reshape(-1)
+def _vec(x, n, what, finite: bool = True, nonnegative: bool = False) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise AllocationError(f"{what} must be {n} numbers, got {x!r}") from None
     if a.size != n:
         raise AllocationError(f"{what} must have {n} elements, got {a.size}")
+    if finite and not np.all(np.isfinite(a)):
+        raise AllocationError(f"{what} must be finite, got {a}")
+    if nonnegative and np.any(a < 0):
+        raise AllocationError(f"{what} must be >= 0, got {a}")
     return a
 
 
@@ -308,8 +315,8 @@ class ControlAllocator:
             raise AllocationError("B has non-finite entries")
         self.B = B
         self.n = B.shape[1]
-        self.lower = _vec(lower, self.n, "lower")
-        self.upper = _vec(upper, self.n, "upper")
+        self.lower = _vec(lower, self.n, "lower", finite=False)
+        self.upper = _vec(upper, self.n, "upper", finite=False)
         for name, lim in (("lower", self.lower), ("upper", self.upper)):
             if not np.all(np.isfinite(lim)):
                 i = int(np.argmax(~np.isfinite(lim)))
@@ -320,8 +327,9 @@ class ControlAllocator:
         self.rate = None if rate is None else _vec(rate, self.n, "rate")
         if self.rate is not None and np.any(self.rate <= 0):
             raise AllocationError("rate limits must be positive")
-        if not Ts > 0:
-            raise AllocationError(f"Ts must be positive, got {Ts}")
+        if isinstance(Ts, bool) or not isinstance(Ts, (int, float, np.integer, np.floating)) \
+                or not (Ts > 0 and math.isfinite(Ts)):
+            raise AllocationError(f"Ts must be a positive, finite period [s], got {Ts!r}")
         self.Ts = float(Ts)
         self.settings = settings or AllocatorSettings()
         s = self.settings
@@ -329,11 +337,11 @@ class ControlAllocator:
             norms = np.linalg.norm(B, axis=1)
             self.Wv = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
         else:
-            self.Wv = _vec(s.Wv, 3, "Wv")
-        self.Wd = np.ones(self.n) if s.Wd is None else _vec(s.Wd, self.n, "Wd")
+            self.Wv = _vec(s.Wv, 3, "Wv", nonnegative=True)
+        self.Wd = np.ones(self.n) if s.Wd is None else _vec(s.Wd, self.n, "Wd", nonnegative=True)
         self.delta_pref = np.zeros(self.n) if s.delta_pref is None else _vec(s.delta_pref, self.n, "delta_pref")
-        if not s.eps > 0:
-            raise AllocationError("eps must be positive (it makes the QP strictly convex)")
+        if isinstance(s.eps, bool) or not isinstance(s.eps, (int, float)) or not (s.eps > 0 and math.isfinite(s.eps)):
+            raise AllocationError(f"eps must be positive and finite (it makes the QP strictly convex), got {s.eps!r}")
         if s.failed_command not in FAILED_COMMANDS:
             raise AllocationError(f"failed_command must be one of {', '.join(FAILED_COMMANDS)}, got {s.failed_command!r}")
         if (isinstance(s.active_tol, bool) or not isinstance(s.active_tol, (int, float))
@@ -542,15 +550,15 @@ class ControlAllocator:
             pref = self.delta_pref
             self._prep_in["q0"][:] = self._q0
         else:
-            off = _vec(prefer, self.n, "prefer")
+            off = _vec(prefer, self.n, "prefer", finite=False)
             if not math.isfinite(fast_sum(off)):
                 raise AllocationError(f"preferred offset is not finite: {off}")
             pref = self.delta_pref + off
             self._prep_in["q0"][:] = self._q0 + self._q_pref * off
         qx, lx, ux, lb, ub = self._prepare(v, delta_prev)
         if lower is not None or upper is not None:
-            lb = lb.copy() if lower is None else _vec(lower, self.n, "lower")
-            ub = ub.copy() if upper is None else _vec(upper, self.n, "upper")
+            lb = lb.copy() if lower is None else _vec(lower, self.n, "lower", finite=False)
+            ub = ub.copy() if upper is None else _vec(upper, self.n, "upper", finite=False)
             if not np.isfinite(lb.sum() + ub.sum()):
                 raise AllocationError("bounds are not finite")
             if (lb > ub).any():  # bounds() itself always returns lb <= ub

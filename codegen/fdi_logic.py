@@ -18,7 +18,7 @@ The FDI state is one flat vector whose blocks :func:`state_layout` names.
 Booleans are stored as 0.0 / 1.0, the first-fault index as a number (-1: none).
 
 Step status (output ``status``): 1 the sample was processed, 0 it was
-skipped (non-finite input, airspeed below ``V_min``, or a bank update that
+skipped (non-finite input, airspeed below ``V_min`` or above ``V_max``, or a bank update that
 would not be finite), -2 the time stamp does not increase; ``reason`` says
 which case it was (:data:`REASONS`).  A skipped sample
 leaves the state as it was (its estimates included) and is counted in
@@ -54,7 +54,7 @@ REASONS = {
     3: "re-initialized the filter states after a gap longer than max_gap",
     4: "first sample",
     -1: "skipped: a non-finite value",
-    -2: "skipped: airspeed below V_min",
+    -2: "skipped: airspeed below V_min or above V_max",
     -3: "skipped: the update would not be finite",
     -4: "skipped: the time stamp does not increase",
 }
@@ -763,7 +763,7 @@ class StepBuilder:
         s, N, X = self.S, self.N, self.layout.split(x)
         finite_in = _all([_finite(t), _finite(V)] + [_finite(y[i]) for i in range(self.n_y)]
                          + [_finite(u_in[i]) for i in range(N)])
-        valid = ca.logic_and(finite_in, V >= s["V_min"])
+        valid = _all([finite_in, V >= s["V_min"], V <= s["V_max"]])
         started = X["started"] != 0
         dt = t - X["t_last"]
         m_first = ca.logic_and(valid, ca.logic_not(started))

@@ -148,7 +148,7 @@ class FdiSettings:
       100 Hz the filters absorb a 1 deg surface error into their process
       noise and isolation takes tens of seconds.  Set ``Rw`` to
       ``0.002 / Ts`` for the per-step reading.
-    * Samples with a non-finite value or a measured airspeed below ``V_min``
+    * Samples with a non-finite value or a measured airspeed below ``V_min`` or above ``V_max``
       are skipped (p~ = b p / (2 V) is meaningless near zero airspeed);
       gaps up to ``max_gap`` are bridged by one prediction, longer ones
       re-initialize the filter states from the next valid measurement
@@ -257,6 +257,9 @@ class FdiSettings:
                                 "aircraft file's first-order lag tau and rate limit) driven by the commands; off, "
                                 "the paper's, they take the commands themselves")
     V_min: float = setting(10.0, "m/s", "-", "samples with a lower measured airspeed are skipped", gt=0)
+    V_max: float = setting(150.0, "m/s", "-", "samples with a higher measured airspeed are skipped (a glitch of "
+                           "the airspeed sensor: predicted at it, the filters would leave the flight's model)",
+                           gt="V_min")
     max_gap: float = setting(0.1, "s", "-", "longest gap bridged by one prediction; longer ones re-initialize", ge="Ts")
     second_fault: bool = setting(True, "-", "Sec. X", "second-fault handling (frozen estimate of the first fault)")
     second_release: bool = setting(True, "-", "beyond Sec. X",

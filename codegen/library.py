@@ -61,6 +61,15 @@ def _ident(name: str) -> str:
     return name.upper()
 
 
+def library_id(registry: Registry, kind: str) -> str:
+    """What a C library of ``registry``'s ``kind`` bank says it is (``emmae_id()``, without its
+    ``real=`` part): the model, the bank kind and the sizes of the FDI it was generated for, which
+    a binding checks before it hands the library a state buffer (:class:`emmae.fdi.CompiledFdi`)."""
+    b = registry.step_builder(kind)
+    return (f"{registry.model_name} {kind} nfilt={len(b.sizes)} nsurf={len(registry.surfaces)} "
+            f"ny={len(registry.output)} nstate={len(b.layout)} nsettings={len(b.names)}")
+
+
 def config_header(registry: Registry, kind: str) -> str:
     """``emmae_fdi_config.h``: sizes, state-block offsets and the generated functions' argument indices."""
     name = registry.model_name
@@ -76,6 +85,7 @@ def config_header(registry: Registry, kind: str) -> str:
         "#else", "#define casadi_real double", "#define EMMAE_REAL_MAX DBL_MAX", "#endif",
         "typedef casadi_real emmae_real;", f'#include "{name}_fdi.h"',
         f'#define EMMAE_KIND "{kind}"',
+        f'#define EMMAE_ID "{library_id(registry, kind)}" /* emmae_id(): what the library was generated for */',
         f"#define EMMAE_NFILT {len(b.sizes)}", f"#define EMMAE_NSURF {nsurf}",
         f"#define EMMAE_NY {len(registry.output)} /* measurement: {' '.join(registry.output.names)} */",
         f"#define EMMAE_NSTATE {len(b.layout)}", f"#define EMMAE_NSETTINGS {len(b.names)}",

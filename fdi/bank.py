@@ -177,22 +177,51 @@ class FilterBank(BankViews):
             Airspeed of step k-1 [m/s].
         Ts : float, optional
             Time since step k-1 [s] (default: ``settings.Ts``).
+
+        Returns
+        -------
+        bool
+            False when the update is not finite (a NaN or infinite input, or a measurement so
+            large the update overflows): the states, covariances and probabilities are kept,
+            ``xhat`` and ``dhat`` are those of the kept states, and the residuals,
+            log-likelihoods and residual covariances are the failed update's.
+
+        Raises
+        ------
+        MeasurementError
+            ``y`` or ``U`` of the wrong shape, or a period ``Ts`` that is not positive.
         """
+        y = np.asarray(y, dtype=float)
+        if y.shape != self._y.shape:
+            raise MeasurementError(f"y must have shape {self._y.shape}, got {y.shape}")
         self._y[:] = y
         U = np.asarray(U, dtype=float)
         if U.shape == (len(self.surfaces),) or U.shape == self._U.shape:
             self._U[:] = U
         else:
             raise MeasurementError(f"inputs must have shape ({len(self.surfaces)},) or {self._U.shape}, got {U.shape}")
+        dt = self.settings.Ts if Ts is None else Ts
+        if not dt > 0:  # NaN included
+            raise MeasurementError(f"the period Ts must be positive [s], got {dt!r}")
         self._V[0] = V
-        self._set_period(self.settings.Ts if Ts is None else Ts)
+        self._set_period(dt)
         self._f.eval()
         if not math.isfinite(fast_sum(self._out_Z) + fast_sum(self._out_P) + fast_sum(self._out_p)):
-            return False  # e.g. a measurement so large the update overflows: the state is kept
+            self._kept_estimates()
+            return False
         self._Z[:] = self._out_Z
         self._P[:] = self._out_P
         self._p[:] = self._out_p
         return True
+
+    def _kept_estimates(self) -> None:
+        """``xhat`` and ``dhat`` of the kept states, after an update that was not finite."""
+        nx = len(FILTER_STATE)
+        self._out_xhat[:] = sum(self._p[k] * self._Z[o:o + nx]
+                                for k, o in enumerate(np.cumsum([0] + self.sizes[:-1])))
+        if self._out_dhat is not None:
+            offsets = np.cumsum([0] + self.sizes[:-1])[1:]
+            self._out_dhat[:] = self._Z[offsets + self._shared]
 
     def _set_period(self, dt: float) -> None:
         """Prediction period and the process noise it accumulates (``<model>_<kind>_bank_noise``,

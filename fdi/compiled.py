@@ -14,7 +14,7 @@ import numpy as np
 
 from emmae.codegen import FunctionSet
 from emmae.codegen.fdi_settings import get_path, schema
-from emmae.codegen.library import compiled_fdi_library
+from emmae.codegen.library import compiled_fdi_library, library_id
 
 from .errors import FdiError, FdiSettingsError, MeasurementError
 from .settings import FdiSettings
@@ -47,6 +47,7 @@ def _bind(lib) -> None:
     vp = ctypes.c_void_p
     sigs = {
         "emmae_size": (ctypes.c_ulong, []),
+        "emmae_id": (ctypes.c_char_p, []),
         "emmae_init": (ctypes.c_int, [vp, ctypes.POINTER(CSettings)]),
         "emmae_step": (ctypes.c_int, [vp, ctypes.c_double, _DP, ctypes.c_double, _DP]),
         "emmae_excitation": (None, [vp, ctypes.c_double, _DP]),
@@ -60,8 +61,34 @@ def _bind(lib) -> None:
         "emmae_reason_counts": (ctypes.POINTER(ctypes.c_long), [vp]),
     }
     for name, (res, args) in sigs.items():
-        fn = getattr(lib, name)
+        try:
+            fn = getattr(lib, name)
+        except AttributeError:
+            raise FdiError(f"{lib._name} is not an emmae FDI library (emmae codegen --library): no {name}") from None
         fn.restype, fn.argtypes = res, args
+
+
+def open_library(path, registry, kind: str):
+    """The C library at ``path``, bound, once it has said it was generated for ``registry``'s
+    ``kind`` bank in double precision (``emmae_id``, :func:`emmae.codegen.library.library_id`):
+    another aircraft's, bank kind's or build's state layout would be written past.
+
+    Raises
+    ------
+    FdiError
+        The file cannot be loaded, is not an emmae FDI library, or was generated for another FDI.
+    """
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError as e:
+        raise FdiError(f"cannot load the FDI library {path}: {e}") from None
+    _bind(lib)
+    want = f"{library_id(registry, kind)} real=double"
+    have = lib.emmae_id().decode(errors="replace")
+    if have != want:
+        raise FdiError(f"the FDI library {path} was generated for '{have}', not for '{want}' "
+                       f"(compiled_fdi_library(registry, kind={kind!r}) builds the matching one)")
+    return lib
 
 
 class CompiledFdi(FdiBinding):
@@ -87,15 +114,16 @@ class CompiledFdi(FdiBinding):
     ------
     FdiSettingsError
         Settings out of range (checked in Python, then by ``emmae_init``).
+    FdiError
+        A ``library`` that cannot be loaded or was generated for another aircraft, bank kind or
+        precision (:func:`open_library`).
     """
 
     def __init__(self, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae",
                  library=None):
         self._setup(functions, settings, kind)
         self.library = library if library is not None else compiled_fdi_library(functions.registry, kind=kind)
-        lib = ctypes.CDLL(str(self.library))
-        _bind(lib)
-        self._lib = lib
+        lib = self._lib = open_library(self.library, functions.registry, kind)
         self._buf = ctypes.create_string_buffer(lib.emmae_size())
         self._settings_c = c_settings(self.settings)
         buf = self._buf

@@ -13,7 +13,7 @@ deflection produces the moment of the sign of its effectiveness coefficient
 (default aircraft: +da1 rolls right, +da2 rolls left, +de pitches nose up,
 +dr yaws nose left).  Row k's measurements are processed with row k-1's
 commands, exactly as online.  Rows with a missing or non-finite value, an
-airspeed below the FDI's ``V_min`` or a time stamp that does not increase are
+airspeed below the FDI's ``V_min`` or above its ``V_max`` or a time stamp that does not increase are
 skipped and counted.
 
 :func:`replay_log` streams: it reads, checks, replays and writes a log in

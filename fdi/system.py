@@ -295,7 +295,7 @@ class EmmaeFdi(FdiBinding):
         declaration dwell).
     events : list of FdiEvent
     skipped : int
-        Samples skipped (non-finite, airspeed below ``V_min``, non-increasing time).
+        Samples skipped (non-finite, airspeed below ``V_min`` or above ``V_max``, non-increasing time).
     """
 
     def __init__(self, functions: FunctionSet, settings: FdiSettings | None = None, kind: str = "emmae"):

@@ -24,7 +24,7 @@ from emmae.models.units import DEG
 from .autopilot import Guidance, Waypoint
 from .errors import FaultScheduleError, ScenarioFileError
 from .faults import KINDS, Fault, FaultSchedule
-from .simulation import ENGINES, MAX_LOG_BYTES, PLANTS, TURBULENCE_MODELS, SimConfig
+from .simulation import ENGINES, MAX_LOG_BYTES, PLANTS, TURBULENCE_MODELS, SimConfig, finite_number
 from .wind import W20
 
 if sys.version_info >= (3, 11):
@@ -111,9 +111,14 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout 
         if k == "heading_deg":
             v = v * DEG
         if k == "steady_wind":
-            if len(v) != 3 or not all(isinstance(x, (int, float)) for x in v):
-                raise ScenarioFileError("simulation.steady_wind", "expected three numbers [m/s] (north, east, down)", source)
+            if len(v) != 3 or not all(finite_number(x) for x in v):
+                raise ScenarioFileError("simulation.steady_wind", f"expected three finite numbers [m/s] (north, east, "
+                                        f"down), got {v!r}", source)
             v = tuple(float(x) for x in v)
+        if k in ("speed", "heading_deg") and not finite_number(v):
+            raise ScenarioFileError(f"simulation.{k}", f"expected a finite number, got {v!r}", source)
+        if k == "speed" and not v > 0:
+            raise ScenarioFileError("simulation.speed", f"must be positive [m/s], got {v!r}", source)
         setattr(cfg, attr, v)
     turb = cfg.turbulence
     if isinstance(turb, int) and not isinstance(turb, bool):
@@ -225,11 +230,14 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout 
         g = _typed(data["guidance"], _GUIDANCE_KEYS, "guidance.", source)
         wps = []
         for n, w in enumerate(g.get("waypoints", [])):
-            if not (isinstance(w, list) and len(w) == 4 and all(isinstance(x, (int, float)) for x in w)):
-                raise ScenarioFileError(f"guidance.waypoints[{n}]", "expected [north_m, east_m, altitude_m, speed_m_s]", source)
+            if not (isinstance(w, list) and len(w) == 4 and all(finite_number(x) for x in w)):
+                raise ScenarioFileError(f"guidance.waypoints[{n}]", "expected [north_m, east_m, altitude_m, speed_m_s], "
+                                        f"four finite numbers, got {w!r}", source)
             if not w[2] > 0:
                 raise ScenarioFileError(f"guidance.waypoints[{n}]", f"altitude must be above the ground (> 0 m), "
                                         f"got {w[2]}", source)
+            if not w[3] > 0:
+                raise ScenarioFileError(f"guidance.waypoints[{n}]", f"speed must be positive [m/s], got {w[3]}", source)
             wps.append(Waypoint(*(float(x) for x in w)))
         if len(wps) < 2:
             raise ScenarioFileError("guidance.waypoints", "at least two waypoints are needed", source)

@@ -134,10 +134,21 @@ class SimConfig:
                                   f"got {self.turbulence!r}")
         if not (isinstance(self.altitude, (int, float)) and math.isfinite(self.altitude) and self.altitude > 0):
             raise SimulationError(f"altitude must be above the ground (> 0 m), got {self.altitude!r}")
+        if not (finite_number(self.V0) and self.V0 > 0):
+            raise SimulationError(f"V0 must be a positive airspeed [m/s], got {self.V0!r}")
+        if not finite_number(self.heading):
+            raise SimulationError(f"heading must be a finite angle [rad], got {self.heading!r}")
+        if not finite_vector(self.steady_wind, 3):
+            raise SimulationError(f"steady_wind must be three finite numbers [m/s] (north, east, down), "
+                                  f"got {self.steady_wind!r}")
+        self._validate_sensors()
         if self.guidance is not None:
             low = [wp.altitude for wp in self.guidance.waypoints if not wp.altitude > 0]
             if low:
                 raise SimulationError(f"waypoint altitude must be above the ground (> 0 m), got {low[0]!r}")
+            for n, wp in enumerate(self.guidance.waypoints):
+                if not (all(finite_number(v) for v in (wp.north, wp.east, wp.altitude, wp.speed)) and wp.speed > 0):
+                    raise SimulationError(f"waypoint {n} must have a finite position and a positive airspeed, got {wp!r}")
         if isinstance(self.jsbsim_frames, bool) or not isinstance(self.jsbsim_frames, (int, np.integer)) \
                 or self.jsbsim_frames < 1:
             raise SimulationError(f"jsbsim_frames must be a whole number >= 1, got {self.jsbsim_frames!r}")
@@ -153,6 +164,22 @@ class SimConfig:
             raise SimulationError(f"a {self.duration:g} s run at Ts = {self.Ts:g} s would log {need / 2**30:.1f} GiB "
                                   f"(limit {MAX_LOG_BYTES / 2**30:.0f} GiB): shorten the duration or raise Ts")
 
+    def _validate_sensors(self) -> None:
+        s = self.sensors
+        if not isinstance(s, SensorSettings):
+            raise SimulationError(f"sensors must be SensorSettings, got {s!r}")
+        sigmas = ("sigma_rates", "sigma_angles", "sigma_V", "sigma_accel", "sigma_attitude", "sigma_position",
+                  "sigma_climb")
+        for name in sigmas:
+            v = getattr(s, name)
+            if not (finite_number(v) and v >= 0):
+                raise SimulationError(f"sensors.{name} must be a finite standard deviation >= 0, got {v!r}")
+        if not finite_number(s.bias_V):
+            raise SimulationError(f"sensors.bias_V must be finite [m/s], got {s.bias_V!r}")
+        if not finite_vector(s.bias_y, len(MEASUREMENT)):
+            raise SimulationError(f"sensors.bias_y must be {len(MEASUREMENT)} finite numbers, one per measured "
+                                  f"signal, got {s.bias_y!r}")
+
     def log_bytes(self, n_surfaces: int = len(SURFACES)) -> int:
         """Memory the run's time history and FDI logs take [bytes] with ``n_surfaces`` surfaces,
         checked before allocating them."""
@@ -161,6 +188,18 @@ class SimConfig:
         if self.fdi is not None:  # probabilities (up to 1 + 3 N filters), filtered, surface, declared, dhat, xhat, first
             per_step += (1 + 3 * n_surfaces) + (n_surfaces + 1) + 3 * n_surfaces + len(MEASUREMENT) + 1
         return steps * per_step * 8
+
+
+def finite_number(x) -> bool:
+    """A real number (not a bool) that is finite."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def finite_vector(v, n: int) -> bool:
+    try:
+        return len(v) == n and all(finite_number(x) for x in v)
+    except TypeError:
+        return False
 
 
 #: Largest time history a run may allocate [bytes] (a typo in a duration must not exhaust memory).

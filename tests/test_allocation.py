@@ -208,6 +208,19 @@ def test_bad_input_raises_typed_errors(compiled, B):
         ControlAllocator(B, [-np.inf, -1, -1, -1, -1], np.ones(5), surfaces=SURFACES)
     with pytest.raises(AllocationError, match="failed_command must be one of"):
         ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(failed_command="zero"))
+    # a NaN rate limit once sent every surface to its lower limit, a NaN preference gave NaN deflections
+    with pytest.raises(AllocationError, match="rate must be finite"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), rate=np.full(5, np.nan))
+    with pytest.raises(AllocationError, match="delta_pref must be finite"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(delta_pref=(np.nan,) * 5))
+    with pytest.raises(AllocationError, match="Wv must be >= 0"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(Wv=(1.0, -1.0, 1.0)))
+    with pytest.raises(AllocationError, match="Wd must be finite"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(Wd=(1.0, np.inf, 1.0, 1.0, 1.0)))
+    with pytest.raises(AllocationError, match="eps must be positive and finite"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), settings=AllocatorSettings(eps=np.inf))
+    with pytest.raises(AllocationError, match="Ts must be a positive, finite period"):
+        ControlAllocator(B, -np.ones(5), np.ones(5), Ts="0.01")
 
 
 def test_nonconvergence_falls_back_exactly(compiled):

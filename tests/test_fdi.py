@@ -357,6 +357,29 @@ def test_residuals_covariances_and_likelihood_are_consistent(compiled):
         assert bank.loglik[k] == pytest.approx(expected, rel=1e-10)
 
 
+def test_a_bank_keeps_its_estimates_through_a_bad_sample_and_refuses_wrong_shapes(compiled):
+    """FilterBank.step: an update that is not finite (NaN measurement, NaN airspeed) returns False
+    and keeps the states, and xhat and dhat are the kept states' (they were the failed update's
+    NaN); a measurement of the wrong shape or a period that is not positive is a MeasurementError."""
+    bank = FilterBank(compiled, FdiSettings())
+    y, u = np.array([0.0, 0.0, 0.0, 0.088, 0.0]), np.full(5, 0.01)
+    bank.initialize(y, u)
+    for _ in range(20):
+        assert bank.step(y, u, 30.0)
+    state = [a.copy() for a in (bank._Z, bank._P, bank.p, bank.xhat, bank.dhat)]
+    for y_bad, V in ((np.r_[np.nan, y[1:]], 30.0), (y, np.nan)):
+        assert not bank.step(y_bad, u, V)
+        for kept, now in zip(state, (bank._Z, bank._P, bank.p, bank.xhat, bank.dhat)):
+            np.testing.assert_array_equal(kept, now)
+    for y_bad in (np.zeros(4), 0.1):
+        with pytest.raises(MeasurementError, match=r"y must have shape \(5,\)"):
+            bank.step(y_bad, u, 30.0)
+    for Ts in (0.0, -0.01, np.nan):
+        with pytest.raises(MeasurementError, match="the period Ts must be positive"):
+            bank.step(y, u, 30.0, Ts=Ts)
+    assert bank.step(y, u, 30.0)
+
+
 def test_floor_too_large_for_the_bank_is_rejected(compiled):
     FilterBank(compiled, FdiSettings(floor=0.1))  # 6 filters: fine
     with pytest.raises(FdiSettingsError, match="too large for 16 filters"):
@@ -371,6 +394,33 @@ def test_bad_shapes_raise(compiled):
     with pytest.raises(MeasurementError, match="time must increase"):
         fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))
     assert fdi.step(0.01, np.zeros(5), 3.0, np.zeros(5)) is False  # airspeed below V_min: skipped
+
+
+@pytest.mark.parametrize("binding", ["python", "c"])
+def test_an_airspeed_glitch_above_V_max_is_skipped_and_leaves_the_filters_as_they_were(compiled, binding):
+    """A 1e10 m/s airspeed reading was processed, and the prediction at it left the filters at
+    states the next samples could not update (10-17 of the next 1000 skipped, re-initialized):
+    above V_max it is skipped (reason -2), as below V_min, and what follows is exactly what
+    follows without the sample."""
+    from emmae.fdi import CompiledFdi
+
+    make = (lambda: EmmaeFdi(compiled)) if binding == "python" else (lambda: CompiledFdi(compiled))
+    rng = np.random.default_rng(8)
+    y = np.array([0.0, 0.0, 0.0, 0.088, 0.0]) + rng.normal(0, 0.01, (300, 5))
+    u = np.array([0.0, 0.0, -0.035, -0.035, 0.0])
+    without, glitched = make(), make()
+    for k in range(300):
+        t = 0.01 * k
+        if k == 100:
+            assert glitched.step(t, y[k], 1e10, u) is False and glitched.last_reason == -2
+            assert not glitched.step(t + 0.001, y[k], 150.0 + 1e-9, u)
+            continue
+        assert without.step(t, y[k], 30.0, u) and glitched.step(t, y[k], 30.0, u), k
+    assert glitched.skipped == 2 and without.skipped == 0
+    keep = np.ones(len(glitched._state), bool)
+    keep[glitched.layout.slice("skipped")] = False  # the state but its count of skipped samples
+    np.testing.assert_array_equal(glitched._state[keep], without._state[keep])
+    assert glitched.step(3.0, y[0], 150.0, u)  # at V_max itself: processed
 
 
 def test_classical_mmae_bank_runs_on_the_same_loop(compiled):

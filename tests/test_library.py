@@ -237,6 +237,35 @@ def test_compiled_fdi_checks_its_input(compiled):
         CompiledFdi(compiled, FdiSettings(floor=0.2))
 
 
+def test_compiled_fdi_refuses_a_library_generated_for_another_fdi(compiled, aircraft, tmp_path):
+    """The C library says what it was generated for (emmae_id): another bank kind's, another
+    aircraft's or a single-precision build's state layout would be written past, so the binding
+    refuses them, and files that are not an FDI library, before it hands over a buffer."""
+    from emmae.codegen import Registry
+    from emmae.codegen.library import generate_library, library_id
+    from emmae.fdi import FdiError
+    from emmae.models import load_aircraft
+
+    assert library_id(compiled.registry, "emmae") == "paper_uav emmae nfilt=6 nsurf=5 ny=5 nstate=325 nsettings=61"
+    with pytest.raises(FdiError, match=r"generated for 'paper_uav mmae nfilt=16 .* real=double', not for 'paper_uav emmae"):
+        CompiledFdi(compiled, kind="emmae", library=compiled_fdi_library(compiled.registry, kind="mmae"))
+    vtail = compiled_fdi_library(Registry(load_aircraft("vtail_uav")))
+    with pytest.raises(FdiError, match="generated for 'vtail_uav emmae"):
+        CompiledFdi(compiled, library=vtail)
+    src = tmp_path / "float"
+    generate_library(compiled.registry, src, FdiSettings())
+    single = compile_library(src, tmp_path / "libsingle.so", extra_flags=FLOAT_FLAGS)
+    with pytest.raises(FdiError, match="real=float', not for 'paper_uav emmae .* real=double'"):
+        CompiledFdi(compiled, library=single)
+    with pytest.raises(FdiError, match="cannot load the FDI library"):
+        CompiledFdi(compiled, library=tmp_path / "missing.so")
+    (tmp_path / "junk.so").write_bytes(b"not a library")
+    with pytest.raises(FdiError, match="cannot load the FDI library"):
+        CompiledFdi(compiled, library=tmp_path / "junk.so")
+    with pytest.raises(FdiError, match="is not an emmae FDI library .*: no emmae_size"):
+        CompiledFdi(compiled, library=compiled.library_of("emmae_step"))
+
+
 def test_compiled_fdi_library_is_built_once(compiled, tmp_path):
     a = compiled_fdi_library(compiled.registry, tmp_path)
     mtime = a.stat().st_mtime_ns

@@ -1,4 +1,5 @@
 """Closed-loop simulation: trim hold, locked surfaces, sensors, integrators, bad input (Dryden wind: test_wind.py)."""
+import math
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ from emmae.codegen import FunctionSet
 from emmae.fdi import CompiledFdi, EmmaeFdi, FdiSettings
 from emmae.models import SURFACES, trim_straight_level
 from emmae.sim import (
-    Fault, FaultSchedule, FaultScheduleError, Sensors, SensorSettings, SimConfig, Simulation,
+    Fault, FaultSchedule, FaultScheduleError, Guidance, Sensors, SensorSettings, SimConfig, Simulation, Waypoint,
 )
 from emmae.sim.errors import SimulationError
 from emmae.sim.simulation import make_fdi
@@ -95,6 +96,29 @@ def test_bad_fault_schedules():
 def test_bad_fdi_engine_is_rejected():
     with pytest.raises(SimulationError, match="fdi_engine must be one of"):
         SimConfig(fdi_engine="fortran").validate()
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"steady_wind": (5.0,)}, "steady_wind must be three finite numbers"),
+    ({"steady_wind": ()}, "steady_wind must be three finite numbers"),
+    ({"steady_wind": (1.0, 2.0, 3.0, 4.0)}, "steady_wind must be three finite numbers"),
+    ({"steady_wind": (math.nan, 0.0, 0.0)}, "steady_wind must be three finite numbers"),
+    ({"steady_wind": 5.0}, "steady_wind must be three finite numbers"),
+    ({"V0": math.nan}, "V0 must be a positive airspeed"),
+    ({"V0": 0.0}, "V0 must be a positive airspeed"),
+    ({"heading": math.inf}, "heading must be a finite angle"),
+    ({"sensors": SensorSettings(bias_y=(0.1,))}, r"sensors.bias_y must be 5 finite numbers"),
+    ({"sensors": SensorSettings(bias_y=(0.0, 0.0, math.nan, 0.0, 0.0))}, r"sensors.bias_y must be 5 finite"),
+    ({"sensors": SensorSettings(sigma_rates=-1.0)}, r"sensors.sigma_rates must be a finite standard deviation"),
+    ({"sensors": SensorSettings(bias_V=math.inf)}, r"sensors.bias_V must be finite"),
+    ({"guidance": Guidance([Waypoint(0, 0, 100, 30), Waypoint(500, 0, 100, math.nan)])},
+     "waypoint 1 must have a finite position and a positive airspeed"),
+])
+def test_a_config_with_wrong_sizes_or_non_finite_values_is_refused(kw, match):
+    """Both engines read these arrays by position (the compiled one past a short one's end), so
+    a wrong length or a NaN is a typed error before the run, not a broadcast or garbage."""
+    with pytest.raises(SimulationError, match=match):
+        SimConfig(**kw).validate()
 
 
 def test_engines_are_the_two_bindings(compiled, registry):

@@ -511,7 +511,7 @@ static const casadi_int casadi_s10[3] = {35, 1, 1};
 static const casadi_int casadi_s11[3] = {205, 1, 1};
 static const casadi_int casadi_s12[3] = {5, 30, 1};
 static const casadi_int casadi_s13[3] = {54, 1, 1};
-static const casadi_int casadi_s14[3] = {60, 1, 1};
+static const casadi_int casadi_s14[3] = {61, 1, 1};
 static const casadi_int casadi_s15[3] = {325, 1, 1};
 static const casadi_int casadi_s16[3] = {80, 1, 1};
 static const casadi_int casadi_s17[3] = {400, 1, 1};
@@ -56981,7 +56981,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[60])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
 static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -56999,9 +56999,9 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a05=(a03-a04);
   a05=(a02?a05:0);
   a02=(!a02);
-  a06=arg[4]? arg[4][25] : 0;
+  a06=arg[4]? arg[4][26] : 0;
   a07=(a06!=a01);
-  a08=arg[4]? arg[4][24] : 0;
+  a08=arg[4]? arg[4][25] : 0;
   a09=(a08!=a01);
   a07=(a07&&a09);
   a09=(a01<=a00);
@@ -57095,12 +57095,12 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a23=(a23?a26:0);
   a21=(a21+a23);
   if (res[0]!=0) res[0][4]=a21;
-  a23=arg[4]? arg[4][41] : 0;
+  a23=arg[4]? arg[4][42] : 0;
   a26=arg[0]? arg[0][11] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a27=(a01<a07);
   a28=6.2831853071795862e+00;
-  a29=arg[4]? arg[4][40] : 0;
+  a29=arg[4]? arg[4][41] : 0;
   a28=(a28*a29);
   a28=(1./a28);
   a28=(a28+a07);
@@ -57114,7 +57114,7 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a26=(a26+a27);
   a27=(a23<a26);
   a29=arg[0]? arg[0][5] : 0;
-  a30=arg[4]? arg[4][42] : 0;
+  a30=arg[4]? arg[4][43] : 0;
   a31=(a26<a30);
   a31=(!a31);
   a29=(a29&&a31);
@@ -57385,7 +57385,7 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][24]=a37;
   if (res[0]!=0) res[0][25]=a40;
   if (res[0]!=0) res[0][26]=a43;
-  a43=arg[4]? arg[4][29] : 0;
+  a43=arg[4]? arg[4][30] : 0;
   a40=(a43<a05);
   a37=arg[0]? arg[0][27] : 0;
   a37=(a37+a07);
@@ -57482,12 +57482,12 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a55=(a24&&a55);
   a55=(a54||a55);
   if (res[0]!=0) res[0][41]=a55;
-  a56=arg[4]? arg[4][28] : 0;
+  a56=arg[4]? arg[4][29] : 0;
   a57=arg[0]? arg[0][42] : 0;
-  a58=arg[4]? arg[4][30] : 0;
+  a58=arg[4]? arg[4][31] : 0;
   a37=(a58<=a37);
   a57=(a57||a37);
-  a37=arg[4]? arg[4][31] : 0;
+  a37=arg[4]? arg[4][32] : 0;
   a40=(a37<=a40);
   a40=(!a40);
   a57=(a57&&a40);
@@ -57532,7 +57532,7 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
   a58=(a00<a01);
   a43=(a43&&a58);
   a05=(a27<a05);
-  a46=arg[4]? arg[4][26] : 0;
+  a46=arg[4]? arg[4][27] : 0;
   a42=(a07+a46);
   a42=(a42<=a35);
   a05=(a05&&a42);
@@ -58207,7 +58207,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* paper_uav_emmae_init:(settings[60])->(state[325]) */
+/* paper_uav_emmae_init:(settings[61])->(state[325]) */
 static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -58617,7 +58617,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[60])->(Z[35],P[205]) */
+/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[61])->(Z[35],P[205]) */
 static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
@@ -58955,7 +58955,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* paper_uav_emmae_bank_noise:(dt,settings[60])->(Rw[5],qd[6]) */
+/* paper_uav_emmae_bank_noise:(dt,settings[61])->(Rw[5],qd[6]) */
 static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -59060,7 +59060,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[60])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[61])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
 static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -59176,12 +59176,15 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   a015=arg[5]? arg[5][22] : 0;
   a015=(a015<=a004);
   a015=(a002&&a015);
+  a016=arg[5]? arg[5][23] : 0;
+  a016=(a004<=a016);
+  a015=(a015&&a016);
   a016=arg[0]? arg[0][322] : 0;
   a016=(a016!=a000);
   a017=(!a016);
   a017=(a015&&a017);
   a018=(!a017);
-  a019=arg[5]? arg[5][27] : 0;
+  a019=arg[5]? arg[5][28] : 0;
   a020=arg[0]? arg[0][320] : 0;
   a021=(a001-a020);
   a019=(a019*a021);
@@ -59199,7 +59202,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   a029=(a015&&a016);
   a030=(a000<a021);
   a029=(a029&&a030);
-  a030=arg[5]? arg[5][23] : 0;
+  a030=arg[5]? arg[5][24] : 0;
   a030=(a030<a021);
   a031=(a029&&a030);
   a032=(a017||a031);
@@ -59216,9 +59219,9 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   a042=casadi_sq(a041);
   a043=(a040*a042);
   a044=3.3950000000000001e-02;
-  a045=arg[5]? arg[5][25] : 0;
+  a045=arg[5]? arg[5][26] : 0;
   a046=(a045!=a000);
-  a047=arg[5]? arg[5][24] : 0;
+  a047=arg[5]? arg[5][25] : 0;
   a048=(a047!=a000);
   a046=(a046&&a048);
   a048=(a000<=a027);
@@ -63831,7 +63834,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   a512=(a027<a000);
   a516=(a516&&a512);
   a515=(a510<a489);
-  a517=arg[5]? arg[5][26] : 0;
+  a517=arg[5]? arg[5][27] : 0;
   a518=(a497+a517);
   a518=(a518<=a513);
   a515=(a515&&a518);
@@ -68476,11 +68479,11 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][268]=a523;
   if (res[0]!=0) res[0][269]=a533;
   if (res[0]!=0) res[0][270]=a543;
-  a032=arg[5]? arg[5][41] : 0;
+  a032=arg[5]? arg[5][42] : 0;
   a542=arg[0]? arg[0][277] : 0;
   a098=(a000<a162);
   a207=6.2831853071795862e+00;
-  a013=arg[5]? arg[5][40] : 0;
+  a013=arg[5]? arg[5][41] : 0;
   a207=(a207*a013);
   a207=(1./a207);
   a207=(a207+a162);
@@ -68494,7 +68497,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   a542=(a542+a034);
   a034=(a032<a542);
   a098=arg[0]? arg[0][271] : 0;
-  a013=arg[5]? arg[5][42] : 0;
+  a013=arg[5]? arg[5][43] : 0;
   a078=(a542<a013);
   a078=(!a078);
   a098=(a098&&a078);
@@ -68586,7 +68589,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][290]=a524;
   if (res[0]!=0) res[0][291]=a534;
   if (res[0]!=0) res[0][292]=a033;
-  a033=arg[5]? arg[5][29] : 0;
+  a033=arg[5]? arg[5][30] : 0;
   a489=(a033<a489);
   a534=arg[0]? arg[0][293] : 0;
   a534=(a534+a162);
@@ -68642,12 +68645,12 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][305]=a498;
   if (res[0]!=0) res[0][306]=a164;
   if (res[0]!=0) res[0][307]=a547;
-  a547=arg[5]? arg[5][28] : 0;
+  a547=arg[5]? arg[5][29] : 0;
   a550=arg[0]? arg[0][308] : 0;
-  a162=arg[5]? arg[5][30] : 0;
+  a162=arg[5]? arg[5][31] : 0;
   a534=(a162<=a534);
   a550=(a550||a534);
-  a534=arg[5]? arg[5][31] : 0;
+  a534=arg[5]? arg[5][32] : 0;
   a489=(a534<=a489);
   a489=(!a489);
   a550=(a550&&a489);
@@ -69391,11 +69394,11 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_excitation:(state[325],t,settings[60])->(excitation[5]) */
+/* paper_uav_emmae_excitation:(state[325],t,settings[61])->(excitation[5]) */
 static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
-  a00=arg[2]? arg[2][28] : 0;
+  a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][308] : 0;
   a02=1.7453292519943295e-02;
   a03=arg[0]? arg[0][303] : 0;
@@ -69404,13 +69407,13 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][39] : 0;
+  a08=arg[2]? arg[2][40] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
   a06=(!a06);
-  a10=arg[2]? arg[2][32] : 0;
-  a11=arg[2]? arg[2][33] : 0;
+  a10=arg[2]? arg[2][33] : 0;
+  a11=arg[2]? arg[2][34] : 0;
   a12=1.;
   a05=(a12-a05);
   a05=(a11*a05);
@@ -69419,12 +69422,12 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][38] : 0;
+  a05=arg[2]? arg[2][39] : 0;
   a13=(a07<a05);
   a03=(a03&&a13);
   a13=(a03?a05:0);
   a03=(!a03);
-  a14=arg[2]? arg[2][34] : 0;
+  a14=arg[2]? arg[2][35] : 0;
   a03=(a03?a14:0);
   a13=(a13+a03);
   a13=(a06*a13);
@@ -69456,7 +69459,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(!a09);
   a09=(a09?a14:0);
   a15=(a15+a09);
-  a09=arg[2]? arg[2][35] : 0;
+  a09=arg[2]? arg[2][36] : 0;
   a13=(a12+a09);
   a15=(a15*a13);
   a15=(a06*a15);
@@ -69559,9 +69562,9 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a05=cos(a05);
   a08=(a08*a05);
   a01=(a01?a08:0);
-  a08=arg[2]? arg[2][36] : 0;
-  a02=(a02*a08);
   a08=arg[2]? arg[2][37] : 0;
+  a02=(a02*a08);
+  a08=arg[2]? arg[2][38] : 0;
   a06=(a06*a08);
   a06=(a06*a03);
   a06=sin(a06);
@@ -88022,7 +88025,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[60])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
+/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
 static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -88059,13 +88062,13 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=arg[1]? arg[1][15] : 0;
   a18=(a18+a19);
   if (res[0]!=0) res[0][4]=a18;
-  a20=arg[4]? arg[4][41] : 0;
+  a20=arg[4]? arg[4][42] : 0;
   a21=arg[0]? arg[0][11] : 0;
   a22=0.;
   a23=arg[3]? arg[3][0] : 0;
   a24=(a22<a23);
   a25=6.2831853071795862e+00;
-  a26=arg[4]? arg[4][40] : 0;
+  a26=arg[4]? arg[4][41] : 0;
   a25=(a25*a26);
   a25=(1./a25);
   a25=(a25+a23);
@@ -88081,7 +88084,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a21=(a21+a27);
   a27=(a20<a21);
   a28=arg[0]? arg[0][5] : 0;
-  a29=arg[4]? arg[4][42] : 0;
+  a29=arg[4]? arg[4][43] : 0;
   a30=(a21<a29);
   a30=(!a30);
   a28=(a28&&a30);
@@ -88281,7 +88284,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a33=(a33?a39:0);
   a37=(a37+a33);
   if (res[0]!=0) res[0][26]=a37;
-  a33=arg[4]? arg[4][29] : 0;
+  a33=arg[4]? arg[4][30] : 0;
   a39=(a33<a02);
   a38=arg[0]? arg[0][27] : 0;
   a38=(a38+a23);
@@ -88404,12 +88407,12 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
   a18=(a20&&a18);
   a18=(a52||a18);
   if (res[0]!=0) res[0][41]=a18;
-  a31=arg[4]? arg[4][28] : 0;
+  a31=arg[4]? arg[4][29] : 0;
   a37=arg[0]? arg[0][42] : 0;
-  a32=arg[4]? arg[4][30] : 0;
+  a32=arg[4]? arg[4][31] : 0;
   a38=(a32<=a38);
   a37=(a37||a38);
-  a38=arg[4]? arg[4][31] : 0;
+  a38=arg[4]? arg[4][32] : 0;
   a39=(a38<=a39);
   a39=(!a39);
   a37=(a37&&a39);
@@ -88825,7 +88828,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_mmae_init:(settings[60])->(state[575]) */
+/* paper_uav_mmae_init:(settings[61])->(state[575]) */
 static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -89485,7 +89488,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[60])->(Z[80],P[400]) */
+/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[61])->(Z[80],P[400]) */
 static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
@@ -90057,7 +90060,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* paper_uav_mmae_bank_noise:(dt,settings[60])->(Rw[5],qd[16]) */
+/* paper_uav_mmae_bank_noise:(dt,settings[61])->(Rw[5],qd[16]) */
 static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -90172,7 +90175,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[60])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
+/* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[61])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
 static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -90333,12 +90336,15 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0015=arg[5]? arg[5][22] : 0;
   a0015=(a0015<=a0004);
   a0015=(a0002&&a0015);
+  a0016=arg[5]? arg[5][23] : 0;
+  a0016=(a0004<=a0016);
+  a0015=(a0015&&a0016);
   a0016=arg[0]? arg[0][572] : 0;
   a0016=(a0016!=a0000);
   a0017=(!a0016);
   a0017=(a0015&&a0017);
   a0018=(!a0017);
-  a0019=arg[5]? arg[5][27] : 0;
+  a0019=arg[5]? arg[5][28] : 0;
   a0020=arg[0]? arg[0][570] : 0;
   a0021=(a0001-a0020);
   a0019=(a0019*a0021);
@@ -90352,7 +90358,7 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0025=(a0015&&a0016);
   a0026=(a0000<a0021);
   a0025=(a0025&&a0026);
-  a0026=arg[5]? arg[5][23] : 0;
+  a0026=arg[5]? arg[5][24] : 0;
   a0026=(a0026<a0021);
   a0027=(a0025&&a0026);
   a0028=(a0017||a0027);
@@ -110327,11 +110333,11 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][518]=a0434;
   if (res[0]!=0) res[0][519]=a0593;
   if (res[0]!=0) res[0][520]=a0751;
-  a0028=arg[5]? arg[5][41] : 0;
+  a0028=arg[5]? arg[5][42] : 0;
   a0977=arg[0]? arg[0][527] : 0;
   a0073=(a0000<a0801);
   a1267=6.2831853071795862e+00;
-  a0014=arg[5]? arg[5][40] : 0;
+  a0014=arg[5]? arg[5][41] : 0;
   a1267=(a1267*a0014);
   a1267=(1./a1267);
   a1267=(a1267+a0801);
@@ -110345,7 +110351,7 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0977=(a0977+a0030);
   a0030=(a0028<a0977);
   a0073=arg[0]? arg[0][521] : 0;
-  a0014=arg[5]? arg[5][42] : 0;
+  a0014=arg[5]? arg[5][43] : 0;
   a0013=(a0977<a0014);
   a0013=(!a0013);
   a0073=(a0073&&a0013);
@@ -110488,7 +110494,7 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][540]=a0647;
   if (res[0]!=0) res[0][541]=a0007;
   if (res[0]!=0) res[0][542]=a0108;
-  a0108=arg[5]? arg[5][29] : 0;
+  a0108=arg[5]? arg[5][30] : 0;
   a0007=(a0108<a0044);
   a0647=arg[0]? arg[0][543] : 0;
   a0647=(a0647+a0801);
@@ -110585,12 +110591,12 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0012=(a0022&&a0012);
   a0012=(a0977||a0012);
   if (res[0]!=0) res[0][557]=a0012;
-  a0751=arg[5]? arg[5][28] : 0;
+  a0751=arg[5]? arg[5][29] : 0;
   a0801=arg[0]? arg[0][558] : 0;
-  a0028=arg[5]? arg[5][30] : 0;
+  a0028=arg[5]? arg[5][31] : 0;
   a0647=(a0028<=a0647);
   a0801=(a0801||a0647);
-  a0647=arg[5]? arg[5][31] : 0;
+  a0647=arg[5]? arg[5][32] : 0;
   a0007=(a0647<=a0007);
   a0007=(!a0007);
   a0801=(a0801&&a0007);
@@ -111849,11 +111855,11 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_excitation:(state[575],t,settings[60])->(excitation[5]) */
+/* paper_uav_mmae_excitation:(state[575],t,settings[61])->(excitation[5]) */
 static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
-  a00=arg[2]? arg[2][28] : 0;
+  a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][558] : 0;
   a02=1.7453292519943295e-02;
   a03=arg[0]? arg[0][553] : 0;
@@ -111862,13 +111868,13 @@ static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][39] : 0;
+  a08=arg[2]? arg[2][40] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
   a06=(!a06);
-  a10=arg[2]? arg[2][32] : 0;
-  a11=arg[2]? arg[2][33] : 0;
+  a10=arg[2]? arg[2][33] : 0;
+  a11=arg[2]? arg[2][34] : 0;
   a12=1.;
   a05=(a12-a05);
   a05=(a11*a05);
@@ -111877,12 +111883,12 @@ static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][38] : 0;
+  a05=arg[2]? arg[2][39] : 0;
   a13=(a07<a05);
   a03=(a03&&a13);
   a13=(a03?a05:0);
   a03=(!a03);
-  a14=arg[2]? arg[2][34] : 0;
+  a14=arg[2]? arg[2][35] : 0;
   a03=(a03?a14:0);
   a13=(a13+a03);
   a13=(a06*a13);
@@ -111914,7 +111920,7 @@ static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(!a09);
   a09=(a09?a14:0);
   a15=(a15+a09);
-  a09=arg[2]? arg[2][35] : 0;
+  a09=arg[2]? arg[2][36] : 0;
   a13=(a12+a09);
   a15=(a15*a13);
   a15=(a06*a15);
@@ -112017,9 +112023,9 @@ static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* i
   a05=cos(a05);
   a08=(a08*a05);
   a01=(a01?a08:0);
-  a08=arg[2]? arg[2][36] : 0;
-  a02=(a02*a08);
   a08=arg[2]? arg[2][37] : 0;
+  a02=(a02*a08);
+  a08=arg[2]? arg[2][38] : 0;
   a06=(a06*a08);
   a06=(a06*a03);
   a06=sin(a06);

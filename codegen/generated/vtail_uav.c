@@ -414,7 +414,7 @@ static const casadi_int casadi_s13[3] = {169, 1, 1};
 static const casadi_int casadi_s14[3] = {4, 5, 1};
 static const casadi_int casadi_s15[3] = {5, 25, 1};
 static const casadi_int casadi_s16[3] = {44, 1, 1};
-static const casadi_int casadi_s17[3] = {60, 1, 1};
+static const casadi_int casadi_s17[3] = {61, 1, 1};
 static const casadi_int casadi_s18[3] = {269, 1, 1};
 static const casadi_int casadi_s19[3] = {65, 1, 1};
 static const casadi_int casadi_s20[3] = {325, 1, 1};
@@ -42729,7 +42729,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[60])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
 static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -42745,9 +42745,9 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a05=(a03-a04);
   a05=(a02?a05:0);
   a02=(!a02);
-  a06=arg[4]? arg[4][25] : 0;
+  a06=arg[4]? arg[4][26] : 0;
   a07=(a06!=a01);
-  a08=arg[4]? arg[4][24] : 0;
+  a08=arg[4]? arg[4][25] : 0;
   a09=(a08!=a01);
   a07=(a07&&a09);
   a09=(a01<=a00);
@@ -42822,12 +42822,12 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=(a19?a22:0);
   a17=(a17+a19);
   if (res[0]!=0) res[0][3]=a17;
-  a19=arg[4]? arg[4][41] : 0;
+  a19=arg[4]? arg[4][42] : 0;
   a22=arg[0]? arg[0][9] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a23=(a01<a07);
   a24=6.2831853071795862e+00;
-  a25=arg[4]? arg[4][40] : 0;
+  a25=arg[4]? arg[4][41] : 0;
   a24=(a24*a25);
   a24=(1./a24);
   a24=(a24+a07);
@@ -42841,7 +42841,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a22=(a22+a23);
   a23=(a19<a22);
   a25=arg[0]? arg[0][4] : 0;
-  a26=arg[4]? arg[4][42] : 0;
+  a26=arg[4]? arg[4][43] : 0;
   a27=(a22<a26);
   a27=(!a27);
   a25=(a25&&a27);
@@ -43060,7 +43060,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][19]=a30;
   if (res[0]!=0) res[0][20]=a33;
   if (res[0]!=0) res[0][21]=a36;
-  a36=arg[4]? arg[4][29] : 0;
+  a36=arg[4]? arg[4][30] : 0;
   a33=(a36<a05);
   a30=arg[0]? arg[0][22] : 0;
   a30=(a30+a07);
@@ -43138,12 +43138,12 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a45=(a20&&a45);
   a45=(a44||a45);
   if (res[0]!=0) res[0][33]=a45;
-  a46=arg[4]? arg[4][28] : 0;
+  a46=arg[4]? arg[4][29] : 0;
   a47=arg[0]? arg[0][34] : 0;
-  a48=arg[4]? arg[4][30] : 0;
+  a48=arg[4]? arg[4][31] : 0;
   a30=(a48<=a30);
   a47=(a47||a30);
-  a30=arg[4]? arg[4][31] : 0;
+  a30=arg[4]? arg[4][32] : 0;
   a33=(a30<=a33);
   a33=(!a33);
   a47=(a47&&a33);
@@ -43180,7 +43180,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
   a48=(a00<a01);
   a36=(a36&&a48);
   a05=(a22<a05);
-  a38=arg[4]? arg[4][26] : 0;
+  a38=arg[4]? arg[4][27] : 0;
   a26=(a07+a38);
   a26=(a26<=a31);
   a05=(a05&&a26);
@@ -43727,7 +43727,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* vtail_uav_emmae_init:(settings[60])->(state[269]) */
+/* vtail_uav_emmae_init:(settings[61])->(state[269]) */
 static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -44081,7 +44081,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[60])->(Z[29],P[169]) */
+/* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[61])->(Z[29],P[169]) */
 static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
@@ -44376,7 +44376,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_emmae_bank_noise:(dt,settings[60])->(Rw[5],qd[5]) */
+/* vtail_uav_emmae_bank_noise:(dt,settings[61])->(Rw[5],qd[5]) */
 static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -44480,7 +44480,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[60])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[61])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
 static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -44581,12 +44581,15 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   a014=arg[5]? arg[5][22] : 0;
   a014=(a014<=a004);
   a014=(a002&&a014);
+  a015=arg[5]? arg[5][23] : 0;
+  a015=(a004<=a015);
+  a014=(a014&&a015);
   a015=arg[0]? arg[0][266] : 0;
   a015=(a015!=a000);
   a016=(!a015);
   a016=(a014&&a016);
   a017=(!a016);
-  a018=arg[5]? arg[5][27] : 0;
+  a018=arg[5]? arg[5][28] : 0;
   a019=arg[0]? arg[0][264] : 0;
   a020=(a001-a019);
   a018=(a018*a020);
@@ -44604,7 +44607,7 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   a028=(a014&&a015);
   a029=(a000<a020);
   a028=(a028&&a029);
-  a029=arg[5]? arg[5][23] : 0;
+  a029=arg[5]? arg[5][24] : 0;
   a029=(a029<a020);
   a030=(a028&&a029);
   a031=(a016||a030);
@@ -44621,9 +44624,9 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   a041=casadi_sq(a040);
   a042=(a039*a041);
   a043=3.3950000000000001e-02;
-  a044=arg[5]? arg[5][25] : 0;
+  a044=arg[5]? arg[5][26] : 0;
   a045=(a044!=a000);
-  a046=arg[5]? arg[5][24] : 0;
+  a046=arg[5]? arg[5][25] : 0;
   a047=(a046!=a000);
   a045=(a045&&a047);
   a047=(a000<=a026);
@@ -48461,7 +48464,7 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   a074=(a026<a000);
   a434=(a434&&a074);
   a433=(a086<a407);
-  a435=arg[5]? arg[5][26] : 0;
+  a435=arg[5]? arg[5][27] : 0;
   a436=(a415+a435);
   a436=(a436<=a431);
   a433=(a433&&a436);
@@ -52261,11 +52264,11 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][221]=a410;
   if (res[0]!=0) res[0][222]=a441;
   if (res[0]!=0) res[0][223]=a451;
-  a031=arg[5]? arg[5][41] : 0;
+  a031=arg[5]? arg[5][42] : 0;
   a454=arg[0]? arg[0][229] : 0;
   a052=(a000<a411);
   a202=6.2831853071795862e+00;
-  a012=arg[5]? arg[5][40] : 0;
+  a012=arg[5]? arg[5][41] : 0;
   a202=(a202*a012);
   a202=(1./a202);
   a202=(a202+a411);
@@ -52279,7 +52282,7 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   a454=(a454+a033);
   a033=(a031<a454);
   a052=arg[0]? arg[0][224] : 0;
-  a012=arg[5]? arg[5][42] : 0;
+  a012=arg[5]? arg[5][43] : 0;
   a071=(a454<a012);
   a071=(!a071);
   a052=(a052&&a071);
@@ -52354,7 +52357,7 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][239]=a396;
   if (res[0]!=0) res[0][240]=a442;
   if (res[0]!=0) res[0][241]=a032;
-  a032=arg[5]? arg[5][29] : 0;
+  a032=arg[5]? arg[5][30] : 0;
   a407=(a032<a407);
   a442=arg[0]? arg[0][242] : 0;
   a442=(a442+a411);
@@ -52399,12 +52402,12 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][251]=a398;
   if (res[0]!=0) res[0][252]=a433;
   if (res[0]!=0) res[0][253]=a455;
-  a455=arg[5]? arg[5][28] : 0;
+  a455=arg[5]? arg[5][29] : 0;
   a458=arg[0]? arg[0][254] : 0;
-  a411=arg[5]? arg[5][30] : 0;
+  a411=arg[5]? arg[5][31] : 0;
   a442=(a411<=a442);
   a458=(a458||a442);
-  a442=arg[5]? arg[5][31] : 0;
+  a442=arg[5]? arg[5][32] : 0;
   a407=(a442<=a407);
   a407=(!a407);
   a458=(a458&&a407);
@@ -53026,11 +53029,11 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_excitation:(state[269],t,settings[60])->(excitation[4]) */
+/* vtail_uav_emmae_excitation:(state[269],t,settings[61])->(excitation[4]) */
 static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
-  a00=arg[2]? arg[2][28] : 0;
+  a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][254] : 0;
   a02=1.7453292519943295e-02;
   a03=arg[0]? arg[0][250] : 0;
@@ -53039,13 +53042,13 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][39] : 0;
+  a08=arg[2]? arg[2][40] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
   a06=(!a06);
-  a10=arg[2]? arg[2][32] : 0;
-  a11=arg[2]? arg[2][33] : 0;
+  a10=arg[2]? arg[2][33] : 0;
+  a11=arg[2]? arg[2][34] : 0;
   a12=1.;
   a05=(a12-a05);
   a05=(a11*a05);
@@ -53054,12 +53057,12 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][38] : 0;
+  a05=arg[2]? arg[2][39] : 0;
   a13=(a07<a05);
   a03=(a03&&a13);
   a13=(a03?a05:0);
   a03=(!a03);
-  a14=arg[2]? arg[2][34] : 0;
+  a14=arg[2]? arg[2][35] : 0;
   a03=(a03?a14:0);
   a13=(a13+a03);
   a13=(a06*a13);
@@ -53091,7 +53094,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(!a09);
   a09=(a09?a14:0);
   a15=(a15+a09);
-  a09=arg[2]? arg[2][35] : 0;
+  a09=arg[2]? arg[2][36] : 0;
   a13=(a12+a09);
   a15=(a15*a13);
   a15=(a06*a15);
@@ -67788,7 +67791,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[60])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
+/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
 static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -67819,13 +67822,13 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a15=arg[1]? arg[1][12] : 0;
   a14=(a14+a15);
   if (res[0]!=0) res[0][3]=a14;
-  a16=arg[4]? arg[4][41] : 0;
+  a16=arg[4]? arg[4][42] : 0;
   a17=arg[0]? arg[0][9] : 0;
   a18=0.;
   a19=arg[3]? arg[3][0] : 0;
   a20=(a18<a19);
   a21=6.2831853071795862e+00;
-  a22=arg[4]? arg[4][40] : 0;
+  a22=arg[4]? arg[4][41] : 0;
   a21=(a21*a22);
   a21=(1./a21);
   a21=(a21+a19);
@@ -67841,7 +67844,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a17=(a17+a23);
   a23=(a16<a17);
   a24=arg[0]? arg[0][4] : 0;
-  a25=arg[4]? arg[4][42] : 0;
+  a25=arg[4]? arg[4][43] : 0;
   a26=(a17<a25);
   a26=(!a26);
   a24=(a24&&a26);
@@ -68003,7 +68006,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a28=(a28?a33:0);
   a31=(a31+a28);
   if (res[0]!=0) res[0][21]=a31;
-  a28=arg[4]? arg[4][29] : 0;
+  a28=arg[4]? arg[4][30] : 0;
   a33=(a28<a02);
   a32=arg[0]? arg[0][22] : 0;
   a32=(a32+a19);
@@ -68102,12 +68105,12 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
   a14=(a16&&a14);
   a14=(a43||a14);
   if (res[0]!=0) res[0][33]=a14;
-  a26=arg[4]? arg[4][28] : 0;
+  a26=arg[4]? arg[4][29] : 0;
   a31=arg[0]? arg[0][34] : 0;
-  a27=arg[4]? arg[4][30] : 0;
+  a27=arg[4]? arg[4][31] : 0;
   a32=(a27<=a32);
   a31=(a31||a32);
-  a32=arg[4]? arg[4][31] : 0;
+  a32=arg[4]? arg[4][32] : 0;
   a33=(a32<=a33);
   a33=(!a33);
   a31=(a31&&a33);
@@ -68443,7 +68446,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_mmae_init:(settings[60])->(state[469]) */
+/* vtail_uav_mmae_init:(settings[61])->(state[469]) */
 static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -68997,7 +69000,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[60])->(Z[65],P[325]) */
+/* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[61])->(Z[65],P[325]) */
 static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
@@ -69479,7 +69482,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* vtail_uav_mmae_bank_noise:(dt,settings[60])->(Rw[5],qd[13]) */
+/* vtail_uav_mmae_bank_noise:(dt,settings[61])->(Rw[5],qd[13]) */
 static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -69591,7 +69594,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[60])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
+/* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[61])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
 static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -69728,12 +69731,15 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0014=arg[5]? arg[5][22] : 0;
   a0014=(a0014<=a0004);
   a0014=(a0002&&a0014);
+  a0015=arg[5]? arg[5][23] : 0;
+  a0015=(a0004<=a0015);
+  a0014=(a0014&&a0015);
   a0015=arg[0]? arg[0][466] : 0;
   a0015=(a0015!=a0000);
   a0016=(!a0015);
   a0016=(a0014&&a0016);
   a0017=(!a0016);
-  a0018=arg[5]? arg[5][27] : 0;
+  a0018=arg[5]? arg[5][28] : 0;
   a0019=arg[0]? arg[0][464] : 0;
   a0020=(a0001-a0019);
   a0018=(a0018*a0020);
@@ -69747,7 +69753,7 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0024=(a0014&&a0015);
   a0025=(a0000<a0020);
   a0024=(a0024&&a0025);
-  a0025=arg[5]? arg[5][23] : 0;
+  a0025=arg[5]? arg[5][24] : 0;
   a0025=(a0025<a0020);
   a0026=(a0024&&a0025);
   a0027=(a0016||a0026);
@@ -85585,11 +85591,11 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][421]=a0274;
   if (res[0]!=0) res[0][422]=a0433;
   if (res[0]!=0) res[0][423]=a0590;
-  a0027=arg[5]? arg[5][41] : 0;
+  a0027=arg[5]? arg[5][42] : 0;
   a0882=arg[0]? arg[0][429] : 0;
   a0041=(a0000<a0107);
   a0796=6.2831853071795862e+00;
-  a0013=arg[5]? arg[5][40] : 0;
+  a0013=arg[5]? arg[5][41] : 0;
   a0796=(a0796*a0013);
   a0796=(1./a0796);
   a0796=(a0796+a0107);
@@ -85603,7 +85609,7 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0882=(a0882+a0029);
   a0029=(a0027<a0882);
   a0041=arg[0]? arg[0][424] : 0;
-  a0013=arg[5]? arg[5][42] : 0;
+  a0013=arg[5]? arg[5][43] : 0;
   a0012=(a0882<a0013);
   a0012=(!a0012);
   a0041=(a0041&&a0012);
@@ -85719,7 +85725,7 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][439]=a0485;
   if (res[0]!=0) res[0][440]=a0007;
   if (res[0]!=0) res[0][441]=a0642;
-  a0642=arg[5]? arg[5][29] : 0;
+  a0642=arg[5]? arg[5][30] : 0;
   a0007=(a0642<a0044);
   a0485=arg[0]? arg[0][442] : 0;
   a0485=(a0485+a0107);
@@ -85797,12 +85803,12 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0053=(a0021&&a0053);
   a0053=(a0882||a0053);
   if (res[0]!=0) res[0][453]=a0053;
-  a0590=arg[5]? arg[5][28] : 0;
+  a0590=arg[5]? arg[5][29] : 0;
   a0107=arg[0]? arg[0][454] : 0;
-  a0027=arg[5]? arg[5][30] : 0;
+  a0027=arg[5]? arg[5][31] : 0;
   a0485=(a0027<=a0485);
   a0107=(a0107||a0485);
-  a0485=arg[5]? arg[5][31] : 0;
+  a0485=arg[5]? arg[5][32] : 0;
   a0007=(a0485<=a0007);
   a0007=(!a0007);
   a0107=(a0107&&a0007);
@@ -86837,11 +86843,11 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_excitation:(state[469],t,settings[60])->(excitation[4]) */
+/* vtail_uav_mmae_excitation:(state[469],t,settings[61])->(excitation[4]) */
 static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
-  a00=arg[2]? arg[2][28] : 0;
+  a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][454] : 0;
   a02=1.7453292519943295e-02;
   a03=arg[0]? arg[0][450] : 0;
@@ -86850,13 +86856,13 @@ static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][39] : 0;
+  a08=arg[2]? arg[2][40] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
   a06=(!a06);
-  a10=arg[2]? arg[2][32] : 0;
-  a11=arg[2]? arg[2][33] : 0;
+  a10=arg[2]? arg[2][33] : 0;
+  a11=arg[2]? arg[2][34] : 0;
   a12=1.;
   a05=(a12-a05);
   a05=(a11*a05);
@@ -86865,12 +86871,12 @@ static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][38] : 0;
+  a05=arg[2]? arg[2][39] : 0;
   a13=(a07<a05);
   a03=(a03&&a13);
   a13=(a03?a05:0);
   a03=(!a03);
-  a14=arg[2]? arg[2][34] : 0;
+  a14=arg[2]? arg[2][35] : 0;
   a03=(a03?a14:0);
   a13=(a13+a03);
   a13=(a06*a13);
@@ -86902,7 +86908,7 @@ static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(!a09);
   a09=(a09?a14:0);
   a15=(a15+a09);
-  a09=arg[2]? arg[2][35] : 0;
+  a09=arg[2]? arg[2][36] : 0;
   a13=(a12+a09);
   a15=(a15*a13);
   a15=(a06*a15);

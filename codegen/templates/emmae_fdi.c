@@ -7,6 +7,13 @@
 
 unsigned long emmae_size(void) { return (unsigned long)sizeof(emmae_fdi); }
 
+#ifdef EMMAE_FLOAT
+#define EMMAE_REAL_NAME "float"
+#else
+#define EMMAE_REAL_NAME "double"
+#endif
+const char *emmae_id(void) { return EMMAE_ID " real=" EMMAE_REAL_NAME; }
+
 void emmae_default_settings(emmae_settings *s) {
 @SETTINGS_DEFAULTS@
 }

@@ -66,7 +66,7 @@ void emmae_default_settings(emmae_settings *s);
  * gust_meter set in a library generated without the gust states). */
 int emmae_init(emmae_fdi *f, const emmae_settings *s);
 /* Returns 1 if the sample was processed, 0 if skipped (non-finite input,
- * airspeed below V_min, or a bank update that would not be finite; the state
+ * airspeed below V_min or above V_max, or a bank update that would not be finite; the state
  * is kept), or EMMAE_ERR_TIME when t does not increase (state kept).  Both
  * are counted in emmae_skipped. */
 int emmae_step(emmae_fdi *f, emmae_real t, const emmae_real y[EMMAE_NY], emmae_real V, const emmae_real u_prev[EMMAE_NSURF]);
@@ -76,6 +76,9 @@ void emmae_excitation(emmae_fdi *f, emmae_real t, emmae_real out[EMMAE_NSURF]);
 /* Best deflection estimate of surface i [rad] (frozen value for the first fault; NaN before the first commands). */
 emmae_real emmae_estimate(const emmae_fdi *f, int i);
 unsigned long emmae_size(void);
+/* What the library was generated for: "<model> <kind> nfilt=.. nsurf=.. ny=.. nstate=.. nsettings=..
+   real=double|float" (a binding checks it before it uses the library's state layout). */
+const char *emmae_id(void);
 
 /* A whole log in one call: row k holds t[k], y[5k..5k+4], V[k] and the commands
  * u[5k..5k+4] issued at t[k]; row k is processed with row k-1's commands (the first
