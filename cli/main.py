@@ -54,6 +54,10 @@ def _positive_float(text: str) -> float:
     return _number(text, float, lambda v: 0 < v < float("inf"), "positive and finite")
 
 
+def _dpi(text: str) -> float:
+    return _number(text, float, lambda v: 0 < v <= 1200, "positive and at most 1200 (a figure of 30,000 pixels)")
+
+
 def _nonnegative_float(text: str) -> float:
     return _number(text, float, lambda v: 0 <= v < float("inf"), ">= 0 and finite")
 
@@ -264,7 +268,8 @@ def _cmd_replay(args) -> int:
 
 
 def _cmd_table(args) -> int:
-    from emmae.sim.report import comparison_table, envelope_table, plants_comparison, update_block, update_readme
+    from emmae.sim.report import (ENVELOPE_COLUMNS, comparison_table, envelope_table, plants_comparison,
+                                  update_block, update_readme)
 
     if sum([args.plants, args.envelope is not None, args.vtail]) > 1:
         raise UsageError("--plants, --envelope and --vtail: give one of them")
@@ -287,7 +292,7 @@ def _cmd_table(args) -> int:
     if args.envelope is not None:
         from emmae.sim.campaign.summary import read_results
 
-        text = envelope_table(read_results(args.envelope))
+        text = envelope_table(read_results(args.envelope, columns=ENVELOPE_COLUMNS))
         print(text)
         if args.update_readme:
             update_block(args.update_readme, "envelope", text)
@@ -433,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--aircraft", default=None, help="built-in name or TOML file (None: paper_uav, or the scenario's)")
     s.add_argument("--no-figures", action="store_true", help="write no figures")
     s.add_argument("--format", choices=("png", "pdf", "svg"), default="png", help="figure file format")
-    s.add_argument("--dpi", type=_positive_float, default=150, help="figure resolution (at least 150)")
+    s.add_argument("--dpi", type=_dpi, default=150, help="figure resolution (150 to 1200; below 150 is 150)")
     s.add_argument("--log", action="store_true", help="also write log.csv, the flight log emmae replay reads")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     s.add_argument("--fdi-engine", choices=("auto", "c", "python"), default="auto",

@@ -17,7 +17,10 @@ file says which outputs and channels it assumes.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
@@ -293,9 +296,12 @@ def read_ulog(path, logmap: LogMap) -> Series:
         if fh.read(len(ULog.HEADER_BYTES)) != ULog.HEADER_BYTES:
             raise LogFormatError(f"{path}: not a PX4 ULog file (no ULog header)")
     try:
-        ulog = ULog(str(path), message_name_filter_list=sorted({s for s, _ in needed}))
+        with _parser_chatter(path) as said:
+            ulog = ULog(str(path), message_name_filter_list=sorted({s for s, _ in needed}))
     except ULogException as exc:
         raise LogFormatError(f"{path}: not a readable ULog file: {exc}") from None
+    except Exception as exc:  # pyulog's parser on a corrupt file: OSError from a seek, struct or index errors
+        raise LogFormatError(f"{path}: not a readable ULog file ({type(exc).__name__}: {exc}{said.text})") from None
     data = {(d.name, d.multi_id): d.data for d in ulog.data_list}
     out = {}
     for (topic, instance), fields in needed.items():
@@ -314,6 +320,29 @@ def read_ulog(path, logmap: LogMap) -> Series:
 DATAFLASH_HEADER = bytes((0xA3, 0x95))
 
 
+class _Said:
+    text = ""
+
+
+@contextlib.contextmanager
+def _parser_chatter(path):
+    """What a log parser prints (pyulog's "file is most likely corrupt", DFReader's "bad header"
+    for every byte it skips) kept off stdout: on success one warning with its first line, on
+    failure in ``said.text`` for the error message."""
+    buf, said = io.StringIO(), _Said()
+    try:
+        with contextlib.redirect_stdout(buf):
+            yield said
+    except BaseException:
+        lines = buf.getvalue().strip().splitlines()
+        said.text = f"; the reader said {lines[0]!r}" if lines else ""
+        raise
+    lines = buf.getvalue().strip().splitlines()
+    if lines:
+        warnings.warn(f"{path}: the log reader reported {len(lines)} problem(s), the first: {lines[0]} "
+                      "(the file may be corrupt)", RuntimeWarning, stacklevel=3)
+
+
 def read_dataflash(path, logmap: LogMap) -> Series:
     """The map's messages from an ArduPilot DataFlash (``.bin``) file (through ``pymavlink``'s DFReader).
 
@@ -324,7 +353,7 @@ def read_dataflash(path, logmap: LogMap) -> Series:
     Raises
     ------
     LogFormatError
-        The file is not a DataFlash log.
+        The file is not a DataFlash log, or not a readable one.
     LogChannelError
         A message (with its instance) or a field is not in the log, naming it.
     """
@@ -335,6 +364,16 @@ def read_dataflash(path, logmap: LogMap) -> Series:
         if fh.read(2) != DATAFLASH_HEADER:
             raise LogFormatError(f"{path}: not an ArduPilot DataFlash log (no message header)")
     needed = _needed(logmap)
+    try:
+        with _parser_chatter(path) as said:
+            return _dataflash_series(path, logmap, needed, DFReader_binary)
+    except LogFormatError:
+        raise
+    except Exception as exc:  # pymavlink on a corrupt file raises bare exceptions
+        raise LogFormatError(f"{path}: not a readable DataFlash log ({type(exc).__name__}: {exc}{said.text})") from None
+
+
+def _dataflash_series(path: Path, logmap: LogMap, needed, DFReader_binary) -> Series:
     reader = DFReader_binary(str(path), zero_time_base=True)
     try:
         formats = {f.name: f for f in reader.formats.values()}
@@ -372,6 +411,10 @@ def read_dataflash(path, logmap: LogMap) -> Series:
     return out
 
 
+#: Largest table :func:`resample` makes [bytes] (a stray time stamp must not exhaust memory).
+MAX_RESAMPLED_BYTES = 4 * 2**30
+
+
 def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
     """Every input on one time base at ``Ts`` [s]: log rows of the map's surfaces and measurement set (SI, rad).
 
@@ -398,7 +441,8 @@ def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
     Raises
     ------
     LogFormatError
-        The channels have no common time span.
+        The channels have no common time span, or it makes a table of more than
+        :data:`MAX_RESAMPLED_BYTES` at ``Ts``.
     """
     scale = TIME_UNITS[logmap.time_unit]
     sorted_series = {}
@@ -411,10 +455,15 @@ def resample(series: Series, logmap: LogMap, Ts: float) -> np.ndarray:
         raise LogFormatError(f"the map's topics have no common time span (the latest start, {t0 * scale:g} s, "
                              f"is after the earliest end, {t1 * scale:g} s)")
     step = Ts / scale  # whole for Ts in ms and time stamps in us: the grid lands on the log's own stamps
-    n = int(math.floor((t1 - t0) / step + 1e-9)) + 1
-    grid = t0 + np.arange(n) * step
     columns = row_layout(Layout("u", tuple(logmap.surfaces), ("rad",) * len(logmap.surfaces)),
                          logmap.measurement).columns
+    rows_f = (t1 - t0) / step + 1
+    if not (math.isfinite(rows_f) and rows_f * len(columns) * 8 <= MAX_RESAMPLED_BYTES):
+        raise LogFormatError(f"the map's topics span {(t1 - t0) * scale:.6g} s: at Ts = {Ts:g} s that is {rows_f:.3g} "
+                             f"rows, more than {MAX_RESAMPLED_BYTES / 2**30:.0f} GiB (a wrong time_unit, Ts or "
+                             f"time stamp?)")
+    n = int(math.floor((t1 - t0) / step + 1e-9)) + 1
+    grid = t0 + np.arange(n) * step
     rows = np.empty((n, len(columns)))
     rows[:, columns.index("t")] = grid * scale
     for name, (c, factor) in logmap.inputs.items():

@@ -66,7 +66,7 @@ def _missing(path: Path, header, columns) -> LogFormatError:
 
 
 def _read_rows(path: Path, columns) -> np.ndarray:
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:  # a BOM is no part of "t"
         reader = csv.reader(fh)
         try:
             header = [h.strip() for h in next(reader)]
@@ -95,7 +95,7 @@ def _header(path: Path, columns) -> list[str]:
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:  # a BOM is no part of "t"
             header = [h.strip() for h in next(csv.reader(fh))]
     except UnicodeDecodeError:
         raise LogFormatError(f"{path}: not a UTF-8 text (CSV) file") from None

@@ -56,6 +56,9 @@ class FdiEvent:
         return d
 
 
+_REAL = (int, float, np.integer, np.floating)
+
+
 class FdiBinding(BankViews):
     """What :class:`EmmaeFdi` and :class:`emmae.fdi.CompiledFdi` share: the two are
     bindings of the same generated step (``<model>_<kind>_step``) and differ only in
@@ -120,10 +123,13 @@ class FdiBinding(BankViews):
         Raises
         ------
         MeasurementError
-            ``y`` or ``u_prev`` of the wrong size.
+            ``y`` or ``u_prev`` of the wrong size, or ``t`` or ``V`` not a real number (a NaN is one:
+            the sample is skipped).
         TimeOrderError
             ``t`` is not after the last processed sample (the sample is counted in ``skipped``).
         """
+        if not (isinstance(t, _REAL) and isinstance(V, _REAL)) or isinstance(t, bool) or isinstance(V, bool):
+            raise MeasurementError(f"t and V must be real numbers, got {t!r} and {V!r}")
         y = np.asarray(y, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         N, m = len(self.surfaces), len(self.measurement)

@@ -26,6 +26,10 @@ BUILTIN_AIRCRAFT = ("paper_uav", "paper_uav_as_extracted", "vtail_uav")
 #: Number of control surfaces an aircraft may declare.
 MIN_SURFACES, MAX_SURFACES = 2, 12
 
+#: Longest aircraft name: it names the generated functions, files and cached libraries (with the
+#: option suffixes and a hash, within a file system's 255 bytes).
+MAX_NAME = 64
+
 #: A surface name: a letter, then letters and digits (it is part of C identifiers
 #: and of second-fault hypothesis names ``<first>_<second>``, hence no underscore).
 SURFACE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*")
@@ -343,8 +347,9 @@ def aircraft_from_dict(data: Mapping, source: str = "<dict>", digest: str = "") 
     """
     _no_unknown(data, {"name", "description", *_SCHEMA, "surfaces"}, "", source)
     name = data.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
-        raise AircraftFileError("name", f"must be a C identifier, got {name!r}", source)
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) or len(name) > MAX_NAME:
+        raise AircraftFileError("name", f"must be a C identifier of at most {MAX_NAME} characters (it names the "
+                                f"generated functions and files), got {name!r}", source)
     description = data.get("description", "")
     if not isinstance(description, str):
         raise AircraftFileError("description", "expected a string", source)
@@ -381,7 +386,7 @@ def aircraft_from_dict(data: Mapping, source: str = "<dict>", digest: str = "") 
     inertia = np.array(
         [[mass["Ixx"], 0.0, mass["Ixz"]], [0.0, mass["Iyy"], 0.0], [mass["Ixz"], 0.0, mass["Izz"]]]
     )
-    if mass["Ixx"] * mass["Izz"] - mass["Ixz"] ** 2 <= 0:
+    if not abs(mass["Ixz"]) < math.sqrt(mass["Ixx"]) * math.sqrt(mass["Izz"]):  # Ixx Izz > Ixz^2, without overflow
         raise AircraftFileError("mass.Ixz", "inertia matrix is not positive definite", source)
     geo, env = values["geometry"], values["environment"]
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}

@@ -48,6 +48,8 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
     """
     if not np.isfinite(V) or V <= 0:
         raise TrimError(f"airspeed must be positive and finite, got {V!r}")
+    if not np.isfinite(altitude):
+        raise TrimError(f"altitude must be finite, got {altitude!r}")
     model = SixDofModel(ac)
     f = ca.Function("f", [model.s, model.u, model.thrust, model.wind, model.gust], [model.f])
     surfaces = ac.surface_layout
@@ -69,7 +71,10 @@ def trim_straight_level(ac: Aircraft, V: float = 30.0, altitude: float = 100.0) 
         sd = np.asarray(f(s, u, thrust, np.zeros(3), np.zeros(3))).ravel()
         return np.array([sd[iu], sd[iw], sd[iq]])
 
-    sol = least_squares(residual, x0=[0.05, 0.0, 0.3 * ac.thrust_max], xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    try:
+        sol = least_squares(residual, x0=[0.05, 0.0, 0.3 * ac.thrust_max], xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    except ValueError as exc:  # the residuals overflow (an airspeed far outside the aircraft's)
+        raise TrimError(f"no trim at V = {V} m/s: {exc}") from None
     if not sol.success or np.max(np.abs(sol.fun)) > 1e-8:
         raise TrimError(f"no trim at V = {V} m/s: residual {np.max(np.abs(sol.fun)):.3g}")
     s, u, thrust = build(sol.x)

@@ -189,6 +189,11 @@ def _fault_label(row) -> str:
     return f"{row['surface']} {row.get('faults.0.value_deg', float('nan')):+g} deg"
 
 
+#: The columns of the ``control`` campaign's results that :func:`envelope_table` reads.
+ENVELOPE_COLUMNS = ("simulation.speed", "simulation.reconfigure", "surface", "controlled", "bank_max_deg",
+                    "stop_reason", "altitude_loss_m")
+
+
 def envelope_table(df) -> str:
     """Where the aircraft stays controlled through a stuck surface: from the ``control``
     campaign's results, a table per reconfiguration setting, a row per surface, a column per

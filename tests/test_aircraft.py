@@ -63,6 +63,8 @@ def test_user_file_loads(tmp_path):
         ("m = 28.0", "m = nan", "mass.m"),                             # not finite
         ('name = "paper_uav"', 'name = "my uav"', "name"),             # not a C identifier
         ("Ixz = 0.5", "Ixz = 6.0", "mass.Ixz"),                        # inertia not positive definite
+        ("Ixz = 0.5", "Ixz = 1e300", "mass.Ixz"),                      # ... and Ixz^2 would overflow
+        ('name = "paper_uav"', f'name = "{"a" * 65}"', "name"),        # longer than a file name allows
         ("[propulsion]", "[propulsio]", "propulsio"),                   # unknown section
     ],
 )

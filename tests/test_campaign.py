@@ -54,6 +54,7 @@ def spec(tmp_path):
 
 def _write(tmp_path, text):
     (tmp_path / "tiny.toml").write_text(BASE)
+    (tmp_path / "latin1.toml").write_bytes('name = "caf\xe9"\n'.encode("latin-1"))  # not UTF-8
     p = tmp_path / "bad.toml"
     p.write_text(text)
     return p
@@ -306,6 +307,8 @@ def test_dry_run_prints_the_count(spec, capsys):
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[grid]\nsimulation.speed = [25.0]\n', "grid.simulation"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [5, 1]\n', "seeds"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1]\n', "seeds"),
+    ('name = "x"\nbase = "tiny.toml"\nseeds = [0, 9223372036854775807]\n', "seeds"),
+    ('name = "x"\nextends = "latin1.toml"\n', "extends"),
     ('name = "x"\nbase = "nowhere.toml"\nseeds = [1, 2]\n', "base"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\nduration = -3.0\n', "duration"),
     ('name = "x"\nbase = "tiny.toml"\nseeds = [1, 2]\n[[cases]]\n"fdi.supervisr" = true\n', "cases[0].fdi.supervisr"),
@@ -721,3 +724,35 @@ def test_warm_builds_the_functions_a_default_run_flies():
     finally:
         engine._FUNCTIONS.clear()
         engine._FUNCTIONS.update(saved)
+
+
+def test_a_campaign_directory_that_is_not_one_is_a_typed_error(tmp_path, capsys):
+    """Truncated or foreign results tables and campaign.json files: a CampaignError naming the file
+    (they were pyarrow's ArrowInvalid, KeyError 'base', JSONDecodeError, AttributeError), for
+    `campaign summarize`, `--resume` and `table --envelope` alike."""
+    from emmae.sim.campaign.summary import read_meta, read_results, write_summary
+    from emmae.sim.errors import CampaignError
+
+    d = tmp_path / "c"
+    d.mkdir()
+    (d / "results.parquet").write_bytes(b"PAR1 not really")
+    with pytest.raises(CampaignError, match=r"results.parquet: not a readable results table"):
+        read_results(d)
+    assert main(["campaign", "summarize", str(d)]) == 2
+    assert "not a readable results table" in capsys.readouterr().err
+    pd.DataFrame({"x": [1.0]}).to_parquet(d / "results.parquet")
+    with pytest.raises(CampaignError, match="no column run_id, base, error, fault_index"):
+        write_summary(d, with_figures=False)
+    _table().to_parquet(d / "results.parquet")
+    with pytest.raises(CampaignError, match="no column simulation.speed"):
+        read_results(d, columns=("simulation.speed",))
+    assert main(["table", "--envelope", str(d)]) == 2
+    assert "no column simulation.speed" in capsys.readouterr().err
+    for text, match in (("{garbage", "campaign.json: not JSON"), ("[1, 2]", "expected a JSON object, got list")):
+        (d / "campaign.json").write_text(text)
+        with pytest.raises(CampaignError, match=match):
+            read_meta(d)
+        with pytest.raises(CampaignError, match=match):
+            write_summary(d, with_figures=False)
+    (d / "campaign.json").unlink()
+    assert read_meta(d) == {}

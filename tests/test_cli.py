@@ -299,3 +299,10 @@ def test_replay_of_a_log_with_no_valid_sample_fails_cleanly_and_writes_nothing(t
                    + "".join(f"{k * 0.01},0,0,0,0.05,0,3.0,0,0,0,0,0\n" for k in range(100)))
     assert_clean_failure(emmae("replay", log, "--out", tmp_path / "o"), "no valid sample")
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_a_figure_resolution_too_large_to_draw_is_a_usage_error(tmp_path):
+    """--dpi 100000 asked matplotlib for a 10^10-pixel canvas (MemoryError: std::bad_alloc)."""
+    proc = emmae("simulate", "--dpi", "100000", "--out", tmp_path / "o")
+    assert_clean_failure(proc, "must be positive and at most 1200")
+    assert not (tmp_path / "o").exists()

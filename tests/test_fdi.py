@@ -338,6 +338,13 @@ def test_replay_skips_bad_samples_and_names_missing_columns(compiled, tmp_path):
     (tmp_path / "bad.csv").write_text("t,p,q,r,alpha,beta,V,da1,da2,de1,de2\n0,0,0,0,0,0,30,0,0,0,0\n")
     with pytest.raises(LogFormatError, match="missing column.*dr"):
         read_log(tmp_path / "bad.csv")
+    # a byte-order mark (spreadsheets write one) is no part of the first column's name
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "log.csv").read_bytes())
+    np.testing.assert_array_equal(read_log(tmp_path / "bom.csv"), read_log(tmp_path / "log.csv"))
+    from emmae.fdi.replay import read_log_blocks
+
+    blocks = np.vstack(list(read_log_blocks(tmp_path / "bom.csv")))
+    np.testing.assert_array_equal(blocks, read_log(tmp_path / "log.csv"))
 
 
 def test_residuals_covariances_and_likelihood_are_consistent(compiled):
@@ -390,6 +397,9 @@ def test_bad_shapes_raise(compiled):
     fdi = EmmaeFdi(compiled)
     with pytest.raises(MeasurementError, match="y must have 5"):
         fdi.step(0.0, np.zeros(4), 30.0, np.zeros(5))
+    for t, V in (("abc", 30.0), (0.0, "30"), (None, 30.0), (0.0, np.array([30.0, 1.0])), (True, 30.0)):
+        with pytest.raises(MeasurementError, match="t and V must be real numbers"):
+            fdi.step(t, np.zeros(5), V, np.zeros(5))
     fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))
     with pytest.raises(MeasurementError, match="time must increase"):
         fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))

@@ -224,6 +224,9 @@ def test_compiled_fdi_checks_its_input(compiled):
     fdi = CompiledFdi(compiled, FdiSettings())
     with pytest.raises(MeasurementError, match="y must have 5"):
         fdi.step(0.0, np.zeros(4), 30.0, np.zeros(5))
+    for t, V in (("abc", 30.0), (None, 30.0), (0.0, np.array([30.0, 1.0]))):  # were ctypes.ArgumentError
+        with pytest.raises(MeasurementError, match="t and V must be real numbers"):
+            fdi.step(t, np.zeros(5), V, np.zeros(5))
     y = np.array([0.0, 0.0, 0.0, 0.05, 0.0])
     assert fdi.step(0.0, y, 30.0, np.zeros(5))
     assert not fdi.step(0.01, np.r_[np.nan, y[1:]], 30.0, np.zeros(5))   # NaN measurement: skipped

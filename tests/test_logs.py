@@ -15,7 +15,7 @@ import pytest
 
 from emmae.cli.main import main
 from emmae.fdi import FdiSettings, LogChannelError, LogFormatError, LogMapError
-from emmae.fdi.logs import load_map, map_from_dict, read_flight_log
+from emmae.fdi.logs import DATAFLASH_HEADER, load_map, map_from_dict, read_flight_log
 from emmae.fdi.replay import LOG_COLUMNS, check_log, read_log, replay
 from emmae.models import SURFACES
 from emmae.models.units import DEG
@@ -336,6 +336,53 @@ def test_files_of_the_wrong_kind_are_typed_errors(tmp_path):
         write_ulog(tmp_path / "g.ulg", px4_topics(t, rates=np.zeros((len(t), 3)), alpha=np.zeros(len(t)),
                                                  beta=np.zeros(len(t)), V=np.full(len(t), 30.0), V_t=late,
                                                  servos=np.zeros((len(t), 5))))
+        read_flight_log(tmp_path / "g.ulg", "px4")
+
+
+@pytest.mark.parametrize("fmt", ["ulog", "dataflash"])
+def test_corrupt_and_truncated_logs_are_read_or_a_typed_error(tmp_path, fmt, capsys):
+    """Bytes overwritten or the file cut anywhere: the readers' parsers (pyulog, pymavlink) raise
+    bare exceptions (OSError from a seek, Exception "Unsupported format char") and pymavlink prints
+    "bad header" for every byte it skips; the log reader reads the file or raises LogFormatError,
+    and prints nothing."""
+    path = _full_px4(tmp_path / "f.ulg") if fmt == "ulog" else _full_ardupilot(tmp_path / "f.bin")
+    mapname = "px4" if fmt == "ulog" else "ardupilot"
+    good = path.read_bytes()
+    rng = np.random.default_rng(11)
+    outcomes = set()
+    for case in range(40):
+        data = bytearray(good)
+        if case % 2:
+            data = data[:int(rng.integers(2 + len(DATAFLASH_HEADER), len(data)))]
+        else:
+            at = rng.integers(2, len(data), size=int(rng.integers(1, 6)))
+            for i in at:
+                data[i] = int(rng.integers(0, 256))
+        bad = tmp_path / f"bad{case}{path.suffix}"
+        bad.write_bytes(bytes(data))
+        try:
+            rows = read_flight_log(bad, mapname)
+            outcomes.add("read")
+            assert rows.ndim == 2 and rows.shape[1] == len(COL)
+        except LogFormatError:
+            outcomes.add("error")
+    assert outcomes == {"read", "error"}
+    assert capsys.readouterr().out == ""
+
+
+def test_a_time_span_too_long_for_the_period_is_a_typed_error(tmp_path):
+    """A stray time stamp (2^62 us) or a tiny Ts would resample to petabytes: refused before allocating."""
+    path = _full_px4(tmp_path / "f.ulg")
+    with pytest.raises(LogFormatError, match=r"span 1 s: at Ts = 1e-09 s that is 1e\+09 rows, more than 4 GiB"):
+        read_flight_log(path, "px4", Ts=1e-9)
+    t = np.arange(0, 1_000_001, 10_000)
+    n = len(t)
+    stray = t.copy()
+    stray[-1] = 2**62
+    write_ulog(tmp_path / "g.ulg", px4_topics(t, rates=np.full((n, 3), 0.1), rates_t=stray, alpha=np.full(n, 0.05),
+                                             beta=np.zeros(n), V=np.full(n, 30.0), servos=np.zeros((n, len(SURFACES))),
+                                             alpha_t=stray, beta_t=stray, V_t=stray, servos_t=stray))
+    with pytest.raises(LogFormatError, match="more than 4 GiB"):
         read_flight_log(tmp_path / "g.ulg", "px4")
 
 

@@ -43,3 +43,17 @@ def test_default_trims_elevators_near_minus_two_degrees():
 
 def test_trim_command_runs():
     assert main(["trim", "--speed", "25"]) == 0
+
+
+def test_an_airspeed_no_trim_can_reach_is_a_typed_error():
+    """1e300 m/s made the residuals overflow inside scipy's least_squares (a bare ValueError)."""
+    import pytest
+
+    from emmae.models.trim import TrimError
+
+    ac = load_aircraft()
+    for V, match in ((1e300, "no trim at V = 1e\\+300 m/s"), (float("nan"), "positive and finite")):
+        with pytest.raises(TrimError, match=match):
+            trim_straight_level(ac, V)
+    with pytest.raises(TrimError, match="altitude must be finite"):
+        trim_straight_level(ac, 30.0, altitude=float("nan"))

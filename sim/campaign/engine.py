@@ -70,6 +70,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+#: Most runs a campaign may have (seeds times variants; a typo in the seeds must not hang the engine).
+MAX_RUNS = 10_000_000
+
 _TOP = {"name": str, "description": str, "base": str, "seeds": list, "duration": (int, float),
         "grid": dict, "grids": list, "cases": list, "summary_by": list, "extends": str, "axes": dict}
 #: Keys a campaign that ``extends`` another takes from it unless it gives its own.
@@ -216,6 +219,9 @@ def _check_top(data: dict, source: str) -> None:
         raise CampaignFileError("seeds", f"out of order: first {seeds[0]} > last {seeds[1]}", source)
     if seeds[0] < 0:
         raise CampaignFileError("seeds", f"seeds must be >= 0, got {seeds[0]}", source)
+    if seeds[1] - seeds[0] + 1 > MAX_RUNS:
+        raise CampaignFileError("seeds", f"{seeds[1] - seeds[0] + 1:,} seeds, more than a campaign's {MAX_RUNS:,} "
+                                "runs", source)
     if "duration" in data and not (math.isfinite(data["duration"]) and data["duration"] > 0):
         raise CampaignFileError("duration", f"must be positive [s], got {data['duration']}", source)
 
@@ -282,9 +288,11 @@ def _campaign_path(spec: str, here: Path | None, key: str, source: str) -> Path:
 
 def _read_toml(path: Path, key: str, source: str) -> dict:
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise CampaignFileError(key, f"not valid TOML: {exc}", source) from None
+    except UnicodeDecodeError:
+        raise CampaignFileError(key, f"{path}: not a UTF-8 text (TOML) file", source) from None
 
 
 def _moved_base(spec, frm: Path, to: Path | None):
@@ -594,7 +602,11 @@ class ResultsStore:
         import pyarrow.parquet as pq
 
         if self.parquet.exists():
-            table = pq.read_table(self.parquet)
+            try:
+                table = pq.read_table(self.parquet)
+            except Exception as exc:  # ArrowInvalid, OSError on a truncated or foreign file
+                raise CampaignError(f"{self.parquet}: not a readable results table ({type(exc).__name__}: {exc}); "
+                                    "move it away to fly the campaign afresh") from None
             old = table.column_names
             added = [c for c in self.columns if c not in old]
             if not set(old) <= set(self.columns) or not set(added) <= self.axes:
@@ -785,8 +797,11 @@ def run_campaign(camp: Campaign, out, workers: int | None = None, scheduler: str
     ------
     CampaignError
         ``out`` is not usable, holds another campaign's results, or another campaign is writing
-        into it (:func:`out_lock`).
+        into it (:func:`out_lock`), or the campaign has more than :data:`MAX_RUNS` runs.
     """
+    if camp.n_runs > MAX_RUNS:
+        raise CampaignError(f"campaign {camp.name!r} has {camp.n_runs:,} runs, more than {MAX_RUNS:,} "
+                            f"(seeds {camp.seeds[0]}-{camp.seeds[1]}: a typo?)")
     out = prepare_out(out)
     with out_lock(out):
         return _run_campaign(camp, out, workers, scheduler, resume, keep_logs, progress, client, runs_per_task,
@@ -800,10 +815,12 @@ def _run_campaign(camp, out, workers, scheduler, resume, keep_logs, progress, cl
 
     columns = columns_of(camp)
     store = ResultsStore(out, columns, camp.column_types)
+    from .summary import read_meta
+
     meta = out / "campaign.json"
-    if resume and meta.is_file() and json.loads(meta.read_text()).get("name") != camp.name:
-        raise CampaignError(f"--out {out}: holds the results of campaign {json.loads(meta.read_text()).get('name')!r}, "
-                            f"not {camp.name!r}")
+    earlier = read_meta(out).get("name", camp.name) if resume else camp.name
+    if earlier != camp.name:
+        raise CampaignError(f"--out {out}: holds the results of campaign {earlier!r}, not {camp.name!r}")
     if not resume and store.parquet.is_file():
         raise CampaignError(f"--out {out}: already holds results; continue them with --resume or choose another directory")
     meta.write_text(json.dumps(

@@ -311,8 +311,19 @@ def figures(df, out: Path, axes: list[str]) -> list[str]:
     return written
 
 
-def read_results(out):
-    """The results table of a campaign directory as a ``pandas.DataFrame``."""
+#: Columns every campaign's results table has (:func:`read_results` checks them).
+RESULT_COLUMNS = ("run_id", "base", "error", "fault_index")
+
+
+def read_results(out, columns=()):
+    """The results table of a campaign directory as a ``pandas.DataFrame``.
+
+    Raises
+    ------
+    CampaignError
+        No ``results.parquet``, one that cannot be read, or one without the columns every
+        campaign's table has (:data:`RESULT_COLUMNS`) and ``columns``.
+    """
     import pandas as pd
 
     from ..errors import CampaignError
@@ -320,15 +331,43 @@ def read_results(out):
     path = Path(out) / "results.parquet"
     if not path.is_file():
         raise CampaignError(f"{out}: no results.parquet (not a campaign directory?)")
-    return pd.read_parquet(path)
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow's ArrowInvalid, OSError ... on a truncated or foreign file
+        raise CampaignError(f"{path}: not a readable results table ({type(exc).__name__}: {exc})") from None
+    missing = [c for c in (*RESULT_COLUMNS, *columns) if c not in df.columns]
+    if missing:
+        raise CampaignError(f"{path}: not the results of this kind of campaign, no column {', '.join(missing)}")
+    return df
+
+
+def read_meta(out) -> dict:
+    """``campaign.json`` of a campaign directory ({} when there is none).
+
+    Raises
+    ------
+    CampaignError
+        A file that is not a JSON object.
+    """
+    from ..errors import CampaignError
+
+    path = Path(out) / "campaign.json"
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CampaignError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise CampaignError(f"{path}: expected a JSON object, got {type(meta).__name__}")
+    return meta
 
 
 def write_summary(out, with_figures: bool = True) -> dict:
     """Rebuild ``summary.md``, ``summary.json`` and the figures of a campaign directory from its results."""
     out = Path(out)
     df = read_results(out)
-    meta_path = out / "campaign.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    meta = read_meta(out)
     by = tuple(meta["summary_by"]) if meta.get("summary_by") else (_group_by(df) if len(df) else ("surface", "kind"))
     clean = df[df["fault_index"].isna() & df["error"].isna()] if len(df) else df
     clean_by = [a for a in ["base"] + meta.get("axes", []) if a in clean and clean[a].nunique(dropna=False) > 1]
