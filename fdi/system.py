@@ -57,6 +57,7 @@ class FdiEvent:
 
 
 _REAL = (int, float, np.integer, np.floating)
+_FAST_REAL = frozenset((float, np.float64, int))  # the types a flight's samples come in: one set lookup each
 
 
 class FdiBinding(BankViews):
@@ -128,7 +129,8 @@ class FdiBinding(BankViews):
         TimeOrderError
             ``t`` is not after the last processed sample (the sample is counted in ``skipped``).
         """
-        if not (isinstance(t, _REAL) and isinstance(V, _REAL)) or isinstance(t, bool) or isinstance(V, bool):
+        if (type(t) not in _FAST_REAL or type(V) not in _FAST_REAL) and (
+                not (isinstance(t, _REAL) and isinstance(V, _REAL)) or isinstance(t, bool) or isinstance(V, bool)):
             raise MeasurementError(f"t and V must be real numbers, got {t!r} and {V!r}")
         y = np.asarray(y, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
