@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import math
+import numbers
 
 import numpy as np
 import scipy.sparse as sp
@@ -327,8 +328,7 @@ class ControlAllocator:
         self.rate = None if rate is None else _vec(rate, self.n, "rate")
         if self.rate is not None and np.any(self.rate <= 0):
             raise AllocationError("rate limits must be positive")
-        if isinstance(Ts, bool) or not isinstance(Ts, (int, float, np.integer, np.floating)) \
-                or not (Ts > 0 and math.isfinite(Ts)):
+        if isinstance(Ts, bool) or not isinstance(Ts, numbers.Real) or not (Ts > 0 and math.isfinite(Ts)):
             raise AllocationError(f"Ts must be a positive, finite period [s], got {Ts!r}")
         self.Ts = float(Ts)
         self.settings = settings or AllocatorSettings()
@@ -340,7 +340,7 @@ class ControlAllocator:
             self.Wv = _vec(s.Wv, 3, "Wv", nonnegative=True)
         self.Wd = np.ones(self.n) if s.Wd is None else _vec(s.Wd, self.n, "Wd", nonnegative=True)
         self.delta_pref = np.zeros(self.n) if s.delta_pref is None else _vec(s.delta_pref, self.n, "delta_pref")
-        if isinstance(s.eps, bool) or not isinstance(s.eps, (int, float)) or not (s.eps > 0 and math.isfinite(s.eps)):
+        if isinstance(s.eps, bool) or not isinstance(s.eps, numbers.Real) or not (s.eps > 0 and math.isfinite(s.eps)):
             raise AllocationError(f"eps must be positive and finite (it makes the QP strictly convex), got {s.eps!r}")
         if s.failed_command not in FAILED_COMMANDS:
             raise AllocationError(f"failed_command must be one of {', '.join(FAILED_COMMANDS)}, got {s.failed_command!r}")

@@ -58,13 +58,12 @@ def trace(cfg, fs):
     h = r.history
     rows = r.data[:, [h.index[c] for c in h.replay_columns()]]
     fdi = EmmaeFdi(fs, cfg.fdi)
-    lay, n_y, nf = fdi.row, len(fdi.measurement), fdi.n_filters
+    lay = fdi.row
     u_prev = np.zeros(len(fdi.surfaces))
     T, nis, sp, ex, quiet = [], [], [], [], []
     for row in rows:
         if fdi.step(row[lay.t], row[lay.y], row[lay.V], u_prev):
-            R = np.asarray(fdi._R_view).reshape(n_y, nf, order="F")[:, 0]
-            S = np.asarray(fdi._S_view).reshape(n_y, n_y * nf, order="F")[:, :n_y]
+            R, S = fdi.residuals[0], fdi.residual_covariances[0]
             T.append(row[lay.t])
             nis.append(float(R @ np.linalg.solve(S, R)) if np.isfinite(R).all() else 0.0)
             sp.append(fdi.surface_p.copy())
@@ -142,14 +141,22 @@ def main() -> None:
 
     names = list(fs.registry.surfaces)
     leads = {nu: [] for nu in args.drifts}
-    rows = []
+    rows, looks = [], {}
+    g_free = 0.0  # the largest g of the check runs without the reset while the FDI is not quiet
     for label, cfg in check:
         t, nis, sp, ex, q = trace(cfg, fs)
+        g_free = max(g_free, float(cusum(nis[t >= t_after], args.drifts[0], np.ones(int(np.sum(t >= t_after)), bool)).max()))
         for f in cfg.faults.faults:
             i = names.index(f.surface)
             during = (t >= f.start) & (t < f.end)
             k_tr = np.flatnonzero(during & ex[:, i])
             t_tr = t[k_tr[0]] - f.start if k_tr.size else np.inf
+            if k_tr.size:  # the innovations from the fault to the supervisor's start, and before the fault
+                t_s = t[k_tr[0]]
+                around = (t >= t_s - 0.5) & (t < t_s + 0.5)
+                looks[(label, f.surface)] = (float(nis[(t >= f.start) & (t < t_s)].mean()) if t_s > f.start else np.nan,
+                                             float(nis[(t >= f.start - 40) & (t < f.start) & (t >= t_after)].mean()),
+                                             float(sp[around, i].min()), float(sp[around, i].max()))
             for nu in args.drifts:
                 g = cusum(nis[t >= t_after], nu, q[t >= t_after])
                 tt = t[t >= t_after]
@@ -166,11 +173,16 @@ def main() -> None:
         won = ld > 0
         print(f"  drift {nu:g}: CUSUM before the supervisor in {won.sum()} of {n_f}; lead median "
               f"{np.median(ld[won]) if won.any() else 0:.2f} s, largest {ld.max():.2f} s")
+    print(f"  without the reset while a surface is declared or excited, g (drift {args.drifts[0]:g}) reaches "
+          f"{g_free:.3g} on the check runs")
     slow = sorted({(r[0], r[1], r[3]) for r in rows}, key=lambda x: -x[2])[:8]
-    print("slowest supervisor starts (and the CUSUM's alarm after the fault's start, per drift):")
+    print("slowest supervisor starts (the CUSUM's alarm after the fault's start, per drift; NIS mean from the "
+          "fault to the start and over the 40 s before the fault; the surface's p in the second around the start):")
     for label, s, t_tr in slow:
         cu = ", ".join(f"{r[4]:.2f}" for r in rows if r[0] == label and r[1] == s)
-        print(f"  {label} {s}: {t_tr:.2f} s; CUSUM {cu}")
+        look = looks.get((label, s))
+        extra = (f"; NIS {look[0]:.2f} / {look[1]:.2f}; p {look[2]:.3f}-{look[3]:.3f}" if look else "")
+        print(f"  {label} {s}: {t_tr:.2f} s; CUSUM {cu}{extra}")
 
 
 if __name__ == "__main__":

@@ -446,7 +446,7 @@ def structure(s: FdiSettings | None) -> dict:
     """The ``FunctionSet`` / ``Registry`` arguments the settings' structural fields choose
     (:data:`STRUCTURE`: ``measurement``, ``gusts``, ``rates``, ``floats``; the defaults' for None)."""
     s = FdiSettings() if s is None else s
-    return {arg: getattr(s, field) if what is None else bool(getattr(s, field)) for field, arg, what in STRUCTURE}
+    return {arg: getattr(s, name) if what is None else bool(getattr(s, name)) for name, arg, what in STRUCTURE}
 
 
 def check_structure(s: FdiSettings, registry) -> None:
@@ -458,14 +458,14 @@ def check_structure(s: FdiSettings, registry) -> None:
     FdiSettingsError
         Naming the field and the ``FunctionSet`` argument that would match.
     """
-    for (field, arg, what), (_, value) in zip(STRUCTURE, structure(s).items()):
+    for (name, arg, what), (_, value) in zip(STRUCTURE, structure(s).items()):
         have = getattr(registry, arg)
         if value == have:
             continue
         if what is None:
             raise FdiSettingsError(f"the settings' measurement set is {value!r} but the functions are generated "
                                    f"for {have!r}: FunctionSet(..., {arg}={value!r})")
-        raise FdiSettingsError(f"the settings' {field} is {getattr(s, field)} but the functions are generated "
+        raise FdiSettingsError(f"the settings' {name} is {getattr(s, name)} but the functions are generated "
                                f"with{'' if have else 'out'} {what}: FunctionSet(..., {arg}={value})")
 
 

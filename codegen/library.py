@@ -63,11 +63,15 @@ def _ident(name: str) -> str:
 
 def library_id(registry: Registry, kind: str) -> str:
     """What a C library of ``registry``'s ``kind`` bank says it is (``emmae_id()``, without its
-    ``real=`` part): the model, the bank kind and the sizes of the FDI it was generated for, which
-    a binding checks before it hands the library a state buffer (:class:`emmae.fdi.CompiledFdi`)."""
+    ``real=`` part): the model, the bank kind and the sizes of the FDI it was generated for, and
+    ``build``, a digest of the aircraft file's contents, the MMAE levels and the covariance update
+    (what changes the numbers but not the sizes), which a binding checks before it hands the
+    library a state buffer (:class:`emmae.fdi.CompiledFdi`)."""
     b = registry.step_builder(kind)
+    build = hashlib.sha256(repr((registry.aircraft.name, registry.aircraft.digest, registry.mmae_levels,
+                                 registry.covariance_update)).encode()).hexdigest()[:12]
     return (f"{registry.model_name} {kind} nfilt={len(b.sizes)} nsurf={len(registry.surfaces)} "
-            f"ny={len(registry.output)} nstate={len(b.layout)} nsettings={len(b.names)}")
+            f"ny={len(registry.output)} nstate={len(b.layout)} nsettings={len(b.names)} build={build}")
 
 
 def config_header(registry: Registry, kind: str) -> str:

@@ -202,6 +202,14 @@ def ekf_step_expressions(am: AugmentedModel, z, P, y, inputs, Ts, Q, Rv, covaria
     return z_post, P_post, z_pred, r, S, loglik
 
 
+def bank_estimates(zs, p, n_shared: int):
+    """The bank's estimates from its filters' states ``zs`` and probabilities ``p``: the
+    probability-weighted state xhat = sum_k p_k z_k[:5], and the deflection state of each filter
+    that has one (bank order), dhat."""
+    xhat = sum(p[k] * zs[k][:5] for k in range(len(zs)))
+    return xhat, ca.vertcat(*[z[n_shared] for z in zs if z.numel() > n_shared])
+
+
 def bayes_update(logp_prior, loglik, floor):
     """Eq. (23) in the log domain, with the probability floor of Sec. VI.A.
 
@@ -407,7 +415,7 @@ class Registry:
         ns = self.shared_states
         sigma = _sym("gust_rms", self.reduced.g.numel())
         q_gust = self.gust_noise(sigma, Ts, V) if self.gusts else ca.SX(0, 1)
-        zs_post, Ps_post, res, lls, dh, Ss = [], [], [], [], [], []
+        zs_post, Ps_post, res, lls, Ss = [], [], [], [], []
         oz = op = 0
         for k, ((hyp, lam, rates), n) in enumerate(zip(filters, sizes)):
             am = self.augmented(hyp, rates)
@@ -429,15 +437,13 @@ class Registry:
             Ps_post.append(ca.reshape(P_post, n * n, 1))
             res.append(r)
             lls.append(ll)
-            if n > ns:
-                dh.append(z_post[ns])
         loglik = ca.vertcat(*lls)
         p = bayes_update(ca.log(p_prior), loglik, floor)
-        xhat = sum(p[k] * zs_post[k][:5] for k in range(nf))
+        xhat, dh = bank_estimates(zs_post, p, ns)
         outs = [ca.vertcat(*zs_post), ca.vertcat(*Ps_post), p, xhat, ca.horzcat(*res), loglik]
         out_names = ["Z", "P", "p", "xhat", "R", "loglik"]
         if kind == "emmae":
-            outs.append(ca.vertcat(*dh))
+            outs.append(dh)
             out_names.append("dhat")
         outs.append(ca.horzcat(*Ss))
         out_names.append("S")
@@ -449,6 +455,23 @@ class Registry:
         fun = _dense_function(fname, ins, outs, names, out_names)
         doc = (f"one step of the {nf}-filter {kind.upper()} bank and the Bayes test, Eqs. (23)-(24)")
         return Entry(fname, fun, doc, "bank", unit=f"{kind}_bank")
+
+    def _bank_estimates_entry(self, kind: str) -> Entry:
+        """``<model>_<kind>_bank_estimates``: the bank's ``xhat`` (and EMMAE ``dhat``) of given
+        stacked filter states and probabilities (:func:`bank_estimates`, as the bank computes
+        them), for a bank driven alone that keeps its states after a failed update."""
+        sizes = self.bank_sizes(kind)
+        Z, p = _sym("Z", sum(sizes)), _sym("p", len(sizes))
+        offsets = np.cumsum([0] + sizes)
+        xhat, dh = bank_estimates([Z[offsets[k]:offsets[k + 1]] for k in range(len(sizes))], p, self.shared_states)
+        outs, out_names = [xhat], ["xhat"]
+        if kind == "emmae":
+            outs.append(dh)
+            out_names.append("dhat")
+        fname = self.name(kind, "bank_estimates")
+        return Entry(fname, _dense_function(fname, [Z, p], outs, ["Z", "p"], out_names),
+                     f"{kind.upper()} bank estimates xhat and dhat of given filter states and probabilities",
+                     "bank", unit=f"{kind}_bank")
 
     def _model_entries(self) -> list[Entry]:
         red, six = self.reduced, self.sixdof
@@ -507,7 +530,7 @@ class Registry:
             out += self._hypothesis_entries(h, "mmae", with_ekf=True)
         for kind in ("emmae", "mmae"):
             bank = self._bank_entry(kind)
-            out.append(bank)
+            out += [bank, self._bank_estimates_entry(kind)]
             out += self._step_entries(kind, bank.function)
         entries = {e.name: e for e in out}
         if len(entries) != len(out):  # the aircraft file's reserved names keep this from happening

@@ -66,6 +66,7 @@ class FilterBank(BankViews):
     functions : FunctionSet
         Generated functions of the aircraft.
     settings : FdiSettings
+        Its noise intensities, Rv and floor are read at construction: a later change of them needs a new bank.
     kind : {"emmae", "mmae"}
         N+1 EMMAE filters (deflection estimated; 2N + 1 with the registry's float filters) or
         the classical bank with k fixed loss-of-effectiveness levels per surface (Eq. 2).
@@ -111,6 +112,7 @@ class FilterBank(BankViews):
         self._start = functions.fast(f"{kind}_bank_start")
         s = self.settings
         self._noise = functions.fast(f"{kind}_bank_noise")
+        self._estimates = functions.fast(f"{kind}_bank_estimates")
         self._noise.arg("settings")[:] = settings_vector(s)
         self._dt = None
         self._set_period(s.Ts)
@@ -201,7 +203,7 @@ class FilterBank(BankViews):
         else:
             raise MeasurementError(f"inputs must have shape ({len(self.surfaces)},) or {self._U.shape}, got {U.shape}")
         dt = self.settings.Ts if Ts is None else Ts
-        if not dt > 0:  # NaN included
+        if not (isinstance(dt, (float, int, np.floating, np.integer)) and dt > 0):  # NaN included
             raise MeasurementError(f"the period Ts must be positive [s], got {dt!r}")
         self._V[0] = V
         self._set_period(dt)
@@ -215,13 +217,14 @@ class FilterBank(BankViews):
         return True
 
     def _kept_estimates(self) -> None:
-        """``xhat`` and ``dhat`` of the kept states, after an update that was not finite."""
-        nx = len(FILTER_STATE)
-        self._out_xhat[:] = sum(self._p[k] * self._Z[o:o + nx]
-                                for k, o in enumerate(np.cumsum([0] + self.sizes[:-1])))
+        """``xhat`` and ``dhat`` of the kept states, after an update that was not finite
+        (``<model>_<kind>_bank_estimates``, the bank's own rule)."""
+        f = self._estimates
+        f.arg("Z")[:], f.arg("p")[:] = self._Z, self._p
+        f.eval()
+        self._out_xhat[:] = f.res("xhat")
         if self._out_dhat is not None:
-            offsets = np.cumsum([0] + self.sizes[:-1])[1:]
-            self._out_dhat[:] = self._Z[offsets + self._shared]
+            self._out_dhat[:] = f.res("dhat")
 
     def _set_period(self, dt: float) -> None:
         """Prediction period and the process noise it accumulates (``<model>_<kind>_bank_noise``,

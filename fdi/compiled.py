@@ -64,7 +64,8 @@ def _bind(lib) -> None:
         try:
             fn = getattr(lib, name)
         except AttributeError:
-            raise FdiError(f"{lib._name} is not an emmae FDI library (emmae codegen --library): no {name}") from None
+            raise FdiError(f"{lib._name} is not an emmae FDI library of this version (emmae codegen --library "
+                           f"generates one): no {name}") from None
         fn.restype, fn.argtypes = res, args
 
 

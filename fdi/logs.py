@@ -326,12 +326,12 @@ class _Said:
 
 @contextlib.contextmanager
 def _parser_chatter(path):
-    """What a log parser prints (pyulog's "file is most likely corrupt", DFReader's "bad header"
-    for every byte it skips) kept off stdout: on success one warning with its first line, on
-    failure in ``said.text`` for the error message."""
+    """What a log parser prints (pyulog's "file is most likely corrupt" on stdout, DFReader's "bad
+    header" for every byte it skips on stderr) kept off the terminal: on success one warning with
+    its first line, on failure in ``said.text`` for the error message."""
     buf, said = io.StringIO(), _Said()
     try:
-        with contextlib.redirect_stdout(buf):
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
             yield said
     except BaseException:
         lines = buf.getvalue().strip().splitlines()

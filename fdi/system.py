@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numbers
+
 import numpy as np
 
 from emmae.codegen import FunctionSet
@@ -56,8 +58,18 @@ class FdiEvent:
         return d
 
 
-_REAL = (int, float, np.integer, np.floating)
-_FAST_REAL = frozenset((float, np.float64, int))  # the types a flight's samples come in: one set lookup each
+_FAST_REAL = frozenset((float, np.float64))  # the types a flight's samples come in: one set lookup each
+
+
+def _real(x, name: str) -> float:
+    """``x`` as a float: a real number (numpy's too, or a 0-d array of one), not a bool."""
+    if isinstance(x, bool) or not (isinstance(x, numbers.Real) or (
+            isinstance(x, np.ndarray) and x.ndim == 0 and x.dtype.kind in "fiu")):
+        raise MeasurementError(f"{name} must be a real number, got {x!r}")
+    try:
+        return float(x)
+    except OverflowError:
+        raise MeasurementError(f"{name} is beyond the range of a double, got {x!r}") from None
 
 
 class FdiBinding(BankViews):
@@ -125,13 +137,12 @@ class FdiBinding(BankViews):
         ------
         MeasurementError
             ``y`` or ``u_prev`` of the wrong size, or ``t`` or ``V`` not a real number (a NaN is one:
-            the sample is skipped).
+            the sample is skipped; numpy scalars and 0-d arrays are too).
         TimeOrderError
             ``t`` is not after the last processed sample (the sample is counted in ``skipped``).
         """
-        if (type(t) not in _FAST_REAL or type(V) not in _FAST_REAL) and (
-                not (isinstance(t, _REAL) and isinstance(V, _REAL)) or isinstance(t, bool) or isinstance(V, bool)):
-            raise MeasurementError(f"t and V must be real numbers, got {t!r} and {V!r}")
+        if type(t) not in _FAST_REAL or type(V) not in _FAST_REAL:
+            t, V = _real(t, "t"), _real(V, "V")
         y = np.asarray(y, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         N, m = len(self.surfaces), len(self.measurement)

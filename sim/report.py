@@ -190,8 +190,8 @@ def _fault_label(row) -> str:
 
 
 #: The columns of the ``control`` campaign's results that :func:`envelope_table` reads.
-ENVELOPE_COLUMNS = ("simulation.speed", "simulation.reconfigure", "surface", "controlled", "bank_max_deg",
-                    "stop_reason", "altitude_loss_m")
+ENVELOPE_COLUMNS = ("simulation.speed", "simulation.reconfigure", "simulation.turbulence", "surface", "controlled",
+                    "bank_max_deg", "stop_reason", "altitude_loss_m")
 
 
 def envelope_table(df) -> str:

@@ -117,13 +117,14 @@ def test_compiled_equals_casadi(registry, compiled):
 
 def test_library_units_partition_the_registry(registry):
     """Every generated function is in exactly one library unit; the two bank kinds' banks (with
-    their start and noise) and FDI steps are units of their own, apart from the hypotheses' functions and the 6-DOF model."""
+    their estimates, start and noise) and FDI steps are units of their own, apart from the hypotheses' functions and the 6-DOF model."""
     units = registry.library_units
     names = [n for ns in units.values() for n in ns]
     assert sorted(names) == sorted(registry.entries) and len(names) == len(set(names))
     for kind in ("emmae", "mmae"):
         assert units[f"{kind}_fdi"] == [registry.name(kind, q) for q in ("logic", "init", "step", "excitation")]
-        assert units[f"{kind}_bank"] == [registry.name(kind, q) for q in ("bank", "bank_start", "bank_noise")]
+        assert units[f"{kind}_bank"] == [registry.name(kind, q) for q in ("bank", "bank_estimates", "bank_start",
+                                                                           "bank_noise")]
     assert registry.name("sixdof", "rk4") in units["sixdof"] and registry.name("nf", "F") in units["emmae"]
 
 

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from emmae.codegen import FastFunction, bayes_update
+from emmae.codegen import FastFunction, FunctionSet, bayes_update
 from emmae.fdi import EmmaeFdi, FdiSettings, FdiSettingsError, FilterBank, LogFormatError, MeasurementError
 from emmae.fdi.replay import read_log, replay, write_outputs
 from emmae.models import SURFACES, trim_straight_level
@@ -364,11 +364,18 @@ def test_residuals_covariances_and_likelihood_are_consistent(compiled):
         assert bank.loglik[k] == pytest.approx(expected, rel=1e-10)
 
 
-def test_a_bank_keeps_its_estimates_through_a_bad_sample_and_refuses_wrong_shapes(compiled):
+@pytest.mark.parametrize("structure,kind", [({}, "emmae"), ({}, "mmae"), ({"rates": True}, "emmae"),
+                                            ({"floats": True}, "emmae")])
+def test_a_bank_keeps_its_estimates_through_a_bad_sample_and_refuses_wrong_shapes(aircraft, structure, kind):
     """FilterBank.step: an update that is not finite (NaN measurement, NaN airspeed) returns False
     and keeps the states, and xhat and dhat are the kept states' (they were the failed update's
-    NaN); a measurement of the wrong shape or a period that is not positive is a MeasurementError."""
-    bank = FilterBank(compiled, FdiSettings())
+    NaN; ``<model>_<kind>_bank_estimates``, the bank's rule); a measurement of the wrong shape or
+    a period that is not positive is a MeasurementError."""
+    from emmae.codegen import Registry
+
+    fs = FunctionSet(registry=Registry(aircraft, **structure))
+    st = FdiSettings(rate_states="rates" in structure, float_filters="floats" in structure)
+    bank = FilterBank(fs, st, kind=kind)
     y, u = np.array([0.0, 0.0, 0.0, 0.088, 0.0]), np.full(5, 0.01)
     bank.initialize(y, u)
     for _ in range(20):
@@ -398,8 +405,14 @@ def test_bad_shapes_raise(compiled):
     with pytest.raises(MeasurementError, match="y must have 5"):
         fdi.step(0.0, np.zeros(4), 30.0, np.zeros(5))
     for t, V in (("abc", 30.0), (0.0, "30"), (None, 30.0), (0.0, np.array([30.0, 1.0])), (True, 30.0)):
-        with pytest.raises(MeasurementError, match="t and V must be real numbers"):
+        with pytest.raises(MeasurementError, match="must be a real number"):
             fdi.step(t, np.zeros(5), V, np.zeros(5))
+    with pytest.raises(MeasurementError, match="beyond the range of a double"):
+        fdi.step(10 ** 400, np.zeros(5), 30.0, np.zeros(5))
+    # a real number of another type is one: an int, numpy's float32, a 0-d array
+    other = EmmaeFdi(compiled)
+    for k, (t, V) in enumerate(((1, 30), (np.float32(2.0), np.float32(30.0)), (np.array(3.0), np.array(30.0)))):
+        assert other.step(t, np.zeros(5), V, np.zeros(5)), k
     fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))
     with pytest.raises(MeasurementError, match="time must increase"):
         fdi.step(0.0, np.zeros(5), 30.0, np.zeros(5))

@@ -7,7 +7,6 @@ from emmae.models import (
     SURFACES, Hypothesis, HypothesisError, ReducedModel, augment, emmae_hypotheses, load_aircraft,
     loss_of_effectiveness, second_fault, second_fault_hypotheses, single_fault,
 )
-from emmae.models.units import DEG
 
 
 def point(rng, nz=5):

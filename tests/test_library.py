@@ -225,7 +225,7 @@ def test_compiled_fdi_checks_its_input(compiled):
     with pytest.raises(MeasurementError, match="y must have 5"):
         fdi.step(0.0, np.zeros(4), 30.0, np.zeros(5))
     for t, V in (("abc", 30.0), (None, 30.0), (0.0, np.array([30.0, 1.0]))):  # were ctypes.ArgumentError
-        with pytest.raises(MeasurementError, match="t and V must be real numbers"):
+        with pytest.raises(MeasurementError, match="must be a real number"):
             fdi.step(t, np.zeros(5), V, np.zeros(5))
     y = np.array([0.0, 0.0, 0.0, 0.05, 0.0])
     assert fdi.step(0.0, y, 30.0, np.zeros(5))
@@ -249,7 +249,11 @@ def test_compiled_fdi_refuses_a_library_generated_for_another_fdi(compiled, airc
     from emmae.fdi import FdiError
     from emmae.models import load_aircraft
 
-    assert library_id(compiled.registry, "emmae") == "paper_uav emmae nfilt=6 nsurf=5 ny=5 nstate=325 nsettings=61"
+    assert library_id(compiled.registry, "emmae").startswith("paper_uav emmae nfilt=6 nsurf=5 ny=5 nstate=325 "
+                                                              "nsettings=61 build=")
+    # an aircraft file edited but not renamed, or other MMAE levels, change the build
+    assert library_id(Registry(compiled.registry.aircraft, mmae_levels=(0.0, 0.3, 0.6)), "mmae") != library_id(
+        compiled.registry, "mmae")
     with pytest.raises(FdiError, match=r"generated for 'paper_uav mmae nfilt=16 .* real=double', not for 'paper_uav emmae"):
         CompiledFdi(compiled, kind="emmae", library=compiled_fdi_library(compiled.registry, kind="mmae"))
     vtail = compiled_fdi_library(Registry(load_aircraft("vtail_uav")))
@@ -265,7 +269,7 @@ def test_compiled_fdi_refuses_a_library_generated_for_another_fdi(compiled, airc
     (tmp_path / "junk.so").write_bytes(b"not a library")
     with pytest.raises(FdiError, match="cannot load the FDI library"):
         CompiledFdi(compiled, library=tmp_path / "junk.so")
-    with pytest.raises(FdiError, match="is not an emmae FDI library .*: no emmae_size"):
+    with pytest.raises(FdiError, match="is not an emmae FDI library of this version .*: no emmae_size"):
         CompiledFdi(compiled, library=compiled.library_of("emmae_step"))
 
 

@@ -343,8 +343,10 @@ def test_files_of_the_wrong_kind_are_typed_errors(tmp_path):
 def test_corrupt_and_truncated_logs_are_read_or_a_typed_error(tmp_path, fmt, capsys):
     """Bytes overwritten or the file cut anywhere: the readers' parsers (pyulog, pymavlink) raise
     bare exceptions (OSError from a seek, Exception "Unsupported format char") and pymavlink prints
-    "bad header" for every byte it skips; the log reader reads the file or raises LogFormatError,
-    and prints nothing."""
+    "bad header" for every byte it skips (on stderr); the log reader reads the file or raises
+    LogFormatError, prints nothing, and says a read file's problems in one warning."""
+    import warnings
+
     path = _full_px4(tmp_path / "f.ulg") if fmt == "ulog" else _full_ardupilot(tmp_path / "f.bin")
     mapname = "px4" if fmt == "ulog" else "ardupilot"
     good = path.read_bytes()
@@ -361,13 +363,20 @@ def test_corrupt_and_truncated_logs_are_read_or_a_typed_error(tmp_path, fmt, cap
         bad = tmp_path / f"bad{case}{path.suffix}"
         bad.write_bytes(bytes(data))
         try:
-            rows = read_flight_log(bad, mapname)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                rows = read_flight_log(bad, mapname)
             outcomes.add("read")
             assert rows.ndim == 2 and rows.shape[1] == len(COL)
+            said = [w for w in caught if "the log reader reported" in str(w.message)]
+            assert len(said) <= 1
+            if said:
+                outcomes.add("read, with a warning")
         except LogFormatError:
             outcomes.add("error")
-    assert outcomes == {"read", "error"}
-    assert capsys.readouterr().out == ""
+    assert outcomes == {"read", "read, with a warning", "error"}
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
 
 
 def test_a_time_span_too_long_for_the_period_is_a_typed_error(tmp_path):

@@ -177,6 +177,7 @@
  *   paper_uav_mmae_dr_disc: Phi = I + F Ts and G Ts (Sec. IV.C), hypothesis mmae_dr
  *   paper_uav_mmae_dr_ekf: one EKF cycle (Sec. IV.C steps 1-5), hypothesis mmae_dr
  *   paper_uav_emmae_bank: one step of the 6-filter EMMAE bank and the Bayes test, Eqs. (23)-(24)
+ *   paper_uav_emmae_bank_estimates: EMMAE bank estimates xhat and dhat of given filter states and probabilities
  *   paper_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   paper_uav_emmae_init: initial EMMAE FDI state from the settings
  *   paper_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
@@ -184,6 +185,7 @@
  *   paper_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   paper_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   paper_uav_mmae_bank: one step of the 16-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
+ *   paper_uav_mmae_bank_estimates: MMAE bank estimates xhat and dhat of given filter states and probabilities
  *   paper_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   paper_uav_mmae_init: initial MMAE FDI state from the settings
  *   paper_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
@@ -324,6 +326,8 @@ extern "C" {
 #define casadi_f183 CASADI_PREFIX(f183)
 #define casadi_f184 CASADI_PREFIX(f184)
 #define casadi_f185 CASADI_PREFIX(f185)
+#define casadi_f186 CASADI_PREFIX(f186)
+#define casadi_f187 CASADI_PREFIX(f187)
 #define casadi_f19 CASADI_PREFIX(f19)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f20 CASADI_PREFIX(f20)
@@ -56981,8 +56985,195 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+/* paper_uav_emmae_bank_estimates:(Z[35],p[6])->(xhat[5],dhat[5]) */
 static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
+  a0=arg[1]? arg[1][0] : 0;
+  a1=arg[0]? arg[0][0] : 0;
+  a1=(a0*a1);
+  a2=arg[1]? arg[1][1] : 0;
+  a3=arg[0]? arg[0][5] : 0;
+  a3=(a2*a3);
+  a1=(a1+a3);
+  a3=arg[1]? arg[1][2] : 0;
+  a4=arg[0]? arg[0][11] : 0;
+  a4=(a3*a4);
+  a1=(a1+a4);
+  a4=arg[1]? arg[1][3] : 0;
+  a5=arg[0]? arg[0][17] : 0;
+  a5=(a4*a5);
+  a1=(a1+a5);
+  a5=arg[1]? arg[1][4] : 0;
+  a6=arg[0]? arg[0][23] : 0;
+  a6=(a5*a6);
+  a1=(a1+a6);
+  a6=arg[1]? arg[1][5] : 0;
+  a7=arg[0]? arg[0][29] : 0;
+  a7=(a6*a7);
+  a1=(a1+a7);
+  if (res[0]!=0) res[0][0]=a1;
+  a1=arg[0]? arg[0][1] : 0;
+  a1=(a0*a1);
+  a7=arg[0]? arg[0][6] : 0;
+  a7=(a2*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][12] : 0;
+  a7=(a3*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][18] : 0;
+  a7=(a4*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][24] : 0;
+  a7=(a5*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][30] : 0;
+  a7=(a6*a7);
+  a1=(a1+a7);
+  if (res[0]!=0) res[0][1]=a1;
+  a1=arg[0]? arg[0][2] : 0;
+  a1=(a0*a1);
+  a7=arg[0]? arg[0][7] : 0;
+  a7=(a2*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][13] : 0;
+  a7=(a3*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][19] : 0;
+  a7=(a4*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][25] : 0;
+  a7=(a5*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][31] : 0;
+  a7=(a6*a7);
+  a1=(a1+a7);
+  if (res[0]!=0) res[0][2]=a1;
+  a1=arg[0]? arg[0][3] : 0;
+  a1=(a0*a1);
+  a7=arg[0]? arg[0][8] : 0;
+  a7=(a2*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][14] : 0;
+  a7=(a3*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][20] : 0;
+  a7=(a4*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][26] : 0;
+  a7=(a5*a7);
+  a1=(a1+a7);
+  a7=arg[0]? arg[0][32] : 0;
+  a7=(a6*a7);
+  a1=(a1+a7);
+  if (res[0]!=0) res[0][3]=a1;
+  a1=arg[0]? arg[0][4] : 0;
+  a0=(a0*a1);
+  a1=arg[0]? arg[0][9] : 0;
+  a2=(a2*a1);
+  a0=(a0+a2);
+  a2=arg[0]? arg[0][15] : 0;
+  a3=(a3*a2);
+  a0=(a0+a3);
+  a3=arg[0]? arg[0][21] : 0;
+  a4=(a4*a3);
+  a0=(a0+a4);
+  a4=arg[0]? arg[0][27] : 0;
+  a5=(a5*a4);
+  a0=(a0+a5);
+  a5=arg[0]? arg[0][33] : 0;
+  a6=(a6*a5);
+  a0=(a0+a6);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[0]? arg[0][10] : 0;
+  if (res[1]!=0) res[1][0]=a0;
+  a0=arg[0]? arg[0][16] : 0;
+  if (res[1]!=0) res[1][1]=a0;
+  a0=arg[0]? arg[0][22] : 0;
+  if (res[1]!=0) res[1][2]=a0;
+  a0=arg[0]? arg[0][28] : 0;
+  if (res[1]!=0) res[1][3]=a0;
+  a0=arg[0]? arg[0][34] : 0;
+  if (res[1]!=0) res[1][4]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_estimates(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f173(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_estimates_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_estimates_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_estimates_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_emmae_bank_estimates_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_emmae_bank_estimates_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_emmae_bank_estimates_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_uav_emmae_bank_estimates_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_emmae_bank_estimates_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "Z";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_emmae_bank_estimates_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xhat";
+    case 1: return "dhat";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_emmae_bank_estimates_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s10;
+    case 1: return casadi_s6;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_emmae_bank_estimates_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_estimates_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_estimates_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -58119,7 +58310,7 @@ static int casadi_f173(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f173(arg, res, iw, w, mem);
+  return casadi_f174(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_checkout(void) {
@@ -58208,7 +58399,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
 }
 
 /* paper_uav_emmae_init:(settings[61])->(state[325]) */
-static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -58547,7 +58738,7 @@ static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f174(arg, res, iw, w, mem);
+  return casadi_f175(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_checkout(void) {
@@ -58618,7 +58809,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[61])->(Z[35],P[205]) */
-static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -58877,7 +59068,7 @@ static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f175(arg, res, iw, w, mem);
+  return casadi_f176(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_checkout(void) {
@@ -58956,7 +59147,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
 }
 
 /* paper_uav_emmae_bank_noise:(dt,settings[61])->(Rw[5],qd[6]) */
-static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
   a1=arg[0]? arg[0][0] : 0;
@@ -58986,7 +59177,7 @@ static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f176(arg, res, iw, w, mem);
+  return casadi_f177(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_checkout(void) {
@@ -59061,7 +59252,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_work_bytes(casadi_int *sz_ar
 }
 
 /* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[61])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
-static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -69296,7 +69487,7 @@ static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f177(arg, res, iw, w, mem);
+  return casadi_f178(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_checkout(void) {
@@ -69395,7 +69586,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_emmae_excitation:(state[325],t,settings[61])->(excitation[5]) */
-static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][29] : 0;
@@ -69576,7 +69767,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f178(arg, res, iw, w, mem);
+  return casadi_f179(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation_checkout(void) {
@@ -69651,7 +69842,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_excitation_work_bytes(casadi_int *sz_ar
 }
 
 /* paper_uav_mmae_bank:(Z_prev[80],P_prev[400],p_prior[16],y[5],U[5x16],V,Ts,Rw[5],qd[16],Rv[5],floor)->(Z[80],P[400],p[16],xhat[5],R[5x16],loglik[16],S[5x80]) */
-static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -87923,7 +88114,7 @@ static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f179(arg, res, iw, w, mem);
+  return casadi_f180(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_checkout(void) {
@@ -88025,8 +88216,344 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
+/* paper_uav_mmae_bank_estimates:(Z[80],p[16])->(xhat[5]) */
+static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17;
+  a00=arg[1]? arg[1][0] : 0;
+  a01=arg[0]? arg[0][0] : 0;
+  a01=(a00*a01);
+  a02=arg[1]? arg[1][1] : 0;
+  a03=arg[0]? arg[0][5] : 0;
+  a03=(a02*a03);
+  a01=(a01+a03);
+  a03=arg[1]? arg[1][2] : 0;
+  a04=arg[0]? arg[0][10] : 0;
+  a04=(a03*a04);
+  a01=(a01+a04);
+  a04=arg[1]? arg[1][3] : 0;
+  a05=arg[0]? arg[0][15] : 0;
+  a05=(a04*a05);
+  a01=(a01+a05);
+  a05=arg[1]? arg[1][4] : 0;
+  a06=arg[0]? arg[0][20] : 0;
+  a06=(a05*a06);
+  a01=(a01+a06);
+  a06=arg[1]? arg[1][5] : 0;
+  a07=arg[0]? arg[0][25] : 0;
+  a07=(a06*a07);
+  a01=(a01+a07);
+  a07=arg[1]? arg[1][6] : 0;
+  a08=arg[0]? arg[0][30] : 0;
+  a08=(a07*a08);
+  a01=(a01+a08);
+  a08=arg[1]? arg[1][7] : 0;
+  a09=arg[0]? arg[0][35] : 0;
+  a09=(a08*a09);
+  a01=(a01+a09);
+  a09=arg[1]? arg[1][8] : 0;
+  a10=arg[0]? arg[0][40] : 0;
+  a10=(a09*a10);
+  a01=(a01+a10);
+  a10=arg[1]? arg[1][9] : 0;
+  a11=arg[0]? arg[0][45] : 0;
+  a11=(a10*a11);
+  a01=(a01+a11);
+  a11=arg[1]? arg[1][10] : 0;
+  a12=arg[0]? arg[0][50] : 0;
+  a12=(a11*a12);
+  a01=(a01+a12);
+  a12=arg[1]? arg[1][11] : 0;
+  a13=arg[0]? arg[0][55] : 0;
+  a13=(a12*a13);
+  a01=(a01+a13);
+  a13=arg[1]? arg[1][12] : 0;
+  a14=arg[0]? arg[0][60] : 0;
+  a14=(a13*a14);
+  a01=(a01+a14);
+  a14=arg[1]? arg[1][13] : 0;
+  a15=arg[0]? arg[0][65] : 0;
+  a15=(a14*a15);
+  a01=(a01+a15);
+  a15=arg[1]? arg[1][14] : 0;
+  a16=arg[0]? arg[0][70] : 0;
+  a16=(a15*a16);
+  a01=(a01+a16);
+  a16=arg[1]? arg[1][15] : 0;
+  a17=arg[0]? arg[0][75] : 0;
+  a17=(a16*a17);
+  a01=(a01+a17);
+  if (res[0]!=0) res[0][0]=a01;
+  a01=arg[0]? arg[0][1] : 0;
+  a01=(a00*a01);
+  a17=arg[0]? arg[0][6] : 0;
+  a17=(a02*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][11] : 0;
+  a17=(a03*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][16] : 0;
+  a17=(a04*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][21] : 0;
+  a17=(a05*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][26] : 0;
+  a17=(a06*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][31] : 0;
+  a17=(a07*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][36] : 0;
+  a17=(a08*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][41] : 0;
+  a17=(a09*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][46] : 0;
+  a17=(a10*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][51] : 0;
+  a17=(a11*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][56] : 0;
+  a17=(a12*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][61] : 0;
+  a17=(a13*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][66] : 0;
+  a17=(a14*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][71] : 0;
+  a17=(a15*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][76] : 0;
+  a17=(a16*a17);
+  a01=(a01+a17);
+  if (res[0]!=0) res[0][1]=a01;
+  a01=arg[0]? arg[0][2] : 0;
+  a01=(a00*a01);
+  a17=arg[0]? arg[0][7] : 0;
+  a17=(a02*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][12] : 0;
+  a17=(a03*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][17] : 0;
+  a17=(a04*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][22] : 0;
+  a17=(a05*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][27] : 0;
+  a17=(a06*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][32] : 0;
+  a17=(a07*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][37] : 0;
+  a17=(a08*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][42] : 0;
+  a17=(a09*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][47] : 0;
+  a17=(a10*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][52] : 0;
+  a17=(a11*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][57] : 0;
+  a17=(a12*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][62] : 0;
+  a17=(a13*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][67] : 0;
+  a17=(a14*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][72] : 0;
+  a17=(a15*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][77] : 0;
+  a17=(a16*a17);
+  a01=(a01+a17);
+  if (res[0]!=0) res[0][2]=a01;
+  a01=arg[0]? arg[0][3] : 0;
+  a01=(a00*a01);
+  a17=arg[0]? arg[0][8] : 0;
+  a17=(a02*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][13] : 0;
+  a17=(a03*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][18] : 0;
+  a17=(a04*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][23] : 0;
+  a17=(a05*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][28] : 0;
+  a17=(a06*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][33] : 0;
+  a17=(a07*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][38] : 0;
+  a17=(a08*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][43] : 0;
+  a17=(a09*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][48] : 0;
+  a17=(a10*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][53] : 0;
+  a17=(a11*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][58] : 0;
+  a17=(a12*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][63] : 0;
+  a17=(a13*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][68] : 0;
+  a17=(a14*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][73] : 0;
+  a17=(a15*a17);
+  a01=(a01+a17);
+  a17=arg[0]? arg[0][78] : 0;
+  a17=(a16*a17);
+  a01=(a01+a17);
+  if (res[0]!=0) res[0][3]=a01;
+  a01=arg[0]? arg[0][4] : 0;
+  a00=(a00*a01);
+  a01=arg[0]? arg[0][9] : 0;
+  a02=(a02*a01);
+  a00=(a00+a02);
+  a02=arg[0]? arg[0][14] : 0;
+  a03=(a03*a02);
+  a00=(a00+a03);
+  a03=arg[0]? arg[0][19] : 0;
+  a04=(a04*a03);
+  a00=(a00+a04);
+  a04=arg[0]? arg[0][24] : 0;
+  a05=(a05*a04);
+  a00=(a00+a05);
+  a05=arg[0]? arg[0][29] : 0;
+  a06=(a06*a05);
+  a00=(a00+a06);
+  a06=arg[0]? arg[0][34] : 0;
+  a07=(a07*a06);
+  a00=(a00+a07);
+  a07=arg[0]? arg[0][39] : 0;
+  a08=(a08*a07);
+  a00=(a00+a08);
+  a08=arg[0]? arg[0][44] : 0;
+  a09=(a09*a08);
+  a00=(a00+a09);
+  a09=arg[0]? arg[0][49] : 0;
+  a10=(a10*a09);
+  a00=(a00+a10);
+  a10=arg[0]? arg[0][54] : 0;
+  a11=(a11*a10);
+  a00=(a00+a11);
+  a11=arg[0]? arg[0][59] : 0;
+  a12=(a12*a11);
+  a00=(a00+a12);
+  a12=arg[0]? arg[0][64] : 0;
+  a13=(a13*a12);
+  a00=(a00+a13);
+  a13=arg[0]? arg[0][69] : 0;
+  a14=(a14*a13);
+  a00=(a00+a14);
+  a14=arg[0]? arg[0][74] : 0;
+  a15=(a15*a14);
+  a00=(a00+a15);
+  a15=arg[0]? arg[0][79] : 0;
+  a16=(a16*a15);
+  a00=(a00+a16);
+  if (res[0]!=0) res[0][4]=a00;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_estimates(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f181(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_estimates_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_estimates_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_estimates_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void paper_uav_mmae_bank_estimates_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_mmae_bank_estimates_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int paper_uav_mmae_bank_estimates_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real paper_uav_mmae_bank_estimates_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_mmae_bank_estimates_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "Z";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* paper_uav_mmae_bank_estimates_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xhat";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_mmae_bank_estimates_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s16;
+    case 1: return casadi_s18;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* paper_uav_mmae_bank_estimates_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_estimates_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_estimates_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
 /* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
-static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -88740,7 +89267,7 @@ static int casadi_f180(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f180(arg, res, iw, w, mem);
+  return casadi_f182(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_checkout(void) {
@@ -88829,7 +89356,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* paper_uav_mmae_init:(settings[61])->(state[575]) */
-static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -89418,7 +89945,7 @@ static int casadi_f181(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f181(arg, res, iw, w, mem);
+  return casadi_f183(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_checkout(void) {
@@ -89489,7 +90016,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[61])->(Z[80],P[400]) */
-static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -89982,7 +90509,7 @@ static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f182(arg, res, iw, w, mem);
+  return casadi_f184(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_checkout(void) {
@@ -90061,7 +90588,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
 }
 
 /* paper_uav_mmae_bank_noise:(dt,settings[61])->(Rw[5],qd[16]) */
-static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
   a1=arg[0]? arg[0][0] : 0;
@@ -90101,7 +90628,7 @@ static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f183(arg, res, iw, w, mem);
+  return casadi_f185(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_checkout(void) {
@@ -90176,7 +90703,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg
 }
 
 /* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[61])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
-static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f186(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -111757,7 +112284,7 @@ static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f184(arg, res, iw, w, mem);
+  return casadi_f186(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_checkout(void) {
@@ -111856,7 +112383,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* paper_uav_mmae_excitation:(state[575],t,settings[61])->(excitation[5]) */
-static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f187(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][29] : 0;
@@ -112037,7 +112564,7 @@ static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f185(arg, res, iw, w, mem);
+  return casadi_f187(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int paper_uav_mmae_excitation_checkout(void) {

@@ -125,6 +125,7 @@
  *   vtail_uav_mmae_rv2_disc: Phi = I + F Ts and G Ts (Sec. IV.C), hypothesis mmae_rv2
  *   vtail_uav_mmae_rv2_ekf: one EKF cycle (Sec. IV.C steps 1-5), hypothesis mmae_rv2
  *   vtail_uav_emmae_bank: one step of the 5-filter EMMAE bank and the Bayes test, Eqs. (23)-(24)
+ *   vtail_uav_emmae_bank_estimates: EMMAE bank estimates xhat and dhat of given filter states and probabilities
  *   vtail_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_emmae_init: initial EMMAE FDI state from the settings
  *   vtail_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
@@ -132,6 +133,7 @@
  *   vtail_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   vtail_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   vtail_uav_mmae_bank: one step of the 13-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
+ *   vtail_uav_mmae_bank_estimates: MMAE bank estimates xhat and dhat of given filter states and probabilities
  *   vtail_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_mmae_init: initial MMAE FDI state from the settings
  *   vtail_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
@@ -215,6 +217,8 @@ extern "C" {
 #define casadi_f131 CASADI_PREFIX(f131)
 #define casadi_f132 CASADI_PREFIX(f132)
 #define casadi_f133 CASADI_PREFIX(f133)
+#define casadi_f134 CASADI_PREFIX(f134)
+#define casadi_f135 CASADI_PREFIX(f135)
 #define casadi_f14 CASADI_PREFIX(f14)
 #define casadi_f15 CASADI_PREFIX(f15)
 #define casadi_f16 CASADI_PREFIX(f16)
@@ -42729,8 +42733,177 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+/* vtail_uav_emmae_bank_estimates:(Z[29],p[5])->(xhat[5],dhat[4]) */
 static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5, a6;
+  a0=arg[1]? arg[1][0] : 0;
+  a1=arg[0]? arg[0][0] : 0;
+  a1=(a0*a1);
+  a2=arg[1]? arg[1][1] : 0;
+  a3=arg[0]? arg[0][5] : 0;
+  a3=(a2*a3);
+  a1=(a1+a3);
+  a3=arg[1]? arg[1][2] : 0;
+  a4=arg[0]? arg[0][11] : 0;
+  a4=(a3*a4);
+  a1=(a1+a4);
+  a4=arg[1]? arg[1][3] : 0;
+  a5=arg[0]? arg[0][17] : 0;
+  a5=(a4*a5);
+  a1=(a1+a5);
+  a5=arg[1]? arg[1][4] : 0;
+  a6=arg[0]? arg[0][23] : 0;
+  a6=(a5*a6);
+  a1=(a1+a6);
+  if (res[0]!=0) res[0][0]=a1;
+  a1=arg[0]? arg[0][1] : 0;
+  a1=(a0*a1);
+  a6=arg[0]? arg[0][6] : 0;
+  a6=(a2*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][12] : 0;
+  a6=(a3*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][18] : 0;
+  a6=(a4*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][24] : 0;
+  a6=(a5*a6);
+  a1=(a1+a6);
+  if (res[0]!=0) res[0][1]=a1;
+  a1=arg[0]? arg[0][2] : 0;
+  a1=(a0*a1);
+  a6=arg[0]? arg[0][7] : 0;
+  a6=(a2*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][13] : 0;
+  a6=(a3*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][19] : 0;
+  a6=(a4*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][25] : 0;
+  a6=(a5*a6);
+  a1=(a1+a6);
+  if (res[0]!=0) res[0][2]=a1;
+  a1=arg[0]? arg[0][3] : 0;
+  a1=(a0*a1);
+  a6=arg[0]? arg[0][8] : 0;
+  a6=(a2*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][14] : 0;
+  a6=(a3*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][20] : 0;
+  a6=(a4*a6);
+  a1=(a1+a6);
+  a6=arg[0]? arg[0][26] : 0;
+  a6=(a5*a6);
+  a1=(a1+a6);
+  if (res[0]!=0) res[0][3]=a1;
+  a1=arg[0]? arg[0][4] : 0;
+  a0=(a0*a1);
+  a1=arg[0]? arg[0][9] : 0;
+  a2=(a2*a1);
+  a0=(a0+a2);
+  a2=arg[0]? arg[0][15] : 0;
+  a3=(a3*a2);
+  a0=(a0+a3);
+  a3=arg[0]? arg[0][21] : 0;
+  a4=(a4*a3);
+  a0=(a0+a4);
+  a4=arg[0]? arg[0][27] : 0;
+  a5=(a5*a4);
+  a0=(a0+a5);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[0]? arg[0][10] : 0;
+  if (res[1]!=0) res[1][0]=a0;
+  a0=arg[0]? arg[0][16] : 0;
+  if (res[1]!=0) res[1][1]=a0;
+  a0=arg[0]? arg[0][22] : 0;
+  if (res[1]!=0) res[1][2]=a0;
+  a0=arg[0]? arg[0][28] : 0;
+  if (res[1]!=0) res[1][3]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_estimates(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f121(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_estimates_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_emmae_bank_estimates_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_emmae_bank_estimates_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_emmae_bank_estimates_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_emmae_bank_estimates_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_emmae_bank_estimates_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real vtail_uav_emmae_bank_estimates_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_emmae_bank_estimates_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "Z";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_emmae_bank_estimates_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xhat";
+    case 1: return "dhat";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_emmae_bank_estimates_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s12;
+    case 1: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_emmae_bank_estimates_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_estimates_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_estimates_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -43639,7 +43812,7 @@ static int casadi_f121(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f121(arg, res, iw, w, mem);
+  return casadi_f122(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_checkout(void) {
@@ -43728,7 +43901,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
 }
 
 /* vtail_uav_emmae_init:(settings[61])->(state[269]) */
-static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -44011,7 +44184,7 @@ static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f122(arg, res, iw, w, mem);
+  return casadi_f123(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_checkout(void) {
@@ -44082,7 +44255,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[61])->(Z[29],P[169]) */
-static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -44298,7 +44471,7 @@ static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f123(arg, res, iw, w, mem);
+  return casadi_f124(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start_checkout(void) {
@@ -44377,7 +44550,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
 }
 
 /* vtail_uav_emmae_bank_noise:(dt,settings[61])->(Rw[5],qd[5]) */
-static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
   a1=arg[0]? arg[0][0] : 0;
@@ -44406,7 +44579,7 @@ static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f124(arg, res, iw, w, mem);
+  return casadi_f125(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_checkout(void) {
@@ -44481,7 +44654,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_work_bytes(casadi_int *sz_ar
 }
 
 /* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[61])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
-static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -52931,7 +53104,7 @@ static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f125(arg, res, iw, w, mem);
+  return casadi_f126(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_checkout(void) {
@@ -53030,7 +53203,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* vtail_uav_emmae_excitation:(state[269],t,settings[61])->(excitation[4]) */
-static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][29] : 0;
@@ -53171,7 +53344,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f126(arg, res, iw, w, mem);
+  return casadi_f127(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation_checkout(void) {
@@ -53246,7 +53419,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_excitation_work_bytes(casadi_int *sz_ar
 }
 
 /* vtail_uav_mmae_bank:(Z_prev[65],P_prev[325],p_prior[13],y[5],U[4x13],V,Ts,Rw[5],qd[13],Rv[5],floor)->(Z[65],P[325],p[13],xhat[5],R[5x13],loglik[13],S[5x65]) */
-static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -67689,7 +67862,7 @@ static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f127(arg, res, iw, w, mem);
+  return casadi_f128(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_checkout(void) {
@@ -67791,8 +67964,296 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
+/* vtail_uav_mmae_bank_estimates:(Z[65],p[13])->(xhat[5]) */
+static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14;
+  a00=arg[1]? arg[1][0] : 0;
+  a01=arg[0]? arg[0][0] : 0;
+  a01=(a00*a01);
+  a02=arg[1]? arg[1][1] : 0;
+  a03=arg[0]? arg[0][5] : 0;
+  a03=(a02*a03);
+  a01=(a01+a03);
+  a03=arg[1]? arg[1][2] : 0;
+  a04=arg[0]? arg[0][10] : 0;
+  a04=(a03*a04);
+  a01=(a01+a04);
+  a04=arg[1]? arg[1][3] : 0;
+  a05=arg[0]? arg[0][15] : 0;
+  a05=(a04*a05);
+  a01=(a01+a05);
+  a05=arg[1]? arg[1][4] : 0;
+  a06=arg[0]? arg[0][20] : 0;
+  a06=(a05*a06);
+  a01=(a01+a06);
+  a06=arg[1]? arg[1][5] : 0;
+  a07=arg[0]? arg[0][25] : 0;
+  a07=(a06*a07);
+  a01=(a01+a07);
+  a07=arg[1]? arg[1][6] : 0;
+  a08=arg[0]? arg[0][30] : 0;
+  a08=(a07*a08);
+  a01=(a01+a08);
+  a08=arg[1]? arg[1][7] : 0;
+  a09=arg[0]? arg[0][35] : 0;
+  a09=(a08*a09);
+  a01=(a01+a09);
+  a09=arg[1]? arg[1][8] : 0;
+  a10=arg[0]? arg[0][40] : 0;
+  a10=(a09*a10);
+  a01=(a01+a10);
+  a10=arg[1]? arg[1][9] : 0;
+  a11=arg[0]? arg[0][45] : 0;
+  a11=(a10*a11);
+  a01=(a01+a11);
+  a11=arg[1]? arg[1][10] : 0;
+  a12=arg[0]? arg[0][50] : 0;
+  a12=(a11*a12);
+  a01=(a01+a12);
+  a12=arg[1]? arg[1][11] : 0;
+  a13=arg[0]? arg[0][55] : 0;
+  a13=(a12*a13);
+  a01=(a01+a13);
+  a13=arg[1]? arg[1][12] : 0;
+  a14=arg[0]? arg[0][60] : 0;
+  a14=(a13*a14);
+  a01=(a01+a14);
+  if (res[0]!=0) res[0][0]=a01;
+  a01=arg[0]? arg[0][1] : 0;
+  a01=(a00*a01);
+  a14=arg[0]? arg[0][6] : 0;
+  a14=(a02*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][11] : 0;
+  a14=(a03*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][16] : 0;
+  a14=(a04*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][21] : 0;
+  a14=(a05*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][26] : 0;
+  a14=(a06*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][31] : 0;
+  a14=(a07*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][36] : 0;
+  a14=(a08*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][41] : 0;
+  a14=(a09*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][46] : 0;
+  a14=(a10*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][51] : 0;
+  a14=(a11*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][56] : 0;
+  a14=(a12*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][61] : 0;
+  a14=(a13*a14);
+  a01=(a01+a14);
+  if (res[0]!=0) res[0][1]=a01;
+  a01=arg[0]? arg[0][2] : 0;
+  a01=(a00*a01);
+  a14=arg[0]? arg[0][7] : 0;
+  a14=(a02*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][12] : 0;
+  a14=(a03*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][17] : 0;
+  a14=(a04*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][22] : 0;
+  a14=(a05*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][27] : 0;
+  a14=(a06*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][32] : 0;
+  a14=(a07*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][37] : 0;
+  a14=(a08*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][42] : 0;
+  a14=(a09*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][47] : 0;
+  a14=(a10*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][52] : 0;
+  a14=(a11*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][57] : 0;
+  a14=(a12*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][62] : 0;
+  a14=(a13*a14);
+  a01=(a01+a14);
+  if (res[0]!=0) res[0][2]=a01;
+  a01=arg[0]? arg[0][3] : 0;
+  a01=(a00*a01);
+  a14=arg[0]? arg[0][8] : 0;
+  a14=(a02*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][13] : 0;
+  a14=(a03*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][18] : 0;
+  a14=(a04*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][23] : 0;
+  a14=(a05*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][28] : 0;
+  a14=(a06*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][33] : 0;
+  a14=(a07*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][38] : 0;
+  a14=(a08*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][43] : 0;
+  a14=(a09*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][48] : 0;
+  a14=(a10*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][53] : 0;
+  a14=(a11*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][58] : 0;
+  a14=(a12*a14);
+  a01=(a01+a14);
+  a14=arg[0]? arg[0][63] : 0;
+  a14=(a13*a14);
+  a01=(a01+a14);
+  if (res[0]!=0) res[0][3]=a01;
+  a01=arg[0]? arg[0][4] : 0;
+  a00=(a00*a01);
+  a01=arg[0]? arg[0][9] : 0;
+  a02=(a02*a01);
+  a00=(a00+a02);
+  a02=arg[0]? arg[0][14] : 0;
+  a03=(a03*a02);
+  a00=(a00+a03);
+  a03=arg[0]? arg[0][19] : 0;
+  a04=(a04*a03);
+  a00=(a00+a04);
+  a04=arg[0]? arg[0][24] : 0;
+  a05=(a05*a04);
+  a00=(a00+a05);
+  a05=arg[0]? arg[0][29] : 0;
+  a06=(a06*a05);
+  a00=(a00+a06);
+  a06=arg[0]? arg[0][34] : 0;
+  a07=(a07*a06);
+  a00=(a00+a07);
+  a07=arg[0]? arg[0][39] : 0;
+  a08=(a08*a07);
+  a00=(a00+a08);
+  a08=arg[0]? arg[0][44] : 0;
+  a09=(a09*a08);
+  a00=(a00+a09);
+  a09=arg[0]? arg[0][49] : 0;
+  a10=(a10*a09);
+  a00=(a00+a10);
+  a10=arg[0]? arg[0][54] : 0;
+  a11=(a11*a10);
+  a00=(a00+a11);
+  a11=arg[0]? arg[0][59] : 0;
+  a12=(a12*a11);
+  a00=(a00+a12);
+  a12=arg[0]? arg[0][64] : 0;
+  a13=(a13*a12);
+  a00=(a00+a13);
+  if (res[0]!=0) res[0][4]=a00;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_estimates(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f129(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_estimates_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_mmae_bank_estimates_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_mmae_bank_estimates_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void vtail_uav_mmae_bank_estimates_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_mmae_bank_estimates_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int vtail_uav_mmae_bank_estimates_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real vtail_uav_mmae_bank_estimates_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_mmae_bank_estimates_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "Z";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* vtail_uav_mmae_bank_estimates_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xhat";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_mmae_bank_estimates_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s19;
+    case 1: return casadi_s21;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* vtail_uav_mmae_bank_estimates_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_estimates_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_estimates_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
 /* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
-static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -68358,7 +68819,7 @@ static int casadi_f128(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f128(arg, res, iw, w, mem);
+  return casadi_f130(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_checkout(void) {
@@ -68447,7 +68908,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* vtail_uav_mmae_init:(settings[61])->(state[469]) */
-static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -68930,7 +69391,7 @@ static int casadi_f129(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f129(arg, res, iw, w, mem);
+  return casadi_f131(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_checkout(void) {
@@ -69001,7 +69462,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[61])->(Z[65],P[325]) */
-static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -69404,7 +69865,7 @@ static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f130(arg, res, iw, w, mem);
+  return casadi_f132(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_checkout(void) {
@@ -69483,7 +69944,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
 }
 
 /* vtail_uav_mmae_bank_noise:(dt,settings[61])->(Rw[5],qd[13]) */
-static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
   a1=arg[0]? arg[0][0] : 0;
@@ -69520,7 +69981,7 @@ static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f131(arg, res, iw, w, mem);
+  return casadi_f133(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_checkout(void) {
@@ -69595,7 +70056,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg
 }
 
 /* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[61])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
-static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f134(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
   casadi_real a0024, a0025, a0026, a0027, a0028, a0029, a0030, a0031, a0032, a0033, a0034, a0035;
@@ -86745,7 +87206,7 @@ static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f132(arg, res, iw, w, mem);
+  return casadi_f134(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_checkout(void) {
@@ -86844,7 +87305,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
 }
 
 /* vtail_uav_mmae_excitation:(state[469],t,settings[61])->(excitation[4]) */
-static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f135(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[2]? arg[2][29] : 0;
@@ -86985,7 +87446,7 @@ static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* i
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_excitation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f133(arg, res, iw, w, mem);
+  return casadi_f135(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int vtail_uav_mmae_excitation_checkout(void) {

@@ -125,6 +125,7 @@
  *   vtail_uav_mmae_rv2_disc: Phi = I + F Ts and G Ts (Sec. IV.C), hypothesis mmae_rv2
  *   vtail_uav_mmae_rv2_ekf: one EKF cycle (Sec. IV.C steps 1-5), hypothesis mmae_rv2
  *   vtail_uav_emmae_bank: one step of the 5-filter EMMAE bank and the Bayes test, Eqs. (23)-(24)
+ *   vtail_uav_emmae_bank_estimates: EMMAE bank estimates xhat and dhat of given filter states and probabilities
  *   vtail_uav_emmae_logic: EMMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_emmae_init: initial EMMAE FDI state from the settings
  *   vtail_uav_emmae_bank_start: EMMAE bank states and covariances started from a measurement and the commands
@@ -132,6 +133,7 @@
  *   vtail_uav_emmae_step: one EMMAE FDI step: input checks, bank, Bayes test and logic
  *   vtail_uav_emmae_excitation: EMMAE supervisor excitation at time t (Sec. VII.A)
  *   vtail_uav_mmae_bank: one step of the 13-filter MMAE bank and the Bayes test, Eqs. (23)-(24)
+ *   vtail_uav_mmae_bank_estimates: MMAE bank estimates xhat and dhat of given filter states and probabilities
  *   vtail_uav_mmae_logic: MMAE logic: declaration, supervisor, second stage, second fault (Secs. VI.A, VII.A, IX, X)
  *   vtail_uav_mmae_init: initial MMAE FDI state from the settings
  *   vtail_uav_mmae_bank_start: MMAE bank states and covariances started from a measurement and the commands
@@ -2336,6 +2338,24 @@ int vtail_uav_emmae_bank_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define vtail_uav_emmae_bank_SZ_RES 8
 #define vtail_uav_emmae_bank_SZ_IW 0
 #define vtail_uav_emmae_bank_SZ_W 0
+int vtail_uav_emmae_bank_estimates(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int vtail_uav_emmae_bank_estimates_checkout(void);
+void vtail_uav_emmae_bank_estimates_release(int mem);
+void vtail_uav_emmae_bank_estimates_incref(void);
+void vtail_uav_emmae_bank_estimates_decref(void);
+casadi_int vtail_uav_emmae_bank_estimates_n_in(void);
+casadi_int vtail_uav_emmae_bank_estimates_n_out(void);
+casadi_real vtail_uav_emmae_bank_estimates_default_in(casadi_int i);
+const char* vtail_uav_emmae_bank_estimates_name_in(casadi_int i);
+const char* vtail_uav_emmae_bank_estimates_name_out(casadi_int i);
+const casadi_int* vtail_uav_emmae_bank_estimates_sparsity_in(casadi_int i);
+const casadi_int* vtail_uav_emmae_bank_estimates_sparsity_out(casadi_int i);
+int vtail_uav_emmae_bank_estimates_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int vtail_uav_emmae_bank_estimates_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define vtail_uav_emmae_bank_estimates_SZ_ARG 2
+#define vtail_uav_emmae_bank_estimates_SZ_RES 2
+#define vtail_uav_emmae_bank_estimates_SZ_IW 0
+#define vtail_uav_emmae_bank_estimates_SZ_W 0
 int vtail_uav_emmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int vtail_uav_emmae_logic_checkout(void);
 void vtail_uav_emmae_logic_release(int mem);
@@ -2462,6 +2482,24 @@ int vtail_uav_mmae_bank_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casad
 #define vtail_uav_mmae_bank_SZ_RES 7
 #define vtail_uav_mmae_bank_SZ_IW 0
 #define vtail_uav_mmae_bank_SZ_W 0
+int vtail_uav_mmae_bank_estimates(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int vtail_uav_mmae_bank_estimates_checkout(void);
+void vtail_uav_mmae_bank_estimates_release(int mem);
+void vtail_uav_mmae_bank_estimates_incref(void);
+void vtail_uav_mmae_bank_estimates_decref(void);
+casadi_int vtail_uav_mmae_bank_estimates_n_in(void);
+casadi_int vtail_uav_mmae_bank_estimates_n_out(void);
+casadi_real vtail_uav_mmae_bank_estimates_default_in(casadi_int i);
+const char* vtail_uav_mmae_bank_estimates_name_in(casadi_int i);
+const char* vtail_uav_mmae_bank_estimates_name_out(casadi_int i);
+const casadi_int* vtail_uav_mmae_bank_estimates_sparsity_in(casadi_int i);
+const casadi_int* vtail_uav_mmae_bank_estimates_sparsity_out(casadi_int i);
+int vtail_uav_mmae_bank_estimates_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int vtail_uav_mmae_bank_estimates_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define vtail_uav_mmae_bank_estimates_SZ_ARG 2
+#define vtail_uav_mmae_bank_estimates_SZ_RES 1
+#define vtail_uav_mmae_bank_estimates_SZ_IW 0
+#define vtail_uav_mmae_bank_estimates_SZ_W 0
 int vtail_uav_mmae_logic(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int vtail_uav_mmae_logic_checkout(void);
 void vtail_uav_mmae_logic_release(int mem);
