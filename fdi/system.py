@@ -247,6 +247,10 @@ class FdiBinding(BankViews):
 
     def estimate(self, i: int) -> float:
         """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
+        N = len(self.surfaces)
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
+            raise IndexError(f"surface index must be a whole number 0 to {N - 1} ({', '.join(self.surfaces.names)}), "
+                             f"got {i!r}")
         return float(self._v_estimate[i])
 
     def apply_to(self, allocator) -> None:

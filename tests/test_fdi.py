@@ -388,10 +388,15 @@ def test_a_bank_keeps_its_estimates_through_a_bad_sample_and_refuses_wrong_shape
     for y_bad in (np.zeros(4), 0.1):
         with pytest.raises(MeasurementError, match=r"y must have shape \(5,\)"):
             bank.step(y_bad, u, 30.0)
-    for Ts in (0.0, -0.01, np.nan):
+    for Ts in (0.0, -0.01, np.nan, "0.01"):
         with pytest.raises(MeasurementError, match="the period Ts must be positive"):
             bank.step(y, u, 30.0, Ts=Ts)
     assert bank.step(y, u, 30.0)
+    for k in (bank.n_filters, -1, 1.0):
+        with pytest.raises(IndexError, match=f"filter index must be a whole number 0 to {bank.n_filters - 1} \\(nf, "):
+            bank.covariance(k)
+        with pytest.raises(IndexError, match="filter index must be a whole number"):
+            bank.filter_state(k)
 
 
 def test_floor_too_large_for_the_bank_is_rejected(compiled):
@@ -409,6 +414,8 @@ def test_bad_shapes_raise(compiled):
             fdi.step(t, np.zeros(5), V, np.zeros(5))
     with pytest.raises(MeasurementError, match="beyond the range of a double"):
         fdi.step(10 ** 400, np.zeros(5), 30.0, np.zeros(5))
+    with pytest.raises(IndexError, match=r"surface index must be a whole number 0 to 4 \(da1, da2, de1, de2, dr\)"):
+        fdi.estimate(5)
     # a real number of another type is one: an int, numpy's float32, a 0-d array
     other = EmmaeFdi(compiled)
     for k, (t, V) in enumerate(((1, 30), (np.float32(2.0), np.float32(30.0)), (np.array(3.0), np.array(30.0)))):
