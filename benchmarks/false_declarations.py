@@ -61,13 +61,15 @@ def main(argv=None) -> int:
         nl, tl, _ = false_runs(loss)
         per_seed = [false_runs(g[g["seed"] == s])[0] for s in seeds]
         runs = g.drop_duplicates(["seed", "run_id"])
-        st = statistics(modelled.assign(configuration=1), by=("configuration",))[0]
         floats = modelled[modelled["kind"].str.startswith("float")]
         print(", ".join(f"{a} = {v}" for a, v in zip(args.axes, config)) + f": seeds {seeds}, {len(runs)} runs")
         print(f"  runs declaring a surface that did not fail: {n} ({t:.0f} s in all; the worst run {worst:.1f} s); "
               f"more than 5 s: {int((runs['false_alarm_time'] > 5).sum())}; per seed {per_seed}")
         print(f"  of them locks, floats, hardovers: {nm} ({tm:.0f} s; worst {wm:.1f} s); losses of effectiveness: "
               f"{nl} ({tl:.0f} s)")
+        if not len(modelled):  # a campaign of losses of effectiveness only
+            continue
+        st = statistics(modelled.assign(configuration=1), by=("configuration",))[0]
         print(f"  locks, floats, hardovers declared within 3 s: {100 * modelled['declared'].le(3).mean():.1f} %; "
               f"floats never declared {int((~np.isfinite(floats['declared'])).sum())} of {len(floats)}; "
               f"isolated within 3 s {100 * st['isolated_within_3s']:.1f} %; removal median / p90 "

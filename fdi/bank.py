@@ -23,6 +23,13 @@ from .settings import FdiSettings
 
 
 
+def checked_index(k, names, what: str) -> int:
+    """``k`` as an index into ``names`` (an :class:`IndexError` naming them if it is none)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < len(names):
+        raise IndexError(f"{what} index must be a whole number 0 to {len(names) - 1} ({', '.join(names)}), got {k!r}")
+    return int(k)
+
+
 class BankViews:
     """Per-filter views of a bank's arrays, shared by :class:`FilterBank` and the FDI bindings.
 
@@ -46,22 +53,16 @@ class BankViews:
         """Residual covariance S = H P H' + Rv of each filter, shape (n_filters, 5, 5)."""
         return self._S_view.reshape(self.n_filters, len(FILTER_STATE), len(FILTER_STATE))
 
-    def _filter_index(self, k) -> int:
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < self.n_filters:
-            raise IndexError(f"filter index must be a whole number 0 to {self.n_filters - 1} "
-                             f"({', '.join(self.names)}), got {k!r}")
-        return int(k)
-
     def covariance(self, k: int) -> np.ndarray:
         """Corrected covariance matrix of filter ``k``."""
-        k = self._filter_index(k)
+        k = checked_index(k, self.names, "filter")
         op = sum(n * n for n in self.sizes[:k])
         n = self.sizes[k]
         return self._P_view[op:op + n * n].reshape(n, n, order="F")
 
     def filter_state(self, k: int) -> np.ndarray:
         """Corrected state of filter ``k``."""
-        k = self._filter_index(k)
+        k = checked_index(k, self.names, "filter")
         oz = sum(self.sizes[:k])
         return self._Z_view[oz:oz + self.sizes[k]]
 

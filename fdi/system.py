@@ -18,9 +18,8 @@ same numbers as the online run.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
-
 import numbers
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -29,7 +28,7 @@ from emmae.codegen.fdi_logic import REASONS, STATUS_TIME
 from emmae.codegen.fdi_settings import check_structure, settings_vector
 from emmae.models import FILTER_STATE
 
-from .bank import BankViews
+from .bank import BankViews, checked_index
 from .errors import FdiSettingsError, MeasurementError, TimeOrderError
 from .settings import FdiSettings
 
@@ -247,11 +246,7 @@ class FdiBinding(BankViews):
 
     def estimate(self, i: int) -> float:
         """Best deflection estimate of surface ``i`` [rad] (frozen value for the first fault)."""
-        N = len(self.surfaces)
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
-            raise IndexError(f"surface index must be a whole number 0 to {N - 1} ({', '.join(self.surfaces.names)}), "
-                             f"got {i!r}")
-        return float(self._v_estimate[i])
+        return float(self._v_estimate[checked_index(i, self.surfaces.names, "surface")])
 
     def apply_to(self, allocator) -> None:
         """Reconfiguration hook (Sec. XI): merge the limits of declared surfaces to their estimates."""

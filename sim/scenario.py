@@ -115,9 +115,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", surfaces: Layout 
                 raise ScenarioFileError("simulation.steady_wind", f"expected three finite numbers [m/s] (north, east, "
                                         f"down), got {v!r}", source)
             v = tuple(float(x) for x in v)
-        if k in ("speed", "heading_deg") and not finite_number(v):
-            raise ScenarioFileError(f"simulation.{k}", f"expected a finite number, got {v!r}", source)
-        if k == "speed" and not v > 0:
+        if k == "speed" and not v > 0:  # finite: _typed checks every float
             raise ScenarioFileError("simulation.speed", f"must be positive [m/s], got {v!r}", source)
         setattr(cfg, attr, v)
     turb = cfg.turbulence

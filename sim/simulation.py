@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -168,9 +169,7 @@ class SimConfig:
         s = self.sensors
         if not isinstance(s, SensorSettings):
             raise SimulationError(f"sensors must be SensorSettings, got {s!r}")
-        sigmas = ("sigma_rates", "sigma_angles", "sigma_V", "sigma_accel", "sigma_attitude", "sigma_position",
-                  "sigma_climb")
-        for name in sigmas:
+        for name in (f.name for f in dataclasses.fields(s) if f.name.startswith("sigma_")):
             v = getattr(s, name)
             if not (finite_number(v) and v >= 0):
                 raise SimulationError(f"sensors.{name} must be a finite standard deviation >= 0, got {v!r}")
