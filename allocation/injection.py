@@ -35,12 +35,19 @@ class InjectionSettings:
     more directions than frequencies), from ``start`` [s] on; with ``pause`` (the default), none
     while the FDI excites or has declared a surface: the supervisor's own excitation then probes,
     and a failed surface does not follow its share of the pattern, so the moments no longer
-    cancel and the other hypotheses see a disturbance (README, "Diagnosis beyond the paper")."""
+    cancel and the other hypotheses see a disturbance (README, "Diagnosis beyond the paper").
+
+    With ``healthy``, the pattern is drawn from the null space of the surfaces the FDI has not
+    declared (the patterns of B's null space in which every declared surface stays still), so it
+    keeps probing for a second fault while the first is declared; ``pause`` then stops it only
+    while a surface that is not declared is excited.  With every pattern moving a declared
+    surface (two declared surfaces of the default aircraft) there is nothing to inject."""
 
     amplitude_deg: float = 1.0
     frequencies_hz: tuple = (0.8, 1.3)
     start: float = 0.0
     pause: bool = True
+    healthy: bool = False
 
     def validate(self) -> None:
         a = self.amplitude_deg
@@ -55,8 +62,9 @@ class InjectionSettings:
         s = self.start
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s >= 0):
             raise InjectionError(f"injection start must be a number >= 0, got {s!r}")
-        if not isinstance(self.pause, bool):
-            raise InjectionError(f"injection pause must be true or false, got {self.pause!r}")
+        for name in ("pause", "healthy"):
+            if not isinstance(getattr(self, name), bool):
+                raise InjectionError(f"injection {name} must be true or false, got {getattr(self, name)!r}")
 
 
 class NullSpaceInjection:
@@ -75,18 +83,56 @@ class NullSpaceInjection:
         N = np.asarray(null_space, dtype=float)
         if N.ndim != 2:
             raise InjectionError(f"null space basis must be a matrix, got shape {N.shape}")
-        scale = np.max(np.abs(N), axis=0) if N.size else np.ones(0)
-        self.directions = N / np.where(scale > 0, scale, 1.0)
-        f = self.settings.frequencies_hz
-        self.omega = np.array([2 * math.pi * float(f[k % len(f)]) for k in range(N.shape[1])])
+        self._basis = N
+        self._patterns = {}
+        self.directions, self.omega = self._pattern(())
         self.amplitude = float(self.settings.amplitude_deg) * DEG
 
-    def paused(self, excited, declared) -> bool:
-        """Whether the injection pauses, given the FDI's ``excited`` and ``declared`` flags."""
-        return bool(self.settings.pause) and (bool(np.any(excited)) or bool(np.any(declared)))
+    def _pattern(self, still: tuple) -> tuple:
+        """Directions (columns, largest entry of each 1) of the null-space patterns in which the
+        surfaces ``still`` do not move, and their angular frequencies [rad/s]."""
+        if still in self._patterns:
+            return self._patterns[still]
+        N = self._basis
+        tol = 1e-10 * max(1.0, float(np.max(np.abs(N)))) if N.size else 0.0
+        moving = tuple(i for i in still if np.max(np.abs(N[i]), initial=0.0) > tol)
+        if moving != still:  # a surface no pattern moves (the rudder) changes nothing
+            self._patterns[still] = self._pattern(moving)
+            return self._patterns[still]
+        if still:
+            _, sv, Vt = np.linalg.svd(N[list(still)])
+            N = N @ Vt[int(np.sum(sv > tol)):].T
+            N[list(still)] = 0.0
+            for k in range(N.shape[1]):
+                j = int(np.argmax(np.abs(N[:, k])))
+                N[:, k] *= np.sign(N[j, k])
+        scale = np.max(np.abs(N), axis=0) if N.size else np.ones(0)
+        directions = N / np.where(scale > 0, scale, 1.0)
+        f = self.settings.frequencies_hz
+        omega = np.array([2 * math.pi * float(f[k % len(f)]) for k in range(N.shape[1])])
+        self._patterns[still] = directions, omega
+        return directions, omega
 
-    def offset(self, t: float) -> np.ndarray:
-        """Preferred-deflection offset [rad] at time ``t`` [s] (zero before ``start``)."""
-        if t < self.settings.start or self.directions.shape[1] == 0:
-            return np.zeros(self.directions.shape[0])
-        return self.directions @ (self.amplitude * np.sin(self.omega * (t - self.settings.start)))
+    def still(self, declared) -> tuple:
+        """The surfaces the pattern keeps still: the ``declared`` ones with ``healthy``, else none."""
+        if not self.settings.healthy or declared is None:
+            return ()
+        return tuple(int(i) for i in np.flatnonzero(np.asarray(declared)))
+
+    def paused(self, excited, declared) -> bool:
+        """Whether the injection pauses, given the FDI's ``excited`` and ``declared`` flags: with
+        ``pause``, while a surface is excited or declared, or with ``healthy`` while a surface
+        that is not declared is excited."""
+        if not self.settings.pause:
+            return False
+        if self.settings.healthy:
+            return bool(np.any(np.logical_and(np.asarray(excited) != 0, np.asarray(declared) == 0)))
+        return bool(np.any(excited)) or bool(np.any(declared))
+
+    def offset(self, t: float, declared=None) -> np.ndarray:
+        """Preferred-deflection offset [rad] at time ``t`` [s] (zero before ``start``); with
+        ``healthy``, in the patterns that keep the ``declared`` surfaces still."""
+        directions, omega = self._pattern(self.still(declared))
+        if t < self.settings.start or directions.shape[1] == 0:
+            return np.zeros(directions.shape[0])
+        return directions @ (self.amplitude * np.sin(omega * (t - self.settings.start)))

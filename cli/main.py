@@ -19,14 +19,16 @@ class UsageError(ConfigurationError):
 
 
 def _out_dir(path, inputs=()) -> Path:
-    """``--out``: a directory (created if missing), never an existing file nor one holding an input."""
+    """``--out``: a directory (created if missing), never an existing file nor the directory of an
+    input (whose fdi.csv and events.json, a simulation's or the input itself, it would write over)."""
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {path}: exists and is not a directory")
     for f in inputs:
         f = Path(f)
-        if f.exists() and f.resolve().parent == out.resolve() and f.name in ("fdi.csv", "events.json"):
-            raise UsageError(f"--out {path}: would write over the input {f}")
+        if f.exists() and f.resolve().parent == out.resolve():
+            raise UsageError(f"--out {path}: is the directory of the input {f}; its fdi.csv and events.json "
+                             "would write over the input or the files next to it: give another directory")
     return out
 
 

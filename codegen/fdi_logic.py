@@ -303,7 +303,8 @@ def _decayed(dwell, dt, decay):
 def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):
     """Supervisor's excitation [rad] on each surface at time ``t``, Sec. VII.A:
     {base + gain (1 - p_i)} deg x cos(2 pi f_i t) on every excited surface, with
-    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all); declared_deg
+    f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all; declared_spread in
+    place of spread while a surface is ``declared``, where it is > 0); declared_deg
     replaces the amplitude while surface i is ``declared`` or its p_i is above the
     declaration threshold, declared_hz (1 + spread i) the frequency while it is declared,
     each where it is > 0 (0, the paper's: no change); plus,
@@ -311,11 +312,17 @@ def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):
     the continuous probe probe_deg x sin(2 pi probe_hz t), excited or not.  Nothing
     without the supervisor."""
     out = []
+    spread = s["spread"]
+    if declared is not None:
+        any_declared = declared[0]
+        for i in range(1, sp.numel()):
+            any_declared = ca.logic_or(any_declared, declared[i])
+        spread = ca.if_else(ca.logic_and(any_declared, s["declared_spread"] > 0), s["declared_spread"], spread)
     for i in range(sp.numel()):
         f = s["frequency"]
         if declared is not None:
             f = ca.if_else(ca.logic_and(declared[i], s["declared_hz"] > 0), s["declared_hz"], f)
-        c = ca.cos((2 * np.pi) * (f * (1 + s["spread"] * i)) * t)
+        c = ca.cos((2 * np.pi) * (f * (1 + spread * i)) * t)
         a = s["base_deg"] + s["gain_deg"] * (1.0 - sp[i])
         if declared is not None:
             suspect = ca.logic_or(declared[i], sp[i] > s["declare_threshold"])

@@ -106,6 +106,10 @@ class SupervisorSettings:
     spread: float = setting(0.0, "-", "Sec. VII.A (suggested, not done)",
                             "decorrelated excitation: surface i is excited at frequency x (1 + spread i); "
                             "0, the paper's, excites every surface with the same signal", ge=0, le=1)
+    declared_spread: float = setting(0.0, "-", "beyond Sec. VII.A",
+                                     "decorrelated excitation while a surface is declared (the search for a second "
+                                     "fault): surface i is then excited at frequency x (1 + declared_spread i) in "
+                                     "place of (1 + spread i); 0 keeps spread", ge=0, le=1)
     probe_deg: float = setting(1.5, "deg", "beyond Sec. VII.A",
                                "continuous probe on each surface alone on its axis (no share in the null space of "
                                "the moment effectiveness: Aircraft.lone_surfaces, the rudder of the paper aircraft): "

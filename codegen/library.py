@@ -25,7 +25,7 @@ import casadi as ca
 
 from emmae.models.errors import ConfigurationError
 
-from .fdi_settings import FdiSettings, c_checks, get_path, schema
+from .fdi_settings import PAPER_RV, SENSOR_RV, FdiSettings, c_checks, get_path, schema
 from .generate import _PRAGMA, STRICT_CFLAGS, CodegenError, banner, compile_shared, library_suffix
 from .registry import Registry
 from .tables import PAPER_ROW, STATE_NAMES, RowLayout
@@ -145,10 +145,16 @@ def table_macros(filter_names, row: RowLayout = PAPER_ROW) -> list[str]:
 
 
 def generate_library(registry: Registry, out_dir, settings: FdiSettings | None = None, kind: str = "emmae") -> list[Path]:
-    """Write the C library for ``registry``'s aircraft and bank ``kind`` with ``settings`` as the defaults."""
+    """Write the C library for ``registry``'s aircraft and bank ``kind`` with ``settings`` as the defaults
+    (by default emmae's for the registry's measurement set: FdiSettings.vaneless()'s Rv for the vane-less one)."""
     if kind not in KINDS:
         raise ConfigurationError(f"kind must be one of {KINDS}, got {kind!r}")
-    settings = settings or FdiSettings()
+    if settings is None:
+        settings = FdiSettings()
+        settings.use_measurement(registry.measurement)
+    elif settings.measurement != registry.measurement:
+        raise ConfigurationError(f"the library's default settings are for the {settings.measurement!r} measurement set, "
+                                 f"its functions for {registry.measurement!r}")
     settings.validate()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -185,7 +191,11 @@ def generate_library(registry: Registry, out_dir, settings: FdiSettings | None =
             ref = f"settings.{f.c_name}" if f.size > 1 else f"&settings.{f.c_name}"
             options.append(f'    {{"{f.c_name}", 0, {ref}, {f.size}}},')
     # the turbulence meter lives in the gust filters' step (FdiSettingsError in Python)
-    checks = " &&\n          ".join(c_checks("s") + ([] if registry.gusts else ["!s->gust_meter"]))
+    extra = [] if registry.gusts else ["!s->gust_meter"]
+    if registry.measurement != "paper":  # a vane set's Rv with other sensors (FdiSettingsError in Python)
+        for rv in (SENSOR_RV, PAPER_RV):
+            extra.append("!(" + " && ".join(f"s->Rv[{i}] == {float(x)!r}" for i, x in enumerate(rv)) + ")")
+    checks = " &&\n          ".join(c_checks("s") + extra)
     reps = {"@SETTINGS_FIELDS@": "\n".join(fields), "@SETTINGS_DEFAULTS@": "\n".join(defaults),
             "@SETTINGS_PACK@": "\n".join(pack), "@SETTINGS_CHECKS@": checks,
             "@SETTINGS_OPTIONS@": "\n".join(options)}

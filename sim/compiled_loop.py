@@ -53,7 +53,7 @@ _PREFIX = "emmae_qp_"
 #: (no -ffast-math) and no fused multiply-add (targets with FMA, aarch64 among them, contract by
 #: default; numpy, the Python engine's arithmetic, rounds every product).
 _OPT = ("-O3", "-fno-math-errno", "-ffp-contract=off")
-_DONE, _EVENTS, _FALLBACK_MAIN, _FALLBACK_TWIN, _STOP_AIRSPEED, _STOP_STATE, _BAD_V, _BAD_ESTIMATE = range(8)
+_DONE, _EVENTS, _FALLBACK_MAIN, _FALLBACK_TWIN, _STOP_AIRSPEED, _STOP_STATE, _BAD_V, _BAD_ESTIMATE, _INJECTION = range(9)
 
 #: Argument and output names the C step calls each function with, in its order.
 _SIGNATURES = {
@@ -374,7 +374,8 @@ def _run(sim, P) -> tuple:
         has_faults=bool(act.faults.faults), substeps=plant.substeps, n_waypoints=len(wps),
         laps=0 if guidance is None else guidance.laps, fdi_nstate=0 if fdi is None else len(fdi.layout),
         n_filters=0 if fdi is None else fdi.n_filters, event_capacity=EVENT_CAPACITY, prefer=inject is not None,
-        pause=inject is not None and inject.settings.pause)))
+        pause=inject is not None and inject.settings.pause,
+        inject_healthy=inject is not None and inject.settings.healthy)))
     ss = sensors.settings
     bind("par", named(lib.par, dict(
         Ts=Ts, W20=wind.w20, span=wind.span, V_min=plant.V_min, theta_max=plant.theta_max, bias_V=ss.bias_V,
@@ -430,6 +431,7 @@ def _run(sim, P) -> tuple:
     stop_value = bind("stop_value", np.zeros(1))
     qp_v, qp_lb, qp_ub = bind("qp_v", np.zeros(3)), bind("qp_lb", np.zeros(N)), bind("qp_ub", np.zeros(N))
     qp_delta, pending = bind("qp_delta", np.zeros(N)), bind("qp_pending", np.zeros(1))
+    still = bind("inj_still", np.zeros(N))
     if has_fdi:
         step_fn = fns["fdi_step"][0]
         for name, out in (("fdi_next", "state_next"), ("fdi_R", "R"), ("fdi_loglik", "loglik"), ("fdi_S", "S")):
@@ -472,7 +474,7 @@ def _run(sim, P) -> tuple:
         bind("fault_a", fa)
         bind("fault_b", fb)
         if inject is not None:
-            offs = np.array([inject.offset(k * Ts) for k in range(k0, k1)])
+            offs = np.array([inject.offset(k * Ts, still) for k in range(k0, k1)])
             bind("q0_step", allocator._q0 + allocator._q_pref * offs)
             bind("pref_step", allocator.delta_pref + offs)
         else:
@@ -492,6 +494,11 @@ def _run(sim, P) -> tuple:
             k = int(counters[K_STOP]) if rc >= _STOP_AIRSPEED else int(counters[K_K])
             if rc == _EVENTS:
                 drain()
+            elif rc == _INJECTION:
+                still[:] = F[fl.slice("declared")] != 0
+                offs = np.array([inject.offset(j * Ts, still) for j in range(k, k1)])
+                slots["q0_step"][k - k0:] = allocator._q0 + allocator._q_pref * offs
+                slots["pref_step"][k - k0:] = allocator.delta_pref + offs
             elif rc in (_FALLBACK_MAIN, _FALLBACK_TWIN):
                 if inject is None or (has_fdi and inject.paused(F[fl.slice("excited")], F[fl.slice("declared")])):
                     pref = allocator.delta_pref

@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -52,7 +52,8 @@ _FAULT_KEYS = {
     "direction": int, "factor": float,
 }
 _GUIDANCE_KEYS = {"laps": int, "radius": float, "waypoints": list}
-_INJECTION_KEYS = {"amplitude_deg": float, "frequencies_hz": list, "start": float, "pause": bool}
+#: The [injection] table's keys, one per InjectionSettings field (a tuple is a TOML list).
+_INJECTION_KEYS = {f.name: {"float": float, "tuple": list, "bool": bool}[str(f.type)] for f in fields(InjectionSettings)}
 _TOP = {"name", "description", "simulation", "fdi", "faults", "guidance", "metrics", "injection"}
 _METRIC_KEYS = {"probabilities": str}
 

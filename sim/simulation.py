@@ -601,7 +601,7 @@ class Simulation:
                 if inject is None or (fdi is not None and inject.paused(fdi.excited, fdi.declared)):
                     offset = None
                 else:
-                    offset = inject.offset(t)
+                    offset = inject.offset(t, fdi.declared if fdi is not None else None)
                 res = allocator.allocate(v, alloc_prev, prefer=offset)
                 alloc_prev = res.command  # what the servos were told: the next step's rate windows
                 shortfall = res.residual

@@ -331,10 +331,47 @@ def test_injection_pauses_only_when_asked_while_a_surface_is_excited_or_declared
     assert not off.paused(one, one)
 
 
+def test_healthy_injection_keeps_the_declared_surfaces_still(compiled):
+    """The patterns of ``healthy``: in B's null space, exactly 0 on every declared surface, the
+    largest entry 1; the rudder, in no pattern, changes nothing; two declared surfaces of the
+    default aircraft leave none; and without ``healthy`` the declared flags change nothing."""
+    from emmae.allocation import InjectionSettings, NullSpaceInjection
+
+    al = make(compiled)
+    inj = NullSpaceInjection(al.null_space(), InjectionSettings(healthy=True, amplitude_deg=2.0))
+    plain = NullSpaceInjection(al.null_space(), InjectionSettings(amplitude_deg=2.0))
+    t = 0.37
+    for i in range(4):
+        declared = np.zeros(5)
+        declared[i] = 1.0
+        d, _ = inj._pattern((i,))
+        assert d.shape == (5, 1) and d[i, 0] == 0.0 and np.max(np.abs(d)) == 1.0
+        np.testing.assert_allclose(al.B @ d, 0.0, atol=1e-14)
+        off = inj.offset(t, declared)
+        assert off[i] == 0.0 and np.max(np.abs(off)) > 0.1 * DEG
+        np.testing.assert_allclose(al.B @ off, 0.0, atol=1e-14)
+        np.testing.assert_allclose(off, 2 * DEG * d[:, 0] * math.sin(2 * math.pi * 0.8 * t), rtol=1e-15)
+        assert np.array_equal(plain.offset(t, declared), plain.offset(t))
+    assert np.array_equal(inj.offset(t, [0, 0, 0, 0, 1]), inj.offset(t)) and np.any(inj.offset(t) != 0)
+    assert np.all(inj.offset(t, [1, 0, 1, 0, 0]) == 0)
+
+
+def test_healthy_injection_pauses_only_for_an_excited_surface_not_declared():
+    from emmae.allocation import InjectionSettings, NullSpaceInjection
+
+    N = np.array([[1.0], [-1.0], [0.0], [0.0], [0.0]])
+    inj = NullSpaceInjection(N, InjectionSettings(healthy=True))
+    quiet, one, two = np.zeros(5), np.array([0.0, 0.0, 1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0, 1.0, 0.0])
+    assert not inj.paused(quiet, quiet) and not inj.paused(one, one) and not inj.paused(quiet, one)
+    assert inj.paused(one, quiet) and inj.paused(two, one)
+    assert not NullSpaceInjection(N, InjectionSettings(healthy=True, pause=False)).paused(one, quiet)
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(amplitude_deg=-1.0), "amplitude_deg"), (dict(amplitude_deg=math.nan), "amplitude_deg"),
     (dict(frequencies_hz=()), "frequencies_hz"), (dict(frequencies_hz=(1.0, 1.0)), "differ"),
     (dict(frequencies_hz=(0.0,)), "frequencies_hz"), (dict(start=-1.0), "start"), (dict(pause=1), "pause"),
+    (dict(healthy="yes"), "healthy"),
 ])
 def test_bad_injection_settings_are_typed_errors(kw, match):
     from emmae.allocation import InjectionError, InjectionSettings

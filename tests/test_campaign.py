@@ -206,6 +206,21 @@ def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds
     assert load_campaign(here / "injection-pause-nofault.toml").n_runs == 2 * 2 * 20
     unpaused = load_campaign(here / "injection-check-robustness.toml")
     assert {v["values"]["injection.pause"] for v in unpaused.variants} == {False}  # flown before the pause
+    healthy = load_campaign(here / "injection-healthy-robustness.toml")
+    assert healthy.seeds == (1, 1) and healthy.n_runs == per_seed
+    assert {(v["values"]["injection.pause"], v["values"]["injection.healthy"]) for v in healthy.variants} == {(True, True)}
+    assert load_campaign(here / "injection-healthy-paper.toml").n_runs == 4 * 2 * 20
+    assert load_campaign(here / "injection-healthy-nofault.toml").n_runs == 2 * 20
+    two = load_campaign("two-faults").n_runs // 5  # a seed of the two-faults campaign
+    for name, n in (("spread", 2), ("declared-hz", 1), ("injection", 2), ("declared-spread", 2)):
+        tf = load_campaign(here / f"two-faults-{name}.toml")
+        assert tf.seeds == (1, 2) and tf.n_runs == n * 2 * two
+    check = load_campaign(here / "two-faults-declared-spread-check.toml")  # the seeds not tuned on
+    assert check.seeds == (3, 5) and check.n_runs == 3 * two
+    assert {v["values"]["fdi.declared_spread"] for v in check.variants} == {0.3}
+    ds = load_campaign(here / "declared-spread-robustness.toml")
+    assert ds.seeds == (1, 1) and ds.n_runs == per_seed
+    assert load_campaign(here / "declared-spread-paper.toml").n_runs == 4 * 2 * 20
 
 
 def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_path, capsys):
@@ -226,7 +241,15 @@ def test_a_campaign_refuses_a_directory_another_campaign_is_writing_into(tmp_pat
 
 def test_builtin_campaigns_load_with_the_issues_run_counts():
     assert builtin_campaigns() == ["control", "diagnosis", "nofault", "paper-seeds", "plants", "robustness",
-                                   "robustness-vaneless", "robustness-vtail", "vtail-seeds"]
+                                   "robustness-vaneless", "robustness-vtail", "two-faults", "vtail-seeds"]
+    two = load_campaign("two-faults")
+    # ordered pairs of the 5 surfaces x lock signs 2 x 2 x second fault's end 2 x turbulence 2 x
+    # reconfiguration 2, seeds 1-5
+    assert len(two.variants) == 5 * 4 * 2 * 2 * 2 * 2 * 2 and two.n_runs == 5 * len(two.variants)
+    raws = [two.variant_raw(v) for v in two.variants]
+    assert all(r["faults"][0]["surface"] != r["faults"][1]["surface"] for r in raws)
+    assert {(r["faults"][0]["start"], r["faults"][0]["end"], r["faults"][1]["start"]) for r in raws} == {(15.0, 50.0, 25.0)}
+    assert {r["faults"][1]["end"] for r in raws} == {45.0, 60.0} and all(r["fdi"]["supervisor"] for r in raws)
     ctl = load_campaign("control")
     # reconfiguration off/on x 2 turbulences x 5 speeds x 5 surfaces x (8 lock values + 2 hardovers)
     assert ctl.n_runs == len(ctl.variants) == 2 * 2 * 5 * 5 * (8 + 2)

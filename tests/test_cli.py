@@ -78,6 +78,11 @@ def test_replay_refuses_to_write_over_its_input(work):
     before = snapshot(work)
     assert_clean_failure(emmae("replay", log, "--out", out, cwd=work), "write over the input")
     assert snapshot(work) == before
+    # a log next to a simulation's own fdi.csv and events.json: refused too, nothing overwritten
+    assert emmae("simulate", "short.toml", "--out", out, "--no-figures", "--log", cwd=work).returncode == 0
+    before = snapshot(work)
+    assert_clean_failure(emmae("replay", out / "log.csv", "--out", out, cwd=work), "directory of the input")
+    assert snapshot(work) == before
 
 
 def test_version_and_defaults_in_help():

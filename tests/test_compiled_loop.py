@@ -122,6 +122,31 @@ def test_injection_paused_by_the_fdi(compiled):
     assert np.array_equal(a.data[:k], b.data[:k]) and not np.array_equal(a["cmd_da1"], b["cmd_da1"])
 
 
+def test_injection_in_the_healthy_null_space(compiled, monkeypatch):
+    """With ``healthy`` the pattern changes with the declared surfaces mid-block (the C loop asks
+    for the rows of the new pattern): da1 then de2 locked, both engines to the same numbers; the
+    paused injection's run is the same until da1 is declared, and differs after it."""
+    from emmae.allocation import NullSpaceInjection
+
+    monkeypatch.setattr(compiled_loop, "BLOCK", 301)
+    faults = FaultSchedule([Fault("da1", "lock", 3.0, 22.0, value=2 * DEG), Fault("de2", "lock", 10.0, 22.0)])
+    cfg = SimConfig(duration=26.0, seed=4, faults=faults, fdi=FdiSettings(), turbulence="light",
+                    rotational_gusts=False, injection=InjectionSettings(healthy=True))
+    a, _ = assert_same_run(cfg, compiled)
+    dec = [(e.t, e.surface) for e in a.events if e.kind == "declared"]
+    assert [s for _, s in dec][:2] == ["da1", "de2"], a.events
+    asked, offset = [], NullSpaceInjection.offset
+    monkeypatch.setattr(NullSpaceInjection, "offset", lambda self, t, declared=None:
+                        asked.append(tuple(np.flatnonzero(declared))) or offset(self, t, declared))
+    _fly(cfg, compiled, "compiled")
+    assert {(), (0,), (0, 3)} <= set(asked)  # the compiled engine's rows of each declared set
+    cfg.injection = InjectionSettings()
+    b = _fly(cfg, compiled, "compiled")
+    k0, k1 = np.searchsorted(a.t, dec[0][0]), np.searchsorted(a.t, dec[1][0])
+    assert np.array_equal(a.data[:k0], b.data[:k0])  # paused alike until da1 is declared ...
+    assert not np.array_equal(a["cmd_de1"][k0:k1], b["cmd_de1"][k0:k1])  # ... then only healthy injects
+
+
 def test_mmae_bank_and_no_fdi(compiled):
     faults = FaultSchedule([Fault("de1", "lock", 3.0, 9.0, value=-4 * DEG)])
     assert_same_run(SimConfig(duration=12.0, seed=4, faults=faults, fdi=FdiSettings(), fdi_kind="mmae"), compiled)

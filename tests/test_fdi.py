@@ -224,6 +224,33 @@ def test_paused_injection_does_not_hand_a_fast_float_to_its_twin(compiled):
     assert sum(f > 0.0 for f in false[False]) >= 4, false
 
 
+@pytest.mark.parametrize("first, second", [(("da2", -5.0), ("de2", -4.0)), (("de1", -5.0), ("de2", 4.0)),
+                                           (("de2", -5.0), ("de1", 4.0))])
+def test_decorrelated_excitation_while_declared_keeps_a_second_fault_off_its_neighbour(compiled, first, second):
+    """Two locks of the two-faults campaign (the first at 15-50 s, the second at 25-60 s, calm air,
+    seed 1, no reconfiguration): with the one excitation signal the bank declares a surface that
+    did not fail for more than 5 s while the two are declared (the excited surfaces move in step, so a
+    constant deflection of another one explains them as well); with declared_spread 0.3 every
+    excited surface has its own frequency once one is declared, and nothing else is declared."""
+    import tomllib
+    from importlib import resources
+
+    from emmae.sim.runner import run_scenario
+    from emmae.sim.scenario import scenario_from_dict
+
+    path = resources.files("emmae.sim").joinpath("campaigns", "bases", "two-faults-straight.toml")
+    raw = tomllib.loads(path.read_text())
+    raw["faults"][0].update(surface=first[0], value_deg=first[1])
+    raw["faults"][1].update(surface=second[0], value_deg=second[1], end=60.0)
+    false = {}
+    for spread in (0.0, 0.3):
+        raw["fdi"]["declared_spread"] = spread
+        _, _, m = run_scenario(scenario_from_dict(raw, str(path)), seed=1, functions=compiled)
+        false[spread] = m["false_alarm_time"]
+        assert all(f["declared"] is not None for f in m["faults"])
+    assert false[0.0] > 5.0 and false[0.3] == 0.0, false
+
+
 def test_the_probe_isolates_a_near_trim_rudder_lock_within_the_targets(compiled):
     """dr locked at -1 deg (near trim, where the autopilot commands about what the stuck rudder
     does) in calm air, seeds 1-5: with the default probe every seed isolates it (p_dr > 0.9)

@@ -250,7 +250,7 @@ def test_compiled_fdi_refuses_a_library_generated_for_another_fdi(compiled, airc
     from emmae.models import load_aircraft
 
     assert library_id(compiled.registry, "emmae").startswith("paper_uav emmae nfilt=6 nsurf=5 ny=5 nstate=325 "
-                                                              "nsettings=61 build=")
+                                                              "nsettings=62 build=")
     # an aircraft file edited but not renamed, or other MMAE levels, change the build
     assert library_id(Registry(compiled.registry.aircraft, mmae_levels=(0.0, 0.3, 0.6)), "mmae") != library_id(
         compiled.registry, "mmae")

@@ -186,6 +186,35 @@ def test_decorrelated_excitation_gives_surface_i_the_frequency_f_times_one_plus_
         np.testing.assert_allclose(e, want, rtol=1e-13, atol=1e-17)
 
 
+def test_declared_spread_replaces_spread_while_a_surface_is_declared(registry):
+    """f_i = f (1 + declared_spread i) on every excited surface while one is declared, f (1 + spread i)
+    otherwise; declared_spread 0 keeps spread."""
+    b = registry.step_builder("emmae")
+    st = FdiSettings.paper()
+    assert st.supervisor.declared_spread == 0.0 and FdiSettings().supervisor.declared_spread == 0.0
+    st.supervisor.spread, st.supervisor.declared_spread = 0.1, 0.3
+    sv = np.array(settings_vector(st))
+    x = np.asarray(registry.function("emmae_init")(sv)).ravel()
+    sp, on = [0.95, 0.3, 0.2, 0.0, 0.6], [1, 1, 1, 0, 1]
+    x[b.layout.slice("sp")], x[b.layout.slice("excited")] = sp, on
+    exc = registry.function("emmae_excitation")
+
+    def want(t, spread):
+        return [(1 + 3 * (1 - p)) * DEG * math.cos(2 * math.pi * (1 + spread * i) * t) if o else 0.0
+                for i, (p, o) in enumerate(zip(sp, on))]
+
+    for t in (0.1, 0.37, 1.0):
+        np.testing.assert_allclose(np.asarray(exc(x, t, sv)).ravel(), want(t, 0.1), rtol=1e-13, atol=1e-17)
+    for k in (0, 4):  # any declared surface, excited or not
+        x[b.layout.slice("declared")] = 0
+        x[b.layout.slice("declared").start + k] = 1
+        for t in (0.1, 0.37, 1.0):
+            np.testing.assert_allclose(np.asarray(exc(x, t, sv)).ravel(), want(t, 0.3), rtol=1e-13, atol=1e-17)
+    st.supervisor.declared_spread = 0.0
+    np.testing.assert_allclose(np.asarray(exc(x, 0.37, np.array(settings_vector(st)))).ravel(), want(0.37, 0.1),
+                               rtol=1e-13, atol=1e-17)
+
+
 def test_a_declared_surface_is_excited_at_declared_hz_the_others_at_the_supervisor_frequency(registry):
     b = registry.step_builder("emmae")
     st = FdiSettings.paper()

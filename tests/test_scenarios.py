@@ -88,6 +88,7 @@ def test_every_builtin_scenario_flies(compiled, name):
     ({"injection": {"amplitude_deg": -1.0}}, "injection"),
     ({"injection": {"frequencies_hz": [1.0, 1.0]}}, "injection"),
     ({"injection": {"phase": 1.0}}, "injection.phase"),
+    ({"injection": {"healthy": 1}}, "injection.healthy"),
     ({"injection": 1.0}, "injection"),
 ])
 def test_malformed_scenarios_name_the_key(patch, key):
@@ -196,3 +197,14 @@ def test_readme_table_is_replaced_between_markers(tmp_path):
     p.write_text(f"intro\n{BEGIN}\nold table\n{END}\noutro\n")
     update_readme(p, "| new |")
     assert p.read_text() == f"intro\n{BEGIN}\n| new |\n{END}\noutro\n"
+
+
+def test_the_injection_table_has_one_key_per_setting():
+    from dataclasses import fields
+
+    from emmae.allocation import InjectionSettings
+
+    sc = scenario_from_dict({"name": "x", "injection": {"amplitude_deg": 2.0, "frequencies_hz": [0.5, 0.9],
+                                                        "start": 3.0, "pause": False, "healthy": True}}, "x.toml")
+    assert sc.config.injection == InjectionSettings(2.0, (0.5, 0.9), 3.0, False, True)
+    assert len(fields(InjectionSettings)) == 5

@@ -192,3 +192,19 @@ def test_c_library_of_the_set_agrees_with_the_python_binding(vaneless, tmp_path,
         np.testing.assert_allclose(c.xhat, py.xhat, rtol=0, atol=1e-9)
     assert py.skipped == c.skipped == 1
     assert abs(py.xhat[3]) < 0.3  # alpha from a_z near -g: the filters started where h says
+    # the library's own defaults are the set's (its replay_example runs on them), and a vane set's
+    # Rv is refused by emmae_init as by FdiSettings.validate
+    import ctypes
+
+    from emmae.codegen.fdi_settings import PAPER_RV, SENSOR_RV
+    from emmae.fdi.compiled import CSettings
+
+    so = ctypes.CDLL(str(lib))
+    s = CSettings()
+    so.emmae_default_settings(ctypes.byref(s))
+    assert tuple(s.Rv) == tuple(FdiSettings.vaneless().Rv)
+    buf = ctypes.create_string_buffer(so.emmae_size())
+    assert so.emmae_init(buf, ctypes.byref(s)) == 0
+    for rv in (SENSOR_RV, PAPER_RV):
+        s.Rv[:] = rv
+        assert so.emmae_init(buf, ctypes.byref(s)) != 0

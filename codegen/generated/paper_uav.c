@@ -515,7 +515,7 @@ static const casadi_int casadi_s10[3] = {35, 1, 1};
 static const casadi_int casadi_s11[3] = {205, 1, 1};
 static const casadi_int casadi_s12[3] = {5, 30, 1};
 static const casadi_int casadi_s13[3] = {54, 1, 1};
-static const casadi_int casadi_s14[3] = {61, 1, 1};
+static const casadi_int casadi_s14[3] = {62, 1, 1};
 static const casadi_int casadi_s15[3] = {325, 1, 1};
 static const casadi_int casadi_s16[3] = {80, 1, 1};
 static const casadi_int casadi_s17[3] = {400, 1, 1};
@@ -57172,7 +57172,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_estimates_work_bytes(casadi_int *s
   return 0;
 }
 
-/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
+/* paper_uav_emmae_logic:(L[54],p[6],dhat[5],dt,settings[62])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[6],moved) */
 static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -57286,12 +57286,12 @@ static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* i
   a23=(a23?a26:0);
   a21=(a21+a23);
   if (res[0]!=0) res[0][4]=a21;
-  a23=arg[4]? arg[4][42] : 0;
+  a23=arg[4]? arg[4][43] : 0;
   a26=arg[0]? arg[0][11] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a27=(a01<a07);
   a28=6.2831853071795862e+00;
-  a29=arg[4]? arg[4][41] : 0;
+  a29=arg[4]? arg[4][42] : 0;
   a28=(a28*a29);
   a28=(1./a28);
   a28=(a28+a07);
@@ -57305,7 +57305,7 @@ static int casadi_f174(const casadi_real** arg, casadi_real** res, casadi_int* i
   a26=(a26+a27);
   a27=(a23<a26);
   a29=arg[0]? arg[0][5] : 0;
-  a30=arg[4]? arg[4][43] : 0;
+  a30=arg[4]? arg[4][44] : 0;
   a31=(a26<a30);
   a31=(!a31);
   a29=(a29&&a31);
@@ -58398,7 +58398,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* paper_uav_emmae_init:(settings[61])->(state[325]) */
+/* paper_uav_emmae_init:(settings[62])->(state[325]) */
 static int casadi_f175(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -58808,7 +58808,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[61])->(Z[35],P[205]) */
+/* paper_uav_emmae_bank_start:(y[5],V,u[5],settings[62])->(Z[35],P[205]) */
 static int casadi_f176(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
@@ -59146,7 +59146,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* paper_uav_emmae_bank_noise:(dt,settings[61])->(Rw[5],qd[6]) */
+/* paper_uav_emmae_bank_noise:(dt,settings[62])->(Rw[5],qd[6]) */
 static int casadi_f177(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -59251,7 +59251,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_bank_noise_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[61])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
+/* paper_uav_emmae_step:(state[325],t,y[5],V,u_prev[5],settings[62])->(state_next[325],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x6],loglik[6],S[5x30]) */
 static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -68670,11 +68670,11 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][268]=a523;
   if (res[0]!=0) res[0][269]=a533;
   if (res[0]!=0) res[0][270]=a543;
-  a032=arg[5]? arg[5][42] : 0;
+  a032=arg[5]? arg[5][43] : 0;
   a542=arg[0]? arg[0][277] : 0;
   a098=(a000<a162);
   a207=6.2831853071795862e+00;
-  a013=arg[5]? arg[5][41] : 0;
+  a013=arg[5]? arg[5][42] : 0;
   a207=(a207*a013);
   a207=(1./a207);
   a207=(a207+a162);
@@ -68688,7 +68688,7 @@ static int casadi_f178(const casadi_real** arg, casadi_real** res, casadi_int* i
   a542=(a542+a034);
   a034=(a032<a542);
   a098=arg[0]? arg[0][271] : 0;
-  a013=arg[5]? arg[5][43] : 0;
+  a013=arg[5]? arg[5][44] : 0;
   a078=(a542<a013);
   a078=(!a078);
   a098=(a098&&a078);
@@ -69585,10 +69585,10 @@ CASADI_SYMBOL_EXPORT int paper_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_emmae_excitation:(state[325],t,settings[61])->(excitation[5]) */
+/* paper_uav_emmae_excitation:(state[325],t,settings[62])->(excitation[5]) */
 static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][308] : 0;
   a02=1.7453292519943295e-02;
@@ -69598,7 +69598,7 @@ static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][40] : 0;
+  a08=arg[2]? arg[2][41] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
@@ -69613,151 +69613,162 @@ static int casadi_f179(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][39] : 0;
+  a05=arg[2]? arg[2][40] : 0;
   a13=(a07<a05);
-  a03=(a03&&a13);
-  a13=(a03?a05:0);
-  a03=(!a03);
-  a14=arg[2]? arg[2][35] : 0;
-  a03=(a03?a14:0);
-  a13=(a13+a03);
-  a13=(a06*a13);
-  a03=arg[1]? arg[1][0] : 0;
-  a13=(a13*a03);
-  a13=cos(a13);
-  a09=(a09*a13);
+  a13=(a03&&a13);
+  a14=(a13?a05:0);
+  a13=(!a13);
+  a15=arg[2]? arg[2][35] : 0;
+  a13=(a13?a15:0);
+  a14=(a14+a13);
+  a14=(a06*a14);
+  a13=arg[1]? arg[1][0] : 0;
+  a14=(a14*a13);
+  a14=cos(a14);
+  a09=(a09*a14);
   a01=(a01?a09:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
   a01=arg[0]? arg[0][309] : 0;
   a09=arg[0]? arg[0][304] : 0;
-  a13=arg[0]? arg[0][267] : 0;
-  a15=(a04<a13);
-  a15=(a09||a15);
-  a16=(a07<a08);
-  a15=(a15&&a16);
-  a16=(a15?a08:0);
-  a15=(!a15);
-  a13=(a12-a13);
-  a13=(a11*a13);
-  a13=(a10+a13);
-  a15=(a15?a13:0);
-  a16=(a16+a15);
-  a16=(a02*a16);
-  a15=(a07<a05);
-  a09=(a09&&a15);
-  a15=(a09?a05:0);
-  a09=(!a09);
-  a09=(a09?a14:0);
-  a15=(a15+a09);
-  a09=arg[2]? arg[2][36] : 0;
-  a13=(a12+a09);
-  a15=(a15*a13);
-  a15=(a06*a15);
-  a15=(a15*a03);
-  a15=cos(a15);
-  a16=(a16*a15);
-  a01=(a01?a16:0);
+  a14=arg[0]? arg[0][267] : 0;
+  a16=(a04<a14);
+  a16=(a09||a16);
+  a17=(a07<a08);
+  a16=(a16&&a17);
+  a17=(a16?a08:0);
+  a16=(!a16);
+  a14=(a12-a14);
+  a14=(a11*a14);
+  a14=(a10+a14);
+  a16=(a16?a14:0);
+  a17=(a17+a16);
+  a17=(a02*a17);
+  a16=(a07<a05);
+  a16=(a09&&a16);
+  a14=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a15:0);
+  a14=(a14+a16);
+  a03=(a03||a09);
+  a09=arg[0]? arg[0][305] : 0;
+  a03=(a03||a09);
+  a16=arg[0]? arg[0][306] : 0;
+  a03=(a03||a16);
+  a18=arg[0]? arg[0][307] : 0;
+  a03=(a03||a18);
+  a19=arg[2]? arg[2][37] : 0;
+  a20=(a07<a19);
+  a03=(a03&&a20);
+  a19=(a03?a19:0);
+  a03=(!a03);
+  a20=arg[2]? arg[2][36] : 0;
+  a03=(a03?a20:0);
+  a19=(a19+a03);
+  a03=(a12+a19);
+  a14=(a14*a03);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a17=(a17*a14);
+  a01=(a01?a17:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
   a01=arg[0]? arg[0][310] : 0;
-  a16=arg[0]? arg[0][305] : 0;
-  a15=arg[0]? arg[0][268] : 0;
-  a13=(a04<a15);
-  a13=(a16||a13);
-  a17=(a07<a08);
-  a13=(a13&&a17);
-  a17=(a13?a08:0);
-  a13=(!a13);
-  a15=(a12-a15);
-  a15=(a11*a15);
-  a15=(a10+a15);
-  a13=(a13?a15:0);
-  a17=(a17+a13);
-  a17=(a02*a17);
-  a13=(a07<a05);
-  a16=(a16&&a13);
-  a13=(a16?a05:0);
-  a16=(!a16);
-  a16=(a16?a14:0);
-  a13=(a13+a16);
-  a16=(2.*a09);
-  a16=(a12+a16);
-  a13=(a13*a16);
-  a13=(a06*a13);
-  a13=(a13*a03);
-  a13=cos(a13);
-  a17=(a17*a13);
-  a01=(a01?a17:0);
+  a17=arg[0]? arg[0][268] : 0;
+  a14=(a04<a17);
+  a14=(a09||a14);
+  a03=(a07<a08);
+  a14=(a14&&a03);
+  a03=(a14?a08:0);
+  a14=(!a14);
+  a17=(a12-a17);
+  a17=(a11*a17);
+  a17=(a10+a17);
+  a14=(a14?a17:0);
+  a03=(a03+a14);
+  a03=(a02*a03);
+  a14=(a07<a05);
+  a09=(a09&&a14);
+  a14=(a09?a05:0);
+  a09=(!a09);
+  a09=(a09?a15:0);
+  a14=(a14+a09);
+  a09=(2.*a19);
+  a09=(a12+a09);
+  a14=(a14*a09);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a03=(a03*a14);
+  a01=(a01?a03:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
   a01=arg[0]? arg[0][311] : 0;
-  a17=arg[0]? arg[0][306] : 0;
-  a13=arg[0]? arg[0][269] : 0;
-  a16=(a04<a13);
-  a16=(a17||a16);
-  a15=(a07<a08);
-  a16=(a16&&a15);
-  a15=(a16?a08:0);
+  a03=arg[0]? arg[0][269] : 0;
+  a14=(a04<a03);
+  a14=(a16||a14);
+  a09=(a07<a08);
+  a14=(a14&&a09);
+  a09=(a14?a08:0);
+  a14=(!a14);
+  a03=(a12-a03);
+  a03=(a11*a03);
+  a03=(a10+a03);
+  a14=(a14?a03:0);
+  a09=(a09+a14);
+  a09=(a02*a09);
+  a14=(a07<a05);
+  a16=(a16&&a14);
+  a14=(a16?a05:0);
   a16=(!a16);
-  a13=(a12-a13);
-  a13=(a11*a13);
-  a13=(a10+a13);
-  a16=(a16?a13:0);
-  a15=(a15+a16);
-  a15=(a02*a15);
-  a16=(a07<a05);
-  a17=(a17&&a16);
-  a16=(a17?a05:0);
-  a17=(!a17);
-  a17=(a17?a14:0);
-  a16=(a16+a17);
-  a17=3.;
-  a17=(a17*a09);
-  a17=(a12+a17);
-  a16=(a16*a17);
-  a16=(a06*a16);
-  a16=(a16*a03);
-  a16=cos(a16);
-  a15=(a15*a16);
-  a01=(a01?a15:0);
+  a16=(a16?a15:0);
+  a14=(a14+a16);
+  a16=3.;
+  a16=(a16*a19);
+  a16=(a12+a16);
+  a14=(a14*a16);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a09=(a09*a14);
+  a01=(a01?a09:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][3]=a01;
   a01=arg[0]? arg[0][312] : 0;
-  a15=arg[0]? arg[0][307] : 0;
-  a16=arg[0]? arg[0][270] : 0;
-  a04=(a04<a16);
-  a04=(a15||a04);
-  a17=(a07<a08);
-  a04=(a04&&a17);
+  a09=arg[0]? arg[0][270] : 0;
+  a04=(a04<a09);
+  a04=(a18||a04);
+  a14=(a07<a08);
+  a04=(a04&&a14);
   a08=(a04?a08:0);
   a04=(!a04);
-  a16=(a12-a16);
-  a11=(a11*a16);
+  a09=(a12-a09);
+  a11=(a11*a09);
   a10=(a10+a11);
   a04=(a04?a10:0);
   a08=(a08+a04);
   a08=(a02*a08);
   a07=(a07<a05);
-  a15=(a15&&a07);
-  a05=(a15?a05:0);
-  a15=(!a15);
-  a15=(a15?a14:0);
-  a05=(a05+a15);
-  a15=4.;
-  a15=(a15*a09);
-  a12=(a12+a15);
+  a18=(a18&&a07);
+  a05=(a18?a05:0);
+  a18=(!a18);
+  a18=(a18?a15:0);
+  a05=(a05+a18);
+  a18=4.;
+  a18=(a18*a19);
+  a12=(a12+a18);
   a05=(a05*a12);
   a05=(a06*a05);
-  a05=(a05*a03);
+  a05=(a05*a13);
   a05=cos(a05);
   a08=(a08*a05);
   a01=(a01?a08:0);
-  a08=arg[2]? arg[2][37] : 0;
-  a02=(a02*a08);
   a08=arg[2]? arg[2][38] : 0;
+  a02=(a02*a08);
+  a08=arg[2]? arg[2][39] : 0;
   a06=(a06*a08);
-  a06=(a06*a03);
+  a06=(a06*a13);
   a06=sin(a06);
   a02=(a02*a06);
   a01=(a01+a02);
@@ -88552,7 +88563,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_estimates_work_bytes(casadi_int *sz
   return 0;
 }
 
-/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[61])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
+/* paper_uav_mmae_logic:(L[54],p[16],dhat[5],dt,settings[62])->(L_next[54],event[5],event_role[5],event_dhat[5],p_next[16],moved) */
 static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -88589,13 +88600,13 @@ static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=arg[1]? arg[1][15] : 0;
   a18=(a18+a19);
   if (res[0]!=0) res[0][4]=a18;
-  a20=arg[4]? arg[4][42] : 0;
+  a20=arg[4]? arg[4][43] : 0;
   a21=arg[0]? arg[0][11] : 0;
   a22=0.;
   a23=arg[3]? arg[3][0] : 0;
   a24=(a22<a23);
   a25=6.2831853071795862e+00;
-  a26=arg[4]? arg[4][41] : 0;
+  a26=arg[4]? arg[4][42] : 0;
   a25=(a25*a26);
   a25=(1./a25);
   a25=(a25+a23);
@@ -88611,7 +88622,7 @@ static int casadi_f182(const casadi_real** arg, casadi_real** res, casadi_int* i
   a21=(a21+a27);
   a27=(a20<a21);
   a28=arg[0]? arg[0][5] : 0;
-  a29=arg[4]? arg[4][43] : 0;
+  a29=arg[4]? arg[4][44] : 0;
   a30=(a21<a29);
   a30=(!a30);
   a28=(a28&&a30);
@@ -89355,7 +89366,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* paper_uav_mmae_init:(settings[61])->(state[575]) */
+/* paper_uav_mmae_init:(settings[62])->(state[575]) */
 static int casadi_f183(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -90015,7 +90026,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[61])->(Z[80],P[400]) */
+/* paper_uav_mmae_bank_start:(y[5],V,u[5],settings[62])->(Z[80],P[400]) */
 static int casadi_f184(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
@@ -90587,7 +90598,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* paper_uav_mmae_bank_noise:(dt,settings[61])->(Rw[5],qd[16]) */
+/* paper_uav_mmae_bank_noise:(dt,settings[62])->(Rw[5],qd[16]) */
 static int casadi_f185(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -90702,7 +90713,7 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[61])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
+/* paper_uav_mmae_step:(state[575],t,y[5],V,u_prev[5],settings[62])->(state_next[575],status,reason,n_events,event[5],event_role[5],event_dhat[5],R[5x16],loglik[16],S[5x80]) */
 static int casadi_f186(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -110860,11 +110871,11 @@ static int casadi_f186(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][518]=a0434;
   if (res[0]!=0) res[0][519]=a0593;
   if (res[0]!=0) res[0][520]=a0751;
-  a0028=arg[5]? arg[5][42] : 0;
+  a0028=arg[5]? arg[5][43] : 0;
   a0977=arg[0]? arg[0][527] : 0;
   a0073=(a0000<a0801);
   a1267=6.2831853071795862e+00;
-  a0014=arg[5]? arg[5][41] : 0;
+  a0014=arg[5]? arg[5][42] : 0;
   a1267=(a1267*a0014);
   a1267=(1./a1267);
   a1267=(a1267+a0801);
@@ -110878,7 +110889,7 @@ static int casadi_f186(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0977=(a0977+a0030);
   a0030=(a0028<a0977);
   a0073=arg[0]? arg[0][521] : 0;
-  a0014=arg[5]? arg[5][43] : 0;
+  a0014=arg[5]? arg[5][44] : 0;
   a0013=(a0977<a0014);
   a0013=(!a0013);
   a0073=(a0073&&a0013);
@@ -112382,10 +112393,10 @@ CASADI_SYMBOL_EXPORT int paper_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* paper_uav_mmae_excitation:(state[575],t,settings[61])->(excitation[5]) */
+/* paper_uav_mmae_excitation:(state[575],t,settings[62])->(excitation[5]) */
 static int casadi_f187(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][558] : 0;
   a02=1.7453292519943295e-02;
@@ -112395,7 +112406,7 @@ static int casadi_f187(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][40] : 0;
+  a08=arg[2]? arg[2][41] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
@@ -112410,151 +112421,162 @@ static int casadi_f187(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][39] : 0;
+  a05=arg[2]? arg[2][40] : 0;
   a13=(a07<a05);
-  a03=(a03&&a13);
-  a13=(a03?a05:0);
-  a03=(!a03);
-  a14=arg[2]? arg[2][35] : 0;
-  a03=(a03?a14:0);
-  a13=(a13+a03);
-  a13=(a06*a13);
-  a03=arg[1]? arg[1][0] : 0;
-  a13=(a13*a03);
-  a13=cos(a13);
-  a09=(a09*a13);
+  a13=(a03&&a13);
+  a14=(a13?a05:0);
+  a13=(!a13);
+  a15=arg[2]? arg[2][35] : 0;
+  a13=(a13?a15:0);
+  a14=(a14+a13);
+  a14=(a06*a14);
+  a13=arg[1]? arg[1][0] : 0;
+  a14=(a14*a13);
+  a14=cos(a14);
+  a09=(a09*a14);
   a01=(a01?a09:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
   a01=arg[0]? arg[0][559] : 0;
   a09=arg[0]? arg[0][554] : 0;
-  a13=arg[0]? arg[0][517] : 0;
-  a15=(a04<a13);
-  a15=(a09||a15);
-  a16=(a07<a08);
-  a15=(a15&&a16);
-  a16=(a15?a08:0);
-  a15=(!a15);
-  a13=(a12-a13);
-  a13=(a11*a13);
-  a13=(a10+a13);
-  a15=(a15?a13:0);
-  a16=(a16+a15);
-  a16=(a02*a16);
-  a15=(a07<a05);
-  a09=(a09&&a15);
-  a15=(a09?a05:0);
-  a09=(!a09);
-  a09=(a09?a14:0);
-  a15=(a15+a09);
-  a09=arg[2]? arg[2][36] : 0;
-  a13=(a12+a09);
-  a15=(a15*a13);
-  a15=(a06*a15);
-  a15=(a15*a03);
-  a15=cos(a15);
-  a16=(a16*a15);
-  a01=(a01?a16:0);
+  a14=arg[0]? arg[0][517] : 0;
+  a16=(a04<a14);
+  a16=(a09||a16);
+  a17=(a07<a08);
+  a16=(a16&&a17);
+  a17=(a16?a08:0);
+  a16=(!a16);
+  a14=(a12-a14);
+  a14=(a11*a14);
+  a14=(a10+a14);
+  a16=(a16?a14:0);
+  a17=(a17+a16);
+  a17=(a02*a17);
+  a16=(a07<a05);
+  a16=(a09&&a16);
+  a14=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a15:0);
+  a14=(a14+a16);
+  a03=(a03||a09);
+  a09=arg[0]? arg[0][555] : 0;
+  a03=(a03||a09);
+  a16=arg[0]? arg[0][556] : 0;
+  a03=(a03||a16);
+  a18=arg[0]? arg[0][557] : 0;
+  a03=(a03||a18);
+  a19=arg[2]? arg[2][37] : 0;
+  a20=(a07<a19);
+  a03=(a03&&a20);
+  a19=(a03?a19:0);
+  a03=(!a03);
+  a20=arg[2]? arg[2][36] : 0;
+  a03=(a03?a20:0);
+  a19=(a19+a03);
+  a03=(a12+a19);
+  a14=(a14*a03);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a17=(a17*a14);
+  a01=(a01?a17:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
   a01=arg[0]? arg[0][560] : 0;
-  a16=arg[0]? arg[0][555] : 0;
-  a15=arg[0]? arg[0][518] : 0;
-  a13=(a04<a15);
-  a13=(a16||a13);
-  a17=(a07<a08);
-  a13=(a13&&a17);
-  a17=(a13?a08:0);
-  a13=(!a13);
-  a15=(a12-a15);
-  a15=(a11*a15);
-  a15=(a10+a15);
-  a13=(a13?a15:0);
-  a17=(a17+a13);
-  a17=(a02*a17);
-  a13=(a07<a05);
-  a16=(a16&&a13);
-  a13=(a16?a05:0);
-  a16=(!a16);
-  a16=(a16?a14:0);
-  a13=(a13+a16);
-  a16=(2.*a09);
-  a16=(a12+a16);
-  a13=(a13*a16);
-  a13=(a06*a13);
-  a13=(a13*a03);
-  a13=cos(a13);
-  a17=(a17*a13);
-  a01=(a01?a17:0);
+  a17=arg[0]? arg[0][518] : 0;
+  a14=(a04<a17);
+  a14=(a09||a14);
+  a03=(a07<a08);
+  a14=(a14&&a03);
+  a03=(a14?a08:0);
+  a14=(!a14);
+  a17=(a12-a17);
+  a17=(a11*a17);
+  a17=(a10+a17);
+  a14=(a14?a17:0);
+  a03=(a03+a14);
+  a03=(a02*a03);
+  a14=(a07<a05);
+  a09=(a09&&a14);
+  a14=(a09?a05:0);
+  a09=(!a09);
+  a09=(a09?a15:0);
+  a14=(a14+a09);
+  a09=(2.*a19);
+  a09=(a12+a09);
+  a14=(a14*a09);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a03=(a03*a14);
+  a01=(a01?a03:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
   a01=arg[0]? arg[0][561] : 0;
-  a17=arg[0]? arg[0][556] : 0;
-  a13=arg[0]? arg[0][519] : 0;
-  a16=(a04<a13);
-  a16=(a17||a16);
-  a15=(a07<a08);
-  a16=(a16&&a15);
-  a15=(a16?a08:0);
+  a03=arg[0]? arg[0][519] : 0;
+  a14=(a04<a03);
+  a14=(a16||a14);
+  a09=(a07<a08);
+  a14=(a14&&a09);
+  a09=(a14?a08:0);
+  a14=(!a14);
+  a03=(a12-a03);
+  a03=(a11*a03);
+  a03=(a10+a03);
+  a14=(a14?a03:0);
+  a09=(a09+a14);
+  a09=(a02*a09);
+  a14=(a07<a05);
+  a16=(a16&&a14);
+  a14=(a16?a05:0);
   a16=(!a16);
-  a13=(a12-a13);
-  a13=(a11*a13);
-  a13=(a10+a13);
-  a16=(a16?a13:0);
-  a15=(a15+a16);
-  a15=(a02*a15);
-  a16=(a07<a05);
-  a17=(a17&&a16);
-  a16=(a17?a05:0);
-  a17=(!a17);
-  a17=(a17?a14:0);
-  a16=(a16+a17);
-  a17=3.;
-  a17=(a17*a09);
-  a17=(a12+a17);
-  a16=(a16*a17);
-  a16=(a06*a16);
-  a16=(a16*a03);
-  a16=cos(a16);
-  a15=(a15*a16);
-  a01=(a01?a15:0);
+  a16=(a16?a15:0);
+  a14=(a14+a16);
+  a16=3.;
+  a16=(a16*a19);
+  a16=(a12+a16);
+  a14=(a14*a16);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a09=(a09*a14);
+  a01=(a01?a09:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][3]=a01;
   a01=arg[0]? arg[0][562] : 0;
-  a15=arg[0]? arg[0][557] : 0;
-  a16=arg[0]? arg[0][520] : 0;
-  a04=(a04<a16);
-  a04=(a15||a04);
-  a17=(a07<a08);
-  a04=(a04&&a17);
+  a09=arg[0]? arg[0][520] : 0;
+  a04=(a04<a09);
+  a04=(a18||a04);
+  a14=(a07<a08);
+  a04=(a04&&a14);
   a08=(a04?a08:0);
   a04=(!a04);
-  a16=(a12-a16);
-  a11=(a11*a16);
+  a09=(a12-a09);
+  a11=(a11*a09);
   a10=(a10+a11);
   a04=(a04?a10:0);
   a08=(a08+a04);
   a08=(a02*a08);
   a07=(a07<a05);
-  a15=(a15&&a07);
-  a05=(a15?a05:0);
-  a15=(!a15);
-  a15=(a15?a14:0);
-  a05=(a05+a15);
-  a15=4.;
-  a15=(a15*a09);
-  a12=(a12+a15);
+  a18=(a18&&a07);
+  a05=(a18?a05:0);
+  a18=(!a18);
+  a18=(a18?a15:0);
+  a05=(a05+a18);
+  a18=4.;
+  a18=(a18*a19);
+  a12=(a12+a18);
   a05=(a05*a12);
   a05=(a06*a05);
-  a05=(a05*a03);
+  a05=(a05*a13);
   a05=cos(a05);
   a08=(a08*a05);
   a01=(a01?a08:0);
-  a08=arg[2]? arg[2][37] : 0;
-  a02=(a02*a08);
   a08=arg[2]? arg[2][38] : 0;
+  a02=(a02*a08);
+  a08=arg[2]? arg[2][39] : 0;
   a06=(a06*a08);
-  a06=(a06*a03);
+  a06=(a06*a13);
   a06=sin(a06);
   a02=(a02*a06);
   a01=(a01+a02);

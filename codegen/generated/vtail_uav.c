@@ -418,7 +418,7 @@ static const casadi_int casadi_s13[3] = {169, 1, 1};
 static const casadi_int casadi_s14[3] = {4, 5, 1};
 static const casadi_int casadi_s15[3] = {5, 25, 1};
 static const casadi_int casadi_s16[3] = {44, 1, 1};
-static const casadi_int casadi_s17[3] = {61, 1, 1};
+static const casadi_int casadi_s17[3] = {62, 1, 1};
 static const casadi_int casadi_s18[3] = {269, 1, 1};
 static const casadi_int casadi_s19[3] = {65, 1, 1};
 static const casadi_int casadi_s20[3] = {325, 1, 1};
@@ -42902,7 +42902,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_estimates_work_bytes(casadi_int *s
   return 0;
 }
 
-/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
+/* vtail_uav_emmae_logic:(L[44],p[5],dhat[4],dt,settings[62])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[5],moved) */
 static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -42995,12 +42995,12 @@ static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* i
   a19=(a19?a22:0);
   a17=(a17+a19);
   if (res[0]!=0) res[0][3]=a17;
-  a19=arg[4]? arg[4][42] : 0;
+  a19=arg[4]? arg[4][43] : 0;
   a22=arg[0]? arg[0][9] : 0;
   a07=arg[3]? arg[3][0] : 0;
   a23=(a01<a07);
   a24=6.2831853071795862e+00;
-  a25=arg[4]? arg[4][41] : 0;
+  a25=arg[4]? arg[4][42] : 0;
   a24=(a24*a25);
   a24=(1./a24);
   a24=(a24+a07);
@@ -43014,7 +43014,7 @@ static int casadi_f122(const casadi_real** arg, casadi_real** res, casadi_int* i
   a22=(a22+a23);
   a23=(a19<a22);
   a25=arg[0]? arg[0][4] : 0;
-  a26=arg[4]? arg[4][43] : 0;
+  a26=arg[4]? arg[4][44] : 0;
   a27=(a22<a26);
   a27=(!a27);
   a25=(a25&&a27);
@@ -43900,7 +43900,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_logic_work_bytes(casadi_int *sz_arg, ca
   return 0;
 }
 
-/* vtail_uav_emmae_init:(settings[61])->(state[269]) */
+/* vtail_uav_emmae_init:(settings[62])->(state[269]) */
 static int casadi_f123(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -44254,7 +44254,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_init_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[61])->(Z[29],P[169]) */
+/* vtail_uav_emmae_bank_start:(y[5],V,u[4],settings[62])->(Z[29],P[169]) */
 static int casadi_f124(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
@@ -44549,7 +44549,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_start_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_emmae_bank_noise:(dt,settings[61])->(Rw[5],qd[5]) */
+/* vtail_uav_emmae_bank_noise:(dt,settings[62])->(Rw[5],qd[5]) */
 static int casadi_f125(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -44653,7 +44653,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_bank_noise_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[61])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
+/* vtail_uav_emmae_step:(state[269],t,y[5],V,u_prev[4],settings[62])->(state_next[269],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x5],loglik[5],S[5x25]) */
 static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -52437,11 +52437,11 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][221]=a410;
   if (res[0]!=0) res[0][222]=a441;
   if (res[0]!=0) res[0][223]=a451;
-  a031=arg[5]? arg[5][42] : 0;
+  a031=arg[5]? arg[5][43] : 0;
   a454=arg[0]? arg[0][229] : 0;
   a052=(a000<a411);
   a202=6.2831853071795862e+00;
-  a012=arg[5]? arg[5][41] : 0;
+  a012=arg[5]? arg[5][42] : 0;
   a202=(a202*a012);
   a202=(1./a202);
   a202=(a202+a411);
@@ -52455,7 +52455,7 @@ static int casadi_f126(const casadi_real** arg, casadi_real** res, casadi_int* i
   a454=(a454+a033);
   a033=(a031<a454);
   a052=arg[0]? arg[0][224] : 0;
-  a012=arg[5]? arg[5][43] : 0;
+  a012=arg[5]? arg[5][44] : 0;
   a071=(a454<a012);
   a071=(!a071);
   a052=(a052&&a071);
@@ -53202,10 +53202,10 @@ CASADI_SYMBOL_EXPORT int vtail_uav_emmae_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_emmae_excitation:(state[269],t,settings[61])->(excitation[4]) */
+/* vtail_uav_emmae_excitation:(state[269],t,settings[62])->(excitation[4]) */
 static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
   a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][254] : 0;
   a02=1.7453292519943295e-02;
@@ -53215,7 +53215,7 @@ static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][40] : 0;
+  a08=arg[2]? arg[2][41] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
@@ -53230,111 +53230,121 @@ static int casadi_f127(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][39] : 0;
+  a05=arg[2]? arg[2][40] : 0;
   a13=(a07<a05);
-  a03=(a03&&a13);
-  a13=(a03?a05:0);
-  a03=(!a03);
-  a14=arg[2]? arg[2][35] : 0;
-  a03=(a03?a14:0);
-  a13=(a13+a03);
-  a13=(a06*a13);
-  a03=arg[1]? arg[1][0] : 0;
-  a13=(a13*a03);
-  a13=cos(a13);
-  a09=(a09*a13);
+  a13=(a03&&a13);
+  a14=(a13?a05:0);
+  a13=(!a13);
+  a15=arg[2]? arg[2][35] : 0;
+  a13=(a13?a15:0);
+  a14=(a14+a13);
+  a14=(a06*a14);
+  a13=arg[1]? arg[1][0] : 0;
+  a14=(a14*a13);
+  a14=cos(a14);
+  a09=(a09*a14);
   a01=(a01?a09:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
   a01=arg[0]? arg[0][255] : 0;
   a09=arg[0]? arg[0][251] : 0;
-  a13=arg[0]? arg[0][221] : 0;
-  a15=(a04<a13);
-  a15=(a09||a15);
-  a16=(a07<a08);
-  a15=(a15&&a16);
-  a16=(a15?a08:0);
-  a15=(!a15);
-  a13=(a12-a13);
-  a13=(a11*a13);
-  a13=(a10+a13);
-  a15=(a15?a13:0);
-  a16=(a16+a15);
-  a16=(a02*a16);
-  a15=(a07<a05);
-  a09=(a09&&a15);
-  a15=(a09?a05:0);
-  a09=(!a09);
-  a09=(a09?a14:0);
-  a15=(a15+a09);
-  a09=arg[2]? arg[2][36] : 0;
-  a13=(a12+a09);
-  a15=(a15*a13);
-  a15=(a06*a15);
-  a15=(a15*a03);
-  a15=cos(a15);
-  a16=(a16*a15);
-  a01=(a01?a16:0);
+  a14=arg[0]? arg[0][221] : 0;
+  a16=(a04<a14);
+  a16=(a09||a16);
+  a17=(a07<a08);
+  a16=(a16&&a17);
+  a17=(a16?a08:0);
+  a16=(!a16);
+  a14=(a12-a14);
+  a14=(a11*a14);
+  a14=(a10+a14);
+  a16=(a16?a14:0);
+  a17=(a17+a16);
+  a17=(a02*a17);
+  a16=(a07<a05);
+  a16=(a09&&a16);
+  a14=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a15:0);
+  a14=(a14+a16);
+  a03=(a03||a09);
+  a09=arg[0]? arg[0][252] : 0;
+  a03=(a03||a09);
+  a16=arg[0]? arg[0][253] : 0;
+  a03=(a03||a16);
+  a18=arg[2]? arg[2][37] : 0;
+  a19=(a07<a18);
+  a03=(a03&&a19);
+  a18=(a03?a18:0);
+  a03=(!a03);
+  a19=arg[2]? arg[2][36] : 0;
+  a03=(a03?a19:0);
+  a18=(a18+a03);
+  a03=(a12+a18);
+  a14=(a14*a03);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a17=(a17*a14);
+  a01=(a01?a17:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
   a01=arg[0]? arg[0][256] : 0;
-  a16=arg[0]? arg[0][252] : 0;
-  a15=arg[0]? arg[0][222] : 0;
-  a13=(a04<a15);
-  a13=(a16||a13);
-  a17=(a07<a08);
-  a13=(a13&&a17);
-  a17=(a13?a08:0);
-  a13=(!a13);
-  a15=(a12-a15);
-  a15=(a11*a15);
-  a15=(a10+a15);
-  a13=(a13?a15:0);
-  a17=(a17+a13);
-  a17=(a02*a17);
-  a13=(a07<a05);
-  a16=(a16&&a13);
-  a13=(a16?a05:0);
-  a16=(!a16);
-  a16=(a16?a14:0);
-  a13=(a13+a16);
-  a16=(2.*a09);
-  a16=(a12+a16);
-  a13=(a13*a16);
-  a13=(a06*a13);
-  a13=(a13*a03);
-  a13=cos(a13);
-  a17=(a17*a13);
-  a01=(a01?a17:0);
+  a17=arg[0]? arg[0][222] : 0;
+  a14=(a04<a17);
+  a14=(a09||a14);
+  a03=(a07<a08);
+  a14=(a14&&a03);
+  a03=(a14?a08:0);
+  a14=(!a14);
+  a17=(a12-a17);
+  a17=(a11*a17);
+  a17=(a10+a17);
+  a14=(a14?a17:0);
+  a03=(a03+a14);
+  a03=(a02*a03);
+  a14=(a07<a05);
+  a09=(a09&&a14);
+  a14=(a09?a05:0);
+  a09=(!a09);
+  a09=(a09?a15:0);
+  a14=(a14+a09);
+  a09=(2.*a18);
+  a09=(a12+a09);
+  a14=(a14*a09);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a03=(a03*a14);
+  a01=(a01?a03:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
   a01=arg[0]? arg[0][257] : 0;
-  a17=arg[0]? arg[0][253] : 0;
-  a13=arg[0]? arg[0][223] : 0;
-  a04=(a04<a13);
-  a04=(a17||a04);
-  a16=(a07<a08);
-  a04=(a04&&a16);
+  a03=arg[0]? arg[0][223] : 0;
+  a04=(a04<a03);
+  a04=(a16||a04);
+  a14=(a07<a08);
+  a04=(a04&&a14);
   a08=(a04?a08:0);
   a04=(!a04);
-  a13=(a12-a13);
-  a11=(a11*a13);
+  a03=(a12-a03);
+  a11=(a11*a03);
   a10=(a10+a11);
   a04=(a04?a10:0);
   a08=(a08+a04);
   a02=(a02*a08);
   a07=(a07<a05);
-  a17=(a17&&a07);
-  a05=(a17?a05:0);
-  a17=(!a17);
-  a17=(a17?a14:0);
-  a05=(a05+a17);
-  a17=3.;
-  a17=(a17*a09);
-  a12=(a12+a17);
+  a16=(a16&&a07);
+  a05=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a15:0);
+  a05=(a05+a16);
+  a16=3.;
+  a16=(a16*a18);
+  a12=(a12+a16);
   a05=(a05*a12);
   a06=(a06*a05);
-  a06=(a06*a03);
+  a06=(a06*a13);
   a06=cos(a06);
   a02=(a02*a06);
   a01=(a01?a02:0);
@@ -68252,7 +68262,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_estimates_work_bytes(casadi_int *sz
   return 0;
 }
 
-/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[61])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
+/* vtail_uav_mmae_logic:(L[44],p[13],dhat[4],dt,settings[62])->(L_next[44],event[4],event_role[4],event_dhat[4],p_next[13],moved) */
 static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -68283,13 +68293,13 @@ static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* i
   a15=arg[1]? arg[1][12] : 0;
   a14=(a14+a15);
   if (res[0]!=0) res[0][3]=a14;
-  a16=arg[4]? arg[4][42] : 0;
+  a16=arg[4]? arg[4][43] : 0;
   a17=arg[0]? arg[0][9] : 0;
   a18=0.;
   a19=arg[3]? arg[3][0] : 0;
   a20=(a18<a19);
   a21=6.2831853071795862e+00;
-  a22=arg[4]? arg[4][41] : 0;
+  a22=arg[4]? arg[4][42] : 0;
   a21=(a21*a22);
   a21=(1./a21);
   a21=(a21+a19);
@@ -68305,7 +68315,7 @@ static int casadi_f130(const casadi_real** arg, casadi_real** res, casadi_int* i
   a17=(a17+a23);
   a23=(a16<a17);
   a24=arg[0]? arg[0][4] : 0;
-  a25=arg[4]? arg[4][43] : 0;
+  a25=arg[4]? arg[4][44] : 0;
   a26=(a17<a25);
   a26=(!a26);
   a24=(a24&&a26);
@@ -68907,7 +68917,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_logic_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* vtail_uav_mmae_init:(settings[61])->(state[469]) */
+/* vtail_uav_mmae_init:(settings[62])->(state[469]) */
 static int casadi_f131(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
@@ -69461,7 +69471,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_init_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[61])->(Z[65],P[325]) */
+/* vtail_uav_mmae_bank_start:(y[5],V,u[4],settings[62])->(Z[65],P[325]) */
 static int casadi_f132(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4;
   a0=arg[0]? arg[0][0] : 0;
@@ -69943,7 +69953,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_start_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* vtail_uav_mmae_bank_noise:(dt,settings[61])->(Rw[5],qd[13]) */
+/* vtail_uav_mmae_bank_noise:(dt,settings[62])->(Rw[5],qd[13]) */
 static int casadi_f133(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[1]? arg[1][1] : 0;
@@ -70055,7 +70065,7 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_bank_noise_work_bytes(casadi_int *sz_arg
   return 0;
 }
 
-/* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[61])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
+/* vtail_uav_mmae_step:(state[469],t,y[5],V,u_prev[4],settings[62])->(state_next[469],status,reason,n_events,event[4],event_role[4],event_dhat[4],R[5x13],loglik[13],S[5x65]) */
 static int casadi_f134(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -86052,11 +86062,11 @@ static int casadi_f134(const casadi_real** arg, casadi_real** res, casadi_int* i
   if (res[0]!=0) res[0][421]=a0274;
   if (res[0]!=0) res[0][422]=a0433;
   if (res[0]!=0) res[0][423]=a0590;
-  a0027=arg[5]? arg[5][42] : 0;
+  a0027=arg[5]? arg[5][43] : 0;
   a0882=arg[0]? arg[0][429] : 0;
   a0041=(a0000<a0107);
   a0796=6.2831853071795862e+00;
-  a0013=arg[5]? arg[5][41] : 0;
+  a0013=arg[5]? arg[5][42] : 0;
   a0796=(a0796*a0013);
   a0796=(1./a0796);
   a0796=(a0796+a0107);
@@ -86070,7 +86080,7 @@ static int casadi_f134(const casadi_real** arg, casadi_real** res, casadi_int* i
   a0882=(a0882+a0029);
   a0029=(a0027<a0882);
   a0041=arg[0]? arg[0][424] : 0;
-  a0013=arg[5]? arg[5][43] : 0;
+  a0013=arg[5]? arg[5][44] : 0;
   a0012=(a0882<a0013);
   a0012=(!a0012);
   a0041=(a0041&&a0012);
@@ -87304,10 +87314,10 @@ CASADI_SYMBOL_EXPORT int vtail_uav_mmae_step_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* vtail_uav_mmae_excitation:(state[469],t,settings[61])->(excitation[4]) */
+/* vtail_uav_mmae_excitation:(state[469],t,settings[62])->(excitation[4]) */
 static int casadi_f135(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
   a00=arg[2]? arg[2][29] : 0;
   a01=arg[0]? arg[0][454] : 0;
   a02=1.7453292519943295e-02;
@@ -87317,7 +87327,7 @@ static int casadi_f135(const casadi_real** arg, casadi_real** res, casadi_int* i
   a06=(a04<a05);
   a06=(a03||a06);
   a07=0.;
-  a08=arg[2]? arg[2][40] : 0;
+  a08=arg[2]? arg[2][41] : 0;
   a09=(a07<a08);
   a06=(a06&&a09);
   a09=(a06?a08:0);
@@ -87332,111 +87342,121 @@ static int casadi_f135(const casadi_real** arg, casadi_real** res, casadi_int* i
   a09=(a09+a06);
   a09=(a02*a09);
   a06=6.2831853071795862e+00;
-  a05=arg[2]? arg[2][39] : 0;
+  a05=arg[2]? arg[2][40] : 0;
   a13=(a07<a05);
-  a03=(a03&&a13);
-  a13=(a03?a05:0);
-  a03=(!a03);
-  a14=arg[2]? arg[2][35] : 0;
-  a03=(a03?a14:0);
-  a13=(a13+a03);
-  a13=(a06*a13);
-  a03=arg[1]? arg[1][0] : 0;
-  a13=(a13*a03);
-  a13=cos(a13);
-  a09=(a09*a13);
+  a13=(a03&&a13);
+  a14=(a13?a05:0);
+  a13=(!a13);
+  a15=arg[2]? arg[2][35] : 0;
+  a13=(a13?a15:0);
+  a14=(a14+a13);
+  a14=(a06*a14);
+  a13=arg[1]? arg[1][0] : 0;
+  a14=(a14*a13);
+  a14=cos(a14);
+  a09=(a09*a14);
   a01=(a01?a09:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][0]=a01;
   a01=arg[0]? arg[0][455] : 0;
   a09=arg[0]? arg[0][451] : 0;
-  a13=arg[0]? arg[0][421] : 0;
-  a15=(a04<a13);
-  a15=(a09||a15);
-  a16=(a07<a08);
-  a15=(a15&&a16);
-  a16=(a15?a08:0);
-  a15=(!a15);
-  a13=(a12-a13);
-  a13=(a11*a13);
-  a13=(a10+a13);
-  a15=(a15?a13:0);
-  a16=(a16+a15);
-  a16=(a02*a16);
-  a15=(a07<a05);
-  a09=(a09&&a15);
-  a15=(a09?a05:0);
-  a09=(!a09);
-  a09=(a09?a14:0);
-  a15=(a15+a09);
-  a09=arg[2]? arg[2][36] : 0;
-  a13=(a12+a09);
-  a15=(a15*a13);
-  a15=(a06*a15);
-  a15=(a15*a03);
-  a15=cos(a15);
-  a16=(a16*a15);
-  a01=(a01?a16:0);
+  a14=arg[0]? arg[0][421] : 0;
+  a16=(a04<a14);
+  a16=(a09||a16);
+  a17=(a07<a08);
+  a16=(a16&&a17);
+  a17=(a16?a08:0);
+  a16=(!a16);
+  a14=(a12-a14);
+  a14=(a11*a14);
+  a14=(a10+a14);
+  a16=(a16?a14:0);
+  a17=(a17+a16);
+  a17=(a02*a17);
+  a16=(a07<a05);
+  a16=(a09&&a16);
+  a14=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a15:0);
+  a14=(a14+a16);
+  a03=(a03||a09);
+  a09=arg[0]? arg[0][452] : 0;
+  a03=(a03||a09);
+  a16=arg[0]? arg[0][453] : 0;
+  a03=(a03||a16);
+  a18=arg[2]? arg[2][37] : 0;
+  a19=(a07<a18);
+  a03=(a03&&a19);
+  a18=(a03?a18:0);
+  a03=(!a03);
+  a19=arg[2]? arg[2][36] : 0;
+  a03=(a03?a19:0);
+  a18=(a18+a03);
+  a03=(a12+a18);
+  a14=(a14*a03);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a17=(a17*a14);
+  a01=(a01?a17:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][1]=a01;
   a01=arg[0]? arg[0][456] : 0;
-  a16=arg[0]? arg[0][452] : 0;
-  a15=arg[0]? arg[0][422] : 0;
-  a13=(a04<a15);
-  a13=(a16||a13);
-  a17=(a07<a08);
-  a13=(a13&&a17);
-  a17=(a13?a08:0);
-  a13=(!a13);
-  a15=(a12-a15);
-  a15=(a11*a15);
-  a15=(a10+a15);
-  a13=(a13?a15:0);
-  a17=(a17+a13);
-  a17=(a02*a17);
-  a13=(a07<a05);
-  a16=(a16&&a13);
-  a13=(a16?a05:0);
-  a16=(!a16);
-  a16=(a16?a14:0);
-  a13=(a13+a16);
-  a16=(2.*a09);
-  a16=(a12+a16);
-  a13=(a13*a16);
-  a13=(a06*a13);
-  a13=(a13*a03);
-  a13=cos(a13);
-  a17=(a17*a13);
-  a01=(a01?a17:0);
+  a17=arg[0]? arg[0][422] : 0;
+  a14=(a04<a17);
+  a14=(a09||a14);
+  a03=(a07<a08);
+  a14=(a14&&a03);
+  a03=(a14?a08:0);
+  a14=(!a14);
+  a17=(a12-a17);
+  a17=(a11*a17);
+  a17=(a10+a17);
+  a14=(a14?a17:0);
+  a03=(a03+a14);
+  a03=(a02*a03);
+  a14=(a07<a05);
+  a09=(a09&&a14);
+  a14=(a09?a05:0);
+  a09=(!a09);
+  a09=(a09?a15:0);
+  a14=(a14+a09);
+  a09=(2.*a18);
+  a09=(a12+a09);
+  a14=(a14*a09);
+  a14=(a06*a14);
+  a14=(a14*a13);
+  a14=cos(a14);
+  a03=(a03*a14);
+  a01=(a01?a03:0);
   a01=(a00?a01:0);
   if (res[0]!=0) res[0][2]=a01;
   a01=arg[0]? arg[0][457] : 0;
-  a17=arg[0]? arg[0][453] : 0;
-  a13=arg[0]? arg[0][423] : 0;
-  a04=(a04<a13);
-  a04=(a17||a04);
-  a16=(a07<a08);
-  a04=(a04&&a16);
+  a03=arg[0]? arg[0][423] : 0;
+  a04=(a04<a03);
+  a04=(a16||a04);
+  a14=(a07<a08);
+  a04=(a04&&a14);
   a08=(a04?a08:0);
   a04=(!a04);
-  a13=(a12-a13);
-  a11=(a11*a13);
+  a03=(a12-a03);
+  a11=(a11*a03);
   a10=(a10+a11);
   a04=(a04?a10:0);
   a08=(a08+a04);
   a02=(a02*a08);
   a07=(a07<a05);
-  a17=(a17&&a07);
-  a05=(a17?a05:0);
-  a17=(!a17);
-  a17=(a17?a14:0);
-  a05=(a05+a17);
-  a17=3.;
-  a17=(a17*a09);
-  a12=(a12+a17);
+  a16=(a16&&a07);
+  a05=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a15:0);
+  a05=(a05+a16);
+  a16=3.;
+  a16=(a16*a18);
+  a12=(a12+a16);
   a05=(a05*a12);
   a06=(a06*a05);
-  a06=(a06*a03);
+  a06=(a06*a13);
   a06=cos(a06);
   a02=(a02*a06);
   a01=(a01?a02:0);

@@ -36,7 +36,7 @@ static const char *const FUNCTION_NAMES =
     X(H) X(c) X(D) X(D_inv) X(Mv) X(q0) X(waypoints) X(fdi_settings) X(cols) \
     X(s) X(servo) X(position) X(thrust) X(locked) X(locked_flag) X(faulty) X(wind_x) X(ap_state) \
     X(fdi_state) X(u_prev) X(alloc_prev) X(shortfall) X(counters) X(reason_counts) \
-    X(n_sens) X(n_nav) X(n_wind) X(q0_step) X(pref_step) X(fault_code) X(fault_a) X(fault_b) \
+    X(n_sens) X(n_nav) X(n_wind) X(q0_step) X(pref_step) X(inj_still) X(fault_code) X(fault_a) X(fault_b) \
     X(data) X(log_p) X(log_sp) X(log_f) X(log_dec) X(log_dhat) X(log_xhat) X(log_first) \
     X(ev_t) X(ev_surface) X(ev_kind) X(ev_role) X(ev_dhat) \
     X(s_candidate) X(stop_value) X(qp_v) X(qp_lb) X(qp_ub) X(qp_delta) X(qp_pending) \
@@ -49,10 +49,10 @@ static const char *const SLOT_NAMES = SLOTS(SLOT_NAME);
 /* cfg: integer settings (as doubles), in this order */
 enum { C_N, C_K0, C_K1, C_N_STEPS, C_HAS_FDI, C_TURB, C_ROTATIONAL, C_VANELESS, C_ESTIMATE, C_RECONFIGURE,
        C_HEALTHY, C_HAS_FAULTS, C_SUBSTEPS, C_N_WP, C_LAPS, C_FDI_NSTATE, C_NFILT, C_EV_CAP, C_PREFER,
-       C_PAUSE, C_COUNT };
+       C_PAUSE, C_INJ_HEALTHY, C_COUNT };
 static const char *const CFG_NAMES =
     "N k0 k1 n_steps has_fdi turbulence rotational vaneless estimate reconfigure healthy has_faults "
-    "substeps n_waypoints laps fdi_nstate n_filters event_capacity prefer pause";
+    "substeps n_waypoints laps fdi_nstate n_filters event_capacity prefer pause inject_healthy";
 /* par: real parameters */
 enum { P_TS, P_W20, P_SPAN, P_V_MIN, P_THETA_MAX, P_BIAS_V, P_SIGMA_V, P_SIG_ATT, P_SIG_POS, P_SIG_CLIMB,
        P_THRUST_MAX, P_THRUST_FAC, P_V_REF, P_H_REF, P_PSI_REF, P_RADIUS, P_CERT_TOL, P_RHO, P_COUNT };
@@ -80,6 +80,8 @@ static const char *const COUNTER_NAMES = "k phase degraded n_events wp_index wp_
 #define EMMAE_LOOP_STOP_STATE 5    /* s_candidate after step stop_k fails the state checks */
 #define EMMAE_LOOP_BAD_V 6         /* the virtual control of step stop_k is not finite */
 #define EMMAE_LOOP_BAD_ESTIMATE 7  /* a declared surface's estimate is not finite */
+#define EMMAE_LOOP_INJECTION 8     /* inject_healthy: the declared surfaces of step stop_k are not inj_still:
+                                      write q0_step and pref_step from stop_k on for them, and inj_still */
 
 #define MAXN 16
 #define PI 3.141592653589793
@@ -284,17 +286,31 @@ static int phase_sense(emmae_loop *L, long k) {
 }
 
 /* The QP's linear term of step k: with the injection's offset unless there is none or it pauses
-   (pause: while the FDI excites or has declared a surface; NullSpaceInjection.paused is the Python
-   engine's, and tests/test_compiled_loop.py flies both engines to the same numbers). */
+   (pause: while the FDI excites or has declared a surface, or with inject_healthy while it excites
+   a surface it has not declared; NullSpaceInjection.paused is the Python engine's, and
+   tests/test_compiled_loop.py flies both engines to the same numbers). */
 static const double *step_q0(emmae_loop *L, long k) {
     int N = CFG(C_N), i;
     if (!CFG(C_PREFER)) return SL(q0);
     if (CFG(C_PAUSE) && CFG(C_HAS_FDI)) {
         const double *dec = SL(fdi_state) + COL(L_F_DEC), *exc = SL(fdi_state) + COL(L_F_EXC);
         for (i = 0; i < N; i++)
-            if (dec[i] != 0.0 || exc[i] != 0.0) return SL(q0);
+            if (CFG(C_INJ_HEALTHY) ? (exc[i] != 0.0 && dec[i] == 0.0) : (dec[i] != 0.0 || exc[i] != 0.0))
+                return SL(q0);
     }
     return SL(q0_step) + (k - CFG(C_K0)) * N;
+}
+
+/* Whether the injection's rows of step k were written for other declared surfaces than the FDI's
+   (inject_healthy: the pattern keeps the declared surfaces still). */
+static int injection_stale(emmae_loop *L) {
+    int N = CFG(C_N), i;
+    const double *dec, *still = SL(inj_still);
+    if (!CFG(C_PREFER) || !CFG(C_INJ_HEALTHY) || !CFG(C_HAS_FDI)) return 0;
+    dec = SL(fdi_state) + COL(L_F_DEC);
+    for (i = 0; i < N; i++)
+        if ((dec[i] != 0.0) != (still[i] != 0.0)) return 1;
+    return 0;
 }
 
 /* The main QP (phase 0 -> 1). */
@@ -509,7 +525,7 @@ static int phase_advance(emmae_loop *L, long k) {
 }
 
 /* Run steps counters[k] .. k1 - 1 of the block (counters[phase] says where step k resumes:
- * 0 from the start, 1 after the main QP, 2 after the twin's; qp_pending = 1 or 2 when the caller
+ * 0 from the start, 3 after the sensing and FDI, 1 after the main QP, 2 after the twin's; qp_pending = 1 or 2 when the caller
  * has written the exact solution of the QP whose fallback was asked for into qp_delta).
  * Returns EMMAE_LOOP_DONE or the code of what the caller must do before calling again. */
 int emmae_loop_run(emmae_loop *L) {
@@ -522,6 +538,13 @@ int emmae_loop_run(emmae_loop *L) {
             if (CFG(C_HAS_FDI) && cnt[K_N_EVENTS] + N > CFG(C_EV_CAP)) return EMMAE_LOOP_EVENTS;
             rc = phase_sense(L, k);
             if (rc >= 0) return rc;
+            cnt[K_PHASE] = 3.0;
+        }
+        if (cnt[K_PHASE] == 3.0) {
+            if (injection_stale(L)) {
+                cnt[K_STOP_K] = (double)k;
+                return EMMAE_LOOP_INJECTION;
+            }
             cnt[K_PHASE] = 1.0;
             rc = phase_allocate(L, k);
             if (rc >= 0) return rc;
