@@ -41,7 +41,8 @@ class InjectionSettings:
     declared (the patterns of B's null space in which every declared surface stays still), so it
     keeps probing for a second fault while the first is declared; ``pause`` then stops it only
     while a surface that is not declared is excited.  With every pattern moving a declared
-    surface (two declared surfaces of the default aircraft) there is nothing to inject."""
+    surface there is nothing to inject (two declared surfaces of the default aircraft other than
+    its rudder, which no pattern moves)."""
 
     amplitude_deg: float = 1.0
     frequencies_hz: tuple = (0.8, 1.3)

@@ -306,7 +306,7 @@ def excitation_expression(sp, excited, t, s: dict, probed=(), declared=None):
     f_i = f (1 + spread i) (``spread`` 0: the paper's one signal for all; declared_spread in
     place of spread while a surface is ``declared``, where it is > 0); declared_deg
     replaces the amplitude while surface i is ``declared`` or its p_i is above the
-    declaration threshold, declared_hz (1 + spread i) the frequency while it is declared,
+    declaration threshold, declared_hz times the same factor the frequency while it is declared,
     each where it is > 0 (0, the paper's: no change); plus,
     on each surface whose ``probed`` entry is true (the aircraft's lone surfaces),
     the continuous probe probe_deg x sin(2 pi probe_hz t), excited or not.  Nothing

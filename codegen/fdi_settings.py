@@ -119,7 +119,8 @@ class SupervisorSettings:
                               gt=0)
     declared_hz: float = setting(0.0, "Hz", "beyond Sec. VII.A",
                                  "excitation frequency of a surface while it is declared failed (the excitation "
-                                 "that shows its recovery), times (1 + spread i); 0 (the paper's) keeps the "
+                                 "that shows its recovery), times (1 + spread i), or (1 + declared_spread i) where that is > 0; "
+                                 "0 (the paper's) keeps the "
                                  "supervisor's frequency",
                                  ge=0, le=10)
     declared_deg: float = setting(4.0, "deg", "beyond Sec. VII.A",

@@ -779,3 +779,29 @@ def test_a_campaign_directory_that_is_not_one_is_a_typed_error(tmp_path, capsys)
             write_summary(d, with_figures=False)
     (d / "campaign.json").unlink()
     assert read_meta(d) == {}
+
+
+def test_the_two_fault_table_counts_runs_stops_and_the_removal_while_the_second_persists():
+    """``benchmarks/two_faults.py`` on three hand-made runs: a run counts once, a stopped run is
+    counted apart and leaves the fault columns, and the first fault's removal is taken only where
+    the second ends after it."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "two_faults.py"
+    spec = importlib.util.spec_from_file_location("two_faults", path)
+    tf = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tf)
+    nan = float("nan")
+
+    def run(rid, second_end, removed, false, stopped=None, iso2=0.4):
+        common = dict(run_id=rid, **{"simulation.reconfigure": False}, false_alarm_time=false, stopped=stopped)
+        return [dict(common, fault_index=0, end=50.0, declared=0.8, isolation=0.3, removed=removed),
+                dict(common, fault_index=1, end=second_end, declared=1.0, isolation=iso2, removed=0.5)]
+
+    df = pd.DataFrame(run("a", 60.0, 1.5, 0.0) + run("b", 45.0, 9.0, 2.5) + run("c", 60.0, nan, 0.0, iso2=5.0)
+                      + run("d", 60.0, nan, 7.0, stopped="ground contact", iso2=nan))
+    (row,) = tf.rows(df, "x")
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:4] == ["x", "off", "3 (1)", "1, 2.5 s; 2.5 s"]  # d stopped: not flown through, its 7 s apart
+    assert cells[4] == "100.0 / 100.0 %" and cells[5] == "0.30 (0.30) / 0.40 (5.00)"
+    assert cells[6] == "inf s, 50 %"  # a (1.5 s) and c (never); b's second ended first

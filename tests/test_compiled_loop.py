@@ -145,6 +145,13 @@ def test_injection_in_the_healthy_null_space(compiled, monkeypatch):
     k0, k1 = np.searchsorted(a.t, dec[0][0]), np.searchsorted(a.t, dec[1][0])
     assert np.array_equal(a.data[:k0], b.data[:k0])  # paused alike until da1 is declared ...
     assert not np.array_equal(a["cmd_de1"][k0:k1], b["cmd_de1"][k0:k1])  # ... then only healthy injects
+    # the exact fallback's preferred deflection after the rows changed (OSQP stopped after two iterations)
+    s = AllocatorSettings()
+    cfg.injection = InjectionSettings(healthy=True)
+    cfg.allocator = dataclasses.replace(s, osqp={**s.osqp, "max_iter": 2})
+    monkeypatch.setattr(NullSpaceInjection, "offset", offset)
+    monkeypatch.setattr(compiled_loop, "BLOCK", 7)
+    assert_same_run(cfg, compiled)
 
 
 def test_mmae_bank_and_no_fdi(compiled):

@@ -205,7 +205,7 @@ def test_declared_spread_replaces_spread_while_a_surface_is_declared(registry):
 
     for t in (0.1, 0.37, 1.0):
         np.testing.assert_allclose(np.asarray(exc(x, t, sv)).ravel(), want(t, 0.1), rtol=1e-13, atol=1e-17)
-    for k in (0, 4):  # any declared surface, excited or not
+    for k in (0, 3, 4):  # any declared surface, excited (da1, dr) or not (de2)
         x[b.layout.slice("declared")] = 0
         x[b.layout.slice("declared").start + k] = 1
         for t in (0.1, 0.37, 1.0):
