@@ -212,7 +212,7 @@ def test_the_checks_of_todays_defaults_are_robustness_seed_1_and_the_paper_seeds
     assert load_campaign(here / "injection-healthy-paper.toml").n_runs == 4 * 2 * 20
     assert load_campaign(here / "injection-healthy-nofault.toml").n_runs == 2 * 20
     two = load_campaign("two-faults").n_runs // 5  # a seed of the two-faults campaign
-    for name, n in (("spread", 2), ("declared-hz", 1), ("injection", 2), ("declared-spread", 2)):
+    for name, n in (("spread", 2), ("declared-hz", 1), ("injection", 2), ("declared-spread", 2), ("paper", 1)):
         tf = load_campaign(here / f"two-faults-{name}.toml")
         assert tf.seeds == (1, 2) and tf.n_runs == n * 2 * two
     check = load_campaign(here / "two-faults-declared-spread-check.toml")  # the seeds not tuned on
