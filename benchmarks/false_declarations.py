@@ -9,8 +9,9 @@ each axis; a campaign that does not vary an axis flew its default (``FdiSettings
 directories hold the same seed and configuration, the first one given counts.  Prints, per
 configuration, the README's table of "A confirmed first fault": the runs declaring a surface that
 did not fail (their time in all and the worst run), split into locks, floats and hardovers
-against losses of effectiveness, per seed, and the declaration and isolation of the locks,
-floats and hardovers.
+against losses of effectiveness, per seed, the declaration, isolation and removal of the locks,
+floats and hardovers, and how many declared faults of every kind were removed (the FDI's removal)
+within 2 s or not at all.
 """
 from __future__ import annotations
 
@@ -74,6 +75,10 @@ def main(argv=None) -> int:
               f"floats never declared {int((~np.isfinite(floats['declared'])).sum())} of {len(floats)}; "
               f"isolated within 3 s {100 * st['isolated_within_3s']:.1f} %; removal median / p90 "
               f"{st['removal_median']:.2f} / {st['removal_p90']:.2f} s")
+        declared = g[g["declared"].notna()]
+        removed = np.nan_to_num(declared["removed"].to_numpy(dtype=float), nan=np.inf)
+        print(f"  declared faults (every kind) {len(declared)}: never removed {int(np.isinf(removed).sum())}, "
+              f"removed within 2 s {100 * np.mean(removed <= 2):.1f} %")
     return 0
 
 

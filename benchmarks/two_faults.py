@@ -10,7 +10,8 @@ early), the runs declaring a surface that did not fail (their time in all; the w
 first and second faults declared within 3 s, their isolation median (worst) [s], and the first
 fault's removal while the second persists (the runs whose second fault ends after the first):
 median and share within 2 s.  A fault never declared, isolated or removed counts as infinitely
-late; the faults of runs stopped early are left out of the fault columns.
+late; medians are order statistics (as the campaigns' summaries); the faults of runs stopped
+early are left out of the fault columns.
 """
 from __future__ import annotations
 
@@ -19,11 +20,12 @@ import argparse
 import numpy as np
 import pandas as pd
 
-from emmae.sim.campaign import read_results
+from emmae.sim.campaign import describe, read_results
 
 
-def _late(x) -> np.ndarray:
-    return np.where(np.isnan(np.asarray(x, dtype=float)), np.inf, np.asarray(x, dtype=float))
+def _within(series, limit: float) -> float:
+    """Share [%] of the event times no later than ``limit`` [s] (missing ones: never)."""
+    return float(np.mean(np.nan_to_num(series.to_numpy(dtype=float), nan=np.inf) <= limit)) * 100
 
 
 def rows(df: pd.DataFrame, label: str) -> list[str]:
@@ -35,16 +37,16 @@ def rows(df: pd.DataFrame, label: str) -> list[str]:
         false = flown[flown["false_alarm_time"] > 0]
         faults = g[g["stopped"].isna()]
         first, second = faults[faults["fault_index"] == 0], faults[faults["fault_index"] == 1]
-        persists = first["end"].to_numpy() < faults.groupby("run_id")["end"].transform("max")[first.index].to_numpy()
-        removal = _late(first["removed"])[persists]
-        iso1, iso2 = _late(first["isolation"]), _late(second["isolation"])
+        persists = first["end"] < faults.groupby("run_id")["end"].transform("max")[first.index]
+        removal = describe(first["removed"][persists])
+        iso1, iso2 = describe(first["isolation"]), describe(second["isolation"])
         worst = false["false_alarm_time"].max() if len(false) else 0.0
         out.append(
             f"| {label} | {'on' if reconfigure else 'off'} | {len(flown)} ({int(stopped.sum())}) "
             f"| {len(false)}, {false['false_alarm_time'].sum():.1f} s; {worst:.1f} s "
-            f"| {(_late(first['declared']) <= 3).mean() * 100:.1f} / {(_late(second['declared']) <= 3).mean() * 100:.1f} % "
-            f"| {np.median(iso1):.2f} ({iso1.max():.2f}) / {np.median(iso2):.2f} ({iso2.max():.2f}) "
-            f"| {np.median(removal):.2f} s, {(removal <= 2).mean() * 100:.0f} % |")
+            f"| {_within(first['declared'], 3):.1f} / {_within(second['declared'], 3):.1f} % "
+            f"| {iso1['median']:.2f} ({iso1['worst']:.2f}) / {iso2['median']:.2f} ({iso2['worst']:.2f}) "
+            f"| {removal['median']:.2f} s, {_within(first['removed'][persists], 2):.0f} % |")
     return out
 
 

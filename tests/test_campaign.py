@@ -804,4 +804,4 @@ def test_the_two_fault_table_counts_runs_stops_and_the_removal_while_the_second_
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[:4] == ["x", "off", "3 (1)", "1, 2.5 s; 2.5 s"]  # d stopped: not flown through, its 7 s apart
     assert cells[4] == "100.0 / 100.0 %" and cells[5] == "0.30 (0.30) / 0.40 (5.00)"
-    assert cells[6] == "inf s, 50 %"  # a (1.5 s) and c (never); b's second ended first
+    assert cells[6] == "1.50 s, 50 %"  # a (1.5 s) and c (never; the median an order statistic); b's second ended first
